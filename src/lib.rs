@@ -29,6 +29,8 @@
 pub mod casadi;
 pub mod error;
 pub mod model;
+pub mod spec;
+pub mod trajectory;
 
 /// The generated models, one module each (written by `build.rs` from
 /// `generated/*/manifest.json`).

@@ -1,0 +1,1 @@
+//! The benchmark specification (`data/benchmark/quadrotor.toml`).

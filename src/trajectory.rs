@@ -1,0 +1,1 @@
+//! Time-parameterised reference trajectories.
