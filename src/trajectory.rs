@@ -1,1 +1,452 @@
 //! Time-parameterised reference trajectories.
+//!
+//! The formulas are those of the `[trajectory.*]` comments of
+//! `data/benchmark/quadrotor.toml`, written in the same order of floating-point
+//! operations as the acados anchor's `trajectories.py`, so that
+//! `reference/trajectory_samples.json` is reproduced to round-off (the
+//! integration test `tests/trajectories.rs` checks 1e-12).
+//!
+//! Every trajectory starts and ends at rest. Outside `[0, duration]` the
+//! reference is held: `r(t) = r(0)` for `t < 0`, `r(t) = r(duration)` with
+//! `v = 0` for `t > duration`, so that an OCP horizon that runs past the end
+//! sees a hover. Build one from the benchmark with
+//! [`BenchmarkSpec::trajectory`](crate::spec::BenchmarkSpec::trajectory).
+
+use core::f64::consts::PI;
+
+use nalgebra::Vector3;
+
+/// Quintic smoothstep `s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5` on `[0, 1]`:
+/// `s(0) = 0`, `s(1) = 1`, first and second derivatives zero at both ends.
+///
+/// Not clamped: callers clamp `tau` where the formulas say so.
+#[must_use]
+pub fn smoothstep(tau: f64) -> f64 {
+    // Horner form, as the anchor evaluates it.
+    tau.powi(3) * (10.0 + tau * (-15.0 + 6.0 * tau))
+}
+
+/// `s'(tau) = 30 tau^2 (1 - tau)^2`, the derivative of [`smoothstep`].
+#[must_use]
+pub fn smoothstep_deriv(tau: f64) -> f64 {
+    30.0 * tau.powi(2) * (1.0 - tau).powi(2)
+}
+
+/// `s''(tau) = 60 tau (1 - tau) (1 - 2 tau)`, the second derivative of
+/// [`smoothstep`].
+#[must_use]
+pub fn smoothstep_deriv2(tau: f64) -> f64 {
+    60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau)
+}
+
+/// `S(tau) = 2.5 tau^4 - 3 tau^5 + tau^6`, the integral of [`smoothstep`]
+/// from 0 (`S(1) = 1/2`); the phase of the lemniscate's ramps.
+#[must_use]
+pub fn smoothstep_integral(tau: f64) -> f64 {
+    tau.powi(4) * (2.5 + tau * (-3.0 + tau))
+}
+
+/// One sample of a reference: position and velocity (`v = dr/dt` exactly).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RefPoint {
+    /// Desired position `r_des(t)` (m, world frame).
+    pub r: Vector3<f64>,
+    /// Desired velocity `v_des(t)` (m/s, world frame).
+    pub v: Vector3<f64>,
+}
+
+/// Quintic point-to-point move, then hover (`kind = "quintic_line"`):
+/// `r = start + (end - start) s(t / move_duration)`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QuinticLine {
+    /// Position at `t = 0`.
+    pub start: Vector3<f64>,
+    /// Position from `t = move_duration` on.
+    pub end: Vector3<f64>,
+    /// Length of the move (s, > 0).
+    pub move_duration: f64,
+    /// Total length including the final hover (s, >= `move_duration`).
+    pub duration: f64,
+    /// Yaw of the reference (rad); the benchmark requires 0.
+    pub yaw: f64,
+}
+
+impl QuinticLine {
+    /// Reference at `t` in `[0, duration]` (no hold logic).
+    fn eval(&self, t: f64) -> RefPoint {
+        quintic_segment(&self.start, &self.end, self.move_duration, t)
+    }
+}
+
+/// Quintic ascent to the circle, laps on a circle, hover
+/// (`kind = "ascend_circle"`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct AscendCircle {
+    /// Position at `t = 0` (on the ground, at rest).
+    pub start: Vector3<f64>,
+    /// Length of the ascent `Ta` (s, > 0).
+    pub ascent_duration: f64,
+    /// Centre of the circle (horizontal plane).
+    pub center: Vector3<f64>,
+    /// Radius (m, > 0); the circle starts and ends at `center + radius e_x`.
+    pub radius: f64,
+    /// Number of laps (>= 1).
+    pub laps: u32,
+    /// Duration of one lap (s, > 0); the angle follows one quintic over all
+    /// laps, so this is the mean, not the cruise, lap time.
+    pub lap_duration: f64,
+    /// Hover at the top after the laps (s, >= 0).
+    pub hover_duration: f64,
+}
+
+impl AscendCircle {
+    /// Start of the circle, `top = center + radius e_x`.
+    #[must_use]
+    pub fn top(&self) -> Vector3<f64> {
+        self.center + Vector3::new(self.radius, 0.0, 0.0)
+    }
+
+    /// Time on the circle, `Tc = laps * lap_duration`.
+    #[must_use]
+    pub fn circle_duration(&self) -> f64 {
+        self.lap_duration * f64::from(self.laps)
+    }
+
+    /// `Ta + Tc + hover_duration`.
+    #[must_use]
+    pub fn duration(&self) -> f64 {
+        self.ascent_duration + self.circle_duration() + self.hover_duration
+    }
+
+    fn eval(&self, t: f64) -> RefPoint {
+        let ta = self.ascent_duration;
+        if t < ta {
+            return quintic_segment(&self.start, &self.top(), ta, t);
+        }
+        let tc = self.circle_duration();
+        let total_angle = 2.0 * PI * f64::from(self.laps);
+        // Clamped: the hover after the laps holds beta = 2 pi laps.
+        let tau = ((t - ta) / tc).min(1.0);
+        let beta = total_angle * smoothstep(tau);
+        let beta_rate = total_angle * smoothstep_deriv(tau) / tc;
+        let (sb, cb) = beta.sin_cos();
+        RefPoint {
+            r: self.center + self.radius * Vector3::new(cb, sb, 0.0),
+            v: self.radius * beta_rate * Vector3::new(-sb, cb, 0.0),
+        }
+    }
+}
+
+/// 3-D figure eight: Gerono lemniscate in x-y, cosine in z, with smooth
+/// spin-up and spin-down of the phase (`kind = "lemniscate3d"`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Lemniscate3d {
+    /// Centre of the figure.
+    pub center: Vector3<f64>,
+    /// `(a_x, a_y, a_z)` (m): `r = center + (a_x sin th, a_y sin 2th, a_z cos th)`.
+    pub amplitude: Vector3<f64>,
+    /// Lap period at the cruise rate (s, > 0).
+    pub lap_period: f64,
+    /// Number of laps (>= 1); the phase ends at `2 pi laps`.
+    pub laps: u32,
+    /// Length of each of the spin-up and spin-down ramps `Tr` (s, > 0,
+    /// `<= laps * lap_period`).
+    pub ramp_duration: f64,
+    /// Hover after the spin-down (s, >= 0).
+    pub hover_duration: f64,
+}
+
+impl Lemniscate3d {
+    /// Cruise time at constant rate, `Tc = laps * lap_period - Tr`.
+    #[must_use]
+    pub fn cruise_duration(&self) -> f64 {
+        f64::from(self.laps) * self.lap_period - self.ramp_duration
+    }
+
+    /// `2 Tr + Tc + hover_duration`.
+    #[must_use]
+    pub fn duration(&self) -> f64 {
+        2.0 * self.ramp_duration + self.cruise_duration() + self.hover_duration
+    }
+
+    /// Phase `theta(t)` and its rate, as in the toml.
+    #[must_use]
+    pub fn phase(&self, t: f64) -> (f64, f64) {
+        let w = 2.0 * PI / self.lap_period;
+        let tr = self.ramp_duration;
+        let tc = self.cruise_duration();
+        let total = 2.0 * PI * f64::from(self.laps);
+        if t < tr {
+            let tau = t / tr;
+            (w * tr * smoothstep_integral(tau), w * smoothstep(tau))
+        } else if t < tr + tc {
+            (w * tr / 2.0 + w * (t - tr), w)
+        } else if t < 2.0 * tr + tc {
+            let tau = (2.0 * tr + tc - t) / tr;
+            (total - w * tr * smoothstep_integral(tau), w * smoothstep(tau))
+        } else {
+            (total, 0.0)
+        }
+    }
+
+    fn eval(&self, t: f64) -> RefPoint {
+        let (th, th_rate) = self.phase(t);
+        let (s, c) = th.sin_cos();
+        let (s2, c2) = (2.0 * th).sin_cos();
+        let a = &self.amplitude;
+        let dr_dth = Vector3::new(a.x * c, 2.0 * a.y * c2, -a.z * s);
+        RefPoint { r: self.center + Vector3::new(a.x * s, a.y * s2, a.z * c), v: dr_dth * th_rate }
+    }
+}
+
+/// A reference trajectory of the benchmark, one variant per `kind`
+/// (`line_with_wind` flies its base line and has no variant of its own).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Trajectory {
+    /// `kind = "quintic_line"`.
+    Line(QuinticLine),
+    /// `kind = "ascend_circle"`.
+    AscendCircle(AscendCircle),
+    /// `kind = "lemniscate3d"`.
+    Lemniscate(Lemniscate3d),
+}
+
+impl Trajectory {
+    /// `r_des(t)`, `v_des(t)`. Held outside `[0, duration]`: `t < 0` gives the
+    /// start at rest, `t > duration` gives `r_des(duration)` with `v = 0`.
+    /// A NaN `t` gives NaN.
+    #[must_use]
+    pub fn sample(&self, t: f64) -> RefPoint {
+        if t.is_nan() {
+            // The piecewise formulas would silently pick a branch.
+            let nan = Vector3::repeat(f64::NAN);
+            return RefPoint { r: nan, v: nan };
+        }
+        let duration = self.duration();
+        let tc = t.clamp(0.0, duration);
+        let mut p = match self {
+            Self::Line(l) => l.eval(tc),
+            Self::AscendCircle(c) => c.eval(tc),
+            Self::Lemniscate(l) => l.eval(tc),
+        };
+        // Valid specs end at rest anyway; forcing 0 keeps the hold exact
+        // whatever round-off the formulas leave at the end point.
+        if t > duration {
+            p.v = Vector3::zeros();
+        }
+        p
+    }
+
+    /// Length of the trajectory (s); the reference is held afterwards.
+    #[must_use]
+    pub fn duration(&self) -> f64 {
+        match self {
+            Self::Line(l) => l.duration,
+            Self::AscendCircle(c) => c.duration(),
+            Self::Lemniscate(l) => l.duration(),
+        }
+    }
+
+    /// `r_des(0)`, where the closed loop starts at rest.
+    #[must_use]
+    pub fn start(&self) -> Vector3<f64> {
+        match self {
+            Self::Line(l) => l.start,
+            Self::AscendCircle(c) => c.start,
+            Self::Lemniscate(l) => l.center + Vector3::new(0.0, 0.0, l.amplitude.z),
+        }
+    }
+
+    /// Reference yaw (rad): the line's `yaw` field, 0 for the other kinds.
+    #[must_use]
+    pub fn yaw(&self) -> f64 {
+        match self {
+            Self::Line(l) => l.yaw,
+            Self::AscendCircle(_) | Self::Lemniscate(_) => 0.0,
+        }
+    }
+
+    /// The toml `kind` this trajectory was built from.
+    #[must_use]
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Self::Line(_) => "quintic_line",
+            Self::AscendCircle(_) => "ascend_circle",
+            Self::Lemniscate(_) => "lemniscate3d",
+        }
+    }
+}
+
+/// `p0 + (p1 - p0) s(t / T)` and its velocity, `tau` clamped to `[0, 1]`.
+fn quintic_segment(p0: &Vector3<f64>, p1: &Vector3<f64>, duration: f64, t: f64) -> RefPoint {
+    let d = p1 - p0;
+    let tau = (t / duration).clamp(0.0, 1.0);
+    RefPoint { r: p0 + d * smoothstep(tau), v: d * smoothstep_deriv(tau) / duration }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn line() -> Trajectory {
+        Trajectory::Line(QuinticLine {
+            start: Vector3::new(0.0, 0.0, 0.0),
+            end: Vector3::new(1.0, 2.0, 3.0),
+            move_duration: 2.0,
+            duration: 4.0,
+            yaw: 0.0,
+        })
+    }
+
+    fn circle() -> AscendCircle {
+        AscendCircle {
+            start: Vector3::new(1.0, 0.0, 0.0),
+            ascent_duration: 1.0,
+            center: Vector3::new(0.0, 0.0, 1.0),
+            radius: 1.0,
+            laps: 2,
+            lap_duration: 5.0,
+            hover_duration: 1.0,
+        }
+    }
+
+    fn lemniscate() -> Lemniscate3d {
+        Lemniscate3d {
+            center: Vector3::new(0.0, 0.0, 1.0),
+            amplitude: Vector3::new(1.0, 0.5, 0.25),
+            lap_period: 4.5,
+            laps: 2,
+            ramp_duration: 2.0,
+            hover_duration: 1.0,
+        }
+    }
+
+    fn all() -> [Trajectory; 3] {
+        [line(), Trajectory::AscendCircle(circle()), Trajectory::Lemniscate(lemniscate())]
+    }
+
+    /// Central difference of `f` at `x`.
+    fn fd(f: impl Fn(f64) -> f64, x: f64) -> f64 {
+        let h = 1e-6;
+        (f(x + h) - f(x - h)) / (2.0 * h)
+    }
+
+    #[test]
+    fn smoothstep_end_conditions_and_derivatives() {
+        assert_eq!(smoothstep(0.0), 0.0);
+        assert_eq!(smoothstep(1.0), 1.0);
+        assert_eq!(smoothstep(0.5), 0.5);
+        for end in [0.0, 1.0] {
+            assert_eq!(smoothstep_deriv(end), 0.0);
+            assert_eq!(smoothstep_deriv2(end), 0.0);
+        }
+        assert_eq!(smoothstep_integral(0.0), 0.0);
+        assert!((smoothstep_integral(1.0) - 0.5).abs() < 1e-15);
+        for tau in [0.1, 0.3, 0.5, 0.77, 0.95] {
+            assert!((fd(smoothstep, tau) - smoothstep_deriv(tau)).abs() < 1e-8, "s' at {tau}");
+            assert!((fd(smoothstep_deriv, tau) - smoothstep_deriv2(tau)).abs() < 1e-7, "s'' at {tau}");
+            assert!((fd(smoothstep_integral, tau) - smoothstep(tau)).abs() < 1e-8, "S' at {tau}");
+        }
+    }
+
+    #[test]
+    fn line_endpoints_and_peak_speed() {
+        let tr = line();
+        assert_eq!(tr.sample(0.0).r, Vector3::zeros());
+        assert_eq!(tr.sample(2.0).r, Vector3::new(1.0, 2.0, 3.0));
+        assert_eq!(tr.sample(3.0).v, Vector3::zeros());
+        // s'(1/2) = 30/16: peak speed |d| * 1.875 / T at the midpoint.
+        let mid = tr.sample(1.0);
+        assert!((mid.v - Vector3::new(1.0, 2.0, 3.0) * (1.875 / 2.0)).norm() < 1e-15);
+        assert_eq!(tr.start(), Vector3::zeros());
+        assert_eq!(tr.kind(), "quintic_line");
+    }
+
+    #[test]
+    fn hold_outside_the_time_range() {
+        for tr in all() {
+            let end = tr.sample(tr.duration());
+            for t in [tr.duration() + 1e-9, tr.duration() + 1.0, 1e9, f64::INFINITY] {
+                let p = tr.sample(t);
+                assert_eq!(p.r, end.r, "{} at {t}", tr.kind());
+                assert_eq!(p.v, Vector3::zeros());
+            }
+            assert!(end.v.norm() < 1e-15, "{} ends at rest", tr.kind());
+            for t in [-1e-9, -1.0, f64::NEG_INFINITY] {
+                let p = tr.sample(t);
+                assert_eq!(p.r, tr.start());
+                assert_eq!(p.v, Vector3::zeros());
+            }
+            assert!((tr.sample(0.0).r - tr.start()).norm() < 1e-15);
+            let p = tr.sample(f64::NAN);
+            assert!(p.r.iter().chain(&p.v).all(|x| x.is_nan()));
+        }
+    }
+
+    #[test]
+    fn circle_joins_the_ascent_and_holds_the_top() {
+        let c = circle();
+        assert_eq!(c.duration(), 12.0);
+        let tr = Trajectory::AscendCircle(c.clone());
+        let before = tr.sample(c.ascent_duration - 1e-12);
+        let at = tr.sample(c.ascent_duration);
+        assert!((before.r - c.top()).norm() < 1e-9);
+        assert!((at.r - c.top()).norm() < 1e-15);
+        assert_eq!(at.v, Vector3::zeros());
+        // After the laps (during the hover) the vehicle is back at the top.
+        let hover = tr.sample(c.ascent_duration + c.circle_duration() + 0.5);
+        assert!((hover.r - c.top()).norm() < 1e-14);
+        assert_eq!(hover.v.norm(), 0.0);
+        // On the circle: radius and altitude are constant, v is tangent.
+        for t in [1.5, 3.0, 6.0, 9.9] {
+            let p = tr.sample(t);
+            let d = p.r - c.center;
+            assert!((d.norm() - c.radius).abs() < 1e-14);
+            assert!(d.dot(&p.v).abs() < 1e-14);
+        }
+    }
+
+    #[test]
+    fn lemniscate_phase_is_continuous_and_smooth() {
+        let l = lemniscate();
+        assert_eq!(l.duration(), 12.0);
+        let tr = l.ramp_duration;
+        let tc = l.cruise_duration();
+        for knot in [tr, tr + tc, 2.0 * tr + tc] {
+            let (a, ra) = l.phase(knot - 1e-10);
+            let (b, rb) = l.phase(knot);
+            assert!((a - b).abs() < 1e-8, "theta jumps at {knot}");
+            assert!((ra - rb).abs() < 1e-8, "theta' jumps at {knot}");
+        }
+        assert_eq!(l.phase(2.0 * tr + tc).0, 4.0 * PI);
+        for t in [0.5, 1.9, 2.1, 6.0, 9.0, 10.5] {
+            assert!((fd(|t| l.phase(t).0, t) - l.phase(t).1).abs() < 1e-7, "theta' at {t}");
+        }
+        let traj = Trajectory::Lemniscate(l);
+        assert_eq!(traj.start(), Vector3::new(0.0, 0.0, 1.25));
+        assert!((traj.sample(11.5).r - traj.start()).norm() < 1e-14);
+    }
+
+    #[test]
+    fn velocity_is_the_derivative_of_position() {
+        for tr in all() {
+            let n = 400;
+            for i in 0..=n {
+                let t = -0.5 + (tr.duration() + 1.0) * f64::from(i) / f64::from(n);
+                let v = tr.sample(t).v;
+                for k in 0..3 {
+                    let d = fd(|t| tr.sample(t).r[k], t);
+                    assert!((d - v[k]).abs() < 1e-6, "{} v[{k}] at {t}: {d} vs {}", tr.kind(), v[k]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn yaw_is_reported() {
+        let [l, c, m] = all();
+        assert_eq!(l.yaw(), 0.0);
+        assert_eq!(c.yaw(), 0.0);
+        assert_eq!(m.yaw(), 0.0);
+    }
+}
