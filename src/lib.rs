@@ -26,10 +26,15 @@
 #![deny(unsafe_op_in_unsafe_fn)]
 #![warn(clippy::undocumented_unsafe_blocks)]
 
+pub mod benchmark;
 pub mod casadi;
 pub mod error;
+pub mod instance;
 pub mod model;
+pub mod ocp;
+pub mod qp;
 pub mod spec;
+pub mod sqp;
 pub mod trajectory;
 
 /// The generated models, one module each (written by `build.rs` from

@@ -1,0 +1,76 @@
+//! The quadrotor benchmark OCP of `data/benchmark/quadrotor.toml`.
+//!
+//! Stage output `y = [x; u]` (17), terminal output `y_e = [r; q]` (7),
+//! diagonal weights, box bounds on `u`: the problem the acados anchor solves.
+
+use crate::Model;
+use crate::models::quadrotor::{self, Quadrotor};
+use crate::ocp::OcpError;
+
+/// Stage cost outputs: all states and inputs.
+pub const NY: usize = quadrotor::NX + quadrotor::NU;
+/// Terminal cost outputs: position and quaternion.
+pub const NY_E: usize = 7;
+/// State indices of the terminal output `[r; q]`.
+pub const TERMINAL_STATES: [usize; NY_E] = [
+    quadrotor::state::PX,
+    quadrotor::state::PY,
+    quadrotor::state::PZ,
+    quadrotor::state::QW,
+    quadrotor::state::QX,
+    quadrotor::state::QY,
+    quadrotor::state::QZ,
+];
+
+/// The numbers that define one benchmark OCP.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QuadrotorOcpConfig {
+    /// Horizon N.
+    pub horizon: usize,
+    /// Shooting interval (s).
+    pub step: f64,
+    /// Stage weight diagonal over `[r, v, q, w, u]`.
+    pub w_diag: [f64; NY],
+    /// Terminal weight diagonal over `[r, q]`.
+    pub w_e_diag: [f64; NY_E],
+    /// Input lower bounds.
+    pub lbu: [f64; quadrotor::NU],
+    /// Input upper bounds.
+    pub ubu: [f64; quadrotor::NU],
+    /// Model parameters (mass, inertia, gravity, external force).
+    pub params: [f64; quadrotor::NP],
+}
+
+impl QuadrotorOcpConfig {
+    /// Builds the OCP (references zero, x̂ zero: set them per solve).
+    ///
+    /// # Errors
+    /// Any [`OcpError`] from the numbers.
+    pub fn build(&self) -> Result<quadrotor::Ocp, OcpError> {
+        let mut ocp = quadrotor::Ocp::new(self.horizon, self.step, &self.params, Vec::new(), 0)?;
+        let mut vx_e = [0.0; NY_E * quadrotor::NX];
+        for (row, &state) in TERMINAL_STATES.iter().enumerate() {
+            vx_e[state * NY_E + row] = 1.0; // column-major
+        }
+        let mut w_e = [0.0; NY_E * NY_E];
+        for (i, w) in self.w_e_diag.iter().enumerate() {
+            w_e[i * NY_E + i] = *w;
+        }
+        ocp.set_terminal_cost(NY_E, &vx_e, &w_e)?;
+        ocp.set_weight_diag(&self.w_diag)?;
+        ocp.set_all_input_bounds(&self.lbu, &self.ubu)?;
+        Ok(ocp)
+    }
+
+    /// The hover input `[m g, 0, 0, 0]` for these parameters.
+    #[must_use]
+    pub fn hover_input(&self) -> [f64; quadrotor::NU] {
+        [self.params[quadrotor::param::MASS] * self.params[quadrotor::param::GRAVITY], 0.0, 0.0, 0.0]
+    }
+}
+
+/// Default parameters of the generated quadrotor (the toml's vehicle).
+#[must_use]
+pub fn default_parameters() -> [f64; quadrotor::NP] {
+    Quadrotor::DEFAULT_PARAMETERS
+}

@@ -1,0 +1,120 @@
+//! One OCP instance as a JSON file, in the format of the acados reference
+//! vectors (`data/benchmark/reference/*.json`): how a user reproduces and
+//! shares a solve.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+/// Errors reading an instance.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum InstanceError {
+    /// The file could not be read.
+    #[error("cannot read {path}: {source}")]
+    Io {
+        /// File.
+        path: String,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// The JSON is malformed or a field has the wrong type.
+    #[error("{path}: {source}")]
+    Json {
+        /// File.
+        path: String,
+        /// serde's message names the field, line and column.
+        source: serde_json::Error,
+    },
+    /// A field has the wrong size or value.
+    #[error("{path}: field `{field}`: {reason}")]
+    Field {
+        /// File.
+        path: String,
+        /// Field name.
+        field: String,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+/// An OCP instance: initial state, references and optional overrides of the
+/// benchmark's weights, bounds, step and horizon.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Instance {
+    /// Initial state (13).
+    pub x0: Vec<f64>,
+    /// Stage references `[N][17]`.
+    pub yref: Vec<Vec<f64>>,
+    /// Terminal reference (7).
+    pub yref_e: Vec<f64>,
+    /// Stage weight diagonal (17).
+    #[serde(rename = "W_diag", default, skip_serializing_if = "Option::is_none")]
+    pub w_diag: Option<Vec<f64>>,
+    /// Terminal weight diagonal (7).
+    #[serde(rename = "W_e_diag", default, skip_serializing_if = "Option::is_none")]
+    pub w_e_diag: Option<Vec<f64>>,
+    /// Input lower bounds (4).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lbu: Option<Vec<f64>>,
+    /// Input upper bounds (4).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ubu: Option<Vec<f64>>,
+    /// Shooting interval (s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub step: Option<f64>,
+    /// Horizon.
+    #[serde(rename = "N", default, skip_serializing_if = "Option::is_none")]
+    pub n: Option<usize>,
+    /// A reference solution's states, if the file carries one.
+    #[serde(rename = "X", default, skip_serializing_if = "Option::is_none")]
+    pub x: Option<Vec<Vec<f64>>>,
+    /// A reference solution's inputs.
+    #[serde(rename = "U", default, skip_serializing_if = "Option::is_none")]
+    pub u: Option<Vec<Vec<f64>>>,
+    /// A reference solution's cost.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cost: Option<f64>,
+}
+
+impl Instance {
+    /// Reads and parses `path`; checks the shapes that do not depend on
+    /// the benchmark (rows of `yref` against `N` when given).
+    ///
+    /// # Errors
+    /// [`InstanceError`] naming the file and the field.
+    pub fn load(path: &Path) -> Result<Self, InstanceError> {
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| InstanceError::Io { path: name.clone(), source })?;
+        Self::parse(&text, &name)
+    }
+
+    /// Parses an instance from JSON text; `origin` names it in errors.
+    ///
+    /// # Errors
+    /// [`InstanceError`] naming the field.
+    pub fn parse(text: &str, origin: &str) -> Result<Self, InstanceError> {
+        let instance: Self =
+            serde_json::from_str(text).map_err(|source| InstanceError::Json { path: origin.to_owned(), source })?;
+        let field = |field: &str, reason: String| InstanceError::Field {
+            path: origin.to_owned(),
+            field: field.to_owned(),
+            reason,
+        };
+        if instance.yref.is_empty() {
+            return Err(field("yref", "needs at least one stage".into()));
+        }
+        if let Some(n) = instance.n {
+            if n != instance.yref.len() {
+                return Err(field("yref", format!("has {} stages but N = {n}", instance.yref.len())));
+            }
+        }
+        Ok(instance)
+    }
+
+    /// The horizon: `N` if given, else the number of stage references.
+    #[must_use]
+    pub fn horizon(&self) -> usize {
+        self.n.unwrap_or(self.yref.len())
+    }
+}

@@ -1,0 +1,605 @@
+//! The optimal control problem: horizon, cost, bounds, references, parameters.
+//!
+//! Multiple shooting over `N` intervals of length `h`, with one RK4 step per
+//! interval, a linear least-squares cost in acados' LINEAR_LS convention and
+//! box and general linear constraints:
+//!
+//! ```text
+//! min  sum_{k<N} h ½‖Vx x_k + Vu u_k − yref_k‖²_W  +  ½‖Vx_e x_N − yref_e‖²_We
+//! s.t. x_0 = x̂,   x_{k+1} = F(x_k, u_k, p_k, h)
+//!      lbu_k ≤ u_k ≤ ubu_k,  lbx_k ≤ x_k[idxbx] ≤ ubx_k (k ≥ 1),  lg_k ≤ C x_k + D u_k ≤ ug_k
+//! ```
+//!
+//! The stage term carries the factor `h` exactly as acados applies it, so
+//! the optimum and the cost value agree with acados' `get_cost()`.
+//! Everything that is only numbers can be changed between solves; each
+//! setter validates and names the field and the stage in its error.
+#![allow(non_snake_case)]
+
+use nalgebra::{DMatrix, DVector, SMatrix, SVector};
+
+/// Why problem data was rejected.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum OcpError {
+    /// Wrong length or shape.
+    #[error("`{field}`{} has length {got}, expected {expected}", stage_suffix(*.stage))]
+    Dimension {
+        /// Field name.
+        field: &'static str,
+        /// Stage, if per stage.
+        stage: Option<usize>,
+        /// Required length.
+        expected: usize,
+        /// Given length.
+        got: usize,
+    },
+    /// NaN or an infinity where a finite number is needed.
+    #[error("`{field}`{}[{index}] is {value}, expected a finite number", stage_suffix(*.stage))]
+    NonFinite {
+        /// Field name.
+        field: &'static str,
+        /// Stage, if per stage.
+        stage: Option<usize>,
+        /// Entry.
+        index: usize,
+        /// Value.
+        value: f64,
+    },
+    /// A lower bound above its upper bound.
+    #[error("`{field}`{} entry {index}: lower bound {lower} > upper bound {upper}", stage_suffix(*.stage))]
+    Bounds {
+        /// Field name.
+        field: &'static str,
+        /// Stage.
+        stage: Option<usize>,
+        /// Entry.
+        index: usize,
+        /// Lower bound.
+        lower: f64,
+        /// Upper bound.
+        upper: f64,
+    },
+    /// A stage index outside the horizon.
+    #[error("stage {stage} is outside 0..={last} for `{field}`")]
+    Stage {
+        /// Field name.
+        field: &'static str,
+        /// Given stage.
+        stage: usize,
+        /// Last valid stage.
+        last: usize,
+    },
+    /// A structural setting is invalid (horizon, step, weights).
+    #[error("invalid `{field}`: {reason}")]
+    Invalid {
+        /// Field name.
+        field: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+fn stage_suffix(stage: Option<usize>) -> String {
+    stage.map(|k| format!(" at stage {k}")).unwrap_or_default()
+}
+
+fn check_len(field: &'static str, stage: Option<usize>, expected: usize, values: &[f64]) -> Result<(), OcpError> {
+    if values.len() != expected {
+        return Err(OcpError::Dimension { field, stage, expected, got: values.len() });
+    }
+    Ok(())
+}
+
+fn check_finite(field: &'static str, stage: Option<usize>, values: &[f64]) -> Result<(), OcpError> {
+    match values.iter().position(|v| !v.is_finite()) {
+        None => Ok(()),
+        Some(index) => Err(OcpError::NonFinite { field, stage, index, value: values[index] }),
+    }
+}
+
+/// Bounds may be infinite (no bound) but not NaN, and `lower <= upper`.
+fn check_bounds(field: &'static str, stage: Option<usize>, lower: &[f64], upper: &[f64]) -> Result<(), OcpError> {
+    for (index, (&lo, &up)) in lower.iter().zip(upper).enumerate() {
+        if lo.is_nan() || up.is_nan() || lo == f64::INFINITY || up == f64::NEG_INFINITY {
+            let value = if lo.is_nan() || lo == f64::INFINITY { lo } else { up };
+            return Err(OcpError::NonFinite { field, stage, index, value });
+        }
+        if lo > up {
+            return Err(OcpError::Bounds { field, stage, index, lower: lo, upper: up });
+        }
+    }
+    Ok(())
+}
+
+/// The structure of an OCP: what fixes memory and sparsity.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OcpDims {
+    /// Number of shooting intervals N.
+    pub horizon: usize,
+    /// Shooting interval length h (s).
+    pub step: f64,
+    /// Stage cost output size (rows of `Vx`, `Vu`).
+    pub ny: usize,
+    /// Terminal cost output size (rows of `Vx_e`).
+    pub ny_e: usize,
+    /// State components with box bounds (stages 1..N).
+    pub idxbx: Vec<usize>,
+    /// General linear constraints per stage.
+    pub ng: usize,
+}
+
+/// An OCP for a model with `NX` states, `NU` inputs and `NP` parameters.
+#[derive(Debug, Clone)]
+pub struct Ocp<const NX: usize, const NU: usize, const NP: usize> {
+    dims: OcpDims,
+    vx: DMatrix<f64>,
+    vu: DMatrix<f64>,
+    w: DMatrix<f64>,
+    vx_e: DMatrix<f64>,
+    w_e: DMatrix<f64>,
+    yref: Vec<DVector<f64>>,
+    yref_e: DVector<f64>,
+    params: Vec<SVector<f64, NP>>,
+    x0: SVector<f64, NX>,
+    lbu: Vec<SVector<f64, NU>>,
+    ubu: Vec<SVector<f64, NU>>,
+    lbx: Vec<DVector<f64>>,
+    ubx: Vec<DVector<f64>>,
+    C: DMatrix<f64>,
+    D: DMatrix<f64>,
+    lg: Vec<DVector<f64>>,
+    ug: Vec<DVector<f64>>,
+    // Derived from the weights: Gauss-Newton blocks (exact for LS costs)
+    // and the reference gradients, so a linearisation is fixed-size work.
+    hess: CostBlocks<NX, NU>,
+    grad_ref: Vec<(SVector<f64, NX>, SVector<f64, NU>)>,
+    grad_ref_e: SVector<f64, NX>,
+}
+
+/// The constant Hessian blocks of the least-squares cost.
+#[derive(Debug, Clone)]
+pub struct CostBlocks<const NX: usize, const NU: usize> {
+    /// `h Vx' W Vx`.
+    pub Q: SMatrix<f64, NX, NX>,
+    /// `h Vu' W Vx`.
+    pub S: SMatrix<f64, NU, NX>,
+    /// `h Vu' W Vu`.
+    pub R: SMatrix<f64, NU, NU>,
+    /// `Vx_e' We Vx_e`.
+    pub Q_e: SMatrix<f64, NX, NX>,
+}
+
+impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
+    /// An OCP with cost `y = [x; u]`, `y_e = x` (identity selections), unit
+    /// weights, zero references, no bounds and parameters `params`.
+    ///
+    /// # Errors
+    /// [`OcpError::Invalid`] for `horizon == 0`, a non-positive step, or
+    /// an `idxbx` entry out of range; parameter errors as in
+    /// [`Ocp::set_parameters`].
+    pub fn new(horizon: usize, step: f64, params: &[f64], idxbx: Vec<usize>, ng: usize) -> Result<Self, OcpError> {
+        if horizon == 0 {
+            return Err(OcpError::Invalid { field: "horizon", reason: "must be at least 1".into() });
+        }
+        if !(step.is_finite() && step > 0.0) {
+            return Err(OcpError::Invalid {
+                field: "step",
+                reason: format!("must be positive and finite, got {step}"),
+            });
+        }
+        if let Some(&bad) = idxbx.iter().find(|&&i| i >= NX) {
+            return Err(OcpError::Invalid { field: "idxbx", reason: format!("index {bad} >= nx = {NX}") });
+        }
+        let mut sorted = idxbx.clone();
+        sorted.sort_unstable();
+        sorted.dedup();
+        if sorted.len() != idxbx.len() {
+            return Err(OcpError::Invalid { field: "idxbx", reason: "indices must be distinct".into() });
+        }
+        check_len("parameters", None, NP, params)?;
+        check_finite("parameters", None, params)?;
+        let (ny, ny_e, nbx) = (NX + NU, NX, idxbx.len());
+        let mut vx = DMatrix::zeros(ny, NX);
+        let mut vu = DMatrix::zeros(ny, NU);
+        vx.view_mut((0, 0), (NX, NX)).fill_with_identity();
+        vu.view_mut((NX, 0), (NU, NU)).fill_with_identity();
+        let inf = f64::INFINITY;
+        let mut ocp = Self {
+            dims: OcpDims { horizon, step, ny, ny_e, idxbx, ng },
+            vx,
+            vu,
+            w: DMatrix::identity(ny, ny),
+            vx_e: DMatrix::identity(NX, NX),
+            w_e: DMatrix::identity(NX, NX),
+            yref: vec![DVector::zeros(ny); horizon],
+            yref_e: DVector::zeros(ny_e),
+            params: vec![SVector::from_column_slice(params); horizon],
+            x0: SVector::zeros(),
+            lbu: vec![SVector::repeat(-inf); horizon],
+            ubu: vec![SVector::repeat(inf); horizon],
+            lbx: vec![DVector::from_element(nbx, -inf); horizon + 1],
+            ubx: vec![DVector::from_element(nbx, inf); horizon + 1],
+            C: DMatrix::zeros(ng, NX),
+            D: DMatrix::zeros(ng, NU),
+            lg: vec![DVector::from_element(ng, -inf); horizon],
+            ug: vec![DVector::from_element(ng, inf); horizon],
+            hess: CostBlocks { Q: SMatrix::zeros(), S: SMatrix::zeros(), R: SMatrix::zeros(), Q_e: SMatrix::zeros() },
+            grad_ref: vec![(SVector::zeros(), SVector::zeros()); horizon],
+            grad_ref_e: SVector::zeros(),
+        };
+        ocp.refresh_cost();
+        Ok(ocp)
+    }
+
+    /// The structure.
+    #[must_use]
+    pub fn dims(&self) -> &OcpDims {
+        &self.dims
+    }
+
+    /// Horizon N.
+    #[must_use]
+    pub fn horizon(&self) -> usize {
+        self.dims.horizon
+    }
+
+    /// Shooting interval h.
+    #[must_use]
+    pub fn step(&self) -> f64 {
+        self.dims.step
+    }
+
+    fn check_stage(&self, field: &'static str, stage: usize, last: usize) -> Result<(), OcpError> {
+        if stage > last { Err(OcpError::Stage { field, stage, last }) } else { Ok(()) }
+    }
+
+    /// Sets the stage cost `y = Vx x + Vu u` (ny × NX, ny × NU, column-major
+    /// slices) and its weight `W` (ny × ny, symmetric positive semidefinite).
+    /// Changing `ny` resets the stage references to zero.
+    ///
+    /// # Errors
+    /// Shape, finiteness or symmetry errors naming the field.
+    pub fn set_stage_cost(&mut self, ny: usize, vx: &[f64], vu: &[f64], w: &[f64]) -> Result<(), OcpError> {
+        check_len("Vx", None, ny * NX, vx)?;
+        check_len("Vu", None, ny * NU, vu)?;
+        check_len("W", None, ny * ny, w)?;
+        check_finite("Vx", None, vx)?;
+        check_finite("Vu", None, vu)?;
+        check_finite("W", None, w)?;
+        let w = DMatrix::from_column_slice(ny, ny, w);
+        check_weight("W", &w)?;
+        if ny != self.dims.ny {
+            self.yref = vec![DVector::zeros(ny); self.dims.horizon];
+            self.dims.ny = ny;
+        }
+        self.vx = DMatrix::from_column_slice(ny, NX, vx);
+        self.vu = DMatrix::from_column_slice(ny, NU, vu);
+        self.w = w;
+        self.refresh_cost();
+        Ok(())
+    }
+
+    /// Sets the terminal cost `y_e = Vx_e x_N` (ny_e × NX) and `W_e`.
+    ///
+    /// # Errors
+    /// As [`Ocp::set_stage_cost`].
+    pub fn set_terminal_cost(&mut self, ny_e: usize, vx_e: &[f64], w_e: &[f64]) -> Result<(), OcpError> {
+        check_len("Vx_e", None, ny_e * NX, vx_e)?;
+        check_len("W_e", None, ny_e * ny_e, w_e)?;
+        check_finite("Vx_e", None, vx_e)?;
+        check_finite("W_e", None, w_e)?;
+        let w_e = DMatrix::from_column_slice(ny_e, ny_e, w_e);
+        check_weight("W_e", &w_e)?;
+        if ny_e != self.dims.ny_e {
+            self.yref_e = DVector::zeros(ny_e);
+            self.dims.ny_e = ny_e;
+        }
+        self.vx_e = DMatrix::from_column_slice(ny_e, NX, vx_e);
+        self.w_e = w_e;
+        self.refresh_cost();
+        Ok(())
+    }
+
+    /// Sets the stage weight to `diag(w_diag)`, keeping `Vx`, `Vu`.
+    ///
+    /// # Errors
+    /// Wrong length, non-finite or negative weights.
+    pub fn set_weight_diag(&mut self, w_diag: &[f64]) -> Result<(), OcpError> {
+        check_len("W_diag", None, self.dims.ny, w_diag)?;
+        check_finite("W_diag", None, w_diag)?;
+        check_nonnegative("W_diag", w_diag)?;
+        self.w = DMatrix::from_diagonal(&DVector::from_column_slice(w_diag));
+        self.refresh_cost();
+        Ok(())
+    }
+
+    /// Sets the terminal weight to `diag(w_e_diag)`, keeping `Vx_e`.
+    ///
+    /// # Errors
+    /// Wrong length, non-finite or negative weights.
+    pub fn set_terminal_weight_diag(&mut self, w_e_diag: &[f64]) -> Result<(), OcpError> {
+        check_len("W_e_diag", None, self.dims.ny_e, w_e_diag)?;
+        check_finite("W_e_diag", None, w_e_diag)?;
+        check_nonnegative("W_e_diag", w_e_diag)?;
+        self.w_e = DMatrix::from_diagonal(&DVector::from_column_slice(w_e_diag));
+        self.refresh_cost();
+        Ok(())
+    }
+
+    /// Sets the reference of stage `k` (k < N), length ny.
+    ///
+    /// # Errors
+    /// Stage, length or finiteness errors.
+    pub fn set_yref(&mut self, k: usize, yref: &[f64]) -> Result<(), OcpError> {
+        self.check_stage("yref", k, self.dims.horizon - 1)?;
+        check_len("yref", Some(k), self.dims.ny, yref)?;
+        check_finite("yref", Some(k), yref)?;
+        self.yref[k].copy_from_slice(yref);
+        self.grad_ref[k] = self.reference_gradient(k);
+        Ok(())
+    }
+
+    /// Sets the terminal reference, length ny_e.
+    ///
+    /// # Errors
+    /// Length or finiteness errors.
+    pub fn set_yref_e(&mut self, yref_e: &[f64]) -> Result<(), OcpError> {
+        check_len("yref_e", None, self.dims.ny_e, yref_e)?;
+        check_finite("yref_e", None, yref_e)?;
+        self.yref_e.copy_from_slice(yref_e);
+        self.grad_ref_e = self.terminal_reference_gradient();
+        Ok(())
+    }
+
+    /// Sets the model parameters of stage `k` (k < N).
+    ///
+    /// # Errors
+    /// Stage, length or finiteness errors.
+    pub fn set_parameters(&mut self, k: usize, params: &[f64]) -> Result<(), OcpError> {
+        self.check_stage("parameters", k, self.dims.horizon - 1)?;
+        check_len("parameters", Some(k), NP, params)?;
+        check_finite("parameters", Some(k), params)?;
+        self.params[k].copy_from_slice(params);
+        Ok(())
+    }
+
+    /// Sets the same parameters on every stage.
+    ///
+    /// # Errors
+    /// As [`Ocp::set_parameters`].
+    pub fn set_all_parameters(&mut self, params: &[f64]) -> Result<(), OcpError> {
+        check_len("parameters", None, NP, params)?;
+        check_finite("parameters", None, params)?;
+        self.params.iter_mut().for_each(|p| p.copy_from_slice(params));
+        Ok(())
+    }
+
+    /// Sets the initial state x̂ (the constraint `x_0 = x̂`).
+    ///
+    /// # Errors
+    /// Length or finiteness errors.
+    pub fn set_x0(&mut self, x0: &[f64]) -> Result<(), OcpError> {
+        check_len("x0", None, NX, x0)?;
+        check_finite("x0", None, x0)?;
+        self.x0.copy_from_slice(x0);
+        Ok(())
+    }
+
+    /// Sets the input bounds of stage `k` (infinite entries mean no bound).
+    ///
+    /// # Errors
+    /// Stage, length, NaN or `lbu > ubu` errors.
+    pub fn set_input_bounds(&mut self, k: usize, lbu: &[f64], ubu: &[f64]) -> Result<(), OcpError> {
+        self.check_stage("lbu", k, self.dims.horizon - 1)?;
+        check_len("lbu", Some(k), NU, lbu)?;
+        check_len("ubu", Some(k), NU, ubu)?;
+        check_bounds("lbu/ubu", Some(k), lbu, ubu)?;
+        self.lbu[k].copy_from_slice(lbu);
+        self.ubu[k].copy_from_slice(ubu);
+        Ok(())
+    }
+
+    /// Sets the same input bounds on every stage.
+    ///
+    /// # Errors
+    /// As [`Ocp::set_input_bounds`].
+    pub fn set_all_input_bounds(&mut self, lbu: &[f64], ubu: &[f64]) -> Result<(), OcpError> {
+        for k in 0..self.dims.horizon {
+            self.set_input_bounds(k, lbu, ubu)?;
+        }
+        Ok(())
+    }
+
+    /// Sets the bounds on `x_k[idxbx]` for stage `k` in 1..=N.
+    ///
+    /// # Errors
+    /// Stage, length, NaN or `lbx > ubx` errors.
+    pub fn set_state_bounds(&mut self, k: usize, lbx: &[f64], ubx: &[f64]) -> Result<(), OcpError> {
+        self.check_stage("lbx", k, self.dims.horizon)?;
+        if k == 0 {
+            return Err(OcpError::Invalid {
+                field: "lbx",
+                reason: "stage 0 is fixed by x0; bound stages 1..=N".into(),
+            });
+        }
+        let nbx = self.dims.idxbx.len();
+        check_len("lbx", Some(k), nbx, lbx)?;
+        check_len("ubx", Some(k), nbx, ubx)?;
+        check_bounds("lbx/ubx", Some(k), lbx, ubx)?;
+        self.lbx[k].copy_from_slice(lbx);
+        self.ubx[k].copy_from_slice(ubx);
+        Ok(())
+    }
+
+    /// Sets the general constraint matrices `C` (ng × NX) and `D` (ng × NU),
+    /// column-major, shared by all stages.
+    ///
+    /// # Errors
+    /// Shape or finiteness errors.
+    pub fn set_general_constraints(&mut self, c: &[f64], d: &[f64]) -> Result<(), OcpError> {
+        let ng = self.dims.ng;
+        check_len("C", None, ng * NX, c)?;
+        check_len("D", None, ng * NU, d)?;
+        check_finite("C", None, c)?;
+        check_finite("D", None, d)?;
+        self.C = DMatrix::from_column_slice(ng, NX, c);
+        self.D = DMatrix::from_column_slice(ng, NU, d);
+        Ok(())
+    }
+
+    /// Sets the bounds of the general constraints at stage `k` (k < N).
+    ///
+    /// # Errors
+    /// Stage, length, NaN or `lg > ug` errors.
+    pub fn set_general_bounds(&mut self, k: usize, lg: &[f64], ug: &[f64]) -> Result<(), OcpError> {
+        self.check_stage("lg", k, self.dims.horizon - 1)?;
+        check_len("lg", Some(k), self.dims.ng, lg)?;
+        check_len("ug", Some(k), self.dims.ng, ug)?;
+        check_bounds("lg/ug", Some(k), lg, ug)?;
+        self.lg[k].copy_from_slice(lg);
+        self.ug[k].copy_from_slice(ug);
+        Ok(())
+    }
+
+    /// Initial state x̂.
+    #[must_use]
+    pub fn x0(&self) -> &SVector<f64, NX> {
+        &self.x0
+    }
+
+    /// Parameters of stage `k`.
+    #[must_use]
+    pub fn parameters(&self, k: usize) -> &SVector<f64, NP> {
+        &self.params[k]
+    }
+
+    /// Stage reference `k`.
+    #[must_use]
+    pub fn yref(&self, k: usize) -> &DVector<f64> {
+        &self.yref[k]
+    }
+
+    /// Terminal reference.
+    #[must_use]
+    pub fn yref_e(&self) -> &DVector<f64> {
+        &self.yref_e
+    }
+
+    /// Input bounds of stage `k`.
+    #[must_use]
+    pub fn input_bounds(&self, k: usize) -> (&SVector<f64, NU>, &SVector<f64, NU>) {
+        (&self.lbu[k], &self.ubu[k])
+    }
+
+    /// State bounds of stage `k`.
+    #[must_use]
+    pub fn state_bounds(&self, k: usize) -> (&DVector<f64>, &DVector<f64>) {
+        (&self.lbx[k], &self.ubx[k])
+    }
+
+    /// General constraint data: `(C, D)`.
+    #[must_use]
+    pub fn general_constraints(&self) -> (&DMatrix<f64>, &DMatrix<f64>) {
+        (&self.C, &self.D)
+    }
+
+    /// General bounds of stage `k`.
+    #[must_use]
+    pub fn general_bounds(&self, k: usize) -> (&DVector<f64>, &DVector<f64>) {
+        (&self.lg[k], &self.ug[k])
+    }
+
+    /// The Gauss-Newton Hessian blocks (constant for a least-squares cost).
+    #[must_use]
+    pub fn cost_blocks(&self) -> &CostBlocks<NX, NU> {
+        &self.hess
+    }
+
+    /// Cost gradient at stage `k` (k < N): `(Q x + S' u − gx_ref, S x + R u − gu_ref)`.
+    #[must_use]
+    pub fn stage_gradient(
+        &self,
+        k: usize,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+    ) -> (SVector<f64, NX>, SVector<f64, NU>) {
+        let h = &self.hess;
+        let (gx, gu) = &self.grad_ref[k];
+        (h.Q * x + h.S.transpose() * u - gx, h.S * x + h.R * u - gu)
+    }
+
+    /// Terminal cost gradient.
+    #[must_use]
+    pub fn terminal_gradient(&self, x: &SVector<f64, NX>) -> SVector<f64, NX> {
+        self.hess.Q_e * x - self.grad_ref_e
+    }
+
+    /// The objective in acados' convention at a trajectory.
+    ///
+    /// Allocates a small residual vector per call; it is not on the solve path.
+    #[must_use]
+    pub fn cost(&self, xs: &[SVector<f64, NX>], us: &[SVector<f64, NU>]) -> f64 {
+        let h = self.dims.step;
+        let stages: f64 = (0..self.dims.horizon)
+            .map(|k| {
+                let y = &self.vx * xs[k] + &self.vu * us[k] - &self.yref[k];
+                0.5 * h * y.dot(&(&self.w * &y))
+            })
+            .sum();
+        let y_e = &self.vx_e * xs[self.dims.horizon] - &self.yref_e;
+        stages + 0.5 * y_e.dot(&(&self.w_e * &y_e))
+    }
+
+    fn refresh_cost(&mut self) {
+        let h = self.dims.step;
+        let wvx = &self.w * &self.vx;
+        let wvu = &self.w * &self.vu;
+        let q = self.vx.transpose() * &wvx * h;
+        let s = self.vu.transpose() * &wvx * h;
+        let r = self.vu.transpose() * &wvu * h;
+        let q_e = self.vx_e.transpose() * &self.w_e * &self.vx_e;
+        self.hess.Q.copy_from(&q);
+        self.hess.S.copy_from(&s);
+        self.hess.R.copy_from(&r);
+        self.hess.Q_e.copy_from(&q_e);
+        for k in 0..self.dims.horizon {
+            self.grad_ref[k] = self.reference_gradient(k);
+        }
+        self.grad_ref_e = self.terminal_reference_gradient();
+    }
+
+    fn reference_gradient(&self, k: usize) -> (SVector<f64, NX>, SVector<f64, NU>) {
+        let wy = &self.w * &self.yref[k] * self.dims.step;
+        let gx = self.vx.transpose() * &wy;
+        let gu = self.vu.transpose() * &wy;
+        (SVector::from_column_slice(gx.as_slice()), SVector::from_column_slice(gu.as_slice()))
+    }
+
+    fn terminal_reference_gradient(&self) -> SVector<f64, NX> {
+        let g = self.vx_e.transpose() * (&self.w_e * &self.yref_e);
+        SVector::from_column_slice(g.as_slice())
+    }
+}
+
+fn check_nonnegative(field: &'static str, values: &[f64]) -> Result<(), OcpError> {
+    match values.iter().position(|&v| v < 0.0) {
+        None => Ok(()),
+        Some(i) => Err(OcpError::Invalid { field, reason: format!("entry {i} is {} < 0", values[i]) }),
+    }
+}
+
+fn check_weight(field: &'static str, w: &DMatrix<f64>) -> Result<(), OcpError> {
+    let scale = w.amax().max(1.0);
+    if (w - w.transpose()).amax() > 1e-12 * scale {
+        return Err(OcpError::Invalid { field, reason: "must be symmetric".into() });
+    }
+    let min_eig = w.clone().symmetric_eigenvalues().min();
+    if min_eig < -1e-12 * scale {
+        return Err(OcpError::Invalid {
+            field,
+            reason: format!("must be positive semidefinite (eigenvalue {min_eig})"),
+        });
+    }
+    Ok(())
+}

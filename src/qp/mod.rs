@@ -1,0 +1,198 @@
+//! The OCP-structured quadratic program of one SQP iteration, and its engines.
+//!
+//! Notation follows HPIPM's guide. For stages `k = 0..N-1`:
+//!
+//! ```text
+//! min  sum_k ½ [x;u]' [Q S'; S R] [x;u] + q'x + r'u   +  ½ x_N' Q_N x_N + q_N' x_N
+//! s.t. x_{k+1} = A_k x_k + B_k u_k + b_k
+//!      x_0 = x0
+//!      lbu_k <= u_k <= ubu_k
+//!      lbx_k <= x_k[idxbx] <= ubx_k            (k = 1..N)
+//!      lg_k <= C x_k + D u_k <= ug_k            (k = 0..N-1)
+//! ```
+//!
+//! Infinite bounds mean "no bound". Multipliers follow the same convention
+//! in every engine: `pi_k` belongs to the dynamics of stage k, the
+//! stationarity in `x_{k+1}` reads `... - pi_k + A_{k+1}' pi_{k+1} = 0`, and
+//! bound multipliers are non-negative, `lam_ub*` pushing down, `lam_lb*` up.
+#![allow(non_snake_case)]
+
+pub mod clarabel;
+
+use nalgebra::{DMatrix, DVector, SMatrix, SVector};
+
+/// Dimensions of an OCP-structured QP that fix its memory.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct QpDims {
+    /// Horizon N (number of stages with inputs).
+    pub n: usize,
+    /// Indices of the state components with box bounds (stages 1..N).
+    pub idxbx: Vec<usize>,
+    /// Number of general constraints per stage (stages 0..N-1).
+    pub ng: usize,
+}
+
+/// The data of one structured QP; all vectors are allocated at construction.
+#[derive(Debug, Clone)]
+pub struct OcpQp<const NX: usize, const NU: usize> {
+    /// Dimensions.
+    pub dims: QpDims,
+    /// Dynamics `A_k`, k = 0..N-1.
+    pub A: Vec<SMatrix<f64, NX, NX>>,
+    /// Dynamics `B_k`.
+    pub B: Vec<SMatrix<f64, NX, NU>>,
+    /// Dynamics offset `b_k`.
+    pub b: Vec<SVector<f64, NX>>,
+    /// State Hessian blocks, k = 0..N.
+    pub Q: Vec<SMatrix<f64, NX, NX>>,
+    /// Cross blocks `S_k` (NU × NX), k = 0..N-1.
+    pub S: Vec<SMatrix<f64, NU, NX>>,
+    /// Input Hessian blocks, k = 0..N-1.
+    pub R: Vec<SMatrix<f64, NU, NU>>,
+    /// State gradients, k = 0..N.
+    pub q: Vec<SVector<f64, NX>>,
+    /// Input gradients, k = 0..N-1.
+    pub r: Vec<SVector<f64, NU>>,
+    /// Fixed initial state.
+    pub x0: SVector<f64, NX>,
+    /// Input lower bounds, k = 0..N-1.
+    pub lbu: Vec<SVector<f64, NU>>,
+    /// Input upper bounds.
+    pub ubu: Vec<SVector<f64, NU>>,
+    /// State lower bounds on `idxbx`, k = 0..N (stage 0 unused: x0 is fixed).
+    pub lbx: Vec<DVector<f64>>,
+    /// State upper bounds on `idxbx`.
+    pub ubx: Vec<DVector<f64>>,
+    /// General constraint matrix on states (ng × NX), the same for all stages.
+    pub C: DMatrix<f64>,
+    /// General constraint matrix on inputs (ng × NU).
+    pub D: DMatrix<f64>,
+    /// General lower bounds, k = 0..N-1.
+    pub lg: Vec<DVector<f64>>,
+    /// General upper bounds.
+    pub ug: Vec<DVector<f64>>,
+}
+
+impl<const NX: usize, const NU: usize> OcpQp<NX, NU> {
+    /// A QP of the given dimensions with zero data and no bounds.
+    #[must_use]
+    pub fn new(dims: QpDims) -> Self {
+        let (n, nbx, ng) = (dims.n, dims.idxbx.len(), dims.ng);
+        let inf = f64::INFINITY;
+        Self {
+            A: vec![SMatrix::zeros(); n],
+            B: vec![SMatrix::zeros(); n],
+            b: vec![SVector::zeros(); n],
+            Q: vec![SMatrix::zeros(); n + 1],
+            S: vec![SMatrix::zeros(); n],
+            R: vec![SMatrix::zeros(); n],
+            q: vec![SVector::zeros(); n + 1],
+            r: vec![SVector::zeros(); n],
+            x0: SVector::zeros(),
+            lbu: vec![SVector::repeat(-inf); n],
+            ubu: vec![SVector::repeat(inf); n],
+            lbx: vec![DVector::from_element(nbx, -inf); n + 1],
+            ubx: vec![DVector::from_element(nbx, inf); n + 1],
+            C: DMatrix::zeros(ng, NX),
+            D: DMatrix::zeros(ng, NU),
+            lg: vec![DVector::from_element(ng, -inf); n],
+            ug: vec![DVector::from_element(ng, inf); n],
+            dims,
+        }
+    }
+
+    /// Horizon N.
+    #[must_use]
+    pub fn horizon(&self) -> usize {
+        self.dims.n
+    }
+}
+
+/// A primal-dual solution of an [`OcpQp`].
+#[derive(Debug, Clone)]
+pub struct OcpQpSolution<const NX: usize, const NU: usize> {
+    /// States, k = 0..N.
+    pub x: Vec<SVector<f64, NX>>,
+    /// Inputs, k = 0..N-1.
+    pub u: Vec<SVector<f64, NU>>,
+    /// Dynamics multipliers, k = 0..N-1.
+    pub pi: Vec<SVector<f64, NX>>,
+    /// Input lower-bound multipliers.
+    pub lam_lbu: Vec<SVector<f64, NU>>,
+    /// Input upper-bound multipliers.
+    pub lam_ubu: Vec<SVector<f64, NU>>,
+    /// State lower-bound multipliers, k = 0..N.
+    pub lam_lbx: Vec<DVector<f64>>,
+    /// State upper-bound multipliers.
+    pub lam_ubx: Vec<DVector<f64>>,
+    /// General lower multipliers, k = 0..N-1.
+    pub lam_lg: Vec<DVector<f64>>,
+    /// General upper multipliers.
+    pub lam_ug: Vec<DVector<f64>>,
+}
+
+impl<const NX: usize, const NU: usize> OcpQpSolution<NX, NU> {
+    /// A zero solution for QPs of dimensions `dims`.
+    #[must_use]
+    pub fn new(dims: &QpDims) -> Self {
+        let (n, nbx, ng) = (dims.n, dims.idxbx.len(), dims.ng);
+        Self {
+            x: vec![SVector::zeros(); n + 1],
+            u: vec![SVector::zeros(); n],
+            pi: vec![SVector::zeros(); n],
+            lam_lbu: vec![SVector::zeros(); n],
+            lam_ubu: vec![SVector::zeros(); n],
+            lam_lbx: vec![DVector::zeros(nbx); n + 1],
+            lam_ubx: vec![DVector::zeros(nbx); n + 1],
+            lam_lg: vec![DVector::zeros(ng); n],
+            lam_ug: vec![DVector::zeros(ng); n],
+        }
+    }
+}
+
+/// What a QP engine reports about one solve.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct QpStats {
+    /// Interior-point iterations.
+    pub iterations: usize,
+    /// Whether the engine had to rebuild its internal factorisation
+    /// structure (e.g. the set of finite bounds changed).
+    pub rebuilt: bool,
+}
+
+/// Why a QP solve failed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum QpError {
+    /// The QP has no feasible point.
+    #[error("the QP is primal infeasible (constraints contradict each other or the dynamics)")]
+    Infeasible,
+    /// The QP is unbounded below (or its dual is infeasible).
+    #[error("the QP is dual infeasible (unbounded objective; is the Hessian positive semidefinite?)")]
+    Unbounded,
+    /// The iteration limit was reached.
+    #[error("the QP did not converge within {0} iterations")]
+    MaxIterations(usize),
+    /// Non-finite data entered the QP, or a numerical failure occurred.
+    #[error("numerical failure in the QP engine: {0}")]
+    Numerical(String),
+    /// The engine could not be set up for this QP.
+    #[error("QP engine setup failed: {0}")]
+    Setup(String),
+}
+
+/// An engine that solves [`OcpQp`]s of fixed dimensions.
+pub trait QpSolver<const NX: usize, const NU: usize>: Send {
+    /// A short name for reports (`"clarabel"`, `"riccati"`).
+    fn name(&self) -> &'static str;
+
+    /// Solves `qp` into `solution`.
+    ///
+    /// # Errors
+    /// A [`QpError`] when no solution was found; `solution` is then
+    /// unspecified and the engine stays usable for the next call.
+    fn solve(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Result<QpStats, QpError>;
+
+    /// How many times the engine built its internal solver from scratch.
+    fn setups(&self) -> usize;
+}

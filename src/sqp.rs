@@ -1,0 +1,691 @@
+//! Gauss-Newton SQP and SQP-RTI for multiple-shooting OCPs.
+//!
+//! One iteration linearises the dynamics with the generated RK4
+//! sensitivities around the current iterate `(x_k, u_k)`, builds the
+//! structured QP in the step `(dx, du)`, solves it and takes the step. The
+//! cost is linear least squares, so its Gauss-Newton Hessian is exact and
+//! constant. Convergence is measured by acados' four KKT residuals
+//! (inf-norms of stationarity, equality, inequality and complementarity).
+//!
+//! RTI (Diehl et al., "Real-time optimization for large scale nonlinear
+//! processes", 2001/2005) splits one iteration into [`Solver::prepare`],
+//! which linearises before the state is known, and [`Solver::feedback`],
+//! which solves the QP once `x̂` is measured. The solver shifts its own
+//! warm start ([`Solver::shift`]).
+#![allow(non_snake_case)]
+
+use std::time::{Duration, Instant};
+
+use nalgebra::SVector;
+
+use crate::error::ModelError;
+use crate::model::{Kernels, Model, StepSensitivities};
+use crate::ocp::{Ocp, OcpError};
+use crate::qp::clarabel::{ClarabelQp, ClarabelSettings};
+use crate::qp::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver};
+
+/// Settings of the SQP driver.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SqpSettings {
+    /// Maximum number of SQP iterations (QPs) per [`Solver::solve`].
+    pub max_iter: usize,
+    /// Tolerance on the stationarity residual.
+    pub tol_stat: f64,
+    /// Tolerance on the dynamics and x0 residual.
+    pub tol_eq: f64,
+    /// Tolerance on bound violations.
+    pub tol_ineq: f64,
+    /// Tolerance on complementarity.
+    pub tol_comp: f64,
+    /// Backtracking line search on an L1 merit function (acados' default is
+    /// full steps; this helps cold starts far from the solution).
+    pub line_search: bool,
+    /// Smallest step length the line search tries before accepting it anyway.
+    pub min_step: f64,
+}
+
+impl Default for SqpSettings {
+    /// Full steps (acados' FIXED_STEP), tolerances 1e-6, at most 100
+    /// iterations. The benchmark's acados SQP stops at 50; Gauss-Newton
+    /// converges only linearly when many inputs saturate (acados needs 89
+    /// iterations on the saturated reference vector), hence the margin.
+    fn default() -> Self {
+        Self {
+            max_iter: 100,
+            tol_stat: 1e-6,
+            tol_eq: 1e-6,
+            tol_ineq: 1e-6,
+            tol_comp: 1e-6,
+            line_search: false,
+            min_step: 1.0 / 64.0,
+        }
+    }
+}
+
+impl SqpSettings {
+    /// All four tolerances set to `tol`.
+    #[must_use]
+    pub fn with_tolerance(mut self, tol: f64) -> Self {
+        (self.tol_stat, self.tol_eq, self.tol_ineq, self.tol_comp) = (tol, tol, tol, tol);
+        self
+    }
+
+    /// Checks the settings.
+    ///
+    /// # Errors
+    /// [`SolverError::Settings`] naming the field.
+    pub fn validate(&self) -> Result<(), SolverError> {
+        let tols = [
+            ("tol_stat", self.tol_stat),
+            ("tol_eq", self.tol_eq),
+            ("tol_ineq", self.tol_ineq),
+            ("tol_comp", self.tol_comp),
+        ];
+        for (name, tol) in tols {
+            if !(tol.is_finite() && tol > 0.0) {
+                return Err(SolverError::Settings(format!("`{name}` must be positive and finite, got {tol}")));
+            }
+        }
+        if !(self.min_step > 0.0 && self.min_step <= 1.0) {
+            return Err(SolverError::Settings(format!("`min_step` must be in (0, 1], got {}", self.min_step)));
+        }
+        Ok(())
+    }
+}
+
+/// Errors of a solve. The solver stays usable after each of them.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum SolverError {
+    /// Problem data was rejected.
+    #[error(transparent)]
+    Ocp(#[from] OcpError),
+    /// A generated kernel failed or produced non-finite values.
+    #[error("model evaluation failed at stage {stage}: {source}")]
+    Model {
+        /// Shooting interval.
+        stage: usize,
+        /// The kernel error.
+        source: ModelError,
+    },
+    /// The QP subproblem failed.
+    #[error("QP subproblem failed at SQP iteration {iteration}: {source}")]
+    Qp {
+        /// SQP iteration (0-based).
+        iteration: usize,
+        /// What the engine reported.
+        source: QpError,
+    },
+    /// Invalid settings.
+    #[error("invalid settings: {0}")]
+    Settings(String),
+    /// Wrong dimension of a user-supplied vector.
+    #[error("`{what}` has length {got}, expected {expected}")]
+    Dimension {
+        /// Which argument.
+        what: &'static str,
+        /// Required length.
+        expected: usize,
+        /// Given length.
+        got: usize,
+    },
+}
+
+/// How a solve ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SqpStatus {
+    /// All four residuals are within tolerance.
+    Converged,
+    /// The iteration limit was reached; the iterate is usable.
+    MaxIterations,
+    /// One RTI iteration was taken (no convergence test).
+    RtiStep,
+}
+
+/// acados' four KKT residuals (inf-norms).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Residuals {
+    /// Gradient of the Lagrangian.
+    pub stat: f64,
+    /// Dynamics defects and `x_0 − x̂`.
+    pub eq: f64,
+    /// Bound violations.
+    pub ineq: f64,
+    /// Complementarity products.
+    pub comp: f64,
+}
+
+impl Residuals {
+    /// The largest of the four.
+    #[must_use]
+    pub fn max(&self) -> f64 {
+        self.stat.max(self.eq).max(self.ineq).max(self.comp)
+    }
+}
+
+/// Wall-clock time per phase of one solve.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Timings {
+    /// Sensitivities, QP assembly and residuals.
+    pub linearization: Duration,
+    /// QP engine.
+    pub qp: Duration,
+    /// Whole call.
+    pub total: Duration,
+}
+
+/// Statistics of one call to [`Solver::solve`], [`Solver::prepare`] or
+/// [`Solver::feedback`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SolveReport {
+    /// How it ended.
+    pub status: SqpStatus,
+    /// QPs solved.
+    pub sqp_iterations: usize,
+    /// Interior-point iterations summed over those QPs.
+    pub qp_iterations: usize,
+    /// Residuals at the last linearisation point.
+    pub residuals: Residuals,
+    /// Time per phase.
+    pub timings: Timings,
+}
+
+/// Multiple-shooting Gauss-Newton SQP / RTI solver for model `M`.
+///
+/// Owns every buffer it needs; after construction a solve allocates only
+/// inside the QP engine (Clarabel allocates; the Riccati engine does not).
+pub struct Solver<M, const NX: usize, const NU: usize, const NP: usize> {
+    kernels: Kernels<M, NX, NU, NP>,
+    ocp: Ocp<NX, NU, NP>,
+    settings: SqpSettings,
+    engine: Box<dyn QpSolver<NX, NU>>,
+    qp: OcpQp<NX, NU>,
+    step: OcpQpSolution<NX, NU>,
+    /// Multipliers of the current iterate.
+    mult: OcpQpSolution<NX, NU>,
+    x: Vec<SVector<f64, NX>>,
+    u: Vec<SVector<f64, NU>>,
+    sens: StepSensitivities<NX, NU>,
+    prepared: bool,
+    last_residuals: Residuals,
+}
+
+impl<M, const NX: usize, const NU: usize, const NP: usize> core::fmt::Debug for Solver<M, NX, NU, NP> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("Solver")
+            .field("horizon", &self.ocp.horizon())
+            .field("engine", &self.engine.name())
+            .field("settings", &self.settings)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Solver<M, NX, NU, NP> {
+    /// A solver for `ocp` with QP engine `engine`. The initial guess is
+    /// `x_k = x̂`, `u_k = 0`; set a better one with [`Solver::set_initial_guess`].
+    ///
+    /// # Errors
+    /// Invalid settings, or kernels that do not match the model.
+    pub fn new(
+        ocp: Ocp<NX, NU, NP>,
+        settings: SqpSettings,
+        engine: Box<dyn QpSolver<NX, NU>>,
+    ) -> Result<Self, SolverError> {
+        settings.validate()?;
+        let kernels = Kernels::new().map_err(|source| SolverError::Model { stage: 0, source })?;
+        let dims = QpDims { n: ocp.horizon(), idxbx: ocp.dims().idxbx.clone(), ng: ocp.dims().ng };
+        let mut qp = OcpQp::new(dims.clone());
+        let (c, d) = ocp.general_constraints();
+        qp.C.copy_from(c);
+        qp.D.copy_from(d);
+        let n = ocp.horizon();
+        let x0 = *ocp.x0();
+        Ok(Self {
+            kernels,
+            settings,
+            engine,
+            qp,
+            step: OcpQpSolution::new(&dims),
+            mult: OcpQpSolution::new(&dims),
+            x: vec![x0; n + 1],
+            u: vec![SVector::zeros(); n],
+            sens: StepSensitivities::default(),
+            prepared: false,
+            last_residuals: Residuals::default(),
+            ocp,
+        })
+    }
+
+    /// A solver with the Clarabel QP engine.
+    ///
+    /// # Errors
+    /// As [`Solver::new`].
+    pub fn with_clarabel(ocp: Ocp<NX, NU, NP>, settings: SqpSettings) -> Result<Self, SolverError> {
+        Self::new(ocp, settings, Box::new(ClarabelQp::<NX, NU>::new(ClarabelSettings::default())))
+    }
+
+    /// The problem data, to read.
+    #[must_use]
+    pub fn ocp(&self) -> &Ocp<NX, NU, NP> {
+        &self.ocp
+    }
+
+    /// The problem data, to change between solves (references, weights,
+    /// bounds, parameters, x̂). Changing the general constraint matrices
+    /// here has effect at the next [`Solver::prepare`] or [`Solver::solve`].
+    pub fn ocp_mut(&mut self) -> &mut Ocp<NX, NU, NP> {
+        self.prepared = false;
+        &mut self.ocp
+    }
+
+    /// The settings.
+    #[must_use]
+    pub fn settings(&self) -> &SqpSettings {
+        &self.settings
+    }
+
+    /// Replaces the settings.
+    ///
+    /// # Errors
+    /// [`SolverError::Settings`]; the old settings are kept.
+    pub fn set_settings(&mut self, settings: SqpSettings) -> Result<(), SolverError> {
+        settings.validate()?;
+        self.settings = settings;
+        Ok(())
+    }
+
+    /// The QP engine's name.
+    #[must_use]
+    pub fn engine_name(&self) -> &'static str {
+        self.engine.name()
+    }
+
+    /// How many times the QP engine built its solver from scratch.
+    #[must_use]
+    pub fn qp_setups(&self) -> usize {
+        self.engine.setups()
+    }
+
+    /// State trajectory of the current iterate, k = 0..N.
+    #[must_use]
+    pub fn states(&self) -> &[SVector<f64, NX>] {
+        &self.x
+    }
+
+    /// Input trajectory of the current iterate, k = 0..N-1.
+    #[must_use]
+    pub fn inputs(&self) -> &[SVector<f64, NU>] {
+        &self.u
+    }
+
+    /// The first input: what a controller applies.
+    #[must_use]
+    pub fn u0(&self) -> &SVector<f64, NU> {
+        &self.u[0]
+    }
+
+    /// Residuals at the last linearisation.
+    #[must_use]
+    pub fn residuals(&self) -> Residuals {
+        self.last_residuals
+    }
+
+    /// The objective (acados' convention) at the current iterate.
+    #[must_use]
+    pub fn cost(&self) -> f64 {
+        self.ocp.cost(&self.x, &self.u)
+    }
+
+    /// Sets the initial guess; the multipliers are reset to zero.
+    ///
+    /// # Errors
+    /// Wrong lengths or non-finite entries.
+    pub fn set_initial_guess(&mut self, xs: &[SVector<f64, NX>], us: &[SVector<f64, NU>]) -> Result<(), SolverError> {
+        let n = self.ocp.horizon();
+        if xs.len() != n + 1 {
+            return Err(SolverError::Dimension { what: "state guess", expected: n + 1, got: xs.len() });
+        }
+        if us.len() != n {
+            return Err(SolverError::Dimension { what: "input guess", expected: n, got: us.len() });
+        }
+        for (k, x) in xs.iter().enumerate() {
+            if !x.iter().all(|v| v.is_finite()) {
+                return Err(
+                    OcpError::NonFinite { field: "state guess", stage: Some(k), index: 0, value: f64::NAN }.into()
+                );
+            }
+        }
+        for (k, u) in us.iter().enumerate() {
+            if !u.iter().all(|v| v.is_finite()) {
+                return Err(
+                    OcpError::NonFinite { field: "input guess", stage: Some(k), index: 0, value: f64::NAN }.into()
+                );
+            }
+        }
+        self.x.copy_from_slice(xs);
+        self.u.copy_from_slice(us);
+        self.reset_multipliers();
+        self.prepared = false;
+        Ok(())
+    }
+
+    /// Sets every node to `x` and every input to `u` (e.g. hover).
+    ///
+    /// # Errors
+    /// Non-finite entries.
+    pub fn set_constant_guess(&mut self, x: &SVector<f64, NX>, u: &SVector<f64, NU>) -> Result<(), SolverError> {
+        let n = self.ocp.horizon();
+        let xs = vec![*x; n + 1];
+        let us = vec![*u; n];
+        self.set_initial_guess(&xs, &us)
+    }
+
+    fn reset_multipliers(&mut self) {
+        let m = &mut self.mult;
+        m.pi.iter_mut().for_each(|v| v.fill(0.0));
+        m.lam_lbu.iter_mut().chain(m.lam_ubu.iter_mut()).for_each(|v| v.fill(0.0));
+        m.lam_lbx.iter_mut().chain(m.lam_ubx.iter_mut()).for_each(|v| v.fill(0.0));
+        m.lam_lg.iter_mut().chain(m.lam_ug.iter_mut()).for_each(|v| v.fill(0.0));
+    }
+
+    /// Shifts the iterate forward in time by `dt` for the next control step:
+    /// node k becomes the linear interpolation at `t_k + dt`, the last node
+    /// (and input) is held. `dt = h` moves stage k+1 to k exactly.
+    ///
+    /// # Errors
+    /// `dt` negative or not finite.
+    pub fn shift(&mut self, dt: f64) -> Result<(), SolverError> {
+        if !(dt.is_finite() && dt >= 0.0) {
+            return Err(SolverError::Settings(format!("shift `dt` must be finite and >= 0, got {dt}")));
+        }
+        let theta = dt / self.ocp.step();
+        shift_nodes(&mut self.x, theta);
+        shift_nodes(&mut self.u, theta);
+        shift_nodes(&mut self.mult.pi, theta);
+        shift_nodes(&mut self.mult.lam_lbu, theta);
+        shift_nodes(&mut self.mult.lam_ubu, theta);
+        self.prepared = false;
+        Ok(())
+    }
+
+    /// Linearises stage `k` into the QP (dynamics, cost gradient, bounds).
+    fn linearize_stage(&mut self, k: usize) -> Result<(), SolverError> {
+        let (x, u) = (self.x[k], self.u[k]);
+        let p = *self.ocp.parameters(k);
+        self.kernels
+            .rk4_sensitivities_into(&x, &u, &p, self.ocp.step(), &mut self.sens)
+            .map_err(|source| SolverError::Model { stage: k, source })?;
+        let qp = &mut self.qp;
+        qp.A[k] = self.sens.a;
+        qp.B[k] = self.sens.b;
+        qp.b[k] = self.sens.x_next - self.x[k + 1];
+        let blocks = self.ocp.cost_blocks();
+        qp.Q[k] = blocks.Q;
+        qp.S[k] = blocks.S;
+        qp.R[k] = blocks.R;
+        (qp.q[k], qp.r[k]) = self.ocp.stage_gradient(k, &x, &u);
+        let (lbu, ubu) = self.ocp.input_bounds(k);
+        qp.lbu[k] = lbu - u;
+        qp.ubu[k] = ubu - u;
+        let ng = qp.dims.ng;
+        if ng > 0 {
+            let (c, d) = self.ocp.general_constraints();
+            let (lg, ug) = self.ocp.general_bounds(k);
+            for g in 0..ng {
+                let value =
+                    (0..NX).map(|j| c[(g, j)] * x[j]).sum::<f64>() + (0..NU).map(|j| d[(g, j)] * u[j]).sum::<f64>();
+                qp.lg[k][g] = lg[g] - value;
+                qp.ug[k][g] = ug[g] - value;
+            }
+        }
+        Ok(())
+    }
+
+    fn linearize_state_bounds(&mut self, k: usize) {
+        let (lbx, ubx) = self.ocp.state_bounds(k);
+        for (b, &i) in self.qp.dims.idxbx.iter().enumerate() {
+            self.qp.lbx[k][b] = lbx[b] - self.x[k][i];
+            self.qp.ubx[k][b] = ubx[b] - self.x[k][i];
+        }
+    }
+
+    /// Builds the whole QP at the current iterate (everything but x̂).
+    fn linearize(&mut self) -> Result<(), SolverError> {
+        let n = self.ocp.horizon();
+        for k in 0..n {
+            self.linearize_stage(k)?;
+        }
+        for k in 1..=n {
+            self.linearize_state_bounds(k);
+        }
+        self.qp.Q[n] = self.ocp.cost_blocks().Q_e;
+        self.qp.q[n] = self.ocp.terminal_gradient(&self.x[n]);
+        self.qp.x0 = self.ocp.x0() - self.x[0];
+        Ok(())
+    }
+
+    /// acados' residuals at the current iterate from the linearised QP
+    /// (whose bounds hold the slacks `lb − v` and `ub − v`).
+    fn compute_residuals(&self) -> Residuals {
+        let (qp, m, n) = (&self.qp, &self.mult, self.ocp.horizon());
+        let mut res = Residuals { eq: qp.x0.amax(), ..Residuals::default() };
+        let bound = |lb: f64, ub: f64, lam_lb: f64, lam_ub: f64, res: &mut Residuals| {
+            // lb, ub are (bound − value): violated when lb > 0 or ub < 0.
+            res.ineq = res.ineq.max(lb).max(-ub);
+            if lb.is_finite() {
+                res.comp = res.comp.max((lam_lb * lb).abs());
+            }
+            if ub.is_finite() {
+                res.comp = res.comp.max((lam_ub * ub).abs());
+            }
+        };
+        for k in 0..=n {
+            let mut gx = qp.q[k];
+            if k < n {
+                res.eq = res.eq.max(qp.b[k].amax());
+                gx += qp.A[k].transpose() * m.pi[k];
+                let mut gu = qp.r[k] + qp.B[k].transpose() * m.pi[k] + m.lam_ubu[k] - m.lam_lbu[k];
+                for j in 0..NU {
+                    bound(qp.lbu[k][j], qp.ubu[k][j], m.lam_lbu[k][j], m.lam_ubu[k][j], &mut res);
+                }
+                for g in 0..qp.dims.ng {
+                    let dlam = m.lam_ug[k][g] - m.lam_lg[k][g];
+                    for j in 0..NX {
+                        gx[j] += qp.C[(g, j)] * dlam;
+                    }
+                    for j in 0..NU {
+                        gu[j] += qp.D[(g, j)] * dlam;
+                    }
+                    bound(qp.lg[k][g], qp.ug[k][g], m.lam_lg[k][g], m.lam_ug[k][g], &mut res);
+                }
+                res.stat = res.stat.max(gu.amax());
+            }
+            if k > 0 {
+                gx -= m.pi[k - 1];
+                for (b, &i) in qp.dims.idxbx.iter().enumerate() {
+                    gx[i] += m.lam_ubx[k][b] - m.lam_lbx[k][b];
+                    bound(qp.lbx[k][b], qp.ubx[k][b], m.lam_lbx[k][b], m.lam_ubx[k][b], &mut res);
+                }
+                // x_0 is fixed by x0 = x̂, whose multiplier absorbs its gradient.
+                res.stat = res.stat.max(gx.amax());
+            }
+        }
+        res
+    }
+
+    fn converged(&self, r: &Residuals) -> bool {
+        let s = &self.settings;
+        r.stat <= s.tol_stat && r.eq <= s.tol_eq && r.ineq <= s.tol_ineq && r.comp <= s.tol_comp
+    }
+
+    fn solve_qp(&mut self, iteration: usize) -> Result<usize, SolverError> {
+        let stats =
+            self.engine.solve(&self.qp, &mut self.step).map_err(|source| SolverError::Qp { iteration, source })?;
+        Ok(stats.iterations)
+    }
+
+    /// Applies the QP step with length `alpha`; multipliers move to the QP's.
+    fn apply_step(&mut self, alpha: f64) {
+        let n = self.ocp.horizon();
+        for k in 0..=n {
+            self.x[k] += self.step.x[k] * alpha;
+        }
+        for k in 0..n {
+            self.u[k] += self.step.u[k] * alpha;
+        }
+        let (m, s) = (&mut self.mult, &self.step);
+        let blend = |a: &mut [f64], b: &[f64]| a.iter_mut().zip(b).for_each(|(a, b)| *a += alpha * (b - *a));
+        for k in 0..n {
+            blend(m.pi[k].as_mut_slice(), s.pi[k].as_slice());
+            blend(m.lam_lbu[k].as_mut_slice(), s.lam_lbu[k].as_slice());
+            blend(m.lam_ubu[k].as_mut_slice(), s.lam_ubu[k].as_slice());
+            blend(m.lam_lg[k].as_mut_slice(), s.lam_lg[k].as_slice());
+            blend(m.lam_ug[k].as_mut_slice(), s.lam_ug[k].as_slice());
+        }
+        for k in 0..=n {
+            blend(m.lam_lbx[k].as_mut_slice(), s.lam_lbx[k].as_slice());
+            blend(m.lam_ubx[k].as_mut_slice(), s.lam_ubx[k].as_slice());
+        }
+    }
+
+    /// L1 merit `J + mu (‖defects‖₁ + ‖violations‖₁)` of `(x + a dx, u + a du)`.
+    fn merit(&mut self, alpha: f64, mu: f64) -> Result<f64, SolverError> {
+        let n = self.ocp.horizon();
+        let trial_x: Vec<_> = (0..=n).map(|k| self.x[k] + self.step.x[k] * alpha).collect();
+        let trial_u: Vec<_> = (0..n).map(|k| self.u[k] + self.step.u[k] * alpha).collect();
+        let mut infeas = (self.ocp.x0() - trial_x[0]).lp_norm(1);
+        for k in 0..n {
+            let next = self
+                .kernels
+                .rk4(&trial_x[k], &trial_u[k], self.ocp.parameters(k), self.ocp.step())
+                .map_err(|source| SolverError::Model { stage: k, source })?;
+            infeas += (next - trial_x[k + 1]).lp_norm(1);
+            let (lb, ub) = self.ocp.input_bounds(k);
+            for j in 0..NU {
+                infeas += (lb[j] - trial_u[k][j]).max(0.0) + (trial_u[k][j] - ub[j]).max(0.0);
+            }
+        }
+        Ok(self.ocp.cost(&trial_x, &trial_u) + mu * infeas)
+    }
+
+    fn line_search(&mut self) -> Result<f64, SolverError> {
+        let m = &self.step;
+        let mu = 1.0
+            + m.pi.iter().map(|v| v.amax()).fold(0.0, f64::max)
+            + m.lam_lbu.iter().chain(m.lam_ubu.iter()).map(|v| v.amax()).fold(0.0, f64::max);
+        let phi0 = self.merit(0.0, mu)?;
+        let mut alpha = 1.0;
+        while alpha > self.settings.min_step {
+            if self.merit(alpha, mu)? <= phi0 * (1.0 - 1e-4 * alpha) || phi0 == 0.0 {
+                return Ok(alpha);
+            }
+            alpha *= 0.5;
+        }
+        Ok(alpha)
+    }
+
+    /// Solves the OCP with SQP from the current iterate until the residuals
+    /// are within tolerance or `max_iter` QPs were solved.
+    ///
+    /// # Errors
+    /// [`SolverError::Model`] or [`SolverError::Qp`]; the iterate keeps
+    /// the last accepted step and the solver stays usable.
+    pub fn solve(&mut self) -> Result<SolveReport, SolverError> {
+        let start = Instant::now();
+        let mut timings = Timings::default();
+        let (mut qp_iterations, mut status) = (0, SqpStatus::MaxIterations);
+        let mut iteration = 0;
+        loop {
+            let t = Instant::now();
+            self.linearize()?;
+            let residuals = self.compute_residuals();
+            self.last_residuals = residuals;
+            timings.linearization += t.elapsed();
+            if self.converged(&residuals) {
+                status = SqpStatus::Converged;
+                break;
+            }
+            if iteration == self.settings.max_iter {
+                break;
+            }
+            let t = Instant::now();
+            qp_iterations += self.solve_qp(iteration)?;
+            timings.qp += t.elapsed();
+            let alpha = if self.settings.line_search { self.line_search()? } else { 1.0 };
+            self.apply_step(alpha);
+            iteration += 1;
+        }
+        self.prepared = false;
+        timings.total = start.elapsed();
+        Ok(SolveReport { status, sqp_iterations: iteration, qp_iterations, residuals: self.last_residuals, timings })
+    }
+
+    /// RTI preparation: linearises around the current (shifted) iterate,
+    /// before x̂ is known.
+    ///
+    /// # Errors
+    /// [`SolverError::Model`]; the solver stays usable.
+    pub fn prepare(&mut self) -> Result<SolveReport, SolverError> {
+        let start = Instant::now();
+        self.prepared = false;
+        self.linearize()?;
+        self.last_residuals = self.compute_residuals();
+        self.prepared = true;
+        let elapsed = start.elapsed();
+        Ok(SolveReport {
+            status: SqpStatus::RtiStep,
+            sqp_iterations: 0,
+            qp_iterations: 0,
+            residuals: self.last_residuals,
+            timings: Timings { linearization: elapsed, qp: Duration::ZERO, total: elapsed },
+        })
+    }
+
+    /// RTI feedback: sets `x̂ = x0`, solves the prepared QP and takes the
+    /// full step. Prepares first if [`Solver::prepare`] was not called
+    /// since the last change.
+    ///
+    /// # Errors
+    /// Bad `x0`, or a model or QP failure; the iterate is unchanged then.
+    pub fn feedback(&mut self, x0: &[f64]) -> Result<SolveReport, SolverError> {
+        let start = Instant::now();
+        self.ocp.set_x0(x0)?;
+        let mut timings = Timings::default();
+        if !self.prepared {
+            timings.linearization = self.prepare()?.timings.linearization;
+        }
+        self.qp.x0 = self.ocp.x0() - self.x[0];
+        let t = Instant::now();
+        let qp_iterations = self.solve_qp(0)?;
+        timings.qp = t.elapsed();
+        self.apply_step(1.0);
+        self.prepared = false;
+        timings.total = start.elapsed();
+        Ok(SolveReport {
+            status: SqpStatus::RtiStep,
+            sqp_iterations: 1,
+            qp_iterations,
+            residuals: self.last_residuals,
+            timings,
+        })
+    }
+}
+
+/// Moves every node to the linear interpolation at `k + theta`; nodes past
+/// the end take the last node.
+fn shift_nodes<T>(nodes: &mut [T], theta: f64)
+where
+    T: Copy + core::ops::Mul<f64, Output = T> + core::ops::Add<Output = T>,
+{
+    let len = nodes.len();
+    if len == 0 || theta == 0.0 {
+        return;
+    }
+    let whole = theta.floor() as usize;
+    let frac = theta - theta.floor();
+    for k in 0..len {
+        let i0 = (k + whole).min(len - 1);
+        let i1 = (k + whole + 1).min(len - 1);
+        nodes[k] = nodes[i0] * (1.0 - frac) + nodes[i1] * frac;
+    }
+}

@@ -1,0 +1,102 @@
+//! kestrel's SQP against the acados reference solutions of the benchmark OCP
+//! (`data/benchmark/reference/`, converged by acados to 1e-10).
+
+use std::path::PathBuf;
+
+use kestrel::benchmark::{QuadrotorOcpConfig, default_parameters};
+use kestrel::instance::Instance;
+use kestrel::models::quadrotor;
+use kestrel::sqp::{SqpSettings, SqpStatus};
+use nalgebra::SVector;
+
+fn reference_files() -> Vec<PathBuf> {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/benchmark/reference");
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "json") && !p.ends_with("trajectory_samples.json"))
+        .collect();
+    files.sort();
+    assert!(files.len() >= 4, "expected the acados reference vectors in {}", dir.display());
+    files
+}
+
+fn array<const N: usize>(v: &[f64]) -> [f64; N] {
+    v.try_into().expect("reference vector has the benchmark's dimensions")
+}
+
+fn solver_for(instance: &Instance, settings: SqpSettings) -> quadrotor::Solver {
+    let config = QuadrotorOcpConfig {
+        horizon: instance.horizon(),
+        step: instance.step.unwrap(),
+        w_diag: array(instance.w_diag.as_ref().unwrap()),
+        w_e_diag: array(instance.w_e_diag.as_ref().unwrap()),
+        lbu: array(instance.lbu.as_ref().unwrap()),
+        ubu: array(instance.ubu.as_ref().unwrap()),
+        params: default_parameters(),
+    };
+    let mut ocp = config.build().unwrap();
+    ocp.set_x0(&instance.x0).unwrap();
+    for (k, y) in instance.yref.iter().enumerate() {
+        ocp.set_yref(k, y).unwrap();
+    }
+    ocp.set_yref_e(&instance.yref_e).unwrap();
+    let mut solver = quadrotor::Solver::with_clarabel(ocp, settings).unwrap();
+    // Cold start: hover at the initial position, level attitude.
+    let mut hover = SVector::<f64, 13>::zeros();
+    hover.fixed_rows_mut::<3>(0).copy_from_slice(&instance.x0[..3]);
+    hover[quadrotor::state::QW] = 1.0;
+    solver.set_constant_guess(&hover, &SVector::from(config.hover_input())).unwrap();
+    solver
+}
+
+#[test]
+fn sqp_matches_acados_reference_vectors() {
+    let arm_fmax = 0.0397 * 2.25 * 0.027 * 9.81 / 4.0;
+    let input_scale = [1.0, arm_fmax, arm_fmax, arm_fmax];
+    let mut worst = (0.0f64, 0.0f64, 0.0f64);
+    for path in reference_files() {
+        let instance = Instance::load(&path).unwrap();
+        let mut solver =
+            solver_for(&instance, SqpSettings { max_iter: 200, ..SqpSettings::default() }.with_tolerance(1e-10));
+        let report = solver.solve().unwrap();
+        assert_eq!(report.status, SqpStatus::Converged, "{}: {report:?}", path.display());
+        let (xs, us) = (instance.x.as_ref().unwrap(), instance.u.as_ref().unwrap());
+        let dx = xs
+            .iter()
+            .zip(solver.states())
+            .flat_map(|(r, x)| r.iter().zip(x.iter()).map(|(a, b)| (a - b).abs()))
+            .fold(0.0, f64::max);
+        let du = us
+            .iter()
+            .zip(solver.inputs())
+            .flat_map(|(r, u)| r.iter().zip(u.iter()).zip(input_scale).map(|((a, b), s)| (a - b).abs() / s))
+            .fold(0.0, f64::max);
+        let cost_ref = instance.cost.unwrap();
+        let dcost = (solver.cost() - cost_ref).abs() / cost_ref.abs();
+        println!(
+            "{}: {} SQP iterations, {} QP iterations, kkt {:.1e}; |dX| {dx:.2e}, |dU|/scale {du:.2e}, cost rel {dcost:.2e}",
+            path.file_name().unwrap().to_string_lossy(),
+            report.sqp_iterations,
+            report.qp_iterations,
+            report.residuals.max()
+        );
+        assert!(dx <= 1e-6, "{}: state deviation {dx:e}", path.display());
+        assert!(du <= 1e-6, "{}: scaled input deviation {du:e}", path.display());
+        assert!(dcost <= 1e-8, "{}: cost deviation {dcost:e}", path.display());
+        worst = (worst.0.max(dx), worst.1.max(du), worst.2.max(dcost));
+    }
+    println!("worst: |dX| {:.2e}, |dU|/scale {:.2e}, cost rel {:.2e}", worst.0, worst.1, worst.2);
+}
+
+#[test]
+fn cold_start_from_hover_converges_with_default_settings() {
+    for path in reference_files() {
+        let instance = Instance::load(&path).unwrap();
+        let mut solver = solver_for(&instance, SqpSettings::default());
+        let report = solver.solve().unwrap();
+        assert_eq!(report.status, SqpStatus::Converged, "{}: {report:?}", path.display());
+        assert!(report.residuals.max() <= 1e-6);
+        println!("{}: converged in {} iterations", path.display(), report.sqp_iterations);
+    }
+}
