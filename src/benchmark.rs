@@ -6,6 +6,7 @@
 use crate::Model;
 use crate::models::quadrotor::{self, Quadrotor};
 use crate::ocp::OcpError;
+use crate::spec::BenchmarkSpec;
 
 /// Stage cost outputs: all states and inputs.
 pub const NY: usize = quadrotor::NX + quadrotor::NU;
@@ -42,6 +43,29 @@ pub struct QuadrotorOcpConfig {
 }
 
 impl QuadrotorOcpConfig {
+    /// The benchmark OCP exactly as `spec` defines it: horizon, step,
+    /// weights, rotor-box input bounds, and the vehicle as parameters.
+    #[must_use]
+    pub fn from_spec(spec: &BenchmarkSpec) -> Self {
+        let (lbu, ubu) = spec.vehicle.input_bounds();
+        let v = &spec.vehicle;
+        let mut params = default_parameters();
+        params[quadrotor::param::MASS] = v.mass;
+        params[quadrotor::param::IXX] = v.inertia[0];
+        params[quadrotor::param::IYY] = v.inertia[1];
+        params[quadrotor::param::IZZ] = v.inertia[2];
+        params[quadrotor::param::GRAVITY] = v.gravity;
+        Self {
+            horizon: spec.ocp.horizon_steps,
+            step: spec.ocp.step,
+            w_diag: spec.ocp.stage_weight_diag(),
+            w_e_diag: spec.ocp.terminal_weight_diag(),
+            lbu,
+            ubu,
+            params,
+        }
+    }
+
     /// Builds the OCP (references zero, x̂ zero: set them per solve).
     ///
     /// # Errors
