@@ -22,6 +22,7 @@ use crate::error::ModelError;
 use crate::model::{Kernels, Model, StepSensitivities};
 use crate::ocp::{Ocp, OcpError};
 use crate::qp::clarabel::{ClarabelQp, ClarabelSettings};
+use crate::qp::riccati::{RiccatiQp, RiccatiSettings};
 use crate::qp::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver};
 
 /// Settings of the SQP driver.
@@ -262,6 +263,16 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     /// As [`Solver::new`].
     pub fn with_clarabel(ocp: Ocp<NX, NU, NP>, settings: SqpSettings) -> Result<Self, SolverError> {
         Self::new(ocp, settings, Box::new(ClarabelQp::<NX, NU>::new(ClarabelSettings::default())))
+    }
+
+    /// A solver with the structured Riccati interior-point engine (fast path,
+    /// no allocation while solving).
+    ///
+    /// # Errors
+    /// As [`Solver::new`].
+    pub fn with_riccati(ocp: Ocp<NX, NU, NP>, settings: SqpSettings) -> Result<Self, SolverError> {
+        let dims = QpDims { n: ocp.horizon(), idxbx: ocp.dims().idxbx.clone(), ng: ocp.dims().ng };
+        Self::new(ocp, settings, Box::new(RiccatiQp::<NX, NU>::new(dims, RiccatiSettings::default())))
     }
 
     /// The problem data, to read.

@@ -25,7 +25,13 @@ fn array<const N: usize>(v: &[f64]) -> [f64; N] {
     v.try_into().expect("reference vector has the benchmark's dimensions")
 }
 
-fn solver_for(instance: &Instance, settings: SqpSettings) -> quadrotor::Solver {
+#[derive(Clone, Copy, Debug)]
+enum Engine {
+    Clarabel,
+    Riccati,
+}
+
+fn solver_for(instance: &Instance, settings: SqpSettings, engine: Engine) -> quadrotor::Solver {
     let config = QuadrotorOcpConfig {
         horizon: instance.horizon(),
         step: instance.step.unwrap(),
@@ -41,7 +47,11 @@ fn solver_for(instance: &Instance, settings: SqpSettings) -> quadrotor::Solver {
         ocp.set_yref(k, y).unwrap();
     }
     ocp.set_yref_e(&instance.yref_e).unwrap();
-    let mut solver = quadrotor::Solver::with_clarabel(ocp, settings).unwrap();
+    let mut solver = match engine {
+        Engine::Clarabel => quadrotor::Solver::with_clarabel(ocp, settings),
+        Engine::Riccati => quadrotor::Solver::with_riccati(ocp, settings),
+    }
+    .unwrap();
     // Cold start: hover at the initial position, level attitude.
     let mut hover = SVector::<f64, 13>::zeros();
     hover.fixed_rows_mut::<3>(0).copy_from_slice(&instance.x0[..3]);
@@ -51,14 +61,26 @@ fn solver_for(instance: &Instance, settings: SqpSettings) -> quadrotor::Solver {
 }
 
 #[test]
-fn sqp_matches_acados_reference_vectors() {
+fn sqp_matches_acados_reference_vectors_clarabel() {
+    matches_acados(Engine::Clarabel);
+}
+
+#[test]
+fn sqp_matches_acados_reference_vectors_riccati() {
+    matches_acados(Engine::Riccati);
+}
+
+fn matches_acados(engine: Engine) {
     let arm_fmax = 0.0397 * 2.25 * 0.027 * 9.81 / 4.0;
     let input_scale = [1.0, arm_fmax, arm_fmax, arm_fmax];
     let mut worst = (0.0f64, 0.0f64, 0.0f64);
     for path in reference_files() {
         let instance = Instance::load(&path).unwrap();
-        let mut solver =
-            solver_for(&instance, SqpSettings { max_iter: 200, ..SqpSettings::default() }.with_tolerance(1e-10));
+        let mut solver = solver_for(
+            &instance,
+            SqpSettings { max_iter: 200, ..SqpSettings::default() }.with_tolerance(1e-10),
+            engine,
+        );
         let report = solver.solve().unwrap();
         assert_eq!(report.status, SqpStatus::Converged, "{}: {report:?}", path.display());
         let (xs, us) = (instance.x.as_ref().unwrap(), instance.u.as_ref().unwrap());
@@ -75,7 +97,7 @@ fn sqp_matches_acados_reference_vectors() {
         let cost_ref = instance.cost.unwrap();
         let dcost = (solver.cost() - cost_ref).abs() / cost_ref.abs();
         println!(
-            "{}: {} SQP iterations, {} QP iterations, kkt {:.1e}; |dX| {dx:.2e}, |dU|/scale {du:.2e}, cost rel {dcost:.2e}",
+            "{engine:?} {}: {} SQP iterations, {} QP iterations, kkt {:.1e}; |dX| {dx:.2e}, |dU|/scale {du:.2e}, cost rel {dcost:.2e}",
             path.file_name().unwrap().to_string_lossy(),
             report.sqp_iterations,
             report.qp_iterations,
@@ -86,17 +108,19 @@ fn sqp_matches_acados_reference_vectors() {
         assert!(dcost <= 1e-8, "{}: cost deviation {dcost:e}", path.display());
         worst = (worst.0.max(dx), worst.1.max(du), worst.2.max(dcost));
     }
-    println!("worst: |dX| {:.2e}, |dU|/scale {:.2e}, cost rel {:.2e}", worst.0, worst.1, worst.2);
+    println!("{engine:?} worst: |dX| {:.2e}, |dU|/scale {:.2e}, cost rel {:.2e}", worst.0, worst.1, worst.2);
 }
 
 #[test]
 fn cold_start_from_hover_converges_with_default_settings() {
-    for path in reference_files() {
+    for (path, engine) in
+        reference_files().into_iter().flat_map(|p| [(p.clone(), Engine::Clarabel), (p, Engine::Riccati)])
+    {
         let instance = Instance::load(&path).unwrap();
-        let mut solver = solver_for(&instance, SqpSettings::default());
+        let mut solver = solver_for(&instance, SqpSettings::default(), engine);
         let report = solver.solve().unwrap();
         assert_eq!(report.status, SqpStatus::Converged, "{}: {report:?}", path.display());
         assert!(report.residuals.max() <= 1e-6);
-        println!("{}: converged in {} iterations", path.display(), report.sqp_iterations);
+        println!("{engine:?} {}: converged in {} iterations", path.display(), report.sqp_iterations);
     }
 }

@@ -18,6 +18,7 @@
 #![allow(non_snake_case)]
 
 pub mod clarabel;
+pub mod riccati;
 
 use nalgebra::{DMatrix, DVector, SMatrix, SVector};
 

@@ -1,0 +1,833 @@
+//! A primal-dual interior-point method for the OCP-structured QP whose Newton
+//! systems are solved by a Riccati recursion over the stages.
+//!
+//! Every inequality `lb ≤ c'z ≤ ub` of a stage (input boxes, state boxes,
+//! general rows) gets slacks `t_l = c'z − lb`, `t_u = ub − c'z` and
+//! multipliers `λ_l, λ_u ≥ 0`. Eliminating slacks and multipliers from the
+//! Newton system leaves an equality-constrained LQR whose Hessian is the
+//! stage Hessian plus `c diag(λ/t) c'`, solved by one backward Riccati
+//! factorisation and one forward roll-out: O(N (nx + nu)³) per iteration.
+//! Mehrotra's predictor-corrector reuses the factorisation for both right-hand
+//! sides. All memory is allocated in [`RiccatiQp::new`]; a solve allocates
+//! nothing.
+#![allow(non_snake_case)]
+
+use nalgebra::{SMatrix, SVector};
+
+use super::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver, QpStats};
+
+/// Settings of the Riccati interior-point engine.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RiccatiSettings {
+    /// Iteration limit.
+    pub max_iter: usize,
+    /// Tolerance on the stationarity residual (inf-norm).
+    pub tol_stat: f64,
+    /// Tolerance on the dynamics and inequality residuals (inf-norm).
+    pub tol_eq: f64,
+    /// Tolerance on the mean complementarity `t'λ / m`.
+    pub tol_comp: f64,
+    /// Fraction of the distance to the boundary a step may go.
+    pub step_fraction: f64,
+    /// Smallest initial slack.
+    pub min_initial_slack: f64,
+    /// Added to the diagonal of `R + B'PB` when it is not positive definite.
+    pub regularization: f64,
+}
+
+impl Default for RiccatiSettings {
+    fn default() -> Self {
+        Self {
+            max_iter: 100,
+            tol_stat: 1e-10,
+            tol_eq: 1e-10,
+            tol_comp: 1e-11,
+            step_fraction: 0.995,
+            min_initial_slack: 1e-2,
+            regularization: 1e-10,
+        }
+    }
+}
+
+/// What one inequality row of a stage constrains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Row {
+    /// `u[j]`.
+    Input(usize),
+    /// `x[i]`, bound number `b` in `idxbx`.
+    State(usize, usize),
+    /// General row `g`: `C[g,:] x + D[g,:] u`.
+    General(usize),
+}
+
+/// Per-row interior-point state of one stage.
+#[derive(Debug, Clone, Default)]
+struct Rows {
+    kind: Vec<Row>,
+    lb: Vec<f64>,
+    ub: Vec<f64>,
+    has_lb: Vec<bool>,
+    has_ub: Vec<bool>,
+    /// Constraint values `c'z`.
+    value: Vec<f64>,
+    t_l: Vec<f64>,
+    t_u: Vec<f64>,
+    lam_l: Vec<f64>,
+    lam_u: Vec<f64>,
+    /// Primal residuals `c'z − lb − t_l` and `ub − c'z − t_u`.
+    r_l: Vec<f64>,
+    r_u: Vec<f64>,
+    /// Complementarity right-hand sides.
+    rc_l: Vec<f64>,
+    rc_u: Vec<f64>,
+    dt_l: Vec<f64>,
+    dt_u: Vec<f64>,
+    dlam_l: Vec<f64>,
+    dlam_u: Vec<f64>,
+    /// `λ_l/t_l + λ_u/t_u`: the barrier's curvature.
+    weight: Vec<f64>,
+    /// Per-row right-hand side that enters the gradient through `c`.
+    grad: Vec<f64>,
+}
+
+impl Rows {
+    fn new(kind: Vec<Row>) -> Self {
+        let m = kind.len();
+        let zeros = || vec![0.0; m];
+        Self {
+            kind,
+            lb: zeros(),
+            ub: zeros(),
+            has_lb: vec![false; m],
+            has_ub: vec![false; m],
+            value: zeros(),
+            t_l: zeros(),
+            t_u: zeros(),
+            lam_l: zeros(),
+            lam_u: zeros(),
+            r_l: zeros(),
+            r_u: zeros(),
+            rc_l: zeros(),
+            rc_u: zeros(),
+            dt_l: zeros(),
+            dt_u: zeros(),
+            dlam_l: zeros(),
+            dlam_u: zeros(),
+            weight: zeros(),
+            grad: zeros(),
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.kind.len()
+    }
+}
+
+/// Riccati factors of one stage.
+#[derive(Debug, Clone)]
+struct Factor<const NX: usize, const NU: usize> {
+    P: SMatrix<f64, NX, NX>,
+    p: SVector<f64, NX>,
+    K: SMatrix<f64, NU, NX>,
+    kff: SVector<f64, NU>,
+    /// Cholesky factor of `R̃ + B'PB`.
+    L: SMatrix<f64, NU, NU>,
+    Rux: SMatrix<f64, NU, NX>,
+    /// Modified gradients of the current right-hand side.
+    gx: SVector<f64, NX>,
+    gu: SVector<f64, NU>,
+}
+
+impl<const NX: usize, const NU: usize> Default for Factor<NX, NU> {
+    fn default() -> Self {
+        Self {
+            P: SMatrix::zeros(),
+            p: SVector::zeros(),
+            K: SMatrix::zeros(),
+            kff: SVector::zeros(),
+            L: SMatrix::zeros(),
+            Rux: SMatrix::zeros(),
+            gx: SVector::zeros(),
+            gu: SVector::zeros(),
+        }
+    }
+}
+
+/// The Riccati interior-point engine; see the module docs.
+#[derive(Debug, Clone)]
+pub struct RiccatiQp<const NX: usize, const NU: usize> {
+    settings: RiccatiSettings,
+    dims: QpDims,
+    rows: Vec<Rows>,
+    factors: Vec<Factor<NX, NU>>,
+    x: Vec<SVector<f64, NX>>,
+    u: Vec<SVector<f64, NU>>,
+    pi: Vec<SVector<f64, NX>>,
+    dx: Vec<SVector<f64, NX>>,
+    du: Vec<SVector<f64, NU>>,
+    pi_new: Vec<SVector<f64, NX>>,
+    /// Dynamics residuals `A x + B u + b − x_next`.
+    r_dyn: Vec<SVector<f64, NX>>,
+}
+
+/// Cholesky factorisation in place of a small SPD matrix; `false` if not PD.
+fn cholesky_in_place<const N: usize>(m: &mut SMatrix<f64, N, N>) -> bool {
+    for j in 0..N {
+        let mut d = m[(j, j)];
+        for k in 0..j {
+            d -= m[(j, k)] * m[(j, k)];
+        }
+        if d <= 0.0 || !d.is_finite() {
+            return false;
+        }
+        let d = d.sqrt();
+        m[(j, j)] = d;
+        for i in j + 1..N {
+            let mut s = m[(i, j)];
+            for k in 0..j {
+                s -= m[(i, k)] * m[(j, k)];
+            }
+            m[(i, j)] = s / d;
+        }
+        for i in 0..j {
+            m[(i, j)] = 0.0;
+        }
+    }
+    true
+}
+
+/// Solves `L L' X = B` for `X` in place, `L` lower triangular.
+fn cholesky_solve<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, b: &mut SMatrix<f64, N, C>) {
+    for c in 0..C {
+        for i in 0..N {
+            let mut s = b[(i, c)];
+            for k in 0..i {
+                s -= l[(i, k)] * b[(k, c)];
+            }
+            b[(i, c)] = s / l[(i, i)];
+        }
+        for i in (0..N).rev() {
+            let mut s = b[(i, c)];
+            for k in i + 1..N {
+                s -= l[(k, i)] * b[(k, c)];
+            }
+            b[(i, c)] = s / l[(i, i)];
+        }
+    }
+}
+
+impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
+    /// An engine for QPs of dimensions `dims`; allocates all its memory.
+    #[must_use]
+    pub fn new(dims: QpDims, settings: RiccatiSettings) -> Self {
+        let n = dims.n;
+        let rows: Vec<Rows> = (0..=n)
+            .map(|k| {
+                let mut kind = Vec::new();
+                if k < n {
+                    kind.extend((0..NU).map(Row::Input));
+                }
+                if k > 0 {
+                    kind.extend(dims.idxbx.iter().enumerate().map(|(b, &i)| Row::State(i, b)));
+                }
+                if k < n {
+                    kind.extend((0..dims.ng).map(Row::General));
+                }
+                Rows::new(kind)
+            })
+            .collect();
+        Self {
+            settings,
+            rows,
+            factors: vec![Factor::default(); n + 1],
+            x: vec![SVector::zeros(); n + 1],
+            u: vec![SVector::zeros(); n],
+            pi: vec![SVector::zeros(); n],
+            dx: vec![SVector::zeros(); n + 1],
+            du: vec![SVector::zeros(); n],
+            pi_new: vec![SVector::zeros(); n],
+            r_dyn: vec![SVector::zeros(); n],
+            dims,
+        }
+    }
+
+    /// The settings.
+    #[must_use]
+    pub fn settings(&self) -> &RiccatiSettings {
+        &self.settings
+    }
+
+    fn load_bounds(&mut self, qp: &OcpQp<NX, NU>) {
+        let n = self.dims.n;
+        for (k, rows) in self.rows.iter_mut().enumerate() {
+            for r in 0..rows.len() {
+                let (lb, ub) = match rows.kind[r] {
+                    Row::Input(j) => (qp.lbu[k][j], qp.ubu[k][j]),
+                    Row::State(_, b) => (qp.lbx[k][b], qp.ubx[k][b]),
+                    Row::General(g) if k < n => (qp.lg[k][g], qp.ug[k][g]),
+                    Row::General(_) => (f64::NEG_INFINITY, f64::INFINITY),
+                };
+                rows.lb[r] = lb;
+                rows.ub[r] = ub;
+                rows.has_lb[r] = lb.is_finite();
+                rows.has_ub[r] = ub.is_finite();
+            }
+        }
+    }
+
+    /// `c'z` of row `r` of stage `k` at `(x, u)`.
+    fn row_value(qp: &OcpQp<NX, NU>, row: Row, x: &SVector<f64, NX>, u: Option<&SVector<f64, NU>>) -> f64 {
+        match row {
+            Row::Input(j) => u.map_or(0.0, |u| u[j]),
+            Row::State(i, _) => x[i],
+            Row::General(g) => {
+                let mut v = 0.0;
+                for j in 0..NX {
+                    v += qp.C[(g, j)] * x[j];
+                }
+                if let Some(u) = u {
+                    for j in 0..NU {
+                        v += qp.D[(g, j)] * u[j];
+                    }
+                }
+                v
+            }
+        }
+    }
+
+    /// Adds `c * w` to the gradients `(gx, gu)` for row `row`.
+    fn add_row_gradient(
+        qp: &OcpQp<NX, NU>,
+        row: Row,
+        w: f64,
+        gx: &mut SVector<f64, NX>,
+        gu: &mut SVector<f64, NU>,
+        has_u: bool,
+    ) {
+        match row {
+            Row::Input(j) => gu[j] += w,
+            Row::State(i, _) => gx[i] += w,
+            Row::General(g) => {
+                for j in 0..NX {
+                    gx[j] += qp.C[(g, j)] * w;
+                }
+                if has_u {
+                    for j in 0..NU {
+                        gu[j] += qp.D[(g, j)] * w;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Constraint values, primal residuals and the dynamics residuals.
+    fn primal_residuals(&mut self, qp: &OcpQp<NX, NU>) -> f64 {
+        let n = self.dims.n;
+        let mut worst = 0.0f64;
+        for k in 0..n {
+            self.r_dyn[k] = qp.A[k] * self.x[k] + qp.B[k] * self.u[k] + qp.b[k] - self.x[k + 1];
+            worst = worst.max(self.r_dyn[k].amax());
+        }
+        for k in 0..=n {
+            let u = (k < n).then(|| &self.u[k]);
+            let rows = &mut self.rows[k];
+            for r in 0..rows.len() {
+                let v = Self::row_value(qp, rows.kind[r], &self.x[k], u);
+                rows.value[r] = v;
+                if rows.has_lb[r] {
+                    rows.r_l[r] = v - rows.lb[r] - rows.t_l[r];
+                    worst = worst.max(rows.r_l[r].abs());
+                }
+                if rows.has_ub[r] {
+                    rows.r_u[r] = rows.ub[r] - v - rows.t_u[r];
+                    worst = worst.max(rows.r_u[r].abs());
+                }
+            }
+        }
+        worst
+    }
+
+    /// Stationarity residual of the full KKT system (inf-norm).
+    fn stationarity(&self, qp: &OcpQp<NX, NU>) -> f64 {
+        let n = self.dims.n;
+        let mut worst = 0.0f64;
+        for k in 0..=n {
+            let mut gx = qp.Q[k] * self.x[k] + qp.q[k];
+            let mut gu = SVector::<f64, NU>::zeros();
+            if k < n {
+                gx += qp.S[k].transpose() * self.u[k] + qp.A[k].transpose() * self.pi[k];
+                gu = qp.R[k] * self.u[k] + qp.S[k] * self.x[k] + qp.r[k] + qp.B[k].transpose() * self.pi[k];
+            }
+            if k > 0 {
+                gx -= self.pi[k - 1];
+            }
+            let rows = &self.rows[k];
+            for r in 0..rows.len() {
+                let w = rows.lam_u[r] - rows.lam_l[r];
+                Self::add_row_gradient(qp, rows.kind[r], w, &mut gx, &mut gu, k < n);
+            }
+            // x_0 is fixed: its stationarity is absorbed by the x0 multiplier.
+            if k > 0 {
+                worst = worst.max(gx.amax());
+            }
+            if k < n {
+                worst = worst.max(gu.amax());
+            }
+        }
+        worst
+    }
+
+    fn mean_complementarity(&self) -> f64 {
+        let (mut sum, mut m) = (0.0, 0usize);
+        for rows in &self.rows {
+            for r in 0..rows.len() {
+                if rows.has_lb[r] {
+                    sum += rows.t_l[r] * rows.lam_l[r];
+                    m += 1;
+                }
+                if rows.has_ub[r] {
+                    sum += rows.t_u[r] * rows.lam_u[r];
+                    m += 1;
+                }
+            }
+        }
+        if m == 0 { 0.0 } else { sum / m as f64 }
+    }
+
+    /// Backward Riccati factorisation of the barrier-augmented LQR.
+    fn factorize(&mut self, qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
+        let n = self.dims.n;
+        for rows in &mut self.rows {
+            for r in 0..rows.len() {
+                let mut w = 0.0;
+                if rows.has_lb[r] {
+                    w += rows.lam_l[r] / rows.t_l[r];
+                }
+                if rows.has_ub[r] {
+                    w += rows.lam_u[r] / rows.t_u[r];
+                }
+                rows.weight[r] = w;
+            }
+        }
+        let mut P = qp.Q[n];
+        Self::add_barrier_hessian(qp, &self.rows[n], &mut P, None, None);
+        self.factors[n].P = P;
+        for k in (0..n).rev() {
+            let P_next = self.factors[k + 1].P;
+            let mut Q = qp.Q[k];
+            let mut S = qp.S[k];
+            let mut R = qp.R[k];
+            Self::add_barrier_hessian(qp, &self.rows[k], &mut Q, Some(&mut S), Some(&mut R));
+            let PA = P_next * qp.A[k];
+            let PB = P_next * qp.B[k];
+            let mut Ruu = R + qp.B[k].transpose() * PB;
+            let Rux = S + qp.B[k].transpose() * PA;
+            let mut L = Ruu;
+            if !cholesky_in_place(&mut L) {
+                let scale = Ruu.diagonal().amax().max(1.0);
+                for i in 0..NU {
+                    Ruu[(i, i)] += self.settings.regularization * scale;
+                }
+                L = Ruu;
+                if !cholesky_in_place(&mut L) {
+                    return Err(QpError::Numerical(format!(
+                        "R + B'PB is not positive definite at stage {k} (is R positive definite?)"
+                    )));
+                }
+            }
+            let mut K = Rux;
+            cholesky_solve(&L, &mut K);
+            K = -K;
+            let mut P_k = Q + qp.A[k].transpose() * PA + Rux.transpose() * K;
+            P_k = (P_k + P_k.transpose()) * 0.5;
+            let f = &mut self.factors[k];
+            f.P = P_k;
+            f.K = K;
+            f.L = L;
+            f.Rux = Rux;
+        }
+        Ok(())
+    }
+
+    /// Adds `c diag(weight) c'` of a stage's rows to its Hessian blocks.
+    fn add_barrier_hessian(
+        qp: &OcpQp<NX, NU>,
+        rows: &Rows,
+        Q: &mut SMatrix<f64, NX, NX>,
+        mut S: Option<&mut SMatrix<f64, NU, NX>>,
+        mut R: Option<&mut SMatrix<f64, NU, NU>>,
+    ) {
+        for r in 0..rows.len() {
+            let w = rows.weight[r];
+            if w == 0.0 {
+                continue;
+            }
+            match rows.kind[r] {
+                Row::Input(j) => {
+                    if let Some(R) = R.as_deref_mut() {
+                        R[(j, j)] += w;
+                    }
+                }
+                Row::State(i, _) => Q[(i, i)] += w,
+                Row::General(g) => {
+                    for a in 0..NX {
+                        for b in 0..NX {
+                            Q[(a, b)] += w * qp.C[(g, a)] * qp.C[(g, b)];
+                        }
+                    }
+                    if let (Some(S), Some(R)) = (S.as_deref_mut(), R.as_deref_mut()) {
+                        for a in 0..NU {
+                            for b in 0..NX {
+                                S[(a, b)] += w * qp.D[(g, a)] * qp.C[(g, b)];
+                            }
+                            for b in 0..NU {
+                                R[(a, b)] += w * qp.D[(g, a)] * qp.D[(g, b)];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Solves the Newton system for the complementarity right-hand sides in
+    /// `rc_l`, `rc_u`, using the current factorisation; writes the search
+    /// direction into `dx, du, pi_new, dt_*, dlam_*`.
+    fn solve_direction(&mut self, qp: &OcpQp<NX, NU>) {
+        let n = self.dims.n;
+        // Gradients of the LQR: H z + g + c(λ_u − λ_l) − c[(rc_u + λ_u r_u)/t_u − (rc_l + λ_l r_l)/t_l].
+        for k in 0..=n {
+            let mut gx = qp.Q[k] * self.x[k] + qp.q[k];
+            let mut gu = SVector::<f64, NU>::zeros();
+            if k < n {
+                gx += qp.S[k].transpose() * self.u[k];
+                gu = qp.R[k] * self.u[k] + qp.S[k] * self.x[k] + qp.r[k];
+            }
+            let rows = &mut self.rows[k];
+            for r in 0..rows.len() {
+                let mut w = rows.lam_u[r] - rows.lam_l[r];
+                if rows.has_ub[r] {
+                    w -= (rows.rc_u[r] + rows.lam_u[r] * rows.r_u[r]) / rows.t_u[r];
+                }
+                if rows.has_lb[r] {
+                    w += (rows.rc_l[r] + rows.lam_l[r] * rows.r_l[r]) / rows.t_l[r];
+                }
+                rows.grad[r] = w;
+                Self::add_row_gradient(qp, rows.kind[r], w, &mut gx, &mut gu, k < n);
+            }
+            self.factors[k].gx = gx;
+            self.factors[k].gu = gu;
+        }
+        // Backward pass for the affine terms.
+        self.factors[n].p = self.factors[n].gx;
+        for k in (0..n).rev() {
+            let (P_next, p_next) = (self.factors[k + 1].P, self.factors[k + 1].p);
+            let v = P_next * self.r_dyn[k] + p_next;
+            let f = &mut self.factors[k];
+            let mut kff = SMatrix::<f64, NU, 1>::from(f.gu + qp.B[k].transpose() * v);
+            cholesky_solve(&f.L, &mut kff);
+            f.kff = -kff;
+            f.p = f.gx + qp.A[k].transpose() * v + f.Rux.transpose() * f.kff;
+        }
+        // Forward roll-out; x_0 is fixed, so dx_0 = x0 − x_0.
+        self.dx[0] = qp.x0 - self.x[0];
+        for k in 0..n {
+            let f = &self.factors[k];
+            self.du[k] = f.K * self.dx[k] + f.kff;
+            self.dx[k + 1] = qp.A[k] * self.dx[k] + qp.B[k] * self.du[k] + self.r_dyn[k];
+            let next = &self.factors[k + 1];
+            self.pi_new[k] = next.P * self.dx[k + 1] + next.p;
+        }
+        // Slack and multiplier directions.
+        for k in 0..=n {
+            let u = (k < n).then(|| &self.du[k]);
+            let rows = &mut self.rows[k];
+            for r in 0..rows.len() {
+                let dv = Self::row_value(qp, rows.kind[r], &self.dx[k], u);
+                if rows.has_lb[r] {
+                    rows.dt_l[r] = dv + rows.r_l[r];
+                    rows.dlam_l[r] = -(rows.rc_l[r] + rows.lam_l[r] * rows.dt_l[r]) / rows.t_l[r];
+                }
+                if rows.has_ub[r] {
+                    rows.dt_u[r] = -dv + rows.r_u[r];
+                    rows.dlam_u[r] = -(rows.rc_u[r] + rows.lam_u[r] * rows.dt_u[r]) / rows.t_u[r];
+                }
+            }
+        }
+    }
+
+    /// Largest step in (0, 1] that keeps slacks and multipliers non-negative.
+    fn max_step(&self) -> f64 {
+        let mut alpha = 1.0f64;
+        let mut limit = |v: f64, dv: f64| {
+            if dv < 0.0 {
+                alpha = alpha.min(-v / dv);
+            }
+        };
+        for rows in &self.rows {
+            for r in 0..rows.len() {
+                if rows.has_lb[r] {
+                    limit(rows.t_l[r], rows.dt_l[r]);
+                    limit(rows.lam_l[r], rows.dlam_l[r]);
+                }
+                if rows.has_ub[r] {
+                    limit(rows.t_u[r], rows.dt_u[r]);
+                    limit(rows.lam_u[r], rows.dlam_u[r]);
+                }
+            }
+        }
+        alpha
+    }
+
+    fn complementarity_after(&self, alpha: f64) -> f64 {
+        let (mut sum, mut m) = (0.0, 0usize);
+        for rows in &self.rows {
+            for r in 0..rows.len() {
+                if rows.has_lb[r] {
+                    sum += (rows.t_l[r] + alpha * rows.dt_l[r]) * (rows.lam_l[r] + alpha * rows.dlam_l[r]);
+                    m += 1;
+                }
+                if rows.has_ub[r] {
+                    sum += (rows.t_u[r] + alpha * rows.dt_u[r]) * (rows.lam_u[r] + alpha * rows.dlam_u[r]);
+                    m += 1;
+                }
+            }
+        }
+        if m == 0 { 0.0 } else { sum / m as f64 }
+    }
+
+    /// Starting point: the LQR solution without inequalities, slacks pushed
+    /// into the interior, multipliers on the central path with `μ = 1`-ish.
+    fn initialize(&mut self, qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
+        let n = self.dims.n;
+        self.x.iter_mut().for_each(|v| v.fill(0.0));
+        self.u.iter_mut().for_each(|v| v.fill(0.0));
+        self.pi.iter_mut().for_each(|v| v.fill(0.0));
+        for rows in &mut self.rows {
+            rows.t_l.fill(1.0);
+            rows.t_u.fill(1.0);
+            rows.lam_l.fill(0.0);
+            rows.lam_u.fill(0.0);
+            rows.r_l.fill(0.0);
+            rows.r_u.fill(0.0);
+            rows.rc_l.fill(0.0);
+            rows.rc_u.fill(0.0);
+        }
+        self.primal_residuals(qp);
+        self.factorize(qp)?;
+        for rows in &mut self.rows {
+            rows.r_l.fill(0.0);
+            rows.r_u.fill(0.0);
+        }
+        self.solve_direction(qp);
+        for k in 0..=n {
+            self.x[k] += self.dx[k];
+            if k < n {
+                self.u[k] += self.du[k];
+                self.pi[k] = self.pi_new[k];
+            }
+        }
+        let thr = self.settings.min_initial_slack;
+        for k in 0..=n {
+            let u = (k < n).then(|| &self.u[k]);
+            let rows = &mut self.rows[k];
+            for r in 0..rows.len() {
+                let v = Self::row_value(qp, rows.kind[r], &self.x[k], u);
+                // Scale the floor by the width of the range so that narrow
+                // boxes (torques of a few mN m) start well inside.
+                let width = rows.ub[r] - rows.lb[r];
+                let floor = if width.is_finite() { thr.min(0.25 * width).max(1e-12) } else { thr };
+                if rows.has_lb[r] {
+                    rows.t_l[r] = (v - rows.lb[r]).max(floor);
+                    rows.lam_l[r] = 1.0 / rows.t_l[r].max(1e-8);
+                }
+                if rows.has_ub[r] {
+                    rows.t_u[r] = (rows.ub[r] - v).max(floor);
+                    rows.lam_u[r] = 1.0 / rows.t_u[r].max(1e-8);
+                }
+            }
+        }
+        // Centre: λ t = μ0 for every row.
+        let mu0 = self.mean_complementarity().max(1e-8);
+        for rows in &mut self.rows {
+            for r in 0..rows.len() {
+                if rows.has_lb[r] {
+                    rows.lam_l[r] = mu0 / rows.t_l[r];
+                }
+                if rows.has_ub[r] {
+                    rows.lam_u[r] = mu0 / rows.t_u[r];
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn write_solution(&self, sol: &mut OcpQpSolution<NX, NU>) {
+        let n = self.dims.n;
+        sol.x.copy_from_slice(&self.x);
+        sol.u.copy_from_slice(&self.u);
+        sol.pi.copy_from_slice(&self.pi);
+        for (k, rows) in self.rows.iter().enumerate() {
+            for r in 0..rows.len() {
+                let (l, u) = (
+                    if rows.has_lb[r] { rows.lam_l[r] } else { 0.0 },
+                    if rows.has_ub[r] { rows.lam_u[r] } else { 0.0 },
+                );
+                match rows.kind[r] {
+                    Row::Input(j) => {
+                        sol.lam_lbu[k][j] = l;
+                        sol.lam_ubu[k][j] = u;
+                    }
+                    Row::State(_, b) => {
+                        sol.lam_lbx[k][b] = l;
+                        sol.lam_ubx[k][b] = u;
+                    }
+                    Row::General(g) if k < n => {
+                        sol.lam_lg[k][g] = l;
+                        sol.lam_ug[k][g] = u;
+                    }
+                    Row::General(_) => {}
+                }
+            }
+        }
+    }
+
+    fn check_data(qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
+        let n = qp.horizon();
+        fn finite<'a>(mut it: impl Iterator<Item = &'a f64>) -> bool {
+            it.all(|v| v.is_finite())
+        }
+        for k in 0..n {
+            if !finite(qp.A[k].iter().chain(qp.B[k].iter()).chain(qp.b[k].iter())) {
+                return Err(QpError::Numerical(format!("non-finite A, B or b at stage {k}")));
+            }
+            if !finite(
+                qp.Q[k].iter().chain(qp.S[k].iter()).chain(qp.R[k].iter()).chain(qp.q[k].iter()).chain(qp.r[k].iter()),
+            ) {
+                return Err(QpError::Numerical(format!("non-finite cost data at stage {k}")));
+            }
+            let nan_bound = qp.lbu[k]
+                .iter()
+                .chain(qp.ubu[k].iter())
+                .chain(qp.lg[k].iter())
+                .chain(qp.ug[k].iter())
+                .any(|v| v.is_nan());
+            if nan_bound {
+                return Err(QpError::Numerical(format!("NaN bound at stage {k}")));
+            }
+        }
+        if !finite(qp.Q[n].iter().chain(qp.q[n].iter()).chain(qp.x0.iter())) {
+            return Err(QpError::Numerical("non-finite terminal cost or x0".into()));
+        }
+        for k in 0..=n {
+            if qp.lbx[k].iter().chain(qp.ubx[k].iter()).any(|v| v.is_nan()) {
+                return Err(QpError::Numerical(format!("NaN state bound at stage {k}")));
+            }
+        }
+        Ok(())
+    }
+
+    fn check_bound_order(&self) -> Result<(), QpError> {
+        for rows in &self.rows {
+            for r in 0..rows.len() {
+                if rows.lb[r] > rows.ub[r] {
+                    return Err(QpError::Infeasible);
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
+    fn name(&self) -> &'static str {
+        "riccati"
+    }
+
+    fn solve(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Result<QpStats, QpError> {
+        if qp.dims != self.dims {
+            return Err(QpError::Setup(format!(
+                "QP dimensions {:?} differ from the engine's {:?}",
+                qp.dims, self.dims
+            )));
+        }
+        Self::check_data(qp)?;
+        self.load_bounds(qp);
+        self.check_bound_order()?;
+        self.initialize(qp)?;
+        let s = self.settings.clone();
+        for iteration in 0..=s.max_iter {
+            let primal = self.primal_residuals(qp);
+            let stat = self.stationarity(qp);
+            let mu = self.mean_complementarity();
+            if !(primal.is_finite() && stat.is_finite() && mu.is_finite()) {
+                return Err(QpError::Numerical(format!("non-finite iterate at interior-point iteration {iteration}")));
+            }
+            if primal <= s.tol_eq && stat <= s.tol_stat && mu <= s.tol_comp {
+                self.write_solution(solution);
+                return Ok(QpStats { iterations: iteration, rebuilt: false });
+            }
+            if iteration == s.max_iter {
+                break;
+            }
+            // Multipliers that grow without bound while the primal residual
+            // stays put certify infeasibility in practice.
+            let lam_max =
+                self.rows.iter().flat_map(|r| r.lam_l.iter().chain(r.lam_u.iter())).fold(0.0f64, |a, &b| a.max(b));
+            if lam_max > 1e14 && primal > s.tol_eq {
+                return Err(QpError::Infeasible);
+            }
+            self.factorize(qp)?;
+            // Predictor.
+            for rows in &mut self.rows {
+                for r in 0..rows.len() {
+                    rows.rc_l[r] = rows.t_l[r] * rows.lam_l[r];
+                    rows.rc_u[r] = rows.t_u[r] * rows.lam_u[r];
+                }
+            }
+            self.solve_direction(qp);
+            let alpha_aff = self.max_step();
+            let mu_aff = self.complementarity_after(alpha_aff);
+            let sigma = if mu > 0.0 { (mu_aff / mu).powi(3).min(1.0) } else { 0.0 };
+            // Corrector with Mehrotra's second-order term.
+            for rows in &mut self.rows {
+                for r in 0..rows.len() {
+                    rows.rc_l[r] = rows.t_l[r] * rows.lam_l[r] + rows.dt_l[r] * rows.dlam_l[r] - sigma * mu;
+                    rows.rc_u[r] = rows.t_u[r] * rows.lam_u[r] + rows.dt_u[r] * rows.dlam_u[r] - sigma * mu;
+                }
+            }
+            self.solve_direction(qp);
+            let alpha = (s.step_fraction * self.max_step()).min(1.0);
+            let n = self.dims.n;
+            for k in 0..=n {
+                self.x[k] += self.dx[k] * alpha;
+                if k < n {
+                    self.u[k] += self.du[k] * alpha;
+                    let dpi = self.pi_new[k] - self.pi[k];
+                    self.pi[k] += dpi * alpha;
+                }
+            }
+            for rows in &mut self.rows {
+                for r in 0..rows.len() {
+                    if rows.has_lb[r] {
+                        rows.t_l[r] += alpha * rows.dt_l[r];
+                        rows.lam_l[r] += alpha * rows.dlam_l[r];
+                    }
+                    if rows.has_ub[r] {
+                        rows.t_u[r] += alpha * rows.dt_u[r];
+                        rows.lam_u[r] += alpha * rows.dlam_u[r];
+                    }
+                }
+            }
+        }
+        let primal = self.primal_residuals(qp);
+        if primal > 1e3 * s.tol_eq.max(1e-9) {
+            return Err(QpError::Infeasible);
+        }
+        Err(QpError::MaxIterations(s.max_iter))
+    }
+
+    fn setups(&self) -> usize {
+        1
+    }
+}
