@@ -155,6 +155,10 @@ pub struct Ocp<const NX: usize, const NU: usize, const NP: usize> {
     hess: CostBlocks<NX, NU>,
     grad_ref: Vec<(SVector<f64, NX>, SVector<f64, NU>)>,
     grad_ref_e: SVector<f64, NX>,
+    // h Vx' W, h Vu' W and Vx_e' We: map a reference to its gradient.
+    ref_map_x: DMatrix<f64>,
+    ref_map_u: DMatrix<f64>,
+    ref_map_e: DMatrix<f64>,
 }
 
 /// The constant Hessian blocks of the least-squares cost.
@@ -227,6 +231,9 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
             hess: CostBlocks { Q: SMatrix::zeros(), S: SMatrix::zeros(), R: SMatrix::zeros(), Q_e: SMatrix::zeros() },
             grad_ref: vec![(SVector::zeros(), SVector::zeros()); horizon],
             grad_ref_e: SVector::zeros(),
+            ref_map_x: DMatrix::zeros(NX, ny),
+            ref_map_u: DMatrix::zeros(NU, ny),
+            ref_map_e: DMatrix::zeros(NX, ny_e),
         };
         ocp.refresh_cost();
         Ok(ocp)
@@ -563,22 +570,39 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
         self.hess.S.copy_from(&s);
         self.hess.R.copy_from(&r);
         self.hess.Q_e.copy_from(&q_e);
+        self.ref_map_x = self.vx.transpose() * &self.w * h;
+        self.ref_map_u = self.vu.transpose() * &self.w * h;
+        self.ref_map_e = self.vx_e.transpose() * &self.w_e;
         for k in 0..self.dims.horizon {
             self.grad_ref[k] = self.reference_gradient(k);
         }
         self.grad_ref_e = self.terminal_reference_gradient();
     }
 
+    /// `(h Vx' W yref_k, h Vu' W yref_k)` with the precomputed maps; no allocation.
     fn reference_gradient(&self, k: usize) -> (SVector<f64, NX>, SVector<f64, NU>) {
-        let wy = &self.w * &self.yref[k] * self.dims.step;
-        let gx = self.vx.transpose() * &wy;
-        let gu = self.vu.transpose() * &wy;
-        (SVector::from_column_slice(gx.as_slice()), SVector::from_column_slice(gu.as_slice()))
+        let yref = &self.yref[k];
+        let mut gx = SVector::<f64, NX>::zeros();
+        let mut gu = SVector::<f64, NU>::zeros();
+        for (j, &y) in yref.iter().enumerate() {
+            for i in 0..NX {
+                gx[i] += self.ref_map_x[(i, j)] * y;
+            }
+            for i in 0..NU {
+                gu[i] += self.ref_map_u[(i, j)] * y;
+            }
+        }
+        (gx, gu)
     }
 
     fn terminal_reference_gradient(&self) -> SVector<f64, NX> {
-        let g = self.vx_e.transpose() * (&self.w_e * &self.yref_e);
-        SVector::from_column_slice(g.as_slice())
+        let mut g = SVector::<f64, NX>::zeros();
+        for (j, &y) in self.yref_e.iter().enumerate() {
+            for i in 0..NX {
+                g[i] += self.ref_map_e[(i, j)] * y;
+            }
+        }
+        g
     }
 }
 

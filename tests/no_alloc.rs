@@ -1,0 +1,92 @@
+//! The solve path allocates nothing after construction: SQP iterations, RTI
+//! preparation and feedback, shifting, with the Riccati engine.
+//!
+//! A counting global allocator wraps the system one; this file is its own
+//! test binary with a single test, so no other thread allocates meanwhile.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use kestrel::benchmark::QuadrotorOcpConfig;
+use kestrel::models::quadrotor;
+use kestrel::spec::BenchmarkSpec;
+use kestrel::sqp::SqpSettings;
+use nalgebra::SVector;
+
+struct Counting;
+
+static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+
+// SAFETY: forwards to the system allocator unchanged; only counts calls.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+fn allocations() -> usize {
+    ALLOCATIONS.load(Ordering::SeqCst)
+}
+
+#[test]
+fn solve_path_allocates_nothing() {
+    let spec = BenchmarkSpec::builtin();
+    let config = QuadrotorOcpConfig::from_spec(&spec);
+    let trajectory = spec.trajectory("circle").unwrap();
+    let ocp = config.build().unwrap();
+    let mut solver = quadrotor::Solver::with_riccati(ocp, SqpSettings::default()).unwrap();
+    let mut x0 = SVector::<f64, 13>::zeros();
+    x0.fixed_rows_mut::<3>(0).copy_from(&trajectory.sample(0.0).r);
+    x0[quadrotor::state::QW] = 1.0;
+    solver.set_constant_guess(&x0, &SVector::from(config.hover_input())).unwrap();
+    let hover = config.hover_input();
+    let mut yref = [0.0; 17];
+    let mut yref_e = [0.0; 7];
+
+    let before = allocations();
+    let (mut sqp_iterations, mut rti_steps) = (0, 0);
+    for step in 0..200 {
+        let t = step as f64 * 0.01;
+        let ocp = solver.ocp_mut();
+        for k in 0..config.horizon {
+            let point = trajectory.sample(t + k as f64 * config.step);
+            yref[..3].copy_from_slice(point.r.as_slice());
+            yref[3..6].copy_from_slice(point.v.as_slice());
+            yref[6] = 1.0;
+            yref[13..].copy_from_slice(&hover);
+            ocp.set_yref(k, &yref).unwrap();
+        }
+        yref_e[..3].copy_from_slice(trajectory.sample(t + 1.0).r.as_slice());
+        yref_e[3] = 1.0;
+        ocp.set_yref_e(&yref_e).unwrap();
+        if step % 2 == 0 {
+            solver.prepare().unwrap();
+            solver.feedback(x0.as_slice()).unwrap();
+            rti_steps += 1;
+        } else {
+            solver.ocp_mut().set_x0(x0.as_slice()).unwrap();
+            sqp_iterations += solver.solve().unwrap().sqp_iterations;
+        }
+        // Move the "plant" along the first predicted state.
+        x0 = solver.states()[1];
+        solver.shift(0.01).unwrap();
+    }
+    let during = allocations() - before;
+    println!("{rti_steps} RTI steps and {sqp_iterations} SQP iterations: {during} allocations");
+    assert!(sqp_iterations > 100, "the loop must exercise the SQP path");
+    assert_eq!(during, 0, "the solve path allocated");
+}
