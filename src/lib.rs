@@ -33,6 +33,8 @@ pub mod instance;
 pub mod model;
 pub mod ocp;
 pub mod qp;
+pub mod report;
+pub mod sim;
 pub mod spec;
 pub mod sqp;
 pub mod trajectory;

@@ -7,9 +7,13 @@ use clap::{Parser, Subcommand, ValueEnum};
 use nalgebra::SVector;
 use serde::Serialize;
 
+use indicatif::{ProgressBar, ProgressStyle};
 use kestrel::benchmark::{NY, NY_E, QuadrotorOcpConfig};
 use kestrel::instance::Instance;
 use kestrel::models::quadrotor;
+use kestrel::report::{self, Summary};
+use kestrel::sim::scenario::{self, PlantKind, Scenario};
+use kestrel::sim::{ClosedLoopConfig, SolverMode, fly_rk4};
 use kestrel::spec::BenchmarkSpec;
 use kestrel::sqp::{SqpSettings, SqpStatus};
 
@@ -45,12 +49,76 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Fly one scenario in closed loop: prints the summary table, writes a
+    /// CSV log, plots and (with --json) the run summary.
+    Track {
+        /// A built-in scenario (line, circle, lemniscate, wind, infeasible:
+        /// the spec's [trajectory.*] sections) or a scenario file (.toml).
+        scenario: String,
+        /// SQP to convergence or RTI (one QP per step, prepare + feedback);
+        /// default: the scenario file's `solver`, else rti.
+        #[arg(long, value_enum)]
+        solver: Option<SolverKind>,
+        /// Plant; default: the scenario file's `plant`, else rk4.
+        #[arg(long, value_enum)]
+        plant: Option<PlantArg>,
+        /// Output folder for the CSV log and the plots
+        /// (default out/<scenario>-<solver>-<plant>/; with several runs, one
+        /// subfolder each).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Write the run summary as JSON here (an array for several runs).
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Wind force in m g for the wind scenario (default: each recorded
+        /// fraction of the spec in turn).
+        #[arg(long)]
+        wind_fraction: Option<f64>,
+        /// Skip the PNG plots.
+        #[arg(long)]
+        no_plots: bool,
+    },
+    /// Fly every built-in scenario with both solvers and print one summary
+    /// table (Markdown).
+    Bench {
+        /// Write all run summaries as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Only these scenarios (comma-separated built-in names).
+        #[arg(long, value_delimiter = ',')]
+        only: Vec<String>,
+        /// Only these solvers (comma-separated: sqp, rti).
+        #[arg(long, value_delimiter = ',', value_enum)]
+        solvers: Vec<SolverKind>,
+        /// Also write each run's CSV log (and plots, unless --no-plots)
+        /// into DIR/<scenario>-<solver>-<plant>/.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// With --out: skip the PNG plots.
+        #[arg(long)]
+        no_plots: bool,
+    },
 }
 
 #[derive(Clone, Copy, ValueEnum)]
+enum PlantArg {
+    /// The model itself, RK4 at the plant step (the acados anchor's plant).
+    Rk4,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum SolverKind {
     Sqp,
     Rti,
+}
+
+impl SolverKind {
+    fn mode(self) -> SolverMode {
+        match self {
+            Self::Sqp => SolverMode::Sqp,
+            Self::Rti => SolverMode::Rti,
+        }
+    }
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -97,7 +165,149 @@ fn run(cli: Cli) -> Result<(), String> {
         Command::Solve { instance, solver, qp: QpKind::Clarabel, tol, max_iter, out } => {
             solve(&spec, &instance, solver, tol, max_iter, out.as_deref())
         }
+        Command::Track { scenario, solver, plant, out, json, wind_fraction, no_plots } => {
+            let (spec, scenarios, file_solver) =
+                scenario::resolve(&spec, &scenario, wind_fraction).map_err(|e| e.to_string())?;
+            let mode = solver.map(SolverKind::mode).or(file_solver).unwrap_or(SolverMode::Rti);
+            let plant = plant.map(|PlantArg::Rk4| PlantKind::Rk4);
+            let several = scenarios.len() > 1;
+            let mut summaries = Vec::new();
+            for mut sc in scenarios {
+                if let Some(p) = plant {
+                    sc.plant = p;
+                }
+                let dir = match &out {
+                    Some(d) if several => d.join(run_dir_name(&sc, mode)),
+                    Some(d) => d.clone(),
+                    None => Path::new("out").join(run_dir_name(&sc, mode)),
+                };
+                let summary = fly_and_write(&spec, &sc, mode, Some(&dir), !no_plots, true)?;
+                summaries.push(summary);
+            }
+            print_tables(&summaries);
+            if let Some(file) = json {
+                let text = if several {
+                    serde_json::to_string_pretty(&summaries)
+                } else {
+                    serde_json::to_string_pretty(&summaries[0])
+                }
+                .map_err(|e| e.to_string())?;
+                write_text(&file, &text)?;
+            }
+            Ok(())
+        }
+        Command::Bench { json, only, solvers, out, no_plots } => {
+            bench(&spec, &only, &solvers, json.as_deref(), out.as_deref(), !no_plots)
+        }
     }
+}
+
+fn run_dir_name(sc: &Scenario, mode: SolverMode) -> String {
+    format!("{}-{}-{}", sc.name, mode, sc.plant.name())
+}
+
+fn write_text(file: &Path, text: &str) -> Result<(), String> {
+    if let Some(parent) = file.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).map_err(|e| format!("cannot create {}: {e}", parent.display()))?;
+    }
+    std::fs::write(file, format!("{text}\n")).map_err(|e| format!("cannot write {}: {e}", file.display()))
+}
+
+/// Flies one scenario (progress bar on stderr), writes the CSV log and the
+/// plots into `dir` when given, and returns the summary.
+fn fly_and_write(
+    spec: &BenchmarkSpec,
+    sc: &Scenario,
+    mode: SolverMode,
+    dir: Option<&Path>,
+    plots: bool,
+    announce: bool,
+) -> Result<Summary, String> {
+    let config = ClosedLoopConfig::from_spec(spec, mode);
+    let bar = ProgressBar::new((sc.duration / config.control_period).round() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{prefix:>24} [{bar:30}] {pos}/{len} steps {elapsed_precise} eta {eta}")
+            .map_err(|e| e.to_string())?
+            .progress_chars("=> "),
+    );
+    bar.set_prefix(format!("{} {} {}", sc.name, mode, sc.plant.name()));
+    let log = match sc.plant {
+        PlantKind::Rk4 => fly_rk4(&config, sc, |i, _| {
+            if i % 10 == 0 {
+                bar.set_position(i as u64);
+            }
+        }),
+    }
+    .map_err(|e| format!("{}: {e}", sc.name))?;
+    bar.finish_and_clear();
+    let summary = Summary::of(&log);
+    if let Some(dir) = dir {
+        std::fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+        let csv = dir.join("log.csv");
+        report::write_csv_file(&log, &csv).map_err(|e| format!("cannot write {}: {e}", csv.display()))?;
+        let json = serde_json::to_string_pretty(&summary).map_err(|e| e.to_string())?;
+        write_text(&dir.join("summary.json"), &json)?;
+        let mut written = vec![csv];
+        if plots {
+            written.extend(report::plot::write_all(&log, dir).map_err(|e| format!("plots in {}: {e}", dir.display()))?);
+        }
+        if announce {
+            eprintln!(
+                "kestrel track: {} {} {}: wrote {} files into {}",
+                sc.name,
+                mode,
+                sc.plant.name(),
+                written.len() + 1,
+                dir.display()
+            );
+        }
+    }
+    Ok(summary)
+}
+
+fn print_tables(summaries: &[Summary]) {
+    println!("{}", report::markdown_table(summaries));
+    let phases = report::rti_phase_table(summaries);
+    if !phases.is_empty() {
+        println!("{phases}");
+    }
+}
+
+fn bench(
+    spec: &BenchmarkSpec,
+    only: &[String],
+    solvers: &[SolverKind],
+    json: Option<&Path>,
+    out: Option<&Path>,
+    plots: bool,
+) -> Result<(), String> {
+    let names: Vec<String> =
+        if only.is_empty() { scenario::BUILTIN.iter().map(|s| (*s).to_owned()).collect() } else { only.to_vec() };
+    let modes: Vec<SolverMode> = if solvers.is_empty() {
+        vec![SolverMode::Sqp, SolverMode::Rti]
+    } else {
+        solvers.iter().map(|s| s.mode()).collect()
+    };
+    let mut summaries = Vec::new();
+    for name in &names {
+        let scenarios = Scenario::builtin(spec, name, None).map_err(|e| e.to_string())?;
+        for &mode in &modes {
+            for sc in &scenarios {
+                let dir = out.map(|d| d.join(run_dir_name(sc, mode)));
+                summaries.push(fly_and_write(spec, sc, mode, dir.as_deref(), plots, false)?);
+            }
+        }
+    }
+    print_tables(&summaries);
+    if let Some(file) = json {
+        let text = serde_json::to_string_pretty(&serde_json::json!({
+            "schema": "kestrel-bench/1",
+            "runs": summaries,
+        }))
+        .map_err(|e| e.to_string())?;
+        write_text(file, &text)?;
+    }
+    Ok(())
 }
 
 fn fixed<const N: usize>(field: &str, values: &[f64]) -> Result<[f64; N], String> {

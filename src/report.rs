@@ -1,0 +1,425 @@
+//! Reports of closed-loop runs: summary statistics (and their JSON), the
+//! CSV log, Markdown tables and PNG plots ([`plot`]).
+
+pub mod plot;
+
+use std::io::Write;
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::models::quadrotor;
+use crate::sim::closed_loop::{RunLog, SolverMode, StepStatus};
+use crate::sim::plant::tilt_cosine;
+
+/// Statistics of a series (times in ms per control step).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Stats {
+    /// Smallest value.
+    pub min: f64,
+    /// Mean.
+    pub mean: f64,
+    /// Population standard deviation.
+    pub std: f64,
+    /// Median (linear interpolation, as numpy's default).
+    pub p50: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Largest value.
+    pub max: f64,
+    /// Number of values.
+    pub n: usize,
+}
+
+impl Stats {
+    /// Statistics of `values` (all zero for an empty series).
+    #[must_use]
+    pub fn of(values: &[f64]) -> Self {
+        if values.is_empty() {
+            return Self::default();
+        }
+        let n = values.len();
+        let mean = values.iter().sum::<f64>() / n as f64;
+        let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n as f64;
+        let mut sorted = values.to_vec();
+        sorted.sort_by(f64::total_cmp);
+        Self {
+            min: sorted[0],
+            mean,
+            std: var.sqrt(),
+            p50: percentile(&sorted, 50.0),
+            p99: percentile(&sorted, 99.0),
+            max: sorted[n - 1],
+            n,
+        }
+    }
+}
+
+/// Percentile `p` (0..=100) of sorted values, linear interpolation between
+/// closest ranks (numpy's default method).
+#[must_use]
+pub fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let pos = p / 100.0 * (sorted.len() - 1) as f64;
+    let (lo, hi) = (pos.floor() as usize, pos.ceil() as usize);
+    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+}
+
+/// Mean and maximum of an iteration count.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct IterStats {
+    /// Mean per control step.
+    pub mean: f64,
+    /// Largest in one control step.
+    pub max: usize,
+}
+
+impl IterStats {
+    fn of(values: impl Iterator<Item = usize>) -> Self {
+        let (mut sum, mut n, mut max) = (0usize, 0usize, 0usize);
+        for v in values {
+            sum += v;
+            n += 1;
+            max = max.max(v);
+        }
+        Self { mean: if n == 0 { 0.0 } else { sum as f64 / n as f64 }, max }
+    }
+}
+
+/// Steps with inputs on a bound.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Saturation {
+    /// Steps with any input on a bound.
+    pub any: usize,
+    /// Steps with `fz`, `tx`, `ty`, `tz` on a bound.
+    pub per_input: [usize; quadrotor::NU],
+    /// `any` as a fraction of the steps.
+    pub fraction_any: f64,
+    /// Steps with a rotor thrust (inverse mixer) outside `[0, F_max]` by more
+    /// than 1e-9 N: the input box is a relaxation of the rotor limits.
+    pub rotor_out_of_range: usize,
+}
+
+/// The run summary written by `--json`: the fields of issue 4 and a few more.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Summary {
+    /// Scenario name.
+    pub scenario: String,
+    /// `sqp` or `rti`.
+    pub solver: SolverMode,
+    /// Plant name.
+    pub plant: String,
+    /// QP engine.
+    pub qp_engine: String,
+    /// Control steps flown.
+    pub steps: usize,
+    /// Simulated time (s).
+    pub duration_s: f64,
+    /// Wind force in `m g` (wind runs).
+    pub wind_fraction: Option<f64>,
+    /// Per-axis position RMSE over the control instants, `t = 0` included (m).
+    pub rmse_m: [f64; 3],
+    /// RMSE of `|r - r_des|` (m).
+    pub rmse_norm_m: f64,
+    /// Largest `|r - r_des|` (m).
+    pub max_error_m: f64,
+    /// `|r - r_des|` at the end (m).
+    pub final_error_m: f64,
+    /// Controller time per step (ms): RTI prepare + feedback, or SQP solve.
+    pub solve_ms: Stats,
+    /// RTI preparation (ms); `null` for SQP.
+    pub prepare_ms: Option<Stats>,
+    /// RTI feedback (ms); `null` for SQP.
+    pub feedback_ms: Option<Stats>,
+    /// SQP iterations per step.
+    pub sqp_iterations: IterStats,
+    /// QP iterations per step (summed over its SQP iterations).
+    pub qp_iterations: IterStats,
+    /// SQP steps that stopped at the iteration limit.
+    pub max_iteration_steps: usize,
+    /// Steps whose solver call failed.
+    pub failed_steps: usize,
+    /// Input saturation.
+    pub saturation: Saturation,
+    /// The error exceeded the loss threshold.
+    pub lost: bool,
+    /// When it first did (s).
+    pub t_lost_s: Option<f64>,
+    /// The loss threshold (m).
+    pub loss_threshold_m: f64,
+    /// Body z axis pointed down at some instant.
+    pub flipped: bool,
+    /// The run was stopped (error above 20 m or a non-finite state).
+    pub diverged: bool,
+    /// Largest tilt of the body z axis from the vertical (deg).
+    pub max_tilt_deg: f64,
+    /// Largest body rate component (rad/s).
+    pub max_rate_rad_s: f64,
+    /// Lowest altitude reached (m).
+    pub min_altitude_m: f64,
+    /// The reference was tracked: not lost and not flipped.
+    pub trackable: bool,
+}
+
+impl Summary {
+    /// Summarises a run.
+    #[must_use]
+    pub fn of(log: &RunLog) -> Self {
+        let samples = &log.samples;
+        let n = samples.len().max(1) as f64;
+        let mut sq = [0.0; 3];
+        let mut norm_sq = 0.0;
+        let (mut max_err, mut t_lost) = (0.0_f64, None);
+        let (mut max_tilt, mut max_rate, mut min_z) = (0.0_f64, 0.0_f64, f64::INFINITY);
+        for s in samples {
+            let e = s.position_error();
+            for a in 0..3 {
+                sq[a] += e[a] * e[a];
+            }
+            let en = e.norm();
+            norm_sq += en * en;
+            max_err = max_err.max(en);
+            if t_lost.is_none() && en > log.loss_threshold {
+                t_lost = Some(s.t);
+            }
+            max_tilt = max_tilt.max(tilt_cosine(&s.x).clamp(-1.0, 1.0).acos().to_degrees());
+            max_rate = max_rate.max(s.x.fixed_rows::<3>(quadrotor::state::WX).amax());
+            min_z = min_z.min(s.x[quadrotor::state::PZ]);
+        }
+        let steps = &log.steps;
+        let mut saturation = Saturation::default();
+        for st in steps {
+            if st.saturated.iter().any(|&b| b) {
+                saturation.any += 1;
+            }
+            for (count, &b) in saturation.per_input.iter_mut().zip(&st.saturated) {
+                *count += usize::from(b);
+            }
+            if st.rotor.iter().any(|&f| f < -1e-9 || f > log.f_max + 1e-9) {
+                saturation.rotor_out_of_range += 1;
+            }
+        }
+        saturation.fraction_any = if steps.is_empty() { 0.0 } else { saturation.any as f64 / steps.len() as f64 };
+        let times: Vec<f64> = steps.iter().map(|s| s.solve_ms).collect();
+        let rti = log.mode == SolverMode::Rti;
+        let phase =
+            |f: fn(&crate::sim::StepRecord) -> f64| rti.then(|| Stats::of(&steps.iter().map(f).collect::<Vec<_>>()));
+        let lost = t_lost.is_some();
+        let flipped = log.flipped();
+        Self {
+            scenario: log.scenario.clone(),
+            solver: log.mode,
+            plant: log.plant.clone(),
+            qp_engine: log.qp_engine.clone(),
+            steps: steps.len(),
+            duration_s: samples.last().map_or(0.0, |s| s.t),
+            wind_fraction: log.wind_fraction,
+            rmse_m: sq.map(|v| (v / n).sqrt()),
+            rmse_norm_m: (norm_sq / n).sqrt(),
+            max_error_m: max_err,
+            final_error_m: samples.last().map_or(0.0, |s| s.position_error().norm()),
+            solve_ms: Stats::of(&times),
+            prepare_ms: phase(|s| s.prepare_ms),
+            feedback_ms: phase(|s| s.feedback_ms),
+            sqp_iterations: IterStats::of(steps.iter().map(|s| s.sqp_iterations)),
+            qp_iterations: IterStats::of(steps.iter().map(|s| s.qp_iterations)),
+            max_iteration_steps: steps.iter().filter(|s| s.status == StepStatus::MaxIterations).count(),
+            failed_steps: steps.iter().filter(|s| s.status == StepStatus::Failed).count(),
+            saturation,
+            lost,
+            t_lost_s: t_lost,
+            loss_threshold_m: log.loss_threshold,
+            flipped,
+            diverged: log.diverged,
+            max_tilt_deg: max_tilt,
+            max_rate_rad_s: max_rate,
+            min_altitude_m: min_z,
+            trackable: !lost && !flipped,
+        }
+    }
+}
+
+/// Header of [`markdown_table`].
+const TABLE_HEADER: &str = "| scenario | solver | plant | RMSE x / y / z (mm) | max e (m) | final e (m) \
+| solve ms mean / std / p50 / p99 / max | SQP it mean / max | QP it mean / max | sat. steps (fz/tx/ty/tz) \
+| lost | flipped | max tilt (deg) |\n\
+|---|---|---|---|---:|---:|---|---|---|---|---|---|---:|\n";
+
+/// One Markdown row per run: tracking, solve time, iterations, saturation.
+#[must_use]
+pub fn markdown_table(summaries: &[Summary]) -> String {
+    let mut out = String::from(TABLE_HEADER);
+    for s in summaries {
+        let t = &s.solve_ms;
+        let sat = &s.saturation;
+        let lost = match s.t_lost_s {
+            Some(t) => format!("yes at {t:.2} s"),
+            None => "no".into(),
+        };
+        out += &format!(
+            "| {} | {} | {} | {:.2} / {:.2} / {:.2} | {:.4} | {:.4} | {:.2} / {:.2} / {:.2} / {:.2} / {:.2} \
+| {:.2} / {} | {:.2} / {} | {} ({}/{}/{}/{}) | {}{} | {} | {:.1} |\n",
+            s.scenario,
+            s.solver,
+            s.plant,
+            s.rmse_m[0] * 1e3,
+            s.rmse_m[1] * 1e3,
+            s.rmse_m[2] * 1e3,
+            s.max_error_m,
+            s.final_error_m,
+            t.mean,
+            t.std,
+            t.p50,
+            t.p99,
+            t.max,
+            s.sqp_iterations.mean,
+            s.sqp_iterations.max,
+            s.qp_iterations.mean,
+            s.qp_iterations.max,
+            sat.any,
+            sat.per_input[0],
+            sat.per_input[1],
+            sat.per_input[2],
+            sat.per_input[3],
+            lost,
+            if s.diverged { " (diverged)" } else { "" },
+            if s.flipped { "yes" } else { "no" },
+            s.max_tilt_deg,
+        );
+    }
+    out
+}
+
+/// RTI phases, one Markdown row per RTI run (ms, mean / p50 / p99 / max).
+#[must_use]
+pub fn rti_phase_table(summaries: &[Summary]) -> String {
+    let mut out = String::from(
+        "| scenario | plant | prepare ms mean / p50 / p99 / max | feedback ms mean / p50 / p99 / max |\n|---|---|---|---|\n",
+    );
+    let mut any = false;
+    for s in summaries {
+        if let (Some(p), Some(f)) = (&s.prepare_ms, &s.feedback_ms) {
+            any = true;
+            out += &format!(
+                "| {} | {} | {:.3} / {:.3} / {:.3} / {:.3} | {:.3} / {:.3} / {:.3} / {:.3} |\n",
+                s.scenario, s.plant, p.mean, p.p50, p.p99, p.max, f.mean, f.p50, f.p99, f.max
+            );
+        }
+    }
+    if any { out } else { String::new() }
+}
+
+/// Columns of the CSV log, in order.
+pub const CSV_COLUMNS: [&str; 52] = [
+    "t",
+    "px",
+    "py",
+    "pz",
+    "vx",
+    "vy",
+    "vz",
+    "qw",
+    "qx",
+    "qy",
+    "qz",
+    "wx",
+    "wy",
+    "wz",
+    "px_ref",
+    "py_ref",
+    "pz_ref",
+    "vx_ref",
+    "vy_ref",
+    "vz_ref",
+    "qw_ref",
+    "qx_ref",
+    "qy_ref",
+    "qz_ref",
+    "error",
+    "fz",
+    "tx",
+    "ty",
+    "tz",
+    "f1",
+    "f2",
+    "f3",
+    "f4",
+    "solve_ms",
+    "prepare_ms",
+    "feedback_ms",
+    "sqp_iterations",
+    "qp_iterations",
+    "status",
+    "sat_fz",
+    "sat_tx",
+    "sat_ty",
+    "sat_tz",
+    "fext_x",
+    "fext_y",
+    "fext_z",
+    "tilt_deg",
+    "ex",
+    "ey",
+    "ez",
+    "scenario",
+    "solver",
+];
+
+/// Writes the CSV log: one row per control instant `t_i`, with the state
+/// and reference at `t_i` and the input held from `t_i` on (empty in the
+/// last row, after the final step).
+///
+/// # Errors
+/// I/O errors.
+pub fn write_csv(log: &RunLog, mut w: impl Write) -> std::io::Result<()> {
+    writeln!(w, "{}", CSV_COLUMNS.join(","))?;
+    for (i, s) in log.samples.iter().enumerate() {
+        let mut row: Vec<String> = Vec::with_capacity(CSV_COLUMNS.len());
+        row.push(format!("{:.3}", s.t));
+        row.extend(s.x.iter().map(|v| format!("{v:.9e}")));
+        row.extend(s.r_ref.iter().chain(s.v_ref.iter()).chain(s.q_ref.iter()).map(|v| format!("{v:.9e}")));
+        let e = s.position_error();
+        row.push(format!("{:.6e}", e.norm()));
+        match log.steps.get(i) {
+            Some(st) => {
+                row.extend(st.u.iter().chain(st.rotor.iter()).map(|v| format!("{v:.9e}")));
+                row.push(format!("{:.4}", st.solve_ms));
+                row.push(format!("{:.4}", st.prepare_ms));
+                row.push(format!("{:.4}", st.feedback_ms));
+                row.push(st.sqp_iterations.to_string());
+                row.push(st.qp_iterations.to_string());
+                row.push(
+                    match st.status {
+                        StepStatus::Converged => "converged",
+                        StepStatus::MaxIterations => "max_iterations",
+                        StepStatus::RtiStep => "rti_step",
+                        StepStatus::Failed => "failed",
+                    }
+                    .into(),
+                );
+                row.extend(st.saturated.iter().map(|&b| u8::from(b).to_string()));
+                row.extend(st.f_ext.iter().map(|v| format!("{v:.6e}")));
+            }
+            None => row.extend(std::iter::repeat_n(String::new(), 21)),
+        }
+        row.push(format!("{:.4}", tilt_cosine(&s.x).clamp(-1.0, 1.0).acos().to_degrees()));
+        row.extend(e.iter().map(|v| format!("{v:.6e}")));
+        row.push(log.scenario.clone());
+        row.push(log.mode.to_string());
+        writeln!(w, "{}", row.join(","))?;
+    }
+    Ok(())
+}
+
+/// Writes the CSV log to `path`.
+///
+/// # Errors
+/// I/O errors.
+pub fn write_csv_file(log: &RunLog, path: &Path) -> std::io::Result<()> {
+    let file = std::fs::File::create(path)?;
+    let mut w = std::io::BufWriter::new(file);
+    write_csv(log, &mut w)?;
+    w.flush()
+}

@@ -1,0 +1,35 @@
+//! Closed-loop flight: plants, scenarios and the closed-loop runner.
+//!
+//! The runner sees the controller only through the public solver API
+//! ([`crate::sqp::Solver`]: `shift`, `ocp_mut`, `prepare`/`feedback` or
+//! `solve`), as an embedding application would, and the plant only through
+//! [`Plant`]. Timing follows `[closed_loop]` of the benchmark toml: plant
+//! step 1 ms, controller at 100 Hz with zero-order hold.
+
+pub mod closed_loop;
+pub mod plant;
+pub mod scenario;
+
+pub use closed_loop::{ClosedLoopConfig, RunLog, Sample, SolverMode, StepRecord, StepStatus, fly, fly_rk4};
+pub use plant::{Disturbance, Plant, Rk4Plant};
+pub use scenario::{PlantKind, Scenario, ScenarioError};
+
+/// Errors of a closed-loop run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum SimError {
+    /// Inconsistent configuration (steps, durations, initial state).
+    #[error("invalid closed-loop configuration: {0}")]
+    Config(String),
+    /// The plant integration failed.
+    #[error("plant failed at t = {t:.3} s: {reason}")]
+    Plant {
+        /// Simulation time (s).
+        t: f64,
+        /// What failed.
+        reason: String,
+    },
+    /// The controller could not be built or its problem data was rejected.
+    #[error("controller: {0}")]
+    Controller(String),
+}

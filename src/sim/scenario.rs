@@ -1,0 +1,404 @@
+//! Scenarios: a trajectory, a disturbance, a plant and a duration.
+//!
+//! The built-in scenarios are the benchmark toml's `[trajectory.*]`
+//! sections (`line`, `circle`, `lemniscate`, `wind`, `infeasible`); a
+//! `line_with_wind` section expands into one run per recorded force
+//! fraction. Scenario files (TOML, see `scenarios/`) name a spec (vehicle
+//! and OCP), a trajectory of it, the plant, a disturbance and a duration.
+
+use std::path::{Path, PathBuf};
+
+use nalgebra::Vector3;
+use serde::Deserialize;
+
+use crate::sim::closed_loop::SolverMode;
+use crate::sim::plant::Disturbance;
+use crate::spec::{BenchmarkSpec, SpecError, TrajectorySpec};
+use crate::trajectory::Trajectory;
+
+/// Names of the built-in scenarios, in the order `kestrel bench` flies them.
+pub const BUILTIN: [&str; 5] = ["line", "circle", "lemniscate", "wind", "infeasible"];
+
+/// Which plant flies the scenario.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PlantKind {
+    /// The model itself, RK4 at the plant step ([`crate::sim::Rk4Plant`]).
+    Rk4,
+}
+
+impl PlantKind {
+    /// The name used on the command line and in files.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Rk4 => "rk4",
+        }
+    }
+
+    /// Parses a plant name.
+    ///
+    /// # Errors
+    /// A message listing the known plants.
+    pub fn parse(name: &str) -> Result<Self, String> {
+        match name {
+            "rk4" => Ok(Self::Rk4),
+            other => Err(format!("unknown plant `{other}` (known: rk4)")),
+        }
+    }
+}
+
+/// One closed-loop run to fly.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scenario {
+    /// Name (`line`, `wind-0.10`, or a file's `name`).
+    pub name: String,
+    /// The reference.
+    pub trajectory: Trajectory,
+    /// External force on the plant.
+    pub disturbance: Disturbance,
+    /// Length of the run (s); the reference is held after its end.
+    pub duration: f64,
+    /// The plant.
+    pub plant: PlantKind,
+    /// For wind runs: the force in units of `m g`.
+    pub wind_fraction: Option<f64>,
+}
+
+/// Errors in finding or reading a scenario.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ScenarioError {
+    /// Neither a trajectory of the spec nor a file.
+    #[error("unknown scenario `{name}`: expected one of {} or a scenario file (.toml)", known.join(", "))]
+    Unknown {
+        /// What was asked for.
+        name: String,
+        /// The spec's trajectory names.
+        known: Vec<String>,
+    },
+    /// The file cannot be read.
+    #[error("cannot read scenario file {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// TOML syntax, unknown or missing keys, wrong types (the message names the key).
+    #[error("{origin}: {message}")]
+    Parse {
+        /// The file.
+        origin: String,
+        /// The parser's message with the key and line.
+        message: String,
+    },
+    /// A value that is out of range or inconsistent.
+    #[error("{origin}: key `{key}`: {reason}")]
+    Invalid {
+        /// The file.
+        origin: String,
+        /// Dotted key.
+        key: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// The spec the file names is invalid.
+    #[error(transparent)]
+    Spec(#[from] SpecError),
+}
+
+impl ScenarioError {
+    /// The offending key, where there is one.
+    #[must_use]
+    pub fn key(&self) -> Option<&str> {
+        match self {
+            Self::Invalid { key, .. } => Some(key),
+            Self::Spec(e) => e.key(),
+            _ => None,
+        }
+    }
+}
+
+impl Scenario {
+    /// The scenarios of the spec's `[trajectory.<name>]`: one, or one per
+    /// force fraction for a `line_with_wind` entry (`wind_fraction`
+    /// replaces the recorded fractions).
+    ///
+    /// # Errors
+    /// [`ScenarioError::Unknown`] if the spec has no such trajectory;
+    /// [`ScenarioError::Invalid`] for a bad `wind_fraction`.
+    pub fn builtin(spec: &BenchmarkSpec, name: &str, wind_fraction: Option<f64>) -> Result<Vec<Self>, ScenarioError> {
+        let entry = spec.trajectory_spec(name).map_err(|_| ScenarioError::Unknown {
+            name: name.to_owned(),
+            known: spec.trajectory_names().iter().map(|s| (*s).to_owned()).collect(),
+        })?;
+        let trajectory = spec.trajectory(name)?;
+        let duration = trajectory.duration();
+        match entry {
+            TrajectorySpec::LineWithWind { .. } => {
+                let wind = entry.wind().expect("a line_with_wind entry has a wind");
+                let fractions = match wind_fraction {
+                    Some(f) => {
+                        check_fraction(f, "--wind-fraction", "command line")?;
+                        vec![f]
+                    }
+                    None => wind.fractions.clone(),
+                };
+                Ok(fractions
+                    .into_iter()
+                    .map(|f| Self {
+                        name: format!("{name}-{f:.2}"),
+                        trajectory: trajectory.clone(),
+                        disturbance: Disturbance::Constant(wind.force(f, &spec.vehicle)),
+                        duration,
+                        plant: PlantKind::Rk4,
+                        wind_fraction: Some(f),
+                    })
+                    .collect())
+            }
+            _ => Ok(vec![Self {
+                name: name.to_owned(),
+                trajectory,
+                disturbance: Disturbance::None,
+                duration,
+                plant: PlantKind::Rk4,
+                wind_fraction: None,
+            }]),
+        }
+    }
+}
+
+fn check_fraction(f: f64, key: &str, origin: &str) -> Result<(), ScenarioError> {
+    if f.is_finite() && f >= 0.0 {
+        Ok(())
+    } else {
+        Err(ScenarioError::Invalid {
+            origin: origin.into(),
+            key: key.into(),
+            reason: format!("must be a finite force fraction >= 0 (in m g), got {f}"),
+        })
+    }
+}
+
+/// A scenario file, read and resolved.
+#[derive(Debug, Clone)]
+pub struct ScenarioFile {
+    /// The spec it names (vehicle, OCP, closed-loop timing, trajectories).
+    pub spec: BenchmarkSpec,
+    /// The runs it defines (one; a wind trajectory without a disturbance
+    /// table expands as the built-in does).
+    pub scenarios: Vec<Scenario>,
+    /// Solver the file asks for, if any (the command line wins).
+    pub solver: Option<SolverMode>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawScenario {
+    name: Option<String>,
+    spec: Option<String>,
+    trajectory: String,
+    #[serde(default = "default_plant")]
+    plant: String,
+    solver: Option<String>,
+    duration: Option<f64>,
+    disturbance: Option<RawDisturbance>,
+}
+
+fn default_plant() -> String {
+    "rk4".into()
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDisturbance {
+    kind: String,
+    force: Option<[f64; 3]>,
+    fraction: Option<f64>,
+    direction: Option<[f64; 3]>,
+    peak: Option<[f64; 3]>,
+    peak_fraction: Option<f64>,
+    start: Option<f64>,
+    duration: Option<f64>,
+}
+
+impl ScenarioFile {
+    /// Reads a scenario file. `spec` is `"builtin"` (the default) or a path
+    /// relative to the file.
+    ///
+    /// # Errors
+    /// Every [`ScenarioError`], naming the key.
+    pub fn load(path: &Path) -> Result<Self, ScenarioError> {
+        let text =
+            std::fs::read_to_string(path).map_err(|source| ScenarioError::Io { path: path.to_path_buf(), source })?;
+        Self::parse(&text, &path.display().to_string(), path.parent())
+    }
+
+    /// Parses a scenario file's text; `origin` prefixes errors, `dir`
+    /// resolves a relative `spec` path.
+    ///
+    /// # Errors
+    /// As [`ScenarioFile::load`].
+    pub fn parse(text: &str, origin: &str, dir: Option<&Path>) -> Result<Self, ScenarioError> {
+        let raw: RawScenario =
+            toml::from_str(text).map_err(|e| ScenarioError::Parse { origin: origin.into(), message: e.to_string() })?;
+        let invalid =
+            |key: &str, reason: String| ScenarioError::Invalid { origin: origin.into(), key: key.into(), reason };
+        let spec = match raw.spec.as_deref() {
+            None | Some("builtin") => BenchmarkSpec::builtin(),
+            Some(p) => {
+                let p = Path::new(p);
+                let full = if p.is_relative() { dir.unwrap_or(Path::new(".")).join(p) } else { p.to_path_buf() };
+                BenchmarkSpec::load(&full)?
+            }
+        };
+        let plant = PlantKind::parse(&raw.plant).map_err(|e| invalid("plant", e))?;
+        let solver = match raw.solver.as_deref() {
+            None => None,
+            Some("sqp") => Some(SolverMode::Sqp),
+            Some("rti") => Some(SolverMode::Rti),
+            Some(other) => return Err(invalid("solver", format!("unknown solver `{other}` (known: sqp, rti)"))),
+        };
+        if spec.trajectory_spec(&raw.trajectory).is_err() {
+            return Err(invalid(
+                "trajectory",
+                format!(
+                    "no trajectory `{}` in the spec (known: {})",
+                    raw.trajectory,
+                    spec.trajectory_names().join(", ")
+                ),
+            ));
+        }
+        let mut scenarios = match &raw.disturbance {
+            // A wind trajectory without its own disturbance flies its fractions.
+            None => Scenario::builtin(&spec, &raw.trajectory, None)?,
+            Some(d) => {
+                let trajectory = spec.trajectory(&raw.trajectory)?;
+                let disturbance = parse_disturbance(d, &spec, origin)?;
+                vec![Scenario {
+                    name: raw.trajectory.clone(),
+                    duration: trajectory.duration(),
+                    trajectory,
+                    disturbance,
+                    plant,
+                    wind_fraction: d.fraction.filter(|_| d.kind == "constant"),
+                }]
+            }
+        };
+        if let Some(duration) = raw.duration {
+            if !(duration.is_finite() && duration > 0.0) {
+                return Err(invalid("duration", format!("must be positive, got {duration}")));
+            }
+        }
+        let single = scenarios.len() == 1;
+        for s in &mut scenarios {
+            s.plant = plant;
+            if let Some(duration) = raw.duration {
+                s.duration = duration;
+            }
+            if let Some(name) = &raw.name {
+                s.name = if single { name.clone() } else { format!("{name}-{:.2}", s.wind_fraction.unwrap_or(0.0)) };
+            }
+        }
+        Ok(Self { spec, scenarios, solver })
+    }
+}
+
+fn parse_disturbance(d: &RawDisturbance, spec: &BenchmarkSpec, origin: &str) -> Result<Disturbance, ScenarioError> {
+    let invalid = |key: &str, reason: String| ScenarioError::Invalid {
+        origin: origin.into(),
+        key: format!("disturbance.{key}"),
+        reason,
+    };
+    let weight = spec.vehicle.hover_thrust();
+    let direction = match d.direction {
+        None => None,
+        Some(v) => {
+            let v = Vector3::from(v);
+            let n = v.norm();
+            if !(n.is_finite() && n > 0.0) {
+                return Err(invalid("direction", "must be a non-zero finite vector".into()));
+            }
+            Some(v / n)
+        }
+    };
+    // A force given either in N (`force`/`peak`) or as a fraction of m g along `direction`.
+    let force =
+        |vec: Option<[f64; 3]>, frac: Option<f64>, vkey: &str, fkey: &str| -> Result<Vector3<f64>, ScenarioError> {
+            match (vec, frac) {
+                (Some(_), Some(_)) => {
+                    Err(invalid(fkey, format!("give either `{vkey}` (N) or `{fkey}` (m g), not both")))
+                }
+                (Some(v), None) => {
+                    let v = Vector3::from(v);
+                    if v.iter().all(|x| x.is_finite()) { Ok(v) } else { Err(invalid(vkey, "must be finite".into())) }
+                }
+                (None, Some(f)) => {
+                    check_fraction(f, &format!("disturbance.{fkey}"), origin)?;
+                    let dir = direction.ok_or_else(|| invalid("direction", format!("required with `{fkey}`")))?;
+                    Ok(f * weight * dir)
+                }
+                (None, None) => Ok(Vector3::zeros()),
+            }
+        };
+    match d.kind.as_str() {
+        "none" => Ok(Disturbance::None),
+        "constant" => {
+            if d.force.is_none() && d.fraction.is_none() {
+                return Err(invalid("force", "kind = \"constant\" needs `force` (N) or `fraction` (m g)".into()));
+            }
+            Ok(Disturbance::Constant(force(d.force, d.fraction, "force", "fraction")?))
+        }
+        "gust" => {
+            let base = force(d.force, d.fraction, "force", "fraction")?;
+            if d.peak.is_none() && d.peak_fraction.is_none() {
+                return Err(invalid("peak", "kind = \"gust\" needs `peak` (N) or `peak_fraction` (m g)".into()));
+            }
+            let peak = force(d.peak, d.peak_fraction, "peak", "peak_fraction")?;
+            let start = d.start.ok_or_else(|| invalid("start", "required for kind = \"gust\"".into()))?;
+            let duration = d.duration.ok_or_else(|| invalid("duration", "required for kind = \"gust\"".into()))?;
+            if !(start.is_finite() && start >= 0.0) {
+                return Err(invalid("start", format!("must be >= 0, got {start}")));
+            }
+            if !(duration.is_finite() && duration > 0.0) {
+                return Err(invalid("duration", format!("must be positive, got {duration}")));
+            }
+            Ok(Disturbance::Gust { base, peak, start, duration })
+        }
+        other => Err(invalid("kind", format!("unknown disturbance kind `{other}` (known: none, constant, gust)"))),
+    }
+}
+
+/// Resolves a command-line scenario argument: a trajectory name of `spec`
+/// or a path to a scenario file. Returns the spec to fly with (the file's,
+/// for a file).
+///
+/// # Errors
+/// [`ScenarioError::Unknown`] for a name that is neither; the file's errors.
+pub fn resolve(
+    spec: &BenchmarkSpec,
+    arg: &str,
+    wind_fraction: Option<f64>,
+) -> Result<(BenchmarkSpec, Vec<Scenario>, Option<SolverMode>), ScenarioError> {
+    if spec.trajectory_spec(arg).is_ok() {
+        return Ok((spec.clone(), Scenario::builtin(spec, arg, wind_fraction)?, None));
+    }
+    let path = Path::new(arg);
+    if path.extension().is_some_and(|e| e == "toml") || path.is_file() {
+        let file = ScenarioFile::load(path)?;
+        if wind_fraction.is_some() {
+            return Err(ScenarioError::Invalid {
+                origin: "command line".into(),
+                key: "--wind-fraction".into(),
+                reason: format!("applies to a built-in wind scenario, not to the file {arg} (set its [disturbance])"),
+            });
+        }
+        let scenarios = file.scenarios;
+        return Ok((file.spec, scenarios, file.solver));
+    }
+    Err(ScenarioError::Unknown {
+        name: arg.to_owned(),
+        known: spec.trajectory_names().iter().map(|s| (*s).to_owned()).collect(),
+    })
+}
