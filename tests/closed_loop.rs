@@ -1,0 +1,407 @@
+//! Closed-loop acceptance (issue 4, items 1, 3, 4, 5) on the `rk4` plant,
+//! with the Clarabel QP engine:
+//!
+//! 1. RTI on line, circle and lemniscate, SQP on the line: per-axis RMSE
+//!    within 5 % (or 0.05 mm) of the acados anchor
+//!    (`data/benchmark/acados_anchor_rmse.json`, copied from
+//!    `../shared/anchors/acados/RESULTS.md`). SQP on the circle and the
+//!    lemniscate takes ~10-20 s each with Clarabel and is `#[ignore]`d:
+//!    `cargo test --release --test closed_loop -- --ignored`.
+//! 3. Wind 0.05 .. 0.3 m g on the line: max and final error reported
+//!    (`-- --nocapture`) and checked against the anchor's to 5 mm.
+//! 4. Infeasible fast circle (RTI): no flip, no ground hit, reported as not
+//!    trackable, back within 0.05 m at the final hover.
+//! 5. The plant alone: free fall, hover, constant push and constant yaw
+//!    torque against their analytic solutions.
+//!
+//! Plus the report (JSON fields, CSV, PNGs) and scenario files.
+
+use std::path::Path;
+
+use nalgebra::Vector3;
+use serde_json::Value;
+
+use kestrel::models::quadrotor::{self, state};
+use kestrel::report::{self, Summary};
+use kestrel::sim::plant::{Disturbance, Input, Plant, Rk4Plant, State, default_parameters, rest_state};
+use kestrel::sim::scenario::{self, Scenario, ScenarioFile};
+use kestrel::sim::{ClosedLoopConfig, SolverMode, fly_rk4};
+use kestrel::spec::BenchmarkSpec;
+
+fn anchor() -> Value {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/benchmark/acados_anchor_rmse.json");
+    serde_json::from_str(&std::fs::read_to_string(path).expect("anchor copy")).expect("anchor json")
+}
+
+fn anchor_mode(mode: SolverMode) -> &'static str {
+    match mode {
+        SolverMode::Sqp => "SQP",
+        SolverMode::Rti => "SQP_RTI",
+    }
+}
+
+fn fly(name: &str, mode: SolverMode) -> Summary {
+    let spec = BenchmarkSpec::builtin();
+    let scenarios = Scenario::builtin(&spec, name, None).expect("built-in scenario");
+    assert_eq!(scenarios.len(), 1);
+    let config = ClosedLoopConfig::from_spec(&spec, mode);
+    let log = fly_rk4(&config, &scenarios[0], |_, _| {}).expect("closed loop");
+    Summary::of(&log)
+}
+
+/// Acceptance 1: per-axis RMSE within 5 % or 0.05 mm of the anchor.
+fn check_against_anchor(name: &str, mode: SolverMode) {
+    let s = fly(name, mode);
+    let a = anchor();
+    let want = &a["tracking"][anchor_mode(mode)][name]["rmse_mm"];
+    let got = s.rmse_m.map(|v| v * 1e3);
+    println!(
+        "{name} {mode}: RMSE (mm) kestrel {:.3} / {:.3} / {:.3}, acados {want}; max e {:.4} m; solve ms p50 {:.2}",
+        got[0], got[1], got[2], s.max_error_m, s.solve_ms.p50
+    );
+    for axis in 0..3 {
+        let w = want[axis].as_f64().unwrap();
+        let tol = (0.05 * w).max(0.05);
+        assert!(
+            (got[axis] - w).abs() <= tol,
+            "{name} {mode} axis {axis}: RMSE {:.4} mm, anchor {w} mm (tolerance {tol:.3} mm)",
+            got[axis]
+        );
+    }
+    assert!(!s.lost && !s.flipped && !s.diverged, "{name} {mode}: {s:?}");
+    assert_eq!(s.failed_steps, 0);
+    assert_eq!(s.steps, (s.duration_s / 0.01).round() as usize);
+}
+
+#[test]
+fn rti_line_matches_acados() {
+    check_against_anchor("line", SolverMode::Rti);
+}
+
+#[test]
+fn rti_circle_matches_acados() {
+    check_against_anchor("circle", SolverMode::Rti);
+}
+
+#[test]
+fn rti_lemniscate_matches_acados() {
+    check_against_anchor("lemniscate", SolverMode::Rti);
+}
+
+#[test]
+fn sqp_line_matches_acados() {
+    check_against_anchor("line", SolverMode::Sqp);
+}
+
+#[test]
+#[ignore = "slow with Clarabel (~10 s): cargo test --release --test closed_loop -- --ignored"]
+fn sqp_circle_matches_acados() {
+    check_against_anchor("circle", SolverMode::Sqp);
+}
+
+#[test]
+#[ignore = "slow with Clarabel (~20 s): cargo test --release --test closed_loop -- --ignored"]
+fn sqp_lemniscate_matches_acados() {
+    check_against_anchor("lemniscate", SolverMode::Sqp);
+}
+
+/// Acceptance 3: the wind sweep on the line (the nominal controller keeps an
+/// offset that grows with the force).
+#[test]
+fn rti_wind_sweep_reports_offset() {
+    let spec = BenchmarkSpec::builtin();
+    let config = ClosedLoopConfig::from_spec(&spec, SolverMode::Rti);
+    let a = anchor();
+    let runs = Scenario::builtin(&spec, "wind", None).unwrap();
+    assert_eq!(runs.iter().map(|r| r.wind_fraction.unwrap()).collect::<Vec<_>>(), [0.05, 0.1, 0.2, 0.3]);
+    let mut last_final = 0.0;
+    for sc in &runs {
+        let s = Summary::of(&fly_rk4(&config, sc, |_, _| {}).unwrap());
+        let f = sc.wind_fraction.unwrap();
+        let key = format!("{f}");
+        let want = &a["wind"]["SQP_RTI"][key.as_str()];
+        let (want_max, want_final) = (want["max_err_m"].as_f64().unwrap(), want["final_err_m"].as_f64().unwrap());
+        println!(
+            "wind {f:.2} m g (rti): max e {:.4} m (acados {want_max}), final e {:.4} m (acados {want_final}), max tilt {:.1} deg",
+            s.max_error_m, s.final_error_m, s.max_tilt_deg
+        );
+        assert!((s.max_error_m - want_max).abs() < 5e-3, "wind {f}: max error {}", s.max_error_m);
+        assert!((s.final_error_m - want_final).abs() < 5e-3, "wind {f}: final error {}", s.final_error_m);
+        assert!(!s.lost && !s.flipped);
+        assert!(s.final_error_m > last_final, "the offset grows with the force");
+        last_final = s.final_error_m;
+    }
+}
+
+/// Acceptance 4: the infeasible fast circle with RTI.
+#[test]
+fn rti_infeasible_circle_survives_and_recovers() {
+    let spec = BenchmarkSpec::builtin();
+    let config = ClosedLoopConfig::from_spec(&spec, SolverMode::Rti);
+    let sc = &Scenario::builtin(&spec, "infeasible", None).unwrap()[0];
+    let log = fly_rk4(&config, sc, |_, _| {}).unwrap();
+    let s = Summary::of(&log);
+    println!(
+        "infeasible (rti): RMSE {:.1} / {:.1} / {:.1} mm, max e {:.3} m, lost at {:?} s, flipped {}, max tilt {:.1} deg, \
+         min z {:.4} m, final e {:.2e} m, saturated steps {} of {}",
+        s.rmse_m[0] * 1e3,
+        s.rmse_m[1] * 1e3,
+        s.rmse_m[2] * 1e3,
+        s.max_error_m,
+        s.t_lost_s,
+        s.flipped,
+        s.max_tilt_deg,
+        s.min_altitude_m,
+        s.final_error_m,
+        s.saturation.any,
+        s.steps
+    );
+    assert!(!s.flipped && s.max_tilt_deg < 90.0, "flipped: max tilt {} deg", s.max_tilt_deg);
+    assert!(!s.diverged);
+    // It starts on the ground (z = 0) and must not go below it (beyond 5 cm).
+    assert!(s.min_altitude_m > -0.05, "ground hit: min z {}", s.min_altitude_m);
+    // The reference is not trackable: the error exceeds the 0.5 m threshold during the lap ...
+    assert!(s.lost && !s.trackable, "{s:?}");
+    let t_lost = s.t_lost_s.unwrap();
+    assert!((1.0..2.5).contains(&t_lost), "lost at {t_lost} s (anchor: 1.65 s)");
+    assert!(s.saturation.any > 50, "the inputs saturate");
+    // ... and the error is back below 0.05 m once the reference is a hover again.
+    assert!(s.final_error_m < 0.05, "final error {}", s.final_error_m);
+    let hover_from = 1.0 + 1.5; // ascent + lap
+    let settled = log.samples.iter().filter(|x| x.t > hover_from + 1.5).all(|x| x.position_error().norm() < 0.05);
+    assert!(settled, "back within 0.05 m in the last 1.5 s of the hover");
+}
+
+/// Acceptance 5: free fall from rest: r = -g t^2 / 2, v = -g t (RK4 is exact
+/// for this quadratic), attitude untouched.
+#[test]
+fn plant_free_fall_is_analytic() {
+    let p = default_parameters();
+    let g = p[quadrotor::param::GRAVITY];
+    let mut plant = Rk4Plant::at_rest(&p, 1e-3, &Vector3::new(0.3, -0.2, 5.0)).unwrap();
+    plant.advance(&Input::zeros(), 1.0, &Disturbance::None).unwrap();
+    let x = plant.state();
+    let t = plant.time();
+    assert!((t - 1.0).abs() < 1e-12);
+    assert!((x[state::PZ] - (5.0 - 0.5 * g * t * t)).abs() < 1e-12, "z = {}", x[state::PZ]);
+    assert!((x[state::VZ] + g * t).abs() < 1e-12);
+    assert!((x[state::PX] - 0.3).abs() < 1e-15 && (x[state::PY] + 0.2).abs() < 1e-15);
+    assert_eq!(x[state::QW], 1.0);
+    assert!(x.fixed_rows::<3>(state::WX).amax() == 0.0);
+}
+
+/// Acceptance 5: hover thrust keeps the vehicle still.
+#[test]
+fn plant_hover_stays_put() {
+    let p = default_parameters();
+    let hover = p[quadrotor::param::MASS] * p[quadrotor::param::GRAVITY];
+    let r0 = Vector3::new(1.0, 2.0, 3.0);
+    let mut plant = Rk4Plant::at_rest(&p, 1e-3, &r0).unwrap();
+    plant.advance(&Input::new(hover, 0.0, 0.0, 0.0), 10.0, &Disturbance::None).unwrap();
+    let x = plant.state();
+    assert!((x - rest_state(&r0)).amax() < 1e-12, "drift {}", (x - rest_state(&r0)).amax());
+}
+
+/// A constant world force on the plant: x = F t^2 / (2 m) at hover thrust.
+#[test]
+fn plant_constant_push_is_analytic() {
+    let p = default_parameters();
+    let m = p[quadrotor::param::MASS];
+    let hover = m * p[quadrotor::param::GRAVITY];
+    let f = Vector3::new(0.1 * hover, -0.05 * hover, 0.0);
+    let mut plant = Rk4Plant::at_rest(&p, 1e-3, &Vector3::zeros()).unwrap();
+    plant.advance(&Input::new(hover, 0.0, 0.0, 0.0), 2.0, &Disturbance::Constant(f)).unwrap();
+    let x = plant.state();
+    let want = f / m * 2.0 * 2.0 / 2.0;
+    assert!((x.fixed_rows::<3>(state::PX) - want).amax() < 1e-12);
+    assert!((x.fixed_rows::<3>(state::VX) - f / m * 2.0).amax() < 1e-12);
+}
+
+/// A constant yaw torque: w_z = a t, yaw = a t^2 / 2 (q = (cos, 0, 0, sin) of
+/// half of it); checks the re-normalised quaternion integration.
+#[test]
+fn plant_yaw_spin_up_is_analytic() {
+    let p = default_parameters();
+    let hover = p[quadrotor::param::MASS] * p[quadrotor::param::GRAVITY];
+    let tz = 1e-5;
+    let a = tz / p[quadrotor::param::IZZ];
+    let mut plant = Rk4Plant::at_rest(&p, 1e-3, &Vector3::zeros()).unwrap();
+    plant.advance(&Input::new(hover, 0.0, 0.0, tz), 1.0, &Disturbance::None).unwrap();
+    let x: State = plant.state();
+    let yaw = 0.5 * a * 1.0;
+    assert!((x[state::WZ] - a).abs() < 1e-12);
+    assert!((x[state::QW] - (0.5 * yaw).cos()).abs() < 1e-9, "qw {} vs {}", x[state::QW], (0.5 * yaw).cos());
+    assert!((x[state::QZ] - (0.5 * yaw).sin()).abs() < 1e-9);
+    assert!((x.fixed_rows::<4>(state::QW).norm() - 1.0).abs() < 1e-15);
+    assert!(x.fixed_rows::<3>(state::PX).amax() < 1e-12, "pure yaw does not move it");
+}
+
+#[test]
+fn plant_rejects_bad_timing() {
+    let p = default_parameters();
+    let mut plant = Rk4Plant::at_rest(&p, 1e-3, &Vector3::zeros()).unwrap();
+    assert!(plant.advance(&Input::zeros(), 0.0105, &Disturbance::None).is_err());
+    assert!(Rk4Plant::at_rest(&p, 0.0, &Vector3::zeros()).is_err());
+}
+
+#[test]
+fn gust_profile() {
+    let d = Disturbance::Gust { base: Vector3::x(), peak: Vector3::y() * 2.0, start: 1.0, duration: 2.0 };
+    assert_eq!(d.force(0.5), Vector3::x());
+    assert!((d.force(2.0) - Vector3::new(1.0, 2.0, 0.0)).amax() < 1e-15);
+    assert!((d.force(3.0) - Vector3::x()).amax() < 1e-15);
+    assert!((d.max_magnitude() - 5f64.sqrt()).abs() < 1e-15);
+}
+
+/// The summary JSON has the fields of issue 4; the CSV and the PNGs are written.
+#[test]
+fn report_json_csv_and_plots() {
+    let spec = BenchmarkSpec::builtin();
+    let mut sc = Scenario::builtin(&spec, "circle", None).unwrap().remove(0);
+    sc.duration = 0.3;
+    for mode in [SolverMode::Rti, SolverMode::Sqp] {
+        let config = ClosedLoopConfig::from_spec(&spec, mode);
+        let mut calls = 0;
+        let log = fly_rk4(&config, &sc, |i, m| {
+            calls += 1;
+            assert!(i <= m && m == 30);
+        })
+        .unwrap();
+        assert_eq!(calls, 30);
+        assert_eq!(log.samples.len(), 31);
+        let s = Summary::of(&log);
+        let json: Value = serde_json::to_value(&s).unwrap();
+        for key in [
+            "scenario",
+            "solver",
+            "plant",
+            "rmse_m",
+            "max_error_m",
+            "final_error_m",
+            "solve_ms",
+            "prepare_ms",
+            "feedback_ms",
+            "sqp_iterations",
+            "qp_iterations",
+            "lost",
+            "flipped",
+            "max_tilt_deg",
+        ] {
+            assert!(json.get(key).is_some(), "missing `{key}` in {json}");
+        }
+        for key in ["mean", "std", "p50", "p99", "max"] {
+            assert!(json["solve_ms"][key].is_number());
+        }
+        assert!(json["sqp_iterations"]["mean"].is_number() && json["qp_iterations"]["max"].is_number());
+        assert_eq!(json["rmse_m"].as_array().unwrap().len(), 3);
+        assert_eq!(json["scenario"], "circle");
+        assert_eq!(json["plant"], "rk4");
+        match mode {
+            SolverMode::Rti => {
+                assert_eq!(json["solver"], "rti");
+                assert!(json["prepare_ms"]["p50"].is_number() && json["feedback_ms"]["p99"].is_number());
+                assert_eq!(s.sqp_iterations.max, 1);
+            }
+            SolverMode::Sqp => {
+                assert_eq!(json["solver"], "sqp");
+                assert!(json["prepare_ms"].is_null());
+                assert!(s.sqp_iterations.max >= 1);
+            }
+        }
+
+        let mut csv = Vec::new();
+        report::write_csv(&log, &mut csv).unwrap();
+        let text = String::from_utf8(csv).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 32);
+        assert_eq!(lines[0].split(',').count(), report::CSV_COLUMNS.len());
+        assert!(lines.iter().all(|l| l.split(',').count() == report::CSV_COLUMNS.len()));
+
+        let table = report::markdown_table(&[s]);
+        assert!(table.lines().count() == 3 && table.contains("| circle |"));
+    }
+
+    let config = ClosedLoopConfig::from_spec(&spec, SolverMode::Rti);
+    let log = fly_rk4(&config, &sc, |_, _| {}).unwrap();
+    let dir = std::env::temp_dir().join(format!("kestrel-closed-loop-plots-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let files = report::plot::write_all(&log, &dir).unwrap();
+    let names: Vec<String> = files.iter().map(|f| f.file_name().unwrap().to_string_lossy().into_owned()).collect();
+    for want in
+        ["position.png", "velocity.png", "attitude.png", "rates.png", "inputs.png", "path.png", "solve_time.png"]
+    {
+        assert!(names.iter().any(|n| n == want), "{want} not written: {names:?}");
+    }
+    for f in &files {
+        let bytes = std::fs::read(f).unwrap();
+        assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n") && bytes.len() > 10_000, "{} is not a PNG", f.display());
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn builtin_scenarios_are_the_spec_sections() {
+    let spec = BenchmarkSpec::builtin();
+    for name in scenario::BUILTIN {
+        let runs = Scenario::builtin(&spec, name, None).unwrap();
+        assert!(!runs.is_empty());
+        for r in &runs {
+            assert!((r.duration - r.trajectory.duration()).abs() < 1e-12);
+        }
+    }
+    let wind = Scenario::builtin(&spec, "wind", Some(0.5)).unwrap();
+    assert_eq!(wind.len(), 1);
+    let weight = spec.vehicle.hover_thrust();
+    assert!((wind[0].disturbance.force(0.0) - Vector3::new(0.5 * weight, 0.0, 0.0)).amax() < 1e-15);
+    let err = Scenario::builtin(&spec, "nosuch", None).unwrap_err().to_string();
+    assert!(err.contains("nosuch") && err.contains("circle"), "{err}");
+    assert!(Scenario::builtin(&spec, "wind", Some(f64::NAN)).is_err());
+}
+
+#[test]
+fn scenario_files_in_the_repo_are_valid() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
+    let mut n = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            let file = ScenarioFile::load(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+            assert!(!file.scenarios.is_empty());
+            n += 1;
+        }
+    }
+    assert!(n >= 2, "expected example scenario files in scenarios/");
+}
+
+#[test]
+fn scenario_file_errors_name_the_key() {
+    let parse = |text: &str| ScenarioFile::parse(text, "test.toml", None).unwrap_err().to_string();
+    let e = parse("trajectory = \"line\"\nplnt = \"rk4\"\n");
+    assert!(e.contains("plnt") && e.contains("test.toml"), "{e}");
+    let e = parse("trajectory = \"nosuch\"\n");
+    assert!(e.contains("`trajectory`") && e.contains("nosuch"), "{e}");
+    let e = parse("trajectory = \"line\"\nplant = \"mujoco\"\n");
+    assert!(e.contains("`plant`"), "{e}");
+    let e = parse("trajectory = \"line\"\nduration = -1.0\n");
+    assert!(e.contains("`duration`"), "{e}");
+    let e = parse("trajectory = \"line\"\n[disturbance]\nkind = \"gust\"\npeak = [0.0, 0.1, 0.0]\nstart = 1.0\n");
+    assert!(e.contains("disturbance.duration"), "{e}");
+    let e = parse("trajectory = \"line\"\n[disturbance]\nkind = \"constant\"\nfraction = 0.1\n");
+    assert!(e.contains("disturbance.direction"), "{e}");
+    let e = parse("trajectory = \"line\"\n[disturbance]\nkind = \"storm\"\n");
+    assert!(e.contains("disturbance.kind") && e.contains("storm"), "{e}");
+    let e = parse("trajectory = 3\n");
+    assert!(e.contains("trajectory"), "{e}");
+
+    let ok = ScenarioFile::parse(
+        "name = \"x\"\ntrajectory = \"line\"\nsolver = \"sqp\"\nduration = 1.0\n[disturbance]\nkind = \"constant\"\nforce = [0.01, 0.0, 0.0]\n",
+        "ok.toml",
+        None,
+    )
+    .unwrap();
+    assert_eq!(ok.solver, Some(SolverMode::Sqp));
+    assert_eq!(ok.scenarios.len(), 1);
+    assert_eq!(ok.scenarios[0].name, "x");
+    assert_eq!(ok.scenarios[0].duration, 1.0);
+    assert_eq!(ok.scenarios[0].disturbance, Disturbance::Constant(Vector3::new(0.01, 0.0, 0.0)));
+}
