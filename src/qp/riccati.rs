@@ -41,7 +41,7 @@ impl Default for RiccatiSettings {
             max_iter: 100,
             tol_stat: 1e-10,
             tol_eq: 1e-10,
-            tol_comp: 1e-11,
+            tol_comp: 1e-13,
             step_fraction: 0.995,
             min_initial_slack: 1e-2,
             regularization: 1e-10,
@@ -406,7 +406,9 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 if rows.has_ub[r] {
                     w += rows.lam_u[r] / rows.t_u[r];
                 }
-                rows.weight[r] = w;
+                // A slack that reached zero would give an infinite weight; a
+                // huge finite one fixes the row just as well.
+                rows.weight[r] = w.min(1e20);
             }
         }
         let mut P = qp.Q[n];
@@ -438,7 +440,12 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             let mut K = Rux;
             cholesky_solve(&L, &mut K);
             K = -K;
-            let mut P_k = Q + qp.A[k].transpose() * PA + Rux.transpose() * K;
+            // Joseph form: a sum of PSD terms, so P stays PSD even when
+            // unstable dynamics make it large (the classic difference form
+            // Q + A'PA − K'RuuK loses definiteness to cancellation).
+            let closed = qp.A[k] + qp.B[k] * K;
+            let SK = S.transpose() * K;
+            let mut P_k = Q + K.transpose() * R * K + SK + SK.transpose() + closed.transpose() * P_next * closed;
             P_k = (P_k + P_k.transpose()) * 0.5;
             let f = &mut self.factors[k];
             f.P = P_k;
@@ -763,7 +770,17 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
             if !(primal.is_finite() && stat.is_finite() && mu.is_finite()) {
                 return Err(QpError::Numerical(format!("non-finite iterate at interior-point iteration {iteration}")));
             }
-            if primal <= s.tol_eq && stat <= s.tol_stat && mu <= s.tol_comp {
+            // Stationarity relative to the size of the gradients and
+            // multipliers: unstable dynamics over long horizons make both
+            // large, and an absolute 1e-10 is then below round-off.
+            let stat_scale = self
+                .pi
+                .iter()
+                .map(|v| v.amax())
+                .chain(qp.q.iter().map(|v| v.amax()))
+                .chain(qp.r.iter().map(|v| v.amax()))
+                .fold(1.0f64, f64::max);
+            if primal <= s.tol_eq && stat <= s.tol_stat * stat_scale && mu <= s.tol_comp {
                 self.write_solution(solution);
                 return Ok(QpStats { iterations: iteration, rebuilt: false });
             }
@@ -777,7 +794,16 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
             if lam_max > 1e14 && primal > s.tol_eq {
                 return Err(QpError::Infeasible);
             }
-            self.factorize(qp)?;
+            if let Err(e) = self.factorize(qp) {
+                // Past the point where the barrier conditioning allows more
+                // progress: accept a nearly converged iterate (Clarabel's
+                // "almost solved"), otherwise report the failure.
+                if primal <= 1e3 * s.tol_eq && stat <= 1e3 * s.tol_stat * stat_scale && mu <= 1e3 * s.tol_comp {
+                    self.write_solution(solution);
+                    return Ok(QpStats { iterations: iteration, rebuilt: false });
+                }
+                return Err(e);
+            }
             // Predictor.
             for rows in &mut self.rows {
                 for r in 0..rows.len() {
@@ -789,11 +815,16 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
             let alpha_aff = self.max_step();
             let mu_aff = self.complementarity_after(alpha_aff);
             let sigma = if mu > 0.0 { (mu_aff / mu).powi(3).min(1.0) } else { 0.0 };
-            // Corrector with Mehrotra's second-order term.
+            // Corrector with Mehrotra's second-order term. When the affine
+            // step is blocked early, its second-order term points nowhere
+            // useful and can make μ cycle: centre instead.
+            let (sigma, second_order) = if alpha_aff < 0.1 { (sigma.max(0.5), 0.0) } else { (sigma, 1.0) };
             for rows in &mut self.rows {
                 for r in 0..rows.len() {
-                    rows.rc_l[r] = rows.t_l[r] * rows.lam_l[r] + rows.dt_l[r] * rows.dlam_l[r] - sigma * mu;
-                    rows.rc_u[r] = rows.t_u[r] * rows.lam_u[r] + rows.dt_u[r] * rows.dlam_u[r] - sigma * mu;
+                    rows.rc_l[r] =
+                        rows.t_l[r] * rows.lam_l[r] + second_order * rows.dt_l[r] * rows.dlam_l[r] - sigma * mu;
+                    rows.rc_u[r] =
+                        rows.t_u[r] * rows.lam_u[r] + second_order * rows.dt_u[r] * rows.dlam_u[r] - sigma * mu;
                 }
             }
             self.solve_direction(qp);

@@ -1,0 +1,185 @@
+//! The Riccati interior-point engine against Clarabel on random well-posed
+//! OCP-structured QPs: unstable dynamics, PSD state costs, PD input costs,
+//! active input, state and general bounds, horizons from 1 to 40.
+
+use kestrel::qp::clarabel::{ClarabelQp, ClarabelSettings};
+use kestrel::qp::riccati::{RiccatiQp, RiccatiSettings};
+use kestrel::qp::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver};
+use nalgebra::{DMatrix, SMatrix, SVector};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+const NX: usize = 4;
+const NU: usize = 2;
+
+fn uniform<const R: usize, const C: usize>(rng: &mut StdRng, scale: f64) -> SMatrix<f64, R, C> {
+    SMatrix::from_fn(|_, _| rng.random_range(-scale..scale))
+}
+
+fn random_qp(rng: &mut StdRng, n: usize, with_state_bounds: bool, ng: usize) -> OcpQp<NX, NU> {
+    let idxbx = if with_state_bounds { vec![0, 2] } else { Vec::new() };
+    let mut qp = OcpQp::<NX, NU>::new(QpDims { n, idxbx: idxbx.clone(), ng });
+    for k in 0..n {
+        // Eigenvalues up to ~1.3 in modulus: unstable open loop, but not so
+        // unstable over N = 40 that the QP becomes ill-posed.
+        qp.A[k] = SMatrix::identity() + uniform::<NX, NX>(rng, 0.3);
+        qp.B[k] = uniform(rng, 1.0);
+        qp.b[k] = uniform(rng, 0.1);
+        // [Q S'; S R] = M M' (PSD, rank 3 of 6: singular Q), plus 0.1 I on R.
+        let m: SMatrix<f64, { NX + NU }, 3> = uniform(rng, 1.0);
+        let h = m * m.transpose();
+        qp.Q[k] = h.fixed_view::<NX, NX>(0, 0).into_owned();
+        qp.S[k] = h.fixed_view::<NU, NX>(NX, 0).into_owned();
+        qp.R[k] = h.fixed_view::<NU, NU>(NX, NX).into_owned() + SMatrix::identity() * 0.1;
+        qp.q[k] = uniform(rng, 1.0);
+        qp.r[k] = uniform(rng, 1.0);
+        // Tight enough that some bounds are active.
+        qp.lbu[k] = SVector::repeat(-rng.random_range(0.05..0.5));
+        qp.ubu[k] = SVector::repeat(rng.random_range(0.05..0.5));
+        if rng.random_bool(0.2) {
+            qp.lbu[k][0] = f64::NEG_INFINITY; // some one-sided bounds
+        }
+    }
+    let l: SMatrix<f64, NX, NX> = uniform(rng, 1.0);
+    qp.Q[n] = l * l.transpose() + SMatrix::identity();
+    qp.q[n] = uniform(rng, 1.0);
+    qp.x0 = uniform(rng, 1.0);
+    for k in 1..=n {
+        for b in 0..idxbx.len() {
+            qp.lbx[k][b] = -rng.random_range(0.5..3.0);
+            qp.ubx[k][b] = rng.random_range(0.5..3.0);
+        }
+    }
+    if ng > 0 {
+        qp.C = DMatrix::from_fn(ng, NX, |_, _| rng.random_range(-0.5..0.5));
+        qp.D = DMatrix::from_fn(ng, NU, |_, _| rng.random_range(-1.0..1.0));
+        for k in 0..n {
+            for g in 0..ng {
+                qp.lg[k][g] = -rng.random_range(0.2..1.0);
+                qp.ug[k][g] = rng.random_range(0.2..1.0);
+            }
+        }
+    }
+    qp
+}
+
+/// KKT residual of `sol` for `qp` (stationarity, primal feasibility,
+/// complementarity, sign of multipliers), inf-norm.
+fn kkt_residual(qp: &OcpQp<NX, NU>, sol: &OcpQpSolution<NX, NU>) -> f64 {
+    let n = qp.horizon();
+    let mut worst = (sol.x[0] - qp.x0).amax();
+    let mut bound = |v: f64, lb: f64, ub: f64, ll: f64, lu: f64| {
+        let mut w = (lb - v).max(v - ub).max(0.0).max(-ll).max(-lu);
+        if lb.is_finite() {
+            w = w.max((ll * (v - lb)).abs());
+        }
+        if ub.is_finite() {
+            w = w.max((lu * (ub - v)).abs());
+        }
+        w
+    };
+    for k in 0..=n {
+        let mut gx = qp.Q[k] * sol.x[k] + qp.q[k];
+        if k < n {
+            worst = worst.max((qp.A[k] * sol.x[k] + qp.B[k] * sol.u[k] + qp.b[k] - sol.x[k + 1]).amax());
+            gx += qp.S[k].transpose() * sol.u[k] + qp.A[k].transpose() * sol.pi[k];
+            let mut gu = qp.R[k] * sol.u[k] + qp.S[k] * sol.x[k] + qp.r[k] + qp.B[k].transpose() * sol.pi[k];
+            gu += sol.lam_ubu[k] - sol.lam_lbu[k];
+            for j in 0..NU {
+                worst = worst.max(bound(sol.u[k][j], qp.lbu[k][j], qp.ubu[k][j], sol.lam_lbu[k][j], sol.lam_ubu[k][j]));
+            }
+            for g in 0..qp.dims.ng {
+                let dl = sol.lam_ug[k][g] - sol.lam_lg[k][g];
+                let mut v = 0.0;
+                for j in 0..NX {
+                    gx[j] += qp.C[(g, j)] * dl;
+                    v += qp.C[(g, j)] * sol.x[k][j];
+                }
+                for j in 0..NU {
+                    gu[j] += qp.D[(g, j)] * dl;
+                    v += qp.D[(g, j)] * sol.u[k][j];
+                }
+                worst = worst.max(bound(v, qp.lg[k][g], qp.ug[k][g], sol.lam_lg[k][g], sol.lam_ug[k][g]));
+            }
+            worst = worst.max(gu.amax());
+        }
+        if k > 0 {
+            gx -= sol.pi[k - 1];
+            for (b, &i) in qp.dims.idxbx.iter().enumerate() {
+                gx[i] += sol.lam_ubx[k][b] - sol.lam_lbx[k][b];
+                worst = worst.max(bound(sol.x[k][i], qp.lbx[k][b], qp.ubx[k][b], sol.lam_lbx[k][b], sol.lam_ubx[k][b]));
+            }
+            worst = worst.max(gx.amax());
+        }
+    }
+    worst
+}
+
+fn max_diff(a: &OcpQpSolution<NX, NU>, b: &OcpQpSolution<NX, NU>) -> f64 {
+    let dx = a.x.iter().zip(&b.x).map(|(p, q)| (p - q).amax()).fold(0.0, f64::max);
+    let du = a.u.iter().zip(&b.u).map(|(p, q)| (p - q).amax()).fold(0.0, f64::max);
+    dx.max(du)
+}
+
+#[test]
+fn riccati_matches_clarabel_on_random_qps() {
+    let mut rng = StdRng::seed_from_u64(7);
+    let (mut worst_diff, mut worst_kkt, mut active, mut solved) = (0.0f64, 0.0f64, 0usize, 0usize);
+    for case in 0..200 {
+        let n = [1, 2, 5, 10, 20, 40][case % 6];
+        let (with_x, ng) = (case % 3 == 1, if case % 4 == 3 { 2 } else { 0 });
+        let qp = random_qp(&mut rng, n, with_x, ng);
+        let dims = qp.dims.clone();
+        let mut riccati = RiccatiQp::<NX, NU>::new(dims.clone(), RiccatiSettings::default());
+        let mut clarabel = ClarabelQp::<NX, NU>::new(ClarabelSettings::default());
+        let (mut a, mut b) = (OcpQpSolution::new(&dims), OcpQpSolution::new(&dims));
+        let ra = riccati.solve(&qp, &mut a);
+        let rb = clarabel.solve(&qp, &mut b);
+        match (&ra, &rb) {
+            (Ok(_), Ok(_)) => {
+                solved += 1;
+                let diff = max_diff(&a, &b);
+                let kkt = kkt_residual(&qp, &a);
+                let kkt_clarabel = kkt_residual(&qp, &b);
+                assert!(
+                    diff <= 1e-6,
+                    "case {case} (N={n}): Riccati and Clarabel differ by {diff:e} (KKT {:e} vs {kkt_clarabel:e})",
+                    kkt_residual(&qp, &a)
+                );
+                assert!(kkt <= 1e-6, "case {case} (N={n}): Riccati KKT residual {kkt:e}");
+                worst_diff = worst_diff.max(diff);
+                worst_kkt = worst_kkt.max(kkt);
+                active += a.lam_lbu.iter().chain(&a.lam_ubu).flat_map(|l| l.iter()).filter(|&&l| l > 1e-6).count();
+            }
+            // Random state bounds can be infeasible; both engines must agree.
+            (Err(QpError::Infeasible), Err(QpError::Infeasible)) => {}
+            _ => panic!("case {case} (N={n}): engines disagree: riccati {ra:?}, clarabel {rb:?}"),
+        }
+    }
+    println!(
+        "{solved} solved QPs; worst |Riccati - Clarabel| {worst_diff:.2e}, worst KKT {worst_kkt:.2e}, {active} active input bounds"
+    );
+    assert!(solved >= 150, "too few feasible cases: {solved}");
+    assert!(active > 100, "the cases must exercise active bounds");
+}
+
+#[test]
+fn riccati_reports_infeasible_bounds_and_recovers() {
+    let mut rng = StdRng::seed_from_u64(3);
+    let mut qp = random_qp(&mut rng, 10, true, 0);
+    let dims = qp.dims.clone();
+    let mut engine = RiccatiQp::<NX, NU>::new(dims.clone(), RiccatiSettings::default());
+    let mut sol = OcpQpSolution::new(&dims);
+    // x[0] >= 50 at stage 1 is unreachable with |u| <= 0.5 from |x0| <= 1.
+    qp.lbx[1][0] = 50.0;
+    qp.ubx[1][0] = 60.0;
+    assert_eq!(engine.solve(&qp, &mut sol), Err(QpError::Infeasible));
+    qp.lbx[1][0] = -3.0;
+    qp.ubx[1][0] = 3.0;
+    let ok = engine.solve(&qp, &mut sol);
+    assert!(ok.is_ok(), "{ok:?}");
+    assert!(kkt_residual(&qp, &sol) <= 1e-6);
+    // Non-finite data is an error, not a NaN solution.
+    qp.A[3][(0, 0)] = f64::NAN;
+    assert!(matches!(engine.solve(&qp, &mut sol), Err(QpError::Numerical(_))));
+}
