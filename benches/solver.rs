@@ -1,0 +1,257 @@
+//! Solver benchmarks (criterion, `harness = false`):
+//!
+//! * `sqp_cold_start/<reference>`: SQP to convergence (default settings,
+//!   tolerance 1e-6) on each acados reference vector, from the hover guess
+//!   every time;
+//! * `rti/prepare`, `rti/feedback`: the two halves of one RTI iteration,
+//!   timed separately in a closed-loop-like sequence (solve once, then
+//!   repeatedly `shift(0.01)`, `prepare()`, `feedback(x̂)` with x̂ the
+//!   predicted state slightly perturbed);
+//! * `clarabel_engine/...`: the Clarabel engine updating its data in place
+//!   against `ClarabelSettings { rebuild_every_solve: true, .. }`, on a
+//!   cold-start SQP and on RTI feedbacks.
+//!
+//! Criterion reports means and medians; `percentile_report` then times the
+//! same operations in its own loop and prints median and p99 (only under
+//! `cargo bench`, not in criterion's test mode).
+//!
+//! `cargo bench --bench solver` (about a minute and a half).
+
+use std::hint::black_box;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use criterion::{Criterion, SamplingMode};
+use kestrel::benchmark::{QuadrotorOcpConfig, default_parameters};
+use kestrel::instance::Instance;
+use kestrel::models::quadrotor::{self, state};
+use kestrel::qp::clarabel::{ClarabelQp, ClarabelSettings};
+use kestrel::sqp::{SqpSettings, SqpStatus};
+use nalgebra::SVector;
+
+type X = SVector<f64, { quadrotor::NX }>;
+type U = SVector<f64, { quadrotor::NU }>;
+
+const REFERENCES: [&str; 4] =
+    ["line_t0.50_nominal", "circle_t4.00_offset", "lemniscate_t3.00_offset", "circle_t0.50_saturated"];
+/// The instance of the engine comparison and of the RTI loop.
+const ENGINE_CASE: &str = "circle_t4.00_offset";
+/// RTI shift per control step (s).
+const CONTROL_DT: f64 = 0.01;
+/// Steps after which the closed loop restarts from the converged solution.
+const LOOP_LENGTH: usize = 100;
+
+fn reference(name: &str) -> Instance {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(format!("data/benchmark/reference/{name}.json"));
+    Instance::load(&path).unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn array<const N: usize>(v: &[f64]) -> [f64; N] {
+    v.try_into().expect("reference vector has the benchmark's dimensions")
+}
+
+fn config(instance: &Instance) -> QuadrotorOcpConfig {
+    QuadrotorOcpConfig {
+        horizon: instance.horizon(),
+        step: instance.step.unwrap(),
+        w_diag: array(instance.w_diag.as_ref().unwrap()),
+        w_e_diag: array(instance.w_e_diag.as_ref().unwrap()),
+        lbu: array(instance.lbu.as_ref().unwrap()),
+        ubu: array(instance.ubu.as_ref().unwrap()),
+        params: default_parameters(),
+    }
+}
+
+fn solver(instance: &Instance, engine: ClarabelSettings) -> quadrotor::Solver {
+    let mut ocp = config(instance).build().unwrap();
+    ocp.set_x0(&instance.x0).unwrap();
+    for (k, y) in instance.yref.iter().enumerate() {
+        ocp.set_yref(k, y).unwrap();
+    }
+    ocp.set_yref_e(&instance.yref_e).unwrap();
+    quadrotor::Solver::new(ocp, SqpSettings::default(), Box::new(ClarabelQp::new(engine))).unwrap()
+}
+
+fn rebuilding() -> ClarabelSettings {
+    ClarabelSettings { rebuild_every_solve: true, ..ClarabelSettings::default() }
+}
+
+/// A solver for one instance that times cold-start SQP solves.
+struct ColdStart {
+    solver: quadrotor::Solver,
+    guess: (X, U),
+}
+
+impl ColdStart {
+    fn new(instance: &Instance, engine: ClarabelSettings) -> Self {
+        let mut x = X::zeros();
+        x.fixed_rows_mut::<3>(0).copy_from_slice(&instance.x0[..3]);
+        x[state::QW] = 1.0;
+        let u = U::from(config(instance).hover_input());
+        Self { solver: solver(instance, engine), guess: (x, u) }
+    }
+
+    fn run(&mut self) -> Duration {
+        self.solver.set_constant_guess(&self.guess.0, &self.guess.1).unwrap();
+        let start = Instant::now();
+        let report = self.solver.solve().unwrap();
+        let elapsed = start.elapsed();
+        assert_eq!(report.status, SqpStatus::Converged);
+        black_box(report);
+        elapsed
+    }
+}
+
+/// The closed-loop-like RTI sequence.
+struct ClosedLoop {
+    solver: quadrotor::Solver,
+    x0: Vec<f64>,
+    solution: (Vec<X>, Vec<U>),
+    steps: usize,
+    seed: u64,
+}
+
+impl ClosedLoop {
+    fn new(instance: &Instance, engine: ClarabelSettings) -> Self {
+        let mut cold = ColdStart::new(instance, engine);
+        cold.run();
+        let solution = (cold.solver.states().to_vec(), cold.solver.inputs().to_vec());
+        Self { solver: cold.solver, x0: instance.x0.clone(), solution, steps: 0, seed: 0x2545_f491_4f6c_dd1d }
+    }
+
+    /// Uniform in [-1, 1] (a fixed LCG: every run sees the same sequence).
+    fn noise(&mut self) -> f64 {
+        self.seed = self.seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+        (self.seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+    }
+
+    /// One control step; returns the times of prepare and feedback.
+    fn step(&mut self) -> (Duration, Duration) {
+        if self.steps % LOOP_LENGTH == 0 {
+            self.solver.set_initial_guess(&self.solution.0, &self.solution.1).unwrap();
+            self.solver.ocp_mut().set_x0(&self.x0).unwrap();
+        }
+        self.steps += 1;
+        self.solver.shift(CONTROL_DT).unwrap();
+        let start = Instant::now();
+        black_box(self.solver.prepare().unwrap());
+        let prepare = start.elapsed();
+        // The "measured" state: the prediction at t + dt, slightly off.
+        let mut x0 = self.solver.states()[0];
+        for (i, v) in x0.iter_mut().enumerate() {
+            if i < 6 {
+                *v += 1e-4 * self.noise();
+            } else if i >= state::WX {
+                *v += 1e-3 * self.noise();
+            }
+        }
+        let start = Instant::now();
+        let report = self.solver.feedback(x0.as_slice()).unwrap();
+        let feedback = start.elapsed();
+        black_box(report);
+        (prepare, feedback)
+    }
+}
+
+fn bench_sqp(c: &mut Criterion) {
+    let mut group = c.benchmark_group("sqp_cold_start");
+    group.sampling_mode(SamplingMode::Flat).sample_size(10);
+    for name in REFERENCES {
+        let mut cold = ColdStart::new(&reference(name), ClarabelSettings::default());
+        group.bench_function(name, |b| b.iter_custom(|iters| (0..iters).map(|_| cold.run()).sum()));
+    }
+    group.finish();
+}
+
+fn bench_rti(c: &mut Criterion) {
+    let instance = reference(ENGINE_CASE);
+    let mut group = c.benchmark_group("rti");
+    group.sample_size(30);
+    let mut lp = ClosedLoop::new(&instance, ClarabelSettings::default());
+    group.bench_function("prepare", |b| b.iter_custom(|iters| (0..iters).map(|_| lp.step().0).sum()));
+    // Each timed feedback costs a whole control step (milliseconds): flat sampling.
+    group.sampling_mode(SamplingMode::Flat).sample_size(20);
+    let mut lp = ClosedLoop::new(&instance, ClarabelSettings::default());
+    group.bench_function("feedback", |b| b.iter_custom(|iters| (0..iters).map(|_| lp.step().1).sum()));
+    group.finish();
+}
+
+fn bench_engine(c: &mut Criterion) {
+    let instance = reference(ENGINE_CASE);
+    let mut group = c.benchmark_group("clarabel_engine");
+    group.sampling_mode(SamplingMode::Flat).sample_size(10);
+    for (label, engine) in [("in_place", ClarabelSettings::default()), ("rebuild", rebuilding())] {
+        let mut cold = ColdStart::new(&instance, engine.clone());
+        group.bench_function(format!("sqp_cold_start/{label}"), |b| {
+            b.iter_custom(|iters| (0..iters).map(|_| cold.run()).sum())
+        });
+        let mut lp = ClosedLoop::new(&instance, engine);
+        group.bench_function(format!("rti_feedback/{label}"), |b| {
+            b.iter_custom(|iters| (0..iters).map(|_| lp.step().1).sum())
+        });
+    }
+    group.finish();
+}
+
+/// Nearest-rank percentile of sorted samples.
+fn percentile(sorted: &[Duration], p: f64) -> Duration {
+    let rank = ((p / 100.0) * sorted.len() as f64).ceil() as usize;
+    sorted[rank.clamp(1, sorted.len()) - 1]
+}
+
+/// Runs `sample` for about `budget` (at least `min` and at most `max`
+/// times) and prints its median and p99.
+fn report_line(name: &str, budget: Duration, min: usize, max: usize, mut sample: impl FnMut() -> Duration) {
+    let start = Instant::now();
+    let mut samples = Vec::with_capacity(max);
+    while samples.len() < max && (samples.len() < min || start.elapsed() < budget) {
+        samples.push(sample());
+    }
+    samples.sort_unstable();
+    let us = |d: Duration| d.as_secs_f64() * 1e6;
+    println!(
+        "{name:<42} {:>6} {:>12.1} {:>12.1} {:>12.1}",
+        samples.len(),
+        us(percentile(&samples, 50.0)),
+        us(percentile(&samples, 99.0)),
+        us(*samples.last().unwrap())
+    );
+}
+
+/// Median and p99 per benchmark from a plain timing loop (criterion prints no p99).
+fn percentile_report() {
+    let budget = Duration::from_secs(1);
+    println!();
+    println!("percentiles from a separate timing loop (one sample = one call, µs):");
+    println!("{:<42} {:>6} {:>12} {:>12} {:>12}", "benchmark", "n", "median", "p99", "max");
+    for name in REFERENCES {
+        let mut cold = ColdStart::new(&reference(name), ClarabelSettings::default());
+        report_line(&format!("sqp_cold_start/{name}"), budget, 10, 2000, || cold.run());
+    }
+    let instance = reference(ENGINE_CASE);
+    let mut lp = ClosedLoop::new(&instance, ClarabelSettings::default());
+    report_line("rti/prepare", budget, 200, 20_000, || lp.step().0);
+    let mut lp = ClosedLoop::new(&instance, ClarabelSettings::default());
+    report_line("rti/feedback", budget, 200, 20_000, || lp.step().1);
+    for (label, engine) in [("in_place", ClarabelSettings::default()), ("rebuild", rebuilding())] {
+        let mut cold = ColdStart::new(&instance, engine.clone());
+        report_line(&format!("clarabel_engine/sqp_cold_start/{label}"), budget, 10, 2000, || cold.run());
+        let mut lp = ClosedLoop::new(&instance, engine);
+        report_line(&format!("clarabel_engine/rti_feedback/{label}"), budget, 200, 20_000, || lp.step().1);
+    }
+}
+
+fn main() {
+    let mut criterion = Criterion::default()
+        .warm_up_time(Duration::from_millis(300))
+        .measurement_time(Duration::from_millis(1500))
+        .configure_from_args();
+    bench_sqp(&mut criterion);
+    bench_rti(&mut criterion);
+    bench_engine(&mut criterion);
+    criterion.final_summary();
+    // Only when benchmarking: `cargo test --benches` runs criterion in test mode.
+    if std::env::args().any(|a| a == "--bench") {
+        percentile_report();
+    }
+}

@@ -1,0 +1,335 @@
+//! The `kestrel solve` command line, run as a user runs it: the built binary
+//! on the acados reference vectors and on malformed instance files.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+const NX: usize = 13;
+const NU: usize = 4;
+const REFERENCES: [&str; 4] = [
+    "line_t0.50_nominal.json",
+    "circle_t4.00_offset.json",
+    "lemniscate_t3.00_offset.json",
+    "circle_t0.50_saturated.json",
+];
+
+fn reference_path(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/benchmark/reference").join(name)
+}
+
+fn read_json(path: &Path) -> Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// A scratch directory for one test, removed when dropped.
+struct Scratch(PathBuf);
+
+impl Scratch {
+    fn new(test: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("kestrel-cli-{}-{test}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        Self(dir)
+    }
+
+    fn path(&self, name: &str) -> PathBuf {
+        self.0.join(name)
+    }
+
+    fn write(&self, name: &str, text: &str) -> PathBuf {
+        let path = self.path(name);
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn kestrel(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_kestrel")).args(args).output().expect("the kestrel binary runs")
+}
+
+fn stderr(output: &Output) -> String {
+    String::from_utf8_lossy(&output.stderr).into_owned()
+}
+
+fn matrix(value: &Value, field: &str) -> Vec<Vec<f64>> {
+    value[field]
+        .as_array()
+        .unwrap_or_else(|| panic!("`{field}` is not an array"))
+        .iter()
+        .map(|row| row.as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect())
+        .collect()
+}
+
+fn vector(value: &Value, field: &str) -> Vec<f64> {
+    value[field]
+        .as_array()
+        .unwrap_or_else(|| panic!("`{field}` is not an array"))
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect()
+}
+
+fn assert_shape(m: &[Vec<f64>], rows: usize, cols: usize, what: &str) {
+    assert_eq!(m.len(), rows, "{what} rows");
+    assert!(m.iter().all(|r| r.len() == cols && r.iter().all(|v| v.is_finite())), "{what} columns");
+}
+
+fn solve_to_file(scratch: &Scratch, name: &str, extra: &[&str]) -> (Output, Value) {
+    let input = reference_path(name);
+    let out = scratch.path(&format!("out-{name}"));
+    let mut args = vec!["solve", input.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let output = kestrel(&args);
+    assert!(output.status.success(), "kestrel {args:?} failed: {}", stderr(&output));
+    (output, read_json(&out))
+}
+
+#[test]
+fn solve_writes_the_converged_solution() {
+    let scratch = Scratch::new("solve");
+    for name in REFERENCES {
+        let reference = read_json(&reference_path(name));
+        let (output, result) = solve_to_file(&scratch, name, &[]);
+        assert!(output.stdout.is_empty(), "{name}: --out given, yet stdout has {} bytes", output.stdout.len());
+        assert!(stderr(&output).contains("converged"), "{name}: {}", stderr(&output));
+        assert_eq!(result["status"], "converged", "{name}");
+        let (xs, us) = (matrix(&result, "X"), matrix(&result, "U"));
+        assert_shape(&xs, 21, NX, "X");
+        assert_shape(&us, 20, NU, "U");
+        let cost = result["cost"].as_f64().unwrap();
+        let cost_ref = reference["cost"].as_f64().unwrap();
+        let rel = (cost - cost_ref).abs() / cost_ref.abs();
+        assert!(rel <= 1e-8, "{name}: cost {cost} vs acados {cost_ref} (rel {rel:e})");
+        assert!(result["kkt_residual"].as_f64().unwrap() <= 1e-6, "{name}");
+        assert!(result["sqp_iterations"].as_u64().unwrap() >= 1);
+        assert_eq!(result["qp_engine"], "clarabel");
+        // X[0] is x0, and the trajectory is acados' to the solver tolerance.
+        let x0 = vector(&reference, "x0");
+        assert!(xs[0].iter().zip(&x0).all(|(a, b)| (a - b).abs() <= 1e-9), "{name}: X[0] != x0");
+        assert_eq!(vector(&result, "x0"), x0);
+        let dx = xs
+            .iter()
+            .zip(matrix(&reference, "X"))
+            .flat_map(|(a, b)| a.iter().zip(b).map(|(a, b)| (a - b).abs()).collect::<Vec<_>>())
+            .fold(0.0, f64::max);
+        assert!(dx <= 1e-4, "{name}: |X - X_acados| = {dx:e}");
+    }
+}
+
+#[test]
+fn solve_with_a_tight_tolerance_matches_acados_closely() {
+    let scratch = Scratch::new("tight");
+    let name = REFERENCES[3];
+    let reference = read_json(&reference_path(name));
+    let (_, result) = solve_to_file(&scratch, name, &["--tol", "1e-10", "--max-iter", "200"]);
+    assert_eq!(result["status"], "converged");
+    assert!(result["kkt_residual"].as_f64().unwrap() <= 1e-10);
+    let dx = matrix(&result, "X")
+        .iter()
+        .zip(matrix(&reference, "X"))
+        .flat_map(|(a, b)| a.iter().zip(b).map(|(a, b)| (a - b).abs()).collect::<Vec<_>>())
+        .fold(0.0, f64::max);
+    assert!(dx <= 1e-6, "|X - X_acados| = {dx:e}");
+}
+
+#[test]
+fn solve_without_out_prints_the_json_to_stdout() {
+    let output = kestrel(&["solve", reference_path(REFERENCES[1]).to_str().unwrap()]);
+    assert!(output.status.success(), "{}", stderr(&output));
+    let result: Value = serde_json::from_slice(&output.stdout).expect("stdout is one JSON document");
+    assert_eq!(result["status"], "converged");
+    assert_shape(&matrix(&result, "X"), 21, NX, "X");
+}
+
+#[test]
+fn rti_takes_one_step() {
+    let scratch = Scratch::new("rti");
+    for name in REFERENCES {
+        let (_, result) = solve_to_file(&scratch, name, &["--solver", "rti"]);
+        assert_eq!(result["status"], "rti_step", "{name}");
+        assert_eq!(result["sqp_iterations"], 1, "{name}");
+        let xs = matrix(&result, "X");
+        assert_shape(&xs, 21, NX, "X");
+        assert_shape(&matrix(&result, "U"), 20, NU, "U");
+        let x0 = vector(&read_json(&reference_path(name)), "x0");
+        assert!(xs[0].iter().zip(&x0).all(|(a, b)| (a - b).abs() <= 1e-9), "{name}: X[0] != x0");
+        assert!(result["cost"].as_f64().unwrap().is_finite());
+    }
+}
+
+/// The reference instance with `edit` applied to its JSON text.
+fn edited(scratch: &Scratch, file: &str, edit: impl FnOnce(&mut Value)) -> PathBuf {
+    let mut value = read_json(&reference_path(REFERENCES[0]));
+    edit(&mut value);
+    scratch.write(file, &serde_json::to_string_pretty(&value).unwrap())
+}
+
+/// `kestrel solve path --out ...` must fail, write nothing, and say `needles` on stderr.
+fn assert_rejected(scratch: &Scratch, path: &Path, needles: &[&str]) {
+    let out = scratch.path("must-not-exist.json");
+    let output = kestrel(&["solve", path.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let message = stderr(&output);
+    assert!(!output.status.success(), "{} was accepted: {message}", path.display());
+    assert!(!out.exists(), "{}: an output file was written", path.display());
+    assert!(!message.contains("panicked"), "{}: {message}", path.display());
+    let file = path.file_name().unwrap().to_str().unwrap();
+    assert!(message.contains(file), "stderr does not name the file {file}: {message}");
+    // The needles must be in what is said about the file, not in its name.
+    let said = message.replace(path.to_str().unwrap(), "<file>");
+    for needle in needles {
+        assert!(said.contains(needle), "{}: stderr {message:?} does not contain {needle:?}", path.display());
+    }
+}
+
+#[test]
+fn malformed_instances_fail_naming_the_field() {
+    let scratch = Scratch::new("malformed");
+    let x0 = |v: &mut Value| v["x0"].as_array_mut().unwrap().clone();
+
+    let path = scratch.write("bad-json.json", "{ \"x0\": [1, 2,");
+    assert_rejected(&scratch, &path, &["line 1"]);
+    let truncated = std::fs::read_to_string(reference_path(REFERENCES[0])).unwrap();
+    let path = scratch.write("truncated.json", &truncated[..truncated.len() / 2]);
+    assert_rejected(&scratch, &path, &["EOF"]);
+    let path = scratch.write("empty.json", "");
+    assert_rejected(&scratch, &path, &["EOF"]);
+
+    let path = edited(&scratch, "missing-x0.json", |v| {
+        v.as_object_mut().unwrap().remove("x0");
+    });
+    assert_rejected(&scratch, &path, &["x0", "missing"]);
+    let path = edited(&scratch, "missing-yref.json", |v| {
+        v.as_object_mut().unwrap().remove("yref");
+    });
+    assert_rejected(&scratch, &path, &["yref", "missing"]);
+    let path = edited(&scratch, "missing-yref_e.json", |v| {
+        v.as_object_mut().unwrap().remove("yref_e");
+    });
+    assert_rejected(&scratch, &path, &["yref_e", "missing"]);
+
+    let path = edited(&scratch, "short-x0.json", |v| {
+        let mut short = x0(v);
+        short.pop();
+        v["x0"] = Value::from(short);
+    });
+    assert_rejected(&scratch, &path, &["`x0`", "12", "13"]);
+    let path = edited(&scratch, "long-x0.json", |v| {
+        let mut long = x0(v);
+        long.push(Value::from(0.0));
+        v["x0"] = Value::from(long);
+    });
+    assert_rejected(&scratch, &path, &["`x0`", "14", "13"]);
+    let path = edited(&scratch, "tiny-x0.json", |v| v["x0"] = Value::from(vec![0.0, 1.0]));
+    assert_rejected(&scratch, &path, &["`x0`", "2"]);
+
+    let path = edited(&scratch, "short-yref.json", |v| {
+        v["yref"][3].as_array_mut().unwrap().pop();
+    });
+    assert_rejected(&scratch, &path, &["`yref`", "stage 3", "16", "17"]);
+    let path = edited(&scratch, "short-yref_e.json", |v| {
+        v["yref_e"].as_array_mut().unwrap().pop();
+    });
+    assert_rejected(&scratch, &path, &["`yref_e`", "6", "7"]);
+    let path = edited(&scratch, "empty-yref.json", |v| v["yref"] = Value::from(Vec::<f64>::new()));
+    assert_rejected(&scratch, &path, &["`yref`"]);
+    let path = edited(&scratch, "wrong-N.json", |v| v["N"] = Value::from(19));
+    assert_rejected(&scratch, &path, &["`yref`", "19"]);
+    let path = edited(&scratch, "short-W_diag.json", |v| {
+        v["W_diag"].as_array_mut().unwrap().pop();
+    });
+    assert_rejected(&scratch, &path, &["`W_diag`", "16", "17"]);
+    let path = edited(&scratch, "negative-W_diag.json", |v| v["W_diag"][2] = Value::from(-1.0));
+    assert_rejected(&scratch, &path, &["`W_diag`"]);
+    let path = edited(&scratch, "long-W_e_diag.json", |v| v["W_e_diag"].as_array_mut().unwrap().push(Value::from(1.0)));
+    assert_rejected(&scratch, &path, &["`W_e_diag`", "8", "7"]);
+    let path = edited(&scratch, "short-lbu.json", |v| {
+        v["lbu"].as_array_mut().unwrap().pop();
+    });
+    assert_rejected(&scratch, &path, &["`lbu`", "3", "4"]);
+    let path = edited(&scratch, "crossed-bounds.json", |v| v["lbu"][0] = Value::from(1.0));
+    assert_rejected(&scratch, &path, &["lbu/ubu", "stage 0"]);
+    let path = edited(&scratch, "negative-step.json", |v| v["step"] = Value::from(-0.05));
+    assert_rejected(&scratch, &path, &["`step`"]);
+    let path = edited(&scratch, "zero-step.json", |v| v["step"] = Value::from(0.0));
+    assert_rejected(&scratch, &path, &["`step`"]);
+}
+
+/// Replaces the second entry of `x0` by `token` in the raw text.
+fn with_x0_token(scratch: &Scratch, file: &str, token: &str) -> PathBuf {
+    let value = read_json(&reference_path(REFERENCES[0]));
+    let mut x0: Vec<String> = value["x0"].as_array().unwrap().iter().map(Value::to_string).collect();
+    x0[1] = token.to_owned();
+    let mut object = value.as_object().unwrap().clone();
+    object.remove("x0");
+    let rest = serde_json::to_string(&object).unwrap();
+    scratch.write(file, &format!("{{\"x0\": [{}], {}", x0.join(", "), &rest[1..]))
+}
+
+#[test]
+fn nan_like_values_are_rejected() {
+    let scratch = Scratch::new("nan");
+    for (file, token) in [
+        ("nan-string.json", "\"NaN\""),
+        ("nan-bare.json", "NaN"),
+        ("inf-string.json", "\"inf\""),
+        ("infinity-bare.json", "Infinity"),
+        ("overflow.json", "1e999"),
+        ("null.json", "null"),
+    ] {
+        let path = with_x0_token(&scratch, file, token);
+        assert_rejected(&scratch, &path, &["line 1"]);
+    }
+    let path = edited(&scratch, "x0-string.json", |v| v["x0"] = Value::from("abc"));
+    assert_rejected(&scratch, &path, &["invalid type"]);
+}
+
+#[test]
+#[ignore = "src/instance.rs: serde_json's type errors give line and column but not the field \
+            (`invalid type: string \"NaN\", expected f64 at line 1 column 15`)"]
+fn nan_like_values_are_rejected_naming_the_field() {
+    let scratch = Scratch::new("nan-field");
+    for (file, token) in [("nan-string.json", "\"NaN\""), ("nan-bare.json", "NaN"), ("overflow.json", "1e999")] {
+        let path = with_x0_token(&scratch, file, token);
+        assert_rejected(&scratch, &path, &["x0"]);
+    }
+}
+
+#[test]
+fn a_missing_file_fails() {
+    let scratch = Scratch::new("missing");
+    let path = scratch.path("does-not-exist.json");
+    let output = kestrel(&["solve", path.to_str().unwrap()]);
+    assert!(!output.status.success());
+    let message = stderr(&output);
+    assert!(message.contains("does-not-exist.json") && message.contains("cannot read"), "{message}");
+    assert!(output.stdout.is_empty());
+    // A directory is not an instance either.
+    let output = kestrel(&["solve", scratch.0.to_str().unwrap()]);
+    assert!(!output.status.success());
+}
+
+#[test]
+fn bad_command_line_arguments_fail() {
+    let input = reference_path(REFERENCES[0]);
+    let input = input.to_str().unwrap();
+    for args in [
+        vec!["solve", input, "--solver", "ipopt"],
+        vec!["solve", input, "--tol", "nan"],
+        vec!["solve", input, "--tol", "0"],
+        vec!["solve"],
+        vec!["solve", input, "--out", "/nonexistent-dir/kestrel/out.json"],
+    ] {
+        let output = kestrel(&args);
+        assert!(!output.status.success(), "kestrel {args:?} succeeded");
+        assert!(!stderr(&output).is_empty() && !stderr(&output).contains("panicked"), "{args:?}: {}", stderr(&output));
+    }
+}

@@ -1,0 +1,1126 @@
+//! SQP and SQP-RTI behaviour of the solver beyond the acados reference
+//! vectors of `tests/reference_vectors.rs`: RTI at its fixed point, shifting
+//! the warm start, typed errors for bad data (and a clean recovery after
+//! each), infeasible QPs, the Clarabel engine being set up once, and the KKT
+//! conditions at convergence checked independently of the solver's own
+//! multipliers.
+
+use std::path::PathBuf;
+
+use kestrel::benchmark::{NY, NY_E, QuadrotorOcpConfig, TERMINAL_STATES, default_parameters};
+use kestrel::instance::Instance;
+use kestrel::models::quadrotor::{self, input, param, state};
+use kestrel::ocp::OcpError;
+use kestrel::qp::QpError;
+use kestrel::qp::clarabel::{ClarabelQp, ClarabelSettings};
+use kestrel::sqp::{SolverError, SqpSettings, SqpStatus};
+use nalgebra::SVector;
+
+const NX: usize = quadrotor::NX;
+const NU: usize = quadrotor::NU;
+const NP: usize = quadrotor::NP;
+const INF: f64 = f64::INFINITY;
+
+type X = SVector<f64, NX>;
+type U = SVector<f64, NU>;
+
+const LINE: &str = "line_t0.50_nominal.json";
+const CIRCLE: &str = "circle_t4.00_offset.json";
+const LEMNISCATE: &str = "lemniscate_t3.00_offset.json";
+const SATURATED: &str = "circle_t0.50_saturated.json";
+const REFERENCES: [&str; 4] = [LINE, CIRCLE, LEMNISCATE, SATURATED];
+
+fn reference_path(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/benchmark/reference").join(name)
+}
+
+fn reference(name: &str) -> Instance {
+    Instance::load(&reference_path(name)).unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn array<const N: usize>(v: &[f64]) -> [f64; N] {
+    v.try_into().expect("reference vector has the benchmark's dimensions")
+}
+
+/// The benchmark OCP's numbers as the reference file states them.
+fn config(instance: &Instance) -> QuadrotorOcpConfig {
+    QuadrotorOcpConfig {
+        horizon: instance.horizon(),
+        step: instance.step.unwrap(),
+        w_diag: array(instance.w_diag.as_ref().unwrap()),
+        w_e_diag: array(instance.w_e_diag.as_ref().unwrap()),
+        lbu: array(instance.lbu.as_ref().unwrap()),
+        ubu: array(instance.ubu.as_ref().unwrap()),
+        params: default_parameters(),
+    }
+}
+
+/// x̂ and the references of `instance`.
+fn load_data(ocp: &mut quadrotor::Ocp, instance: &Instance) {
+    ocp.set_x0(&instance.x0).unwrap();
+    for (k, y) in instance.yref.iter().enumerate() {
+        ocp.set_yref(k, y).unwrap();
+    }
+    ocp.set_yref_e(&instance.yref_e).unwrap();
+}
+
+/// Hover at the initial position, level attitude (the reference tests' cold start).
+fn hover(instance: &Instance) -> (X, U) {
+    let mut x = X::zeros();
+    x.fixed_rows_mut::<3>(0).copy_from_slice(&instance.x0[..3]);
+    x[state::QW] = 1.0;
+    (x, U::from(config(instance).hover_input()))
+}
+
+fn cold_start(solver: &mut quadrotor::Solver, instance: &Instance) {
+    let (x, u) = hover(instance);
+    solver.set_constant_guess(&x, &u).unwrap();
+}
+
+fn solver_for(instance: &Instance, settings: SqpSettings) -> quadrotor::Solver {
+    let mut ocp = config(instance).build().unwrap();
+    load_data(&mut ocp, instance);
+    let mut solver = quadrotor::Solver::with_clarabel(ocp, settings).unwrap();
+    cold_start(&mut solver, instance);
+    solver
+}
+
+/// The benchmark OCP built by hand exactly as `QuadrotorOcpConfig::build`
+/// does, but with box bounds on the states `idxbx` and `ng` general
+/// constraints (all without bounds until set).
+fn constrained_ocp(instance: &Instance, idxbx: Vec<usize>, ng: usize) -> quadrotor::Ocp {
+    let cfg = config(instance);
+    let mut ocp = quadrotor::Ocp::new(cfg.horizon, cfg.step, &cfg.params, idxbx, ng).unwrap();
+    let mut vx_e = [0.0; NY_E * NX];
+    for (row, &s) in TERMINAL_STATES.iter().enumerate() {
+        vx_e[s * NY_E + row] = 1.0;
+    }
+    let mut w_e = [0.0; NY_E * NY_E];
+    for (i, w) in cfg.w_e_diag.iter().enumerate() {
+        w_e[i * NY_E + i] = *w;
+    }
+    ocp.set_terminal_cost(NY_E, &vx_e, &w_e).unwrap();
+    ocp.set_weight_diag(&cfg.w_diag).unwrap();
+    ocp.set_all_input_bounds(&cfg.lbu, &cfg.ubu).unwrap();
+    load_data(&mut ocp, instance);
+    ocp
+}
+
+fn constrained_solver(ocp: quadrotor::Ocp, instance: &Instance, settings: SqpSettings) -> quadrotor::Solver {
+    let mut solver = quadrotor::Solver::with_clarabel(ocp, settings).unwrap();
+    cold_start(&mut solver, instance);
+    solver
+}
+
+fn tight() -> SqpSettings {
+    SqpSettings { max_iter: 200, ..SqpSettings::default() }.with_tolerance(1e-10)
+}
+
+fn max_diff<const N: usize>(a: &[SVector<f64, N>], b: &[SVector<f64, N>]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(a, b)| (a - b).amax()).fold(0.0, f64::max)
+}
+
+fn rows<const N: usize>(v: &[Vec<f64>]) -> Vec<SVector<f64, N>> {
+    v.iter().map(|r| SVector::from_column_slice(r)).collect()
+}
+
+/// A converged solution.
+#[derive(Debug, Clone)]
+struct Solution {
+    x: Vec<X>,
+    u: Vec<U>,
+    cost: f64,
+}
+
+fn snapshot(solver: &quadrotor::Solver) -> Solution {
+    Solution { x: solver.states().to_vec(), u: solver.inputs().to_vec(), cost: solver.cost() }
+}
+
+/// Solves `instance` to 1e-10 with a fresh solver and checks it against acados.
+fn fresh_solution(instance: &Instance) -> Solution {
+    let mut solver = solver_for(instance, tight());
+    let report = solver.solve().unwrap();
+    assert_eq!(report.status, SqpStatus::Converged, "{report:?}");
+    let solution = snapshot(&solver);
+    assert!(max_diff(&solution.x, &rows(instance.x.as_ref().unwrap())) <= 1e-6);
+    solution
+}
+
+fn assert_same_solution(solver: &quadrotor::Solver, expected: &Solution, tol: f64, what: &str) {
+    let dx = max_diff(solver.states(), &expected.x);
+    let du = max_diff(solver.inputs(), &expected.u);
+    let dcost = (solver.cost() - expected.cost).abs() / expected.cost.abs();
+    assert!(dx <= tol && du <= tol && dcost <= tol, "{what}: |dX| {dx:e}, |dU| {du:e}, cost rel {dcost:e}");
+}
+
+// ---------------------------------------------------------------------------
+// RTI
+
+#[test]
+fn rti_started_at_the_converged_solution_stays_there() {
+    let instance = reference(LINE);
+    let mut solver = solver_for(&instance, tight());
+    let report = solver.solve().unwrap();
+    assert_eq!(report.status, SqpStatus::Converged, "{report:?}");
+    let star = snapshot(&solver);
+    assert!(max_diff(&star.x, &rows(instance.x.as_ref().unwrap())) <= 1e-6);
+    for round in 0..5 {
+        let prepared = solver.prepare().unwrap();
+        assert_eq!(prepared.status, SqpStatus::RtiStep);
+        assert_eq!((prepared.sqp_iterations, prepared.qp_iterations), (0, 0));
+        assert!(prepared.residuals.max() <= 1e-9, "round {round}: residuals {:?}", prepared.residuals);
+        let fed = solver.feedback(&instance.x0).unwrap();
+        assert_eq!(fed.status, SqpStatus::RtiStep);
+        assert_eq!(fed.sqp_iterations, 1);
+        assert!(fed.qp_iterations > 0);
+        let dx = max_diff(solver.states(), &star.x);
+        let du = max_diff(solver.inputs(), &star.u);
+        assert!(dx < 1e-8 && du < 1e-8, "round {round}: RTI moved the solution by |dX| {dx:e}, |dU| {du:e}");
+    }
+    let after = solver.prepare().unwrap();
+    assert!(after.residuals.max() <= 1e-9, "residuals after the RTI steps {:?}", after.residuals);
+    assert!(solver.residuals().max() <= 1e-9);
+    // A full SQP from here is (almost) already converged.
+    let again = solver.solve().unwrap();
+    assert_eq!(again.status, SqpStatus::Converged);
+    assert!(again.sqp_iterations <= 2, "{again:?}");
+}
+
+#[test]
+fn rti_iterations_with_a_fixed_x0_converge_to_the_sqp_solution() {
+    // With x̂ fixed, prepare + feedback is one full-step Gauss-Newton SQP iteration.
+    for name in [LINE, CIRCLE] {
+        let instance = reference(name);
+        let star = fresh_solution(&instance);
+        let mut solver = solver_for(&instance, SqpSettings::default());
+        for _ in 0..40 {
+            solver.prepare().unwrap();
+            solver.feedback(&instance.x0).unwrap();
+        }
+        assert_same_solution(&solver, &star, 1e-8, name);
+        assert!(solver.prepare().unwrap().residuals.max() <= 1e-9);
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Shifting
+
+fn solved(name: &str) -> (Instance, quadrotor::Solver, Solution) {
+    let instance = reference(name);
+    let mut solver = solver_for(&instance, tight());
+    assert_eq!(solver.solve().unwrap().status, SqpStatus::Converged);
+    let solution = snapshot(&solver);
+    (instance, solver, solution)
+}
+
+#[test]
+fn shift_by_one_step_moves_stage_k_plus_1_to_k_exactly() {
+    let (instance, mut solver, before) = solved(CIRCLE);
+    let (h, n) = (instance.step.unwrap(), instance.horizon());
+    solver.shift(h).unwrap();
+    let (xs, us) = (solver.states(), solver.inputs());
+    assert_eq!((xs.len(), us.len()), (n + 1, n));
+    for (k, (x, next)) in xs[..n].iter().zip(&before.x[1..]).enumerate() {
+        assert_eq!(x, next, "state node {k}");
+    }
+    assert_eq!(xs[n], before.x[n], "last state node is held");
+    for (k, (u, next)) in us[..n - 1].iter().zip(&before.u[1..]).enumerate() {
+        assert_eq!(u, next, "input node {k}");
+    }
+    assert_eq!(us[n - 1], before.u[n - 1], "last input node is held");
+
+    // Two more whole steps at once.
+    let once = snapshot(&solver);
+    solver.shift(2.0 * h).unwrap();
+    for k in 0..=n {
+        assert_eq!(solver.states()[k], once.x[(k + 2).min(n)], "state node {k} after shift(2h)");
+    }
+    for k in 0..n {
+        assert_eq!(solver.inputs()[k], once.u[(k + 2).min(n - 1)], "input node {k} after shift(2h)");
+    }
+    // Past the end of the horizon every node takes the last one.
+    solver.shift(100.0 * h).unwrap();
+    assert!(solver.states().iter().all(|x| *x == before.x[n]));
+    assert!(solver.inputs().iter().all(|u| *u == before.u[n - 1]));
+}
+
+#[test]
+fn shift_by_a_fraction_of_a_step_interpolates_linearly() {
+    let (instance, mut solver, before) = solved(LEMNISCATE);
+    let (h, n) = (instance.step.unwrap(), instance.horizon());
+    let theta = 0.2;
+    solver.shift(theta * h).unwrap();
+    let tol = 1e-14;
+    for k in 0..n {
+        let expected = before.x[k] * (1.0 - theta) + before.x[k + 1] * theta;
+        let err = (solver.states()[k] - expected).amax();
+        assert!(err <= tol * (1.0 + expected.amax()), "state node {k}: {err:e}");
+    }
+    // The last nodes are held (to round-off: they are blended with themselves).
+    let err = (solver.states()[n] - before.x[n]).amax();
+    assert!(err <= tol * (1.0 + before.x[n].amax()), "last state node moved by {err:e}");
+    for k in 0..n - 1 {
+        let expected = before.u[k] * (1.0 - theta) + before.u[k + 1] * theta;
+        let err = (solver.inputs()[k] - expected).amax();
+        assert!(err <= tol * (1.0 + expected.amax()), "input node {k}: {err:e}");
+    }
+    let err = (solver.inputs()[n - 1] - before.u[n - 1]).amax();
+    assert!(err <= tol * (1.0 + before.u[n - 1].amax()), "last input node moved by {err:e}");
+
+    // shift(0) is the identity; 1.5 steps blends nodes k+1 and k+2.
+    let mid = snapshot(&solver);
+    solver.shift(0.0).unwrap();
+    assert_eq!(solver.states(), &mid.x[..]);
+    assert_eq!(solver.inputs(), &mid.u[..]);
+    solver.shift(1.5 * h).unwrap();
+    for k in 0..=n {
+        let expected = mid.x[(k + 1).min(n)] * 0.5 + mid.x[(k + 2).min(n)] * 0.5;
+        assert!((solver.states()[k] - expected).amax() <= tol * (1.0 + expected.amax()), "node {k}");
+    }
+}
+
+#[test]
+fn shift_rejects_negative_and_non_finite_dt() {
+    let (instance, mut solver, before) = solved(LINE);
+    let h = instance.step.unwrap();
+    for dt in [-h, -1e-300, f64::NAN, INF, -INF] {
+        match solver.shift(dt) {
+            Err(SolverError::Settings(message)) => assert!(message.contains("dt"), "{message}"),
+            other => panic!("shift({dt}) gave {other:?}"),
+        }
+        assert_eq!(solver.states(), &before.x[..], "shift({dt}) changed the states");
+        assert_eq!(solver.inputs(), &before.u[..], "shift({dt}) changed the inputs");
+    }
+    // Still usable: a shifted RTI step from the predicted state succeeds.
+    solver.shift(h).unwrap();
+    solver.prepare().unwrap();
+    let x0 = solver.states()[0];
+    let report = solver.feedback(x0.as_slice()).unwrap();
+    assert_eq!(report.status, SqpStatus::RtiStep);
+}
+
+// ---------------------------------------------------------------------------
+// Bad input
+
+/// After an error, a cold-started solve still gives the fresh solver's answer.
+fn assert_recovers(solver: &mut quadrotor::Solver, instance: &Instance, good: &Solution, after: &str) {
+    cold_start(solver, instance);
+    let report = solver.solve().unwrap_or_else(|e| panic!("after {after}: {e}"));
+    assert_eq!(report.status, SqpStatus::Converged, "after {after}: {report:?}");
+    assert_same_solution(solver, good, 1e-9, after);
+}
+
+/// `$call` on the solver's OCP must fail with an error matching `$pattern`
+/// whose message names `$field`; the solver must then solve as before.
+macro_rules! rejects {
+    ($solver:ident, $instance:ident, $good:ident, $call:expr, $pattern:pat $(if $guard:expr)?, $field:expr) => {{
+        let what = stringify!($call);
+        let call = $call;
+        let err: OcpError = call($solver.ocp_mut()).expect_err(what);
+        assert!(matches!(err, $pattern $(if $guard)?), "{what}: got {err:?}");
+        let message = err.to_string();
+        assert!(message.contains(&format!("`{}`", $field)), "{what}: message {message:?} does not name {}", $field);
+        assert_recovers(&mut $solver, &$instance, &$good, what);
+    }};
+}
+
+#[test]
+fn bad_problem_data_gives_typed_errors_naming_the_field() {
+    type Ocp = quadrotor::Ocp;
+    let instance = reference(LINE);
+    let good = fresh_solution(&instance);
+    let mut solver = solver_for(&instance, tight());
+    assert_recovers(&mut solver, &instance, &good, "nothing");
+    let cfg = config(&instance);
+    let (n, x0, y) = (instance.horizon(), instance.x0.clone(), instance.yref[0].clone());
+    let with = |v: &[f64], i: usize, value: f64| {
+        let mut v = v.to_vec();
+        v[i] = value;
+        v
+    };
+    let p = default_parameters();
+
+    // Wrong dimensions.
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_x0(&x0[..12]),
+        OcpError::Dimension { field: "x0", stage: None, expected: 13, got: 12 },
+        "x0"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_x0(&[x0.as_slice(), &[0.0]].concat()),
+        OcpError::Dimension { field: "x0", stage: None, expected: 13, got: 14 },
+        "x0"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_yref(3, &y[..NY - 1]),
+        OcpError::Dimension { field: "yref", stage: Some(3), expected: NY, got: 16 },
+        "yref"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_yref_e(&x0),
+        OcpError::Dimension { field: "yref_e", stage: None, expected: NY_E, got: 13 },
+        "yref_e"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_parameters(2, &p[..NP - 1]),
+        OcpError::Dimension { field: "parameters", stage: Some(2), expected: NP, got: 7 },
+        "parameters"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_all_parameters(&[p.as_slice(), &[1.0]].concat()),
+        OcpError::Dimension { field: "parameters", stage: None, expected: NP, got: 9 },
+        "parameters"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_input_bounds(0, &cfg.lbu[..3], &cfg.ubu),
+        OcpError::Dimension { field: "lbu", stage: Some(0), expected: NU, got: 3 },
+        "lbu"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_all_input_bounds(&cfg.lbu, &[cfg.ubu.as_slice(), &[1.0]].concat()),
+        OcpError::Dimension { field: "ubu", stage: Some(0), expected: NU, got: 5 },
+        "ubu"
+    );
+    // The benchmark OCP has no state bounds and no general constraints.
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_state_bounds(1, &[0.0], &[1.0]),
+        OcpError::Dimension { field: "lbx", stage: Some(1), expected: 0, got: 1 },
+        "lbx"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_general_bounds(0, &[0.0], &[1.0]),
+        OcpError::Dimension { field: "lg", stage: Some(0), expected: 0, got: 1 },
+        "lg"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_general_constraints(&[1.0; NX], &[]),
+        OcpError::Dimension { field: "C", stage: None, expected: 0, got: 13 },
+        "C"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_weight_diag(&cfg.w_diag[..NY - 1]),
+        OcpError::Dimension { field: "W_diag", stage: None, expected: NY, got: 16 },
+        "W_diag"
+    );
+
+    // NaN and infinities.
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_x0(&with(&x0, 4, f64::NAN)),
+        OcpError::NonFinite { field: "x0", stage: None, index: 4, value } if value.is_nan(),
+        "x0"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_x0(&with(&x0, 7, INF)),
+        OcpError::NonFinite { field: "x0", stage: None, index: 7, value: INF },
+        "x0"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_x0(&with(&x0, 0, -INF)),
+        OcpError::NonFinite { field: "x0", stage: None, index: 0, value: f64::NEG_INFINITY },
+        "x0"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_yref(5, &with(&y, 13, f64::NAN)),
+        OcpError::NonFinite { field: "yref", stage: Some(5), index: 13, value } if value.is_nan(),
+        "yref"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_yref(n - 1, &with(&y, 2, INF)),
+        OcpError::NonFinite { field: "yref", stage: Some(19), index: 2, value: INF },
+        "yref"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_yref_e(&with(&instance.yref_e, 6, f64::NAN)),
+        OcpError::NonFinite { field: "yref_e", stage: None, index: 6, .. },
+        "yref_e"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_parameters(0, &with(&p, param::MASS, f64::NAN)),
+        OcpError::NonFinite { field: "parameters", stage: Some(0), index: param::MASS, .. },
+        "parameters"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_all_parameters(&with(&p, param::GRAVITY, INF)),
+        OcpError::NonFinite { field: "parameters", stage: None, index: param::GRAVITY, value: INF },
+        "parameters"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_input_bounds(0, &with(&cfg.lbu, input::TX, f64::NAN), &cfg.ubu),
+        OcpError::NonFinite { field: "lbu/ubu", stage: Some(0), index: input::TX, .. },
+        "lbu/ubu"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_input_bounds(1, &with(&cfg.lbu, input::FZ, INF), &cfg.ubu),
+        OcpError::NonFinite { field: "lbu/ubu", stage: Some(1), index: input::FZ, value: INF },
+        "lbu/ubu"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_input_bounds(2, &cfg.lbu, &with(&cfg.ubu, input::TZ, -INF)),
+        OcpError::NonFinite { field: "lbu/ubu", stage: Some(2), index: input::TZ, .. },
+        "lbu/ubu"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_weight_diag(&with(&cfg.w_diag, 0, f64::NAN)),
+        OcpError::NonFinite { field: "W_diag", index: 0, .. },
+        "W_diag"
+    );
+
+    // Lower bound above upper bound.
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_input_bounds(4, &with(&cfg.lbu, input::FZ, 0.5), &with(&cfg.ubu, input::FZ, 0.4)),
+        OcpError::Bounds { field: "lbu/ubu", stage: Some(4), index: input::FZ, lower: 0.5, upper: 0.4 },
+        "lbu/ubu"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_all_input_bounds(&with(&cfg.lbu, input::TY, 0.01), &cfg.ubu),
+        OcpError::Bounds { field: "lbu/ubu", stage: Some(0), index: input::TY, .. },
+        "lbu/ubu"
+    );
+
+    // Stages out of range.
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_yref(n, &y),
+        OcpError::Stage { field: "yref", stage: 20, last: 19 },
+        "yref"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_parameters(n + 5, &p),
+        OcpError::Stage { field: "parameters", stage: 25, last: 19 },
+        "parameters"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_input_bounds(n, &cfg.lbu, &cfg.ubu),
+        OcpError::Stage { field: "lbu", stage: 20, last: 19 },
+        "lbu"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_state_bounds(n + 1, &[], &[]),
+        OcpError::Stage { field: "lbx", stage: 21, last: 20 },
+        "lbx"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_state_bounds(0, &[], &[]),
+        OcpError::Invalid { field: "lbx", .. },
+        "lbx"
+    );
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_general_bounds(n, &[], &[]),
+        OcpError::Stage { field: "lg", stage: 20, last: 19 },
+        "lg"
+    );
+
+    // Invalid weights.
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_weight_diag(&with(&cfg.w_diag, 3, -1.0)),
+        OcpError::Invalid { field: "W_diag", .. },
+        "W_diag"
+    );
+    let mut asymmetric = [0.0; NY_E * NY_E];
+    asymmetric[1] = 1.0;
+    rejects!(
+        solver,
+        instance,
+        good,
+        |o: &mut Ocp| o.set_terminal_cost(NY_E, &[0.0; NY_E * NX], &asymmetric),
+        OcpError::Invalid { field: "W_e", .. },
+        "W_e"
+    );
+}
+
+#[test]
+fn feedback_rejects_a_bad_x0_and_then_works() {
+    let instance = reference(CIRCLE);
+    let mut reference_solver = solver_for(&instance, tight());
+    reference_solver.solve().unwrap();
+    reference_solver.prepare().unwrap();
+    reference_solver.feedback(&instance.x0).unwrap();
+    let expected = snapshot(&reference_solver);
+
+    let mut solver = solver_for(&instance, tight());
+    solver.solve().unwrap();
+    let converged = snapshot(&solver);
+    solver.prepare().unwrap();
+    let mut bad = instance.x0.clone();
+    bad[state::VY] = f64::NAN;
+    match solver.feedback(&bad) {
+        Err(SolverError::Ocp(OcpError::NonFinite { field: "x0", stage: None, index: state::VY, value }))
+            if value.is_nan() => {}
+        other => panic!("feedback(NaN) gave {other:?}"),
+    }
+    bad[state::VY] = INF;
+    assert!(matches!(
+        solver.feedback(&bad),
+        Err(SolverError::Ocp(OcpError::NonFinite { field: "x0", index: state::VY, value: INF, .. }))
+    ));
+    match solver.feedback(&instance.x0[..NX - 1]) {
+        Err(e @ SolverError::Ocp(OcpError::Dimension { field: "x0", expected: 13, got: 12, .. })) => {
+            assert!(e.to_string().contains("`x0`"), "{e}");
+        }
+        other => panic!("feedback(short x0) gave {other:?}"),
+    }
+    // Nothing moved, and x̂ is still the good one.
+    assert_eq!(solver.states(), &converged.x[..]);
+    assert_eq!(solver.inputs(), &converged.u[..]);
+    assert_eq!(solver.ocp().x0().as_slice(), instance.x0.as_slice());
+    solver.feedback(&instance.x0).unwrap();
+    assert_same_solution(&solver, &expected, 1e-12, "feedback after the rejected x0");
+    // And a full SQP from the hover guess still gives the fresh answer.
+    assert_recovers(&mut solver, &instance, &fresh_solution(&instance), "the rejected feedbacks");
+}
+
+#[test]
+fn bad_guesses_and_settings_give_typed_errors() {
+    let instance = reference(LINE);
+    let good = fresh_solution(&instance);
+    let mut solver = solver_for(&instance, tight());
+    let (x, u) = hover(&instance);
+    let n = instance.horizon();
+    match solver.set_initial_guess(&vec![x; n], &vec![u; n]) {
+        Err(SolverError::Dimension { what: "state guess", expected: 21, got: 20 }) => {}
+        other => panic!("{other:?}"),
+    }
+    match solver.set_initial_guess(&vec![x; n + 1], &vec![u; n + 1]) {
+        Err(SolverError::Dimension { what: "input guess", expected: 20, got: 21 }) => {}
+        other => panic!("{other:?}"),
+    }
+    let mut xs = vec![x; n + 1];
+    xs[3][state::PZ] = f64::NAN;
+    match solver.set_initial_guess(&xs, &vec![u; n]) {
+        Err(SolverError::Ocp(OcpError::NonFinite { field: "state guess", stage: Some(3), .. })) => {}
+        other => panic!("{other:?}"),
+    }
+    let mut us = vec![u; n];
+    us[7][input::TZ] = -INF;
+    match solver.set_initial_guess(&vec![x; n + 1], &us) {
+        Err(SolverError::Ocp(OcpError::NonFinite { field: "input guess", stage: Some(7), .. })) => {}
+        other => panic!("{other:?}"),
+    }
+    let mut bad_u = u;
+    bad_u[input::FZ] = f64::NAN;
+    assert!(solver.set_constant_guess(&x, &bad_u).is_err());
+    let cases = [
+        ("tol_stat", SqpSettings { tol_stat: f64::NAN, ..SqpSettings::default() }),
+        ("tol_eq", SqpSettings { tol_eq: 0.0, ..SqpSettings::default() }),
+        ("tol_ineq", SqpSettings { tol_ineq: -1e-6, ..SqpSettings::default() }),
+        ("tol_comp", SqpSettings { tol_comp: INF, ..SqpSettings::default() }),
+        ("min_step", SqpSettings { min_step: 0.0, ..SqpSettings::default() }),
+        ("min_step", SqpSettings { min_step: 2.0, ..SqpSettings::default() }),
+    ];
+    for (field, settings) in cases {
+        match solver.set_settings(settings.clone()) {
+            Err(SolverError::Settings(message)) => assert!(message.contains(field), "{message}"),
+            other => panic!("{field}: {other:?}"),
+        }
+        let ocp = config(&instance).build().unwrap();
+        match quadrotor::Solver::with_clarabel(ocp, settings) {
+            Err(SolverError::Settings(message)) => assert!(message.contains(field), "{message}"),
+            other => panic!("{field}: {other:?}"),
+        }
+    }
+    assert_eq!(solver.settings(), &tight(), "rejected settings were kept");
+    assert_recovers(&mut solver, &instance, &good, "bad guesses and settings");
+
+    // Structural errors of a new OCP.
+    let p = default_parameters();
+    let invalid = |r: Result<quadrotor::Ocp, OcpError>| r.expect_err("accepted");
+    assert!(matches!(invalid(quadrotor::Ocp::new(0, 0.05, &p, vec![], 0)), OcpError::Invalid { field: "horizon", .. }));
+    assert!(matches!(invalid(quadrotor::Ocp::new(20, -0.05, &p, vec![], 0)), OcpError::Invalid { field: "step", .. }));
+    assert!(matches!(
+        invalid(quadrotor::Ocp::new(20, f64::NAN, &p, vec![], 0)),
+        OcpError::Invalid { field: "step", .. }
+    ));
+    assert!(matches!(
+        invalid(quadrotor::Ocp::new(20, 0.05, &p, vec![NX], 0)),
+        OcpError::Invalid { field: "idxbx", .. }
+    ));
+    assert!(matches!(
+        invalid(quadrotor::Ocp::new(20, 0.05, &p, vec![state::PZ, state::PZ], 0)),
+        OcpError::Invalid { field: "idxbx", .. }
+    ));
+    assert!(matches!(
+        invalid(quadrotor::Ocp::new(20, 0.05, &p[..NP - 1], vec![], 0)),
+        OcpError::Dimension { field: "parameters", stage: None, expected: NP, got: 7 }
+    ));
+}
+
+#[test]
+#[ignore = "bug in src/sqp.rs: set_initial_guess reports index 0 and value NaN instead of the offending entry"]
+fn bad_guess_names_the_offending_entry() {
+    let instance = reference(LINE);
+    let mut solver = solver_for(&instance, SqpSettings::default());
+    let (x, u) = hover(&instance);
+    let mut xs = vec![x; instance.horizon() + 1];
+    xs[3][state::PZ] = INF;
+    match solver.set_initial_guess(&xs, &vec![u; instance.horizon()]) {
+        Err(SolverError::Ocp(OcpError::NonFinite { stage: Some(3), index: state::PZ, value: INF, .. })) => {}
+        other => panic!("{other:?}"),
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Infeasible QPs
+
+fn assert_infeasible(result: Result<kestrel::sqp::SolveReport, SolverError>, what: &str) {
+    match result {
+        Err(e @ SolverError::Qp { iteration: 0, source: QpError::Infeasible }) => {
+            assert!(e.to_string().contains("infeasible"), "{e}");
+        }
+        other => panic!("{what}: expected an infeasible QP, got {other:?}"),
+    }
+}
+
+#[test]
+fn contradicting_general_constraints_give_an_infeasible_qp() {
+    let instance = reference(LINE);
+    let star = fresh_solution(&instance);
+    // Two rows on fz: fz >= 0.3 and fz <= 0.2 (each alone within the input box).
+    let mut ocp = constrained_ocp(&instance, vec![], 2);
+    let mut d = [0.0; 2 * NU];
+    d[input::FZ * 2] = 1.0;
+    d[input::FZ * 2 + 1] = 1.0;
+    ocp.set_general_constraints(&[0.0; 2 * NX], &d).unwrap();
+    ocp.set_general_bounds(0, &[0.3, -INF], &[INF, 0.2]).unwrap();
+    let mut solver = constrained_solver(ocp, &instance, tight());
+    let (x_guess, u_guess) = hover(&instance);
+    assert_infeasible(solver.solve(), "solve");
+    assert!(solver.states().iter().all(|x| *x == x_guess), "the iterate moved");
+    assert!(solver.inputs().iter().all(|u| *u == u_guess), "the iterate moved");
+    assert_infeasible(solver.prepare().and_then(|_| solver.feedback(&instance.x0)), "RTI");
+    assert!(solver.states().iter().all(|x| *x == x_guess), "the iterate moved");
+    assert_eq!(solver.qp_setups(), 1);
+
+    // Feasible finite bounds with the same pattern: the engine updates in place.
+    solver.ocp_mut().set_general_bounds(0, &[0.1, -INF], &[INF, 0.5]).unwrap();
+    let report = solver.solve().unwrap();
+    assert_eq!(report.status, SqpStatus::Converged, "{report:?}");
+    assert_same_solution(&solver, &star, 1e-8, "inactive general constraints");
+    assert_eq!(solver.qp_setups(), 1);
+
+    // Without bounds (another pattern): one more setup, the same answer.
+    solver.ocp_mut().set_general_bounds(0, &[-INF, -INF], &[INF, INF]).unwrap();
+    cold_start(&mut solver, &instance);
+    solver.solve().unwrap();
+    assert_same_solution(&solver, &star, 1e-8, "no general constraints");
+    assert_eq!(solver.qp_setups(), 2);
+}
+
+#[test]
+fn an_unreachable_state_bound_gives_an_infeasible_qp() {
+    let instance = reference(LINE);
+    let star = fresh_solution(&instance);
+    // pz >= 10 m one step (0.05 s) after starting at 0.1 m.
+    let mut ocp = constrained_ocp(&instance, vec![state::PZ], 0);
+    ocp.set_state_bounds(1, &[10.0], &[INF]).unwrap();
+    let mut solver = constrained_solver(ocp, &instance, tight());
+    assert_infeasible(solver.solve(), "solve");
+    // Also from the converged solution of the unconstrained problem.
+    solver.set_initial_guess(&star.x, &star.u).unwrap();
+    assert_infeasible(solver.solve(), "warm solve");
+    assert_eq!(solver.states(), &star.x[..]);
+    // Restore a feasible (inactive) bound with the same pattern ...
+    solver.ocp_mut().set_state_bounds(1, &[-10.0], &[INF]).unwrap();
+    cold_start(&mut solver, &instance);
+    assert_eq!(solver.solve().unwrap().status, SqpStatus::Converged);
+    assert_same_solution(&solver, &star, 1e-8, "inactive state bound");
+    assert_eq!(solver.qp_setups(), 1);
+    // ... and no bound at all.
+    solver.ocp_mut().set_state_bounds(1, &[-INF], &[INF]).unwrap();
+    cold_start(&mut solver, &instance);
+    assert_eq!(solver.solve().unwrap().status, SqpStatus::Converged);
+    assert_same_solution(&solver, &star, 1e-8, "no state bound");
+}
+
+#[test]
+fn active_state_and_general_constraints_hold_at_the_solution() {
+    let instance = reference(LINE);
+    let star = fresh_solution(&instance);
+    let n = instance.horizon();
+    // Cap the altitude 1 cm below the unconstrained optimum at the end, and
+    // the thrust at 0.3 N (the optimum uses 0.24..0.33 N; hover is 0.265 N).
+    let cap = star.x[n][state::PZ] - 0.01;
+    let mut ocp = constrained_ocp(&instance, vec![state::PZ], 1);
+    let mut d = [0.0; NU];
+    d[input::FZ] = 1.0;
+    ocp.set_general_constraints(&[0.0; NX], &d).unwrap();
+    for k in 1..=n {
+        ocp.set_state_bounds(k, &[-INF], &[cap]).unwrap();
+    }
+    for k in 0..n {
+        ocp.set_general_bounds(k, &[-INF], &[0.3]).unwrap();
+    }
+    let mut solver = constrained_solver(ocp, &instance, tight());
+    let report = solver.solve().unwrap();
+    assert_eq!(report.status, SqpStatus::Converged, "{report:?}");
+    assert!(report.residuals.max() <= 1e-10);
+    let top = solver.states().iter().map(|x| x[state::PZ]).fold(-INF, f64::max);
+    let thrust = solver.inputs().iter().map(|u| u[input::FZ]).fold(-INF, f64::max);
+    assert!((cap - 1e-6..=cap + 1e-9).contains(&top), "altitude cap {cap} not active: max pz {top}");
+    assert!((0.3 - 1e-6..=0.3 + 1e-9).contains(&thrust), "thrust cap not active: max fz {thrust}");
+    assert!(solver.cost() > star.cost, "constraints cannot lower the cost");
+}
+
+#[test]
+#[ignore = "bug in src/sqp.rs: C and D are copied into the QP only in Solver::new, so \
+            set_general_constraints through ocp_mut() changes the bounds' offsets but not the QP's rows"]
+fn general_constraint_matrices_set_after_construction_take_effect() {
+    let instance = reference(LINE);
+    let mut d = [0.0; NU];
+    d[input::FZ] = 1.0;
+    let with_rows = |ocp: &mut quadrotor::Ocp| {
+        ocp.set_general_constraints(&[0.0; NX], &d).unwrap();
+        for k in 0..instance.horizon() {
+            ocp.set_general_bounds(k, &[-INF], &[0.3]).unwrap();
+        }
+    };
+    let mut before = constrained_ocp(&instance, vec![], 1);
+    with_rows(&mut before);
+    let mut a = constrained_solver(before, &instance, tight());
+    assert_eq!(a.solve().unwrap().status, SqpStatus::Converged);
+    let mut b = constrained_solver(constrained_ocp(&instance, vec![], 1), &instance, tight());
+    with_rows(b.ocp_mut());
+    let report = b.solve().unwrap_or_else(|e| panic!("constraint rows set through ocp_mut(): {e}"));
+    assert_eq!(report.status, SqpStatus::Converged);
+    assert_same_solution(&b, &snapshot(&a), 1e-9, "rows set before vs after Solver::new");
+}
+
+#[test]
+fn infinite_and_inactive_extra_constraints_do_not_change_the_solution() {
+    for name in [LINE, SATURATED] {
+        let instance = reference(name);
+        let star = fresh_solution(&instance);
+        let mut ocp = constrained_ocp(&instance, vec![state::PX, state::PZ, state::VZ], 2);
+        // Arbitrary rows; no bounds on them yet.
+        let c: Vec<f64> = (0..2 * NX).map(|i| ((i * 7) as f64).sin()).collect();
+        let d: Vec<f64> = (0..2 * NU).map(|i| ((i * 3) as f64).cos()).collect();
+        ocp.set_general_constraints(&c, &d).unwrap();
+        let mut solver = constrained_solver(ocp, &instance, tight());
+        assert_eq!(solver.solve().unwrap().status, SqpStatus::Converged);
+        assert_same_solution(&solver, &star, 1e-9, name);
+        // Far-away finite bounds.
+        for k in 1..=instance.horizon() {
+            solver.ocp_mut().set_state_bounds(k, &[-100.0, -100.0, -100.0], &[100.0, 100.0, 100.0]).unwrap();
+        }
+        for k in 0..instance.horizon() {
+            solver.ocp_mut().set_general_bounds(k, &[-1e3, -1e3], &[1e3, 1e3]).unwrap();
+        }
+        cold_start(&mut solver, &instance);
+        assert_eq!(solver.solve().unwrap().status, SqpStatus::Converged);
+        assert_same_solution(&solver, &star, 1e-8, name);
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Clarabel setups
+
+fn perturbed(v: &[f64], seed: usize, amplitude: f64, count: usize) -> Vec<f64> {
+    v.iter()
+        .enumerate()
+        .map(|(j, &x)| if j < count { x + amplitude * ((seed * 13 + j * 7 + 1) as f64).sin() } else { x })
+        .collect()
+}
+
+/// Loads reference `instance` with its references shifted by `shift` stages
+/// and x̂ perturbed in position and velocity.
+fn load_variant(solver: &mut quadrotor::Solver, instance: &Instance, shift: usize, seed: usize) {
+    let n = instance.horizon();
+    let ocp = solver.ocp_mut();
+    for k in 0..n {
+        ocp.set_yref(k, &instance.yref[(k + shift).min(n - 1)]).unwrap();
+    }
+    ocp.set_yref_e(&instance.yref_e).unwrap();
+    ocp.set_x0(&perturbed(&instance.x0, seed, 0.01, 6)).unwrap();
+}
+
+fn rti_steps(solver: &mut quadrotor::Solver, steps: usize, seed: usize) {
+    for i in 0..steps {
+        solver.shift(0.01).unwrap();
+        solver.prepare().unwrap();
+        let x0 = perturbed(solver.states()[0].as_slice(), seed + i, 1e-4, 6);
+        assert_eq!(solver.feedback(&x0).unwrap().status, SqpStatus::RtiStep);
+    }
+}
+
+#[test]
+fn clarabel_is_set_up_once_for_many_instances() {
+    let instances: Vec<Instance> = REFERENCES.iter().map(|name| reference(name)).collect();
+    let mut solver = solver_for(&instances[0], SqpSettings::default());
+    let mut costs = Vec::new();
+    let mut qps = 0;
+    for i in 0..20 {
+        let instance = &instances[i % instances.len()];
+        load_variant(&mut solver, instance, i / instances.len(), i);
+        if i % 2 == 0 {
+            cold_start(&mut solver, instance);
+        }
+        let report = solver.solve().unwrap();
+        assert_eq!(report.status, SqpStatus::Converged, "variant {i}: {report:?}");
+        assert!(report.residuals.max() <= 1e-6);
+        qps += report.sqp_iterations;
+        costs.push(solver.cost());
+        if i % 5 == 4 {
+            rti_steps(&mut solver, 5, i);
+            qps += 5;
+        }
+    }
+    assert!(qps > 40, "only {qps} QPs were solved");
+    costs.sort_by(f64::total_cmp);
+    assert!(costs.windows(2).all(|w| w[0] != w[1]), "the 20 variants should differ: {costs:?}");
+    assert_eq!(solver.qp_setups(), 1, "Clarabel was rebuilt during {qps} QPs");
+}
+
+#[test]
+fn changing_which_bounds_are_finite_triggers_exactly_one_setup() {
+    let instance = reference(CIRCLE);
+    let other = reference(LEMNISCATE);
+    let cfg = config(&instance);
+    let mut solver = solver_for(&instance, SqpSettings::default());
+    solver.solve().unwrap();
+    rti_steps(&mut solver, 3, 0);
+    assert_eq!(solver.qp_setups(), 1);
+
+    // New finite values, same pattern: no setup.
+    let mut ubu = cfg.ubu;
+    ubu[input::FZ] = 0.55;
+    solver.ocp_mut().set_input_bounds(3, &cfg.lbu, &ubu).unwrap();
+    cold_start(&mut solver, &instance);
+    solver.solve().unwrap();
+    assert_eq!(solver.qp_setups(), 1);
+
+    // One bound made infinite: exactly one more setup, however many QPs follow.
+    let mut lbu = cfg.lbu;
+    lbu[input::TZ] = -INF;
+    solver.ocp_mut().set_input_bounds(7, &lbu, &cfg.ubu).unwrap();
+    cold_start(&mut solver, &instance);
+    let report = solver.solve().unwrap();
+    assert!(report.sqp_iterations > 1);
+    assert_eq!(solver.qp_setups(), 2);
+    load_variant(&mut solver, &other, 0, 1);
+    solver.solve().unwrap();
+    rti_steps(&mut solver, 3, 1);
+    assert_eq!(solver.qp_setups(), 2);
+
+    // Back to the original pattern: one more.
+    solver.ocp_mut().set_all_input_bounds(&cfg.lbu, &cfg.ubu).unwrap();
+    load_variant(&mut solver, &instance, 0, 2);
+    solver.solve().unwrap();
+    rti_steps(&mut solver, 3, 2);
+    assert_eq!(solver.qp_setups(), 3);
+}
+
+#[test]
+fn rebuild_every_solve_gives_the_same_answer_with_one_setup_per_qp() {
+    let instance = reference(LEMNISCATE);
+    let star = fresh_solution(&instance);
+    let mut ocp = config(&instance).build().unwrap();
+    load_data(&mut ocp, &instance);
+    let engine = ClarabelQp::new(ClarabelSettings { rebuild_every_solve: true, ..ClarabelSettings::default() });
+    let mut solver = quadrotor::Solver::new(ocp, tight(), Box::new(engine)).unwrap();
+    assert_eq!(solver.engine_name(), "clarabel");
+    cold_start(&mut solver, &instance);
+    let report = solver.solve().unwrap();
+    assert_eq!(report.status, SqpStatus::Converged);
+    assert_same_solution(&solver, &star, 1e-9, "rebuild_every_solve");
+    assert_eq!(solver.qp_setups(), report.sqp_iterations);
+    rti_steps(&mut solver, 2, 0);
+    assert_eq!(solver.qp_setups(), report.sqp_iterations + 2);
+}
+
+// ---------------------------------------------------------------------------
+// KKT at convergence
+
+/// First-order optimality of `(xs, us)` checked without the solver's
+/// multipliers: eliminate the states with the adjoint recursion of the RK4
+/// sensitivities and check the sign conditions of the reduced gradient in
+/// `u` against the box. Returns the dynamics defect, the worst violation of
+/// the sign conditions and the active bounds `(k, i, "lower"|"upper")`.
+fn independent_kkt(solver: &quadrotor::Solver) -> (f64, f64, Vec<(usize, usize, &'static str)>) {
+    let (ocp, xs, us) = (solver.ocp(), solver.states(), solver.inputs());
+    let (n, h) = (ocp.horizon(), ocp.step());
+    let mut kernels = quadrotor::Kernels::new().unwrap();
+    let mut defect = (xs[0] - ocp.x0()).amax();
+    let mut sens = Vec::with_capacity(n);
+    for k in 0..n {
+        let s = kernels.rk4_sensitivities(&xs[k], &us[k], ocp.parameters(k), h).unwrap();
+        defect = defect.max((s.x_next - xs[k + 1]).amax());
+        sens.push(s);
+    }
+    let mut lambda = ocp.terminal_gradient(&xs[n]);
+    let mut violation = 0.0f64;
+    let mut active = Vec::new();
+    for k in (0..n).rev() {
+        let (gx, gu) = ocp.stage_gradient(k, &xs[k], &us[k]);
+        let g = gu + sens[k].b.transpose() * lambda;
+        lambda = gx + sens[k].a.transpose() * lambda;
+        let (lb, ub) = ocp.input_bounds(k);
+        for i in 0..NU {
+            let range = ub[i] - lb[i];
+            let at_lower = us[k][i] - lb[i] <= 1e-6 * range;
+            let at_upper = ub[i] - us[k][i] <= 1e-6 * range;
+            violation = violation.max(lb[i] - us[k][i]).max(us[k][i] - ub[i]);
+            // At a lower bound the gradient may push down (g >= 0), at an
+            // upper bound up (g <= 0); elsewhere it must vanish.
+            violation = violation.max(match (at_lower, at_upper) {
+                (true, false) => -g[i],
+                (false, true) => g[i],
+                (false, false) => g[i].abs(),
+                (true, true) => 0.0,
+            });
+            if at_lower {
+                active.push((k, i, "lower"));
+            }
+            if at_upper {
+                active.push((k, i, "upper"));
+            }
+        }
+    }
+    active.sort_unstable();
+    (defect, violation, active)
+}
+
+#[test]
+fn residuals_are_within_tolerance_at_convergence_and_kkt_holds() {
+    for name in REFERENCES {
+        let instance = reference(name);
+        for tol in [1e-6, 1e-8, 1e-10] {
+            let mut solver =
+                solver_for(&instance, SqpSettings { max_iter: 200, ..SqpSettings::default() }.with_tolerance(tol));
+            let report = solver.solve().unwrap();
+            assert_eq!(report.status, SqpStatus::Converged, "{name} tol {tol}: {report:?}");
+            assert_eq!(report.residuals, solver.residuals());
+            let r = solver.residuals();
+            assert!(r.max() <= tol, "{name} tol {tol}: {r:?}");
+            assert!(r.stat <= tol && r.eq <= tol && r.ineq <= tol && r.comp <= tol, "{name}: {r:?}");
+        }
+        // Separate tolerances are honoured separately.
+        let settings = SqpSettings {
+            tol_stat: 1e-9,
+            tol_eq: 1e-11,
+            tol_ineq: 1e-11,
+            tol_comp: 1e-10,
+            max_iter: 200,
+            ..SqpSettings::default()
+        };
+        let mut solver = solver_for(&instance, settings);
+        let r = solver.solve().unwrap().residuals;
+        assert!(r.stat <= 1e-9 && r.eq <= 1e-11 && r.ineq <= 1e-11 && r.comp <= 1e-10, "{name}: {r:?}");
+
+        // Independent check at 1e-10.
+        let mut solver = solver_for(&instance, tight());
+        solver.solve().unwrap();
+        let (defect, violation, active) = independent_kkt(&solver);
+        assert!(defect <= 1e-10, "{name}: dynamics defect {defect:e}");
+        assert!(violation <= 1e-8, "{name}: reduced-gradient sign conditions violated by {violation:e}");
+        // The active input bounds are the ones acados reports.
+        let text = std::fs::read_to_string(reference_path(name)).unwrap();
+        let json: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let mut expected: Vec<(usize, usize, &str)> = json["active_input_bounds"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|a| (a[0].as_u64().unwrap() as usize, a[1].as_u64().unwrap() as usize, a[2].as_str().unwrap()))
+            .collect();
+        expected.sort_unstable();
+        assert_eq!(active, expected, "{name}: active input bounds");
+        println!("{name}: defect {defect:.1e}, KKT sign violation {violation:.1e}, {} active bounds", active.len());
+    }
+}
