@@ -13,7 +13,7 @@ use kestrel::instance::Instance;
 use kestrel::models::quadrotor;
 use kestrel::report::{self, Summary};
 use kestrel::sim::scenario::{self, PlantKind, Scenario};
-use kestrel::sim::{ClosedLoopConfig, SolverMode, fly_rk4};
+use kestrel::sim::{ClosedLoopConfig, Rk4Plant, SolverMode, fly};
 use kestrel::spec::BenchmarkSpec;
 use kestrel::sqp::{SqpSettings, SqpStatus};
 
@@ -77,6 +77,9 @@ enum Command {
         /// Skip the PNG plots.
         #[arg(long)]
         no_plots: bool,
+        /// QP engine of the controller.
+        #[arg(long, value_enum, default_value_t = QpKind::Clarabel)]
+        qp: QpKind,
     },
     /// Fly every built-in scenario with both solvers and print one summary
     /// table (Markdown).
@@ -97,6 +100,9 @@ enum Command {
         /// With --out: skip the PNG plots.
         #[arg(long)]
         no_plots: bool,
+        /// QP engine of the controller.
+        #[arg(long, value_enum, default_value_t = QpKind::Clarabel)]
+        qp: QpKind,
     },
 }
 
@@ -121,9 +127,22 @@ impl SolverKind {
     }
 }
 
-#[derive(Clone, Copy, ValueEnum)]
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum QpKind {
+    /// Clarabel (sparse interior point; the reference engine of the tests).
     Clarabel,
+    /// The structured Riccati interior-point engine (`kestrel::qp::riccati`).
+    Riccati,
+}
+
+impl QpKind {
+    fn solver(self, ocp: quadrotor::Ocp, settings: SqpSettings) -> Result<quadrotor::Solver, String> {
+        match self {
+            Self::Clarabel => quadrotor::Solver::with_clarabel(ocp, settings),
+            Self::Riccati => quadrotor::Solver::with_riccati(ocp, settings),
+        }
+        .map_err(|e| e.to_string())
+    }
 }
 
 /// What `kestrel solve` writes.
@@ -162,10 +181,10 @@ fn run(cli: Cli) -> Result<(), String> {
         None => BenchmarkSpec::builtin(),
     };
     match cli.command {
-        Command::Solve { instance, solver, qp: QpKind::Clarabel, tol, max_iter, out } => {
-            solve(&spec, &instance, solver, tol, max_iter, out.as_deref())
+        Command::Solve { instance, solver, qp, tol, max_iter, out } => {
+            solve(&spec, &instance, solver, qp, tol, max_iter, out.as_deref())
         }
-        Command::Track { scenario, solver, plant, out, json, wind_fraction, no_plots } => {
+        Command::Track { scenario, solver, plant, out, json, wind_fraction, no_plots, qp } => {
             let (spec, scenarios, file_solver) =
                 scenario::resolve(&spec, &scenario, wind_fraction).map_err(|e| e.to_string())?;
             let mode = solver.map(SolverKind::mode).or(file_solver).unwrap_or(SolverMode::Rti);
@@ -181,7 +200,7 @@ fn run(cli: Cli) -> Result<(), String> {
                     Some(d) => d.clone(),
                     None => Path::new("out").join(run_dir_name(&sc, mode)),
                 };
-                let summary = fly_and_write(&spec, &sc, mode, Some(&dir), !no_plots, true)?;
+                let summary = fly_and_write(&spec, &sc, mode, qp, Some(&dir), !no_plots, true)?;
                 summaries.push(summary);
             }
             print_tables(&summaries);
@@ -196,8 +215,8 @@ fn run(cli: Cli) -> Result<(), String> {
             }
             Ok(())
         }
-        Command::Bench { json, only, solvers, out, no_plots } => {
-            bench(&spec, &only, &solvers, json.as_deref(), out.as_deref(), !no_plots)
+        Command::Bench { json, only, solvers, out, no_plots, qp } => {
+            bench(&spec, &only, &solvers, qp, json.as_deref(), out.as_deref(), !no_plots)
         }
     }
 }
@@ -219,11 +238,14 @@ fn fly_and_write(
     spec: &BenchmarkSpec,
     sc: &Scenario,
     mode: SolverMode,
+    qp: QpKind,
     dir: Option<&Path>,
     plots: bool,
     announce: bool,
 ) -> Result<Summary, String> {
     let config = ClosedLoopConfig::from_spec(spec, mode);
+    let ocp = config.ocp.build().map_err(|e| e.to_string())?;
+    let mut solver = qp.solver(ocp, config.sqp_settings())?;
     let bar = ProgressBar::new((sc.duration / config.control_period).round() as u64);
     bar.set_style(
         ProgressStyle::with_template("{prefix:>24} [{bar:30}] {pos}/{len} steps {elapsed_precise} eta {eta}")
@@ -231,12 +253,14 @@ fn fly_and_write(
             .progress_chars("=> "),
     );
     bar.set_prefix(format!("{} {} {}", sc.name, mode, sc.plant.name()));
+    let progress = |i: usize, _: usize| {
+        if i % 10 == 0 {
+            bar.set_position(i as u64);
+        }
+    };
     let log = match sc.plant {
-        PlantKind::Rk4 => fly_rk4(&config, sc, |i, _| {
-            if i % 10 == 0 {
-                bar.set_position(i as u64);
-            }
-        }),
+        PlantKind::Rk4 => Rk4Plant::at_rest(&config.ocp.params, config.plant_step, &sc.trajectory.start())
+            .and_then(|mut plant| fly(&config, sc, &mut solver, &mut plant, progress)),
     }
     .map_err(|e| format!("{}: {e}", sc.name))?;
     bar.finish_and_clear();
@@ -266,10 +290,17 @@ fn fly_and_write(
 }
 
 fn print_tables(summaries: &[Summary]) {
+    if let Some(first) = summaries.first() {
+        println!("QP engine: {}; times in ms per control step (wall clock around the solver calls)\n", first.qp_engine);
+    }
     println!("{}", report::markdown_table(summaries));
     let phases = report::rti_phase_table(summaries);
     if !phases.is_empty() {
         println!("{phases}");
+    }
+    let anchor = report::anchor_tables(summaries);
+    if !anchor.is_empty() {
+        println!("Against the acados anchor (data/benchmark/acados_anchor_rmse.json):\n\n{anchor}");
     }
 }
 
@@ -277,6 +308,7 @@ fn bench(
     spec: &BenchmarkSpec,
     only: &[String],
     solvers: &[SolverKind],
+    qp: QpKind,
     json: Option<&Path>,
     out: Option<&Path>,
     plots: bool,
@@ -294,7 +326,7 @@ fn bench(
         for &mode in &modes {
             for sc in &scenarios {
                 let dir = out.map(|d| d.join(run_dir_name(sc, mode)));
-                summaries.push(fly_and_write(spec, sc, mode, dir.as_deref(), plots, false)?);
+                summaries.push(fly_and_write(spec, sc, mode, qp, dir.as_deref(), plots, false)?);
             }
         }
     }
@@ -318,6 +350,7 @@ fn solve(
     spec: &BenchmarkSpec,
     path: &Path,
     kind: SolverKind,
+    qp: QpKind,
     tol: f64,
     max_iter: usize,
     out: Option<&Path>,
@@ -348,7 +381,7 @@ fn solve(
     }
     ocp.set_yref_e(&instance.yref_e).map_err(|e| at(e.to_string()))?;
     let settings = SqpSettings { max_iter, ..SqpSettings::default() }.with_tolerance(tol);
-    let mut solver = quadrotor::Solver::with_clarabel(ocp, settings).map_err(|e| e.to_string())?;
+    let mut solver = qp.solver(ocp, settings)?;
     let mut hover = SVector::<f64, { quadrotor::NX }>::zeros();
     hover.fixed_rows_mut::<3>(0).copy_from_slice(&instance.x0[..3]);
     hover[quadrotor::state::QW] = 1.0;

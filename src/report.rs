@@ -423,3 +423,80 @@ pub fn write_csv_file(log: &RunLog, path: &Path) -> std::io::Result<()> {
     write_csv(log, &mut w)?;
     w.flush()
 }
+
+/// The acados anchor's numbers (`data/benchmark/acados_anchor_rmse.json`,
+/// copied from `../shared/anchors/acados/RESULTS.md`).
+pub const ANCHOR_JSON: &str = include_str!("../data/benchmark/acados_anchor_rmse.json");
+
+fn anchor_mode(mode: SolverMode) -> &'static str {
+    match mode {
+        SolverMode::Sqp => "SQP",
+        SolverMode::Rti => "SQP_RTI",
+    }
+}
+
+/// Per-axis RMSE against the acados anchor for the `rk4`-plant runs of the
+/// anchor's scenarios (acceptance 1: within 5 % or 0.05 mm), and the wind
+/// runs' max and final error against the anchor's. Empty if no run matches.
+#[must_use]
+pub fn anchor_tables(summaries: &[Summary]) -> String {
+    let Ok(anchor) = serde_json::from_str::<serde_json::Value>(ANCHOR_JSON) else {
+        return String::new();
+    };
+    let mut track = String::from(
+        "| scenario | solver | kestrel RMSE x / y / z (mm) | acados RMSE x / y / z (mm) | largest deviation (mm) | within 5 % or 0.05 mm |\n|---|---|---|---|---:|---|\n",
+    );
+    let mut wind = String::from(
+        "| wind (m g) | solver | max e kestrel / acados (m) | final e kestrel / acados (m) | lost | flipped | max tilt (deg) |\n|---:|---|---|---|---|---|---:|\n",
+    );
+    let (mut n_track, mut n_wind) = (0, 0);
+    for s in summaries.iter().filter(|s| s.plant == "rk4") {
+        let mode = anchor_mode(s.solver);
+        if let Some(f) = s.wind_fraction {
+            let a = &anchor["wind"][mode][format!("{f}").as_str()];
+            let (Some(am), Some(af)) = (a["max_err_m"].as_f64(), a["final_err_m"].as_f64()) else { continue };
+            n_wind += 1;
+            wind += &format!(
+                "| {f:.2} | {} | {:.4} / {am:.3} | {:.4} / {af:.3} | {} | {} | {:.1} |\n",
+                s.solver,
+                s.max_error_m,
+                s.final_error_m,
+                if s.lost { "yes" } else { "no" },
+                if s.flipped { "yes" } else { "no" },
+                s.max_tilt_deg
+            );
+            continue;
+        }
+        let Some(want) = anchor["tracking"][mode][s.scenario.as_str()]["rmse_mm"].as_array() else { continue };
+        let want: Vec<f64> = want.iter().filter_map(serde_json::Value::as_f64).collect();
+        if want.len() != 3 {
+            continue;
+        }
+        n_track += 1;
+        let got = s.rmse_m.map(|v| v * 1e3);
+        let dev = (0..3).map(|a| (got[a] - want[a]).abs()).fold(0.0, f64::max);
+        let ok = (0..3).all(|a| (got[a] - want[a]).abs() <= (0.05 * want[a]).max(0.05));
+        let verdict = if s.scenario == "infeasible" {
+            "n/a (chaotic, compare qualitatively)".to_owned()
+        } else if ok {
+            "yes".to_owned()
+        } else {
+            "**no**".to_owned()
+        };
+        track += &format!(
+            "| {} | {} | {:.2} / {:.2} / {:.2} | {:.2} / {:.2} / {:.2} | {dev:.3} | {verdict} |\n",
+            s.scenario, s.solver, got[0], got[1], got[2], want[0], want[1], want[2]
+        );
+    }
+    let mut out = String::new();
+    if n_track > 0 {
+        out += &track;
+    }
+    if n_wind > 0 {
+        if !out.is_empty() {
+            out.push('\n');
+        }
+        out += &wind;
+    }
+    out
+}
