@@ -94,8 +94,17 @@ impl Instance {
     /// # Errors
     /// [`InstanceError`] naming the field.
     pub fn parse(text: &str, origin: &str) -> Result<Self, InstanceError> {
-        let instance: Self =
-            serde_json::from_str(text).map_err(|source| InstanceError::Json { path: origin.to_owned(), source })?;
+        // serde_path_to_error names the field of a type error (`x0[1]`).
+        let mut de = serde_json::Deserializer::from_str(text);
+        let instance: Self = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+            let field = e.path().to_string();
+            let source = e.into_inner();
+            if field.is_empty() || field == "." {
+                InstanceError::Json { path: origin.to_owned(), source }
+            } else {
+                InstanceError::Field { path: origin.to_owned(), field, reason: source.to_string() }
+            }
+        })?;
         let field = |field: &str, reason: String| InstanceError::Field {
             path: origin.to_owned(),
             field: field.to_owned(),

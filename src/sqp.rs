@@ -360,17 +360,13 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             return Err(SolverError::Dimension { what: "input guess", expected: n, got: us.len() });
         }
         for (k, x) in xs.iter().enumerate() {
-            if !x.iter().all(|v| v.is_finite()) {
-                return Err(
-                    OcpError::NonFinite { field: "state guess", stage: Some(k), index: 0, value: f64::NAN }.into()
-                );
+            if let Some(index) = x.iter().position(|v| !v.is_finite()) {
+                return Err(OcpError::NonFinite { field: "state guess", stage: Some(k), index, value: x[index] }.into());
             }
         }
         for (k, u) in us.iter().enumerate() {
-            if !u.iter().all(|v| v.is_finite()) {
-                return Err(
-                    OcpError::NonFinite { field: "input guess", stage: Some(k), index: 0, value: f64::NAN }.into()
-                );
+            if let Some(index) = u.iter().position(|v| !v.is_finite()) {
+                return Err(OcpError::NonFinite { field: "input guess", stage: Some(k), index, value: u[index] }.into());
             }
         }
         self.x.copy_from_slice(xs);
@@ -469,6 +465,11 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         for k in 1..=n {
             self.linearize_state_bounds(k);
         }
+        // The general rows may have changed through `ocp_mut()` since the
+        // last linearisation.
+        let (c, d) = self.ocp.general_constraints();
+        self.qp.C.copy_from(c);
+        self.qp.D.copy_from(d);
         self.qp.Q[n] = self.ocp.cost_blocks().Q_e;
         self.qp.q[n] = self.ocp.terminal_gradient(&self.x[n]);
         self.qp.x0 = self.ocp.x0() - self.x[0];

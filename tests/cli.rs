@@ -293,8 +293,6 @@ fn nan_like_values_are_rejected() {
 }
 
 #[test]
-#[ignore = "src/instance.rs: serde_json's type errors give line and column but not the field \
-            (`invalid type: string \"NaN\", expected f64 at line 1 column 15`)"]
 fn nan_like_values_are_rejected_naming_the_field() {
     let scratch = Scratch::new("nan-field");
     for (file, token) in [("nan-string.json", "\"NaN\""), ("nan-bare.json", "NaN"), ("overflow.json", "1e999")] {

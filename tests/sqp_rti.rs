@@ -744,7 +744,6 @@ fn bad_guesses_and_settings_give_typed_errors() {
 }
 
 #[test]
-#[ignore = "bug in src/sqp.rs: set_initial_guess reports index 0 and value NaN instead of the offending entry"]
 fn bad_guess_names_the_offending_entry() {
     let instance = reference(LINE);
     let mut solver = solver_for(&instance, SqpSettings::default());
@@ -860,8 +859,6 @@ fn active_state_and_general_constraints_hold_at_the_solution() {
 }
 
 #[test]
-#[ignore = "bug in src/sqp.rs: C and D are copied into the QP only in Solver::new, so \
-            set_general_constraints through ocp_mut() changes the bounds' offsets but not the QP's rows"]
 fn general_constraint_matrices_set_after_construction_take_effect() {
     let instance = reference(LINE);
     let mut d = [0.0; NU];
