@@ -68,7 +68,7 @@ fn random_qp(rng: &mut StdRng, n: usize, with_state_bounds: bool, ng: usize) -> 
 fn kkt_residual(qp: &OcpQp<NX, NU>, sol: &OcpQpSolution<NX, NU>) -> f64 {
     let n = qp.horizon();
     let mut worst = (sol.x[0] - qp.x0).amax();
-    let mut bound = |v: f64, lb: f64, ub: f64, ll: f64, lu: f64| {
+    let bound = |v: f64, lb: f64, ub: f64, ll: f64, lu: f64| {
         let mut w = (lb - v).max(v - ub).max(0.0).max(-ll).max(-lu);
         if lb.is_finite() {
             w = w.max((ll * (v - lb)).abs());
