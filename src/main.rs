@@ -13,7 +13,7 @@ use kestrel::instance::Instance;
 use kestrel::models::quadrotor;
 use kestrel::report::{self, Summary};
 use kestrel::sim::scenario::{self, PlantKind, Scenario};
-use kestrel::sim::{ClosedLoopConfig, Rk4Plant, SolverMode, fly};
+use kestrel::sim::{ClosedLoopConfig, SolverMode, build_plant, fly};
 use kestrel::spec::BenchmarkSpec;
 use kestrel::sqp::{SqpSettings, SqpStatus};
 
@@ -93,6 +93,9 @@ enum Command {
         /// Only these solvers (comma-separated: sqp, rti).
         #[arg(long, value_delimiter = ',', value_enum)]
         solvers: Vec<SolverKind>,
+        /// Only these plants (comma-separated: rk4, physics).
+        #[arg(long, value_delimiter = ',', value_enum)]
+        plants: Vec<PlantArg>,
         /// Also write each run's CSV log (and plots, unless --no-plots)
         /// into DIR/<scenario>-<solver>-<plant>/.
         #[arg(long)]
@@ -106,10 +109,21 @@ enum Command {
     },
 }
 
-#[derive(Clone, Copy, ValueEnum)]
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum PlantArg {
     /// The model itself, RK4 at the plant step (the acados anchor's plant).
     Rk4,
+    /// Rigid body (rapier3d) with four rotors clipped to [0, F_max] and ground contact.
+    Physics,
+}
+
+impl PlantArg {
+    fn kind(self) -> PlantKind {
+        match self {
+            Self::Rk4 => PlantKind::Rk4,
+            Self::Physics => PlantKind::Physics,
+        }
+    }
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -188,7 +202,7 @@ fn run(cli: Cli) -> Result<(), String> {
             let (spec, scenarios, file_solver) =
                 scenario::resolve(&spec, &scenario, wind_fraction).map_err(|e| e.to_string())?;
             let mode = solver.map(SolverKind::mode).or(file_solver).unwrap_or(SolverMode::Rti);
-            let plant = plant.map(|PlantArg::Rk4| PlantKind::Rk4);
+            let plant = plant.map(PlantArg::kind);
             let several = scenarios.len() > 1;
             let mut summaries = Vec::new();
             for mut sc in scenarios {
@@ -215,8 +229,13 @@ fn run(cli: Cli) -> Result<(), String> {
             }
             Ok(())
         }
-        Command::Bench { json, only, solvers, out, no_plots, qp } => {
-            bench(&spec, &only, &solvers, qp, json.as_deref(), out.as_deref(), !no_plots)
+        Command::Bench { json, only, solvers, plants, out, no_plots, qp } => {
+            let plants: Vec<PlantKind> = if plants.is_empty() {
+                vec![PlantKind::Rk4, PlantKind::Physics]
+            } else {
+                plants.into_iter().map(PlantArg::kind).collect()
+            };
+            bench(&spec, &only, &solvers, &plants, qp, json.as_deref(), out.as_deref(), !no_plots)
         }
     }
 }
@@ -258,11 +277,9 @@ fn fly_and_write(
             bar.set_position(i as u64);
         }
     };
-    let log = match sc.plant {
-        PlantKind::Rk4 => Rk4Plant::at_rest(&config.ocp.params, config.plant_step, &sc.trajectory.start())
-            .and_then(|mut plant| fly(&config, sc, &mut solver, &mut plant, progress)),
-    }
-    .map_err(|e| format!("{}: {e}", sc.name))?;
+    let log = build_plant(sc.plant, &spec.vehicle, &config, &sc.trajectory.start())
+        .and_then(|mut plant| fly(&config, sc, &mut solver, plant.as_mut(), progress))
+        .map_err(|e| format!("{}: {e}", sc.name))?;
     bar.finish_and_clear();
     let summary = Summary::of(&log);
     if let Some(dir) = dir {
@@ -304,10 +321,12 @@ fn print_tables(summaries: &[Summary]) {
     }
 }
 
+#[allow(clippy::too_many_arguments)] // one per command-line option
 fn bench(
     spec: &BenchmarkSpec,
     only: &[String],
     solvers: &[SolverKind],
+    plants: &[PlantKind],
     qp: QpKind,
     json: Option<&Path>,
     out: Option<&Path>,
@@ -323,10 +342,13 @@ fn bench(
     let mut summaries = Vec::new();
     for name in &names {
         let scenarios = Scenario::builtin(spec, name, None).map_err(|e| e.to_string())?;
-        for &mode in &modes {
-            for sc in &scenarios {
-                let dir = out.map(|d| d.join(run_dir_name(sc, mode)));
-                summaries.push(fly_and_write(spec, sc, mode, qp, dir.as_deref(), plots, false)?);
+        for &plant in plants {
+            for &mode in &modes {
+                for sc in &scenarios {
+                    let sc = Scenario { plant, ..sc.clone() };
+                    let dir = out.map(|d| d.join(run_dir_name(&sc, mode)));
+                    summaries.push(fly_and_write(spec, &sc, mode, qp, dir.as_deref(), plots, false)?);
+                }
             }
         }
     }

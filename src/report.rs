@@ -428,6 +428,10 @@ pub fn write_csv_file(log: &RunLog, path: &Path) -> std::io::Result<()> {
 /// copied from `../shared/anchors/acados/RESULTS.md`).
 pub const ANCHOR_JSON: &str = include_str!("../data/benchmark/acados_anchor_rmse.json");
 
+/// Issue 4, acceptance 2: per-axis RMSE bounds (mm) on the `physics`
+/// plant, a third of the paper's (17.6, 17.6, 12.5) and (73.2, 68, 34) mm.
+pub const PHYSICS_RMSE_BOUND_MM: [(&str, [f64; 3]); 2] = [("line", [5.9, 5.9, 4.2]), ("circle", [24.0, 23.0, 11.0])];
+
 fn anchor_mode(mode: SolverMode) -> &'static str {
     match mode {
         SolverMode::Sqp => "SQP",
@@ -488,9 +492,42 @@ pub fn anchor_tables(summaries: &[Summary]) -> String {
             s.scenario, s.solver, got[0], got[1], got[2], want[0], want[1], want[2]
         );
     }
+    let mut physics = String::from(
+        "| scenario | solver | plant | RMSE x / y / z (mm) | issue 4 bound (mm) | within | flipped | min z (m) |\n|---|---|---|---|---|---|---|---:|\n",
+    );
+    let mut n_physics = 0;
+    for s in summaries.iter().filter(|s| s.plant == "physics") {
+        let Some(bound) = PHYSICS_RMSE_BOUND_MM.iter().find(|(name, _)| *name == s.scenario).map(|(_, b)| b) else {
+            continue;
+        };
+        n_physics += 1;
+        let got = s.rmse_m.map(|v| v * 1e3);
+        let ok = (0..3).all(|a| got[a] <= bound[a]) && !s.flipped;
+        physics += &format!(
+            "| {} | {} | {} | {:.2} / {:.2} / {:.2} | {} / {} / {} | {} | {} | {:.4} |\n",
+            s.scenario,
+            s.solver,
+            s.plant,
+            got[0],
+            got[1],
+            got[2],
+            bound[0],
+            bound[1],
+            bound[2],
+            if ok { "yes" } else { "**no**" },
+            if s.flipped { "yes" } else { "no" },
+            s.min_altitude_m
+        );
+    }
     let mut out = String::new();
     if n_track > 0 {
         out += &track;
+    }
+    if n_physics > 0 {
+        if !out.is_empty() {
+            out.push('\n');
+        }
+        out += &physics;
     }
     if n_wind > 0 {
         if !out.is_empty() {

@@ -14,6 +14,11 @@
 //! 5. The plant alone: free fall, hover, constant push and constant yaw
 //!    torque against their analytic solutions.
 //!
+//! And acceptance 2 on the `physics` plant (rapier3d): line and circle
+//! per-axis RMSE within (5.9, 5.9, 4.2) and (24, 23, 11) mm, no flip, no
+//! ground penetration beyond the contact tolerance; its free fall, hover,
+//! ground rest, rotor clipping, yaw drag torque, motor lag and sensor noise.
+//!
 //! Plus the report (JSON fields, CSV, PNGs) and scenario files.
 
 use std::path::Path;
@@ -23,8 +28,9 @@ use serde_json::Value;
 
 use kestrel::models::quadrotor::{self, state};
 use kestrel::report::{self, Summary};
+use kestrel::sim::physics::{PhysicsPlant, PhysicsSettings};
 use kestrel::sim::plant::{Disturbance, Input, Plant, Rk4Plant, State, default_parameters, rest_state};
-use kestrel::sim::scenario::{self, Scenario, ScenarioFile};
+use kestrel::sim::scenario::{self, PlantKind, Scenario, ScenarioFile};
 use kestrel::sim::{ClosedLoopConfig, SolverMode, fly_rk4};
 use kestrel::spec::BenchmarkSpec;
 
@@ -404,4 +410,164 @@ fn scenario_file_errors_name_the_key() {
     assert_eq!(ok.scenarios[0].name, "x");
     assert_eq!(ok.scenarios[0].duration, 1.0);
     assert_eq!(ok.scenarios[0].disturbance, Disturbance::Constant(Vector3::new(0.01, 0.0, 0.0)));
+}
+
+// ---------------------------------------------------------------------------
+// physics plant
+// ---------------------------------------------------------------------------
+
+/// Contact tolerance of the ground (m): rapier lets a resting body sink by
+/// its allowed linear error (~0.1 mm here).
+const CONTACT_TOLERANCE: f64 = 1e-3;
+
+fn physics_at(z: f64, settings: PhysicsSettings) -> PhysicsPlant {
+    let spec = BenchmarkSpec::builtin();
+    PhysicsPlant::at_rest(&spec.vehicle, spec.closed_loop.plant_step, &Vector3::new(0.2, -0.1, z), settings).unwrap()
+}
+
+fn fly_physics(name: &str, mode: SolverMode) -> Summary {
+    let spec = BenchmarkSpec::builtin();
+    let mut sc = Scenario::builtin(&spec, name, None).unwrap().remove(0);
+    sc.plant = PlantKind::Physics;
+    let config = ClosedLoopConfig::from_spec(&spec, mode);
+    let mut solver = config.clarabel_solver().unwrap();
+    let mut plant =
+        PhysicsPlant::at_rest(&spec.vehicle, config.plant_step, &sc.trajectory.start(), PhysicsSettings::default())
+            .unwrap();
+    Summary::of(&kestrel::sim::fly(&config, &sc, &mut solver, &mut plant, |_, _| {}).unwrap())
+}
+
+fn check_physics_bounds(name: &str, mode: SolverMode, bound: [f64; 3]) {
+    let s = fly_physics(name, mode);
+    let got = s.rmse_m.map(|v| v * 1e3);
+    println!(
+        "physics {name} {mode}: RMSE {:.2} / {:.2} / {:.2} mm (bound {bound:?}), max e {:.4} m, min z {:.5} m, flipped {}",
+        got[0], got[1], got[2], s.max_error_m, s.min_altitude_m, s.flipped
+    );
+    assert_eq!(s.plant, "physics");
+    for a in 0..3 {
+        assert!(got[a] <= bound[a], "{name} {mode} axis {a}: {} mm > {} mm", got[a], bound[a]);
+    }
+    assert!(!s.flipped && !s.lost && !s.diverged);
+    assert!(s.min_altitude_m > -CONTACT_TOLERANCE, "ground penetration: min z {}", s.min_altitude_m);
+}
+
+#[test]
+fn physics_rti_line_within_issue_bounds() {
+    check_physics_bounds("line", SolverMode::Rti, [5.9, 5.9, 4.2]);
+}
+
+#[test]
+fn physics_rti_circle_within_issue_bounds() {
+    check_physics_bounds("circle", SolverMode::Rti, [24.0, 23.0, 11.0]);
+}
+
+#[test]
+fn physics_sqp_line_within_issue_bounds() {
+    check_physics_bounds("line", SolverMode::Sqp, [5.9, 5.9, 4.2]);
+}
+
+#[test]
+#[ignore = "slow with Clarabel: cargo test --release --test closed_loop -- --ignored"]
+fn physics_sqp_circle_within_issue_bounds() {
+    check_physics_bounds("circle", SolverMode::Sqp, [24.0, 23.0, 11.0]);
+}
+
+/// Free fall: rapier's semi-implicit Euler is first order, z is off by at
+/// most g t dt / 2 from -g t^2 / 2 (v exact).
+#[test]
+fn physics_free_fall_is_analytic_to_first_order() {
+    let mut plant = physics_at(5.0, PhysicsSettings::default());
+    plant.advance(&Input::zeros(), 1.0, &Disturbance::None).unwrap();
+    let x = plant.state();
+    let g = 9.81;
+    assert!((x[state::VZ] + g).abs() < 1e-9, "vz {}", x[state::VZ]);
+    let dz = x[state::PZ] - (5.0 - 0.5 * g);
+    assert!(dz.abs() <= 0.5 * g * 1.0 * 1e-3 + 1e-9, "z off by {dz}");
+    assert!((x[state::PX] - 0.2).abs() < 1e-12 && (x[state::PY] + 0.1).abs() < 1e-12);
+    assert!((x[state::QW] - 1.0).abs() < 1e-12);
+}
+
+#[test]
+fn physics_hover_stays_put() {
+    let spec = BenchmarkSpec::builtin();
+    let mut plant = physics_at(1.0, PhysicsSettings::default());
+    let x0 = plant.state();
+    plant.advance(&Input::new(spec.vehicle.hover_thrust(), 0.0, 0.0, 0.0), 5.0, &Disturbance::None).unwrap();
+    assert!((plant.state() - x0).amax() < 1e-9, "drift {}", (plant.state() - x0).amax());
+}
+
+/// At rest on the ground with idle rotors: it stays there, within the contact tolerance.
+#[test]
+fn physics_rests_on_the_ground() {
+    let mut plant = physics_at(0.0, PhysicsSettings::default());
+    plant.advance(&Input::zeros(), 2.0, &Disturbance::None).unwrap();
+    let x = plant.state();
+    assert!(x[state::PZ].abs() < CONTACT_TOLERANCE, "z {}", x[state::PZ]);
+    assert!(x.fixed_rows::<3>(state::VX).amax() < 1e-6);
+    // Half the weight does not lift it either.
+    let spec = BenchmarkSpec::builtin();
+    plant.advance(&Input::new(0.5 * spec.vehicle.hover_thrust(), 0.0, 0.0, 0.0), 1.0, &Disturbance::None).unwrap();
+    assert!(plant.state()[state::PZ].abs() < CONTACT_TOLERANCE);
+}
+
+/// Rotor thrusts are the inverse mixer of the command clipped to [0, F_max];
+/// the yaw torque is the rotor drag (km/kf) Σ ±F_i.
+#[test]
+fn physics_rotors_clip_and_make_the_yaw_torque() {
+    let spec = BenchmarkSpec::builtin();
+    let v = &spec.vehicle;
+    let plant = physics_at(1.0, PhysicsSettings::default());
+    let f_max = v.f_max();
+    assert_eq!(plant.commanded_thrusts(&Input::new(10.0, 0.0, 0.0, 0.0)), [f_max; 4]);
+    assert_eq!(plant.commanded_thrusts(&Input::new(-1.0, 0.0, 0.0, 0.0)), [0.0; 4]);
+    let f = plant.commanded_thrusts(&Input::new(0.2, 0.0, 0.0, 1e-3));
+    let want = v.inverse_mixer() * nalgebra::Vector4::new(0.2, 0.0, 0.0, 1e-3);
+    for i in 0..4 {
+        assert!((f[i] - want[i]).abs() < 1e-15);
+    }
+    // A yaw command spins it up at tz / Izz (no other motion).
+    let mut plant = physics_at(1.0, PhysicsSettings::default());
+    let tz = 2e-4;
+    plant.advance(&Input::new(v.hover_thrust(), 0.0, 0.0, tz), 0.1, &Disturbance::None).unwrap();
+    let x = plant.state();
+    let want_wz = tz / v.inertia[2] * 0.1;
+    assert!((x[state::WZ] - want_wz).abs() < 1e-6 * want_wz.abs().max(1.0), "wz {} vs {want_wz}", x[state::WZ]);
+    assert!(x[state::WX].abs() < 1e-9 && x[state::WY].abs() < 1e-9);
+    // A roll command: wx = tx / Ixx t.
+    let mut plant = physics_at(1.0, PhysicsSettings::default());
+    let tx = 1e-4;
+    plant.advance(&Input::new(v.hover_thrust(), tx, 0.0, 0.0), 0.05, &Disturbance::None).unwrap();
+    let want_wx = tx / v.inertia[0] * 0.05;
+    assert!((plant.state()[state::WX] - want_wx).abs() < 1e-3 * want_wx, "wx {}", plant.state()[state::WX]);
+}
+
+#[test]
+fn physics_motor_lag_and_sensor_noise() {
+    let spec = BenchmarkSpec::builtin();
+    let hover = Input::new(spec.vehicle.hover_thrust(), 0.0, 0.0, 0.0);
+    // From idle on the ground, thrust reaches 1 - 1/e of the command after one time constant.
+    let tau = 0.03;
+    let mut plant = physics_at(0.0, PhysicsSettings { motor_time_constant: Some(tau), ..PhysicsSettings::default() });
+    plant.advance(&hover, tau, &Disturbance::None).unwrap();
+    let f = plant.rotor_thrusts()[0];
+    let want = spec.vehicle.hover_thrust() / 4.0 * (1.0 - (-1.0f64).exp());
+    assert!((f - want).abs() < 1e-12, "lagged thrust {f} vs {want}");
+
+    let sigma = [1e-3, 1e-2, 1e-3, 1e-2];
+    let mut noisy = physics_at(1.0, PhysicsSettings { sensor_noise: Some(sigma), ..PhysicsSettings::default() });
+    let truth = noisy.state();
+    let n = 2000;
+    let mut sum_sq = 0.0;
+    for _ in 0..n {
+        let m = noisy.measurement();
+        sum_sq += (m[state::PX] - truth[state::PX]).powi(2);
+        assert!((m.fixed_rows::<4>(state::QW).norm() - 1.0).abs() < 1e-12);
+    }
+    let std = (sum_sq / n as f64).sqrt();
+    assert!((std - sigma[0]).abs() < 0.1 * sigma[0], "position noise std {std}");
+    assert_eq!(noisy.state(), truth, "noise is on the measurement only");
+    // Off by default: the measurement is the state.
+    let mut exact = physics_at(1.0, PhysicsSettings::default());
+    assert_eq!(exact.measurement(), exact.state());
 }

@@ -283,7 +283,7 @@ pub fn fly(
     yref[quadrotor::NX..].copy_from_slice(&hover);
 
     for i in 0..m {
-        let x = plant.state();
+        let x = plant.measurement();
         if i > 0 {
             solver.shift(dt).map_err(|e| SimError::Controller(e.to_string()))?;
         }

@@ -7,10 +7,12 @@
 //! step 1 ms, controller at 100 Hz with zero-order hold.
 
 pub mod closed_loop;
+pub mod physics;
 pub mod plant;
 pub mod scenario;
 
 pub use closed_loop::{ClosedLoopConfig, RunLog, Sample, SolverMode, StepRecord, StepStatus, fly, fly_rk4};
+pub use physics::{PhysicsPlant, PhysicsSettings};
 pub use plant::{Disturbance, Plant, Rk4Plant};
 pub use scenario::{PlantKind, Scenario, ScenarioError};
 
@@ -32,4 +34,23 @@ pub enum SimError {
     /// The controller could not be built or its problem data was rejected.
     #[error("controller: {0}")]
     Controller(String),
+}
+
+/// The plant of kind `kind` for `vehicle`, at rest at `start` (on the
+/// ground for the physics plant when `start.z = 0`), default settings.
+///
+/// # Errors
+/// As the plants' constructors.
+pub fn build_plant(
+    kind: PlantKind,
+    vehicle: &crate::spec::Vehicle,
+    config: &ClosedLoopConfig,
+    start: &nalgebra::Vector3<f64>,
+) -> Result<Box<dyn Plant>, SimError> {
+    Ok(match kind {
+        PlantKind::Rk4 => Box::new(Rk4Plant::at_rest(&config.ocp.params, config.plant_step, start)?),
+        PlantKind::Physics => {
+            Box::new(PhysicsPlant::at_rest(vehicle, config.plant_step, start, PhysicsSettings::default())?)
+        }
+    })
 }

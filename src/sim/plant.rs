@@ -74,6 +74,11 @@ pub trait Plant {
     fn name(&self) -> &'static str;
     /// Current state `[r, v, q, w]`, what the controller measures.
     fn state(&self) -> State;
+    /// What the controller measures: [`Plant::state`] unless the plant
+    /// models sensor noise.
+    fn measurement(&mut self) -> State {
+        self.state()
+    }
     /// Simulation time (s).
     fn time(&self) -> f64;
     /// Holds `u` for `duration` seconds (zero-order hold), with the external

@@ -25,6 +25,8 @@ pub const BUILTIN: [&str; 5] = ["line", "circle", "lemniscate", "wind", "infeasi
 pub enum PlantKind {
     /// The model itself, RK4 at the plant step ([`crate::sim::Rk4Plant`]).
     Rk4,
+    /// Rigid body with rotors and ground contact ([`crate::sim::PhysicsPlant`]).
+    Physics,
 }
 
 impl PlantKind {
@@ -33,6 +35,7 @@ impl PlantKind {
     pub fn name(self) -> &'static str {
         match self {
             Self::Rk4 => "rk4",
+            Self::Physics => "physics",
         }
     }
 
@@ -43,7 +46,8 @@ impl PlantKind {
     pub fn parse(name: &str) -> Result<Self, String> {
         match name {
             "rk4" => Ok(Self::Rk4),
-            other => Err(format!("unknown plant `{other}` (known: rk4)")),
+            "physics" => Ok(Self::Physics),
+            other => Err(format!("unknown plant `{other}` (known: rk4, physics)")),
         }
     }
 }
