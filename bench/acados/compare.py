@@ -1,0 +1,359 @@
+"""kestrel vs acados on the benchmark closed loops, side by side (run via ./run).
+
+1. builds acados solvers (SQP_RTI and/or SQP) for every QP variant;
+2. screening: flies every variant on the chosen scenarios and keeps, per
+   mode, the fastest variant (geometric mean over scenarios of the median
+   p50 of acados time_tot) whose closed-loop RMSE equals the default
+   variant's within 1 % on every scenario;
+3. timed runs: per repeat, scenario and mode, one `kestrel track` run and
+   one acados run (for RTI also the prepare/feedback split run), kestrel
+   first on even repeats and acados first on odd ones, so that machine drift
+   hits both;
+4. aggregates per scenario and mode (median over repeats of each run's p50
+   and p99, mean of the means), prints a Markdown table, writes JSON.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from importlib.metadata import version
+from pathlib import Path
+
+sys.dont_write_bytecode = True
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+import numpy as np  # noqa: E402
+
+import acados_nmpc as A  # noqa: E402
+import spec as S  # noqa: E402
+
+SCHEMA = "kestrel-vs-acados/1"
+RMSE_REL_TOL = 0.01       # "same closed-loop RMSE": within 1 % of the default variant's
+RMSE_ABS_TOL = 1e-9       # m, so that a zero RMSE does not demand bit equality
+
+
+def log(msg: str):
+    print(msg, file=sys.stderr, flush=True)
+
+
+def stats(a) -> dict:
+    a = np.asarray(a, float)
+    if a.size == 0:
+        return {}
+    return {"min": float(a.min()), "mean": float(a.mean()), "std": float(a.std()),
+            "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+            "max": float(a.max()), "n": int(a.size)}
+
+
+def sh(cmd: list[str]) -> str:
+    try:
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=30).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return ""
+
+
+def cpu_model() -> str:
+    for line in sh(["lscpu"]).splitlines():
+        if line.startswith("Model name:"):
+            return line.split(":", 1)[1].strip()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def system_info(repo: Path) -> dict:
+    lscpu = dict(line.split(":", 1) for line in sh(["lscpu"]).splitlines() if ":" in line)
+    return {"cpu_model": cpu_model(), "cpus": os.cpu_count(),
+            "hypervisor": lscpu.get("Hypervisor vendor", "").strip() or None,
+            "kernel": platform.release(), "python": platform.python_version(),
+            "numpy": version("numpy"), "casadi": version("casadi"),
+            "comma_deps_acados": version("comma-deps-acados"),
+            "cc": sh(["cc", "--version"]).splitlines()[0] if sh(["cc", "--version"]) else None,
+            "rustc": sh(["rustc", "--version"]) or None,
+            "kestrel_commit": sh(["git", "-C", str(repo), "describe", "--always", "--dirty"]) or None,
+            "loadavg_start": list(os.getloadavg())}
+
+
+# ---------------------------------------------------------------------------
+# kestrel side
+# ---------------------------------------------------------------------------
+class Kestrel:
+    def __init__(self, binary: Path, spec_path: Path, qp: str, tmp: Path):
+        self.binary, self.spec_path, self.qp, self.tmp = binary, spec_path, qp, tmp
+        self.count = 0
+
+    def fly(self, scenario: str, mode: str) -> dict:
+        self.count += 1
+        out = self.tmp / f"k{self.count}"
+        js = self.tmp / f"k{self.count}.json"
+        cmd = [str(self.binary), "--spec", str(self.spec_path), "track", scenario, "--solver", mode,
+               "--plant", "rk4", "--qp", self.qp, "--json", str(js), "--no-plots", "--out", str(out)]
+        p = subprocess.run(cmd, capture_output=True, text=True)
+        if p.returncode != 0 or not js.exists():
+            raise SystemExit(f"kestrel failed ({p.returncode}): {' '.join(cmd)}\n{p.stderr.strip()}")
+        d = json.loads(js.read_text())
+        shutil.rmtree(out, ignore_errors=True)
+        js.unlink()
+        if isinstance(d, list):
+            d = d[0]
+        need = ("rmse_m", "rmse_norm_m", "solve_ms", "sqp_iterations", "qp_iterations", "qp_engine")
+        missing = [k for k in need if k not in d] + (["prepare_ms", "feedback_ms"] if mode == "rti" and not (
+            d.get("prepare_ms") and d.get("feedback_ms")) else [])
+        if missing:
+            raise SystemExit(f"kestrel track --json lacks {', '.join(missing)}")
+        return d
+
+
+def kestrel_record(d: dict) -> dict:
+    r = {"rmse_m": d["rmse_m"], "rmse_norm_m": d["rmse_norm_m"], "solve_ms": d["solve_ms"],
+         "sqp_iterations_mean": d["sqp_iterations"]["mean"], "qp_iterations_mean": d["qp_iterations"]["mean"],
+         "qp_iterations_max": d["qp_iterations"]["max"], "failed_steps": d.get("failed_steps"),
+         "max_iteration_steps": d.get("max_iteration_steps"), "qp_engine": d["qp_engine"]}
+    if d.get("prepare_ms"):
+        r["prepare_ms"], r["feedback_ms"] = d["prepare_ms"], d["feedback_ms"]
+    return r
+
+
+def acados_record(run: A.Run, split: A.Run | None = None) -> dict:
+    bad = {int(s): int(n) for s, n in zip(*np.unique(run.status, return_counts=True)) if s != 0}
+    r = {"variant": run.variant, "rmse_m": run.rmse_m, "rmse_norm_m": run.rmse_norm_m,
+         "solve_ms": stats(run.time_tot_ms), "sqp_iterations_mean": float(run.sqp_iterations.mean()),
+         "qp_iterations_mean": float(run.qp_iterations.mean()), "qp_iterations_max": int(run.qp_iterations.max()),
+         "status_nonzero": bad, "diverged": run.diverged}
+    if split is not None:
+        r["prepare_ms"], r["feedback_ms"] = stats(split.prepare_ms), stats(split.feedback_ms)
+        r["split_solve_ms"] = stats(split.time_tot_ms)
+        r["split_rmse_m"] = split.rmse_m
+        r["split_qp_iterations_mean"] = float(split.qp_iterations.mean())
+    return r
+
+
+# ---------------------------------------------------------------------------
+# aggregation and output
+# ---------------------------------------------------------------------------
+def combine(series: list[dict]) -> dict:
+    """Over repeats: median of the per-run p50 and p99, mean of the means, largest max."""
+    if not series or not all(series):
+        return {}
+    return {"p50": float(np.median([s["p50"] for s in series])),
+            "p99": float(np.median([s["p99"] for s in series])),
+            "mean": float(np.mean([s["mean"] for s in series])),
+            "max": float(max(s["max"] for s in series)),
+            "runs": len(series), "steps_per_run": series[0]["n"]}
+
+
+def aggregate(k_runs: list[dict], a_runs: list[dict], mode: str) -> dict:
+    k, a = combine([r["solve_ms"] for r in k_runs]), combine([r["solve_ms"] for r in a_runs])
+    out = {"kestrel_ms": k, "acados_ms": a, "ratio_p50": k["p50"] / a["p50"],
+           "ratio_p99": k["p99"] / a["p99"],
+           "kestrel_qp_iterations": float(np.mean([r["qp_iterations_mean"] for r in k_runs])),
+           "acados_qp_iterations": float(np.mean([r["qp_iterations_mean"] for r in a_runs])),
+           "kestrel_sqp_iterations": float(np.mean([r["sqp_iterations_mean"] for r in k_runs])),
+           "acados_sqp_iterations": float(np.mean([r["sqp_iterations_mean"] for r in a_runs])),
+           "kestrel_rmse_m": k_runs[0]["rmse_m"], "acados_rmse_m": a_runs[0]["rmse_m"],
+           "kestrel_rmse_norm_m": k_runs[0]["rmse_norm_m"], "acados_rmse_norm_m": a_runs[0]["rmse_norm_m"],
+           "acados_variant": a_runs[0]["variant"], "kestrel_qp_engine": k_runs[0]["qp_engine"]}
+    if mode == "rti":
+        for who, runs in (("kestrel", k_runs), ("acados", a_runs)):
+            out[f"{who}_prepare_ms"] = combine([r["prepare_ms"] for r in runs])
+            out[f"{who}_feedback_ms"] = combine([r["feedback_ms"] for r in runs])
+        out["acados_split_total_ms"] = combine([r["split_solve_ms"] for r in a_runs])
+        out["ratio_feedback_p50"] = out["kestrel_feedback_ms"]["p50"] / out["acados_feedback_ms"]["p50"]
+    # the issue's goals, for reading the table at a glance
+    goals = {"ratio_p50_le_1": out["ratio_p50"] <= 1.0, "ratio_p50_le_0.5": out["ratio_p50"] <= 0.5,
+             "p99_le_acados": k["p99"] <= a["p99"]}
+    if mode == "rti":
+        goals["ratio_feedback_p50_le_0.5"] = out["ratio_feedback_p50"] <= 0.5
+    out["goals"] = goals
+    return out
+
+
+def fmt3(d: dict) -> str:
+    return f"{d['p50']:.3f} / {d['p99']:.3f} / {d['mean']:.3f}" if d else "-"
+
+
+def table(rows: dict) -> str:
+    L = ["| scenario | mode | kestrel ms p50 / p99 / mean | acados ms p50 / p99 / mean | ratio p50 | "
+         "feedback p50 kestrel / acados (ratio) | prepare p50 kestrel / acados | QP it kestrel / acados | "
+         "SQP it kestrel / acados | RMSE mm kestrel / acados | acados QP variant |",
+         "|---|---|---|---|---:|---|---|---|---|---|---|"]
+    for (sc, mode), r in rows.items():
+        if mode == "rti":
+            fb = (f"{r['kestrel_feedback_ms']['p50']:.3f} / {r['acados_feedback_ms']['p50']:.3f} "
+                  f"({r['ratio_feedback_p50']:.2f})")
+            pr = f"{r['kestrel_prepare_ms']['p50']:.3f} / {r['acados_prepare_ms']['p50']:.3f}"
+        else:
+            fb = pr = "-"
+        L.append(f"| {sc} | {mode} | {fmt3(r['kestrel_ms'])} | {fmt3(r['acados_ms'])} | {r['ratio_p50']:.2f} | "
+                 f"{fb} | {pr} | {r['kestrel_qp_iterations']:.2f} / {r['acados_qp_iterations']:.2f} | "
+                 f"{r['kestrel_sqp_iterations']:.2f} / {r['acados_sqp_iterations']:.2f} | "
+                 f"{r['kestrel_rmse_norm_m'] * 1e3:.3f} / {r['acados_rmse_norm_m'] * 1e3:.3f} | "
+                 f"{r['acados_variant']} |")
+    return "\n".join(L)
+
+
+def screening_table(screen: dict) -> str:
+    L = ["| mode | acados QP variant | time_tot p50 (ms, geo-mean over scenarios) | RMSE within 1 % of default | chosen |",
+         "|---|---|---:|---|---|"]
+    for mode, d in screen.items():
+        for v in d["variants"]:
+            L.append(f"| {mode} | {v['variant']} | {v['score_p50_ms']:.3f} | {'yes' if v['same_rmse'] else 'no'} | "
+                     f"{'**yes**' if v['variant'] == d['chosen'] else ''} |")
+    return "\n".join(L)
+
+
+# ---------------------------------------------------------------------------
+def parse_list(text: str | None, allowed, what: str) -> list[str]:
+    if text is None:
+        return list(allowed)
+    items = [x.strip() for x in text.split(",") if x.strip()]
+    bad = [x for x in items if x not in allowed]
+    if bad or not items:
+        raise SystemExit(f"--{what}: unknown {', '.join(bad) or '(empty)'}; choose from {','.join(allowed)}")
+    return [x for x in allowed if x in items]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="bench/acados/run", description="kestrel vs acados, side by side")
+    ap.add_argument("--json", type=Path, help="write the results here")
+    ap.add_argument("--only", help="scenarios, comma-separated (line,circle,lemniscate; default all)")
+    ap.add_argument("--modes", help="rti,sqp (default both)")
+    ap.add_argument("--repeats", type=int, default=3, help="timed kestrel/acados pairs per scenario and mode (default 3)")
+    ap.add_argument("--screen-rounds", type=int, default=2,
+                    help="flights of every acados QP variant per scenario in the screening (default 2)")
+    ap.add_argument("--qp", choices=["riccati", "clarabel"], default="riccati", help="kestrel QP engine (default riccati)")
+    ap.add_argument("--quick", action="store_true", help="smoke test: circle, rti, 1 repeat, 1 screening round")
+    ap.add_argument("--spec", type=Path, required=True, help="benchmark toml (run passes data/benchmark/quadrotor.toml)")
+    ap.add_argument("--kestrel", type=Path, required=True, help="the kestrel binary")
+    ap.add_argument("--work", type=Path, required=True, help="work folder (builds, logs)")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.only = args.only or "circle"
+        args.modes = args.modes or "rti"
+        args.repeats, args.screen_rounds = 1, 1
+    if args.repeats < 1 or args.screen_rounds < 1:
+        raise SystemExit("--repeats and --screen-rounds must be >= 1")
+    scenarios = parse_list(args.only, S.NOMINAL_SCENARIOS, "only")
+    modes = parse_list(args.modes, ["rti", "sqp"], "modes")
+    repo = HERE.parents[1]
+    t_start = time.time()
+    spec = S.load(args.spec)
+    work = args.work.resolve()
+    build_root = work / "build"
+    build_root.mkdir(parents=True, exist_ok=True)
+    (build_root / "build.log").write_text("")
+    info = system_info(repo)
+    log(f"CPU {info['cpu_model']} ({info['cpus']} CPUs), load {info['loadavg_start']}; "
+        f"scenarios {','.join(scenarios)}; modes {','.join(modes)}; repeats {args.repeats}; kestrel --qp {args.qp}")
+
+    # 1. acados solvers
+    solvers: dict[str, list[A.Solver]] = {}
+    build_s = {}
+    for mode in modes:
+        solvers[mode] = []
+        for v in A.variants(spec):
+            s = A.Solver(spec, mode, v, build_root)
+            solvers[mode].append(s)
+            build_s[s.name] = round(s.build_s, 2)
+            log(f"acados {mode} {v.label}: {'built' if s.rebuilt else 'cached build'} in {s.build_s:.1f} s")
+    loop = A.ClosedLoop(spec)
+
+    # 2. screening
+    screen = {}
+    chosen: dict[str, A.Solver] = {}
+    for mode in modes:
+        per = {s.variant.label: {sc: [] for sc in scenarios} for s in solvers[mode]}
+        rmse = {s.variant.label: {} for s in solvers[mode]}
+        for rnd in range(args.screen_rounds):
+            for sc in scenarios:
+                for s in solvers[mode]:
+                    r = loop.fly(s, sc)
+                    per[s.variant.label][sc].append(float(np.percentile(r.time_tot_ms, 50)))
+                    rmse[s.variant.label][sc] = r.rmse_norm_m
+            log(f"screening {mode} round {rnd + 1}: " + ", ".join(
+                f"{lab} {np.median([x[-1] for x in per[lab].values()]):.3f}" for lab in per))
+        default = solvers[mode][0].variant.label
+        rows = []
+        for s in solvers[mode]:
+            lab = s.variant.label
+            score = math.exp(np.mean([math.log(np.median(per[lab][sc])) for sc in scenarios]))
+            same = all(abs(rmse[lab][sc] - rmse[default][sc]) <= RMSE_REL_TOL * rmse[default][sc] + RMSE_ABS_TOL
+                       for sc in scenarios)
+            rows.append({"variant": lab, "options": s.options(), "score_p50_ms": score, "same_rmse": same,
+                         "p50_ms": per[lab], "rmse_norm_m": rmse[lab]})
+        best = min((r for r in rows if r["same_rmse"]), key=lambda r: r["score_p50_ms"])
+        chosen[mode] = next(s for s in solvers[mode] if s.variant.label == best["variant"])
+        screen[mode] = {"default": default, "chosen": best["variant"], "variants": rows,
+                        "rounds": args.screen_rounds}
+        log(f"acados {mode}: chosen {best['variant']} ({best['score_p50_ms']:.3f} ms vs default "
+            f"{rows[0]['score_p50_ms']:.3f} ms)")
+
+    # 3. timed, alternating runs
+    kes = Kestrel(args.kestrel.resolve(), spec.path, args.qp, Path(tempfile.mkdtemp(prefix="kbench-", dir=work)))
+    runs = {(sc, m): {"kestrel": [], "acados": []} for sc in scenarios for m in modes}
+    for rep in range(args.repeats):
+        for sc in scenarios:
+            for mode in modes:
+                def kestrel_turn():
+                    runs[(sc, mode)]["kestrel"].append(kestrel_record(kes.fly(sc, mode)))
+
+                def acados_turn():
+                    s = chosen[mode]
+                    r = loop.fly(s, sc)
+                    split = loop.fly(s, sc, split=True) if mode == "rti" else None
+                    runs[(sc, mode)]["acados"].append(acados_record(r, split))
+                turns = (kestrel_turn, acados_turn) if rep % 2 == 0 else (acados_turn, kestrel_turn)
+                for t in turns:
+                    t()
+                k, a = runs[(sc, mode)]["kestrel"][-1], runs[(sc, mode)]["acados"][-1]
+                log(f"repeat {rep + 1}/{args.repeats} {sc} {mode}: kestrel p50 {k['solve_ms']['p50']:.3f} ms, "
+                    f"acados p50 {a['solve_ms']['p50']:.3f} ms")
+    shutil.rmtree(kes.tmp, ignore_errors=True)
+
+    # 4. output
+    rows = {key: aggregate(v["kestrel"], v["acados"], key[1]) for key, v in runs.items()}
+    info["loadavg_end"] = list(os.getloadavg())
+    elapsed = time.time() - t_start
+    engine = next(iter(rows.values()))["kestrel_qp_engine"]
+    head = (f"kestrel (--qp {args.qp}, engine {engine}) vs acados (comma-deps-acados {info['comma_deps_acados']}, "
+            f"best QP variant per mode); times in ms per control step (kestrel: wall clock around its solver calls; "
+            f"acados: its time_tot), median over {args.repeats} alternating run(s) of each run's p50 / p99, mean of "
+            f"means. RTI feedback/prepare: acados rti_phase 2 / 1 of a split run. CPU: {info['cpu_model']}, "
+            f"{info['cpus']} CPUs, load {info['loadavg_start'][0]:.2f} -> {info['loadavg_end'][0]:.2f}.")
+    text = head + "\n\n" + table(rows) + "\n\nacados QP variants (screening):\n\n" + screening_table(screen)
+    print(text)
+    log(f"done in {elapsed:.0f} s")
+    if args.json:
+        res = {"schema": SCHEMA, "system": info,
+               "config": {"spec": str(spec.path), "spec_sha256": spec.sha256, "scenarios": scenarios,
+                          "modes": modes, "repeats": args.repeats, "screen_rounds": args.screen_rounds,
+                          "kestrel_qp": args.qp, "kestrel_binary": str(args.kestrel),
+                          "rmse_tolerance": {"relative": RMSE_REL_TOL, "absolute_m": RMSE_ABS_TOL},
+                          "horizon": spec.horizon, "step_s": spec.step,
+                          "control_period_s": spec.control_period, "plant_step_s": spec.plant_step},
+               "cpu_model": info["cpu_model"], "kestrel_qp_engine": engine,
+               "results": [{"scenario": sc, "mode": m, **r} for (sc, m), r in rows.items()],
+               "acados_screening": screen, "acados_build_s": build_s,
+               "runs": [{"scenario": sc, "mode": m, **v} for (sc, m), v in runs.items()],
+               "table_markdown": table(rows), "elapsed_s": elapsed}
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(res, indent=1) + "\n")
+        log(f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
