@@ -1,5 +1,9 @@
 //! Closed-loop flight: plants, scenarios and the closed-loop runner.
 //!
+//! Plants: [`Rk4Plant`] (the model itself, RK4 at the plant step, the acados
+//! anchor's plant) and [`PhysicsPlant`] (a rapier3d rigid body driven
+//! through four clipped rotors, with ground contact).
+//!
 //! The runner sees the controller only through the public solver API
 //! ([`crate::sqp::Solver`]: `shift`, `ocp_mut`, `prepare`/`feedback` or
 //! `solve`), as an embedding application would, and the plant only through
