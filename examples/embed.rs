@@ -38,7 +38,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     let params = Quadrotor::default_parameters();
     let mut plant = quadrotor::Kernels::new()?;
-    let (mut prepare, mut feedback, mut worst_error) = (Vec::new(), Vec::new(), 0.0f64);
+    let (mut prepare, mut feedback, mut worst_error, mut qp_iterations) = (Vec::new(), Vec::new(), 0.0f64, 0usize);
     let mut yref = [0.0; 17];
     for step in 0..1200 {
         let t = step as f64 * 0.01;
@@ -56,7 +56,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ocp.set_yref_e(&[end.x, end.y, end.z, 1.0, 0.0, 0.0, 0.0])?;
 
         prepare.push(solver.prepare()?.timings.total);
-        feedback.push(solver.feedback(x.as_slice())?.timings.total);
+        let report = solver.feedback(x.as_slice())?;
+        feedback.push(report.timings.total);
+        qp_iterations += report.qp_iterations;
         let u = *solver.u0();
         // Plant: 10 RK4 steps of 1 ms with the input held, |q| re-normalised.
         for _ in 0..10 {
@@ -68,12 +70,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         solver.shift(0.01)?;
     }
     println!(
-        "{engine}: prepare p50 {:.3} ms p99 {:.3} ms; feedback p50 {:.3} ms p99 {:.3} ms; max position error {:.4} m",
+        "{engine}: prepare p50 {:.3} ms p99 {:.3} ms; feedback p50 {:.3} ms p99 {:.3} ms; max position error {:.4} m; {:.1} QP iterations per step",
         percentile(&mut prepare, 0.5),
         percentile(&mut prepare, 0.99),
         percentile(&mut feedback, 0.5),
         percentile(&mut feedback, 0.99),
-        worst_error
+        worst_error,
+        qp_iterations as f64 / feedback.len() as f64
     );
     Ok(())
 }

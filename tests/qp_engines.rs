@@ -183,3 +183,36 @@ fn riccati_reports_infeasible_bounds_and_recovers() {
     qp.A[3][(0, 0)] = f64::NAN;
     assert!(matches!(engine.solve(&qp, &mut sol), Err(QpError::Numerical(_))));
 }
+
+#[test]
+fn warm_started_riccati_matches_clarabel_on_sequences() {
+    // A sequence of nearby QPs, as in an SQP or RTI loop: one engine keeps
+    // its warm start across the sequence, Clarabel solves each from scratch.
+    let mut rng = StdRng::seed_from_u64(11);
+    let mut worst = 0.0f64;
+    for case in 0..20 {
+        let mut qp = random_qp(&mut rng, 10 + case, case % 2 == 0, 0);
+        let dims = qp.dims.clone();
+        let mut riccati = RiccatiQp::<NX, NU>::new(dims.clone(), RiccatiSettings::default());
+        let (mut a, mut b) = (OcpQpSolution::new(&dims), OcpQpSolution::new(&dims));
+        for _ in 0..10 {
+            for k in 0..qp.horizon() {
+                qp.q[k] += uniform::<NX, 1>(&mut rng, 0.05);
+                qp.r[k] += uniform::<NU, 1>(&mut rng, 0.05);
+            }
+            qp.x0 += uniform::<NX, 1>(&mut rng, 0.05);
+            let mut clarabel = ClarabelQp::<NX, NU>::new(ClarabelSettings::default());
+            match (riccati.solve(&qp, &mut a), clarabel.solve(&qp, &mut b)) {
+                (Ok(_), Ok(_)) => {
+                    let diff = max_diff(&a, &b);
+                    assert!(diff <= 1e-6, "case {case}: warm-started Riccati differs by {diff:e}");
+                    assert!(kkt_residual(&qp, &a) <= 1e-6);
+                    worst = worst.max(diff);
+                }
+                (Err(QpError::Infeasible), Err(QpError::Infeasible)) => {}
+                (ra, rb) => panic!("case {case}: engines disagree: {ra:?} vs {rb:?}"),
+            }
+        }
+    }
+    println!("warm-started sequences: worst |Riccati - Clarabel| {worst:.2e}");
+}

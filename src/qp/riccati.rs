@@ -33,6 +33,12 @@ pub struct RiccatiSettings {
     pub min_initial_slack: f64,
     /// Added to the diagonal of `R + B'PB` when it is not positive definite.
     pub regularization: f64,
+    /// Start from the previous solution (multipliers, active set) when the
+    /// previous solve succeeded.
+    pub warm_start: bool,
+    /// How far (relative) warm-started slacks and multipliers are lifted
+    /// off the boundary.
+    pub warm_start_floor: f64,
 }
 
 impl Default for RiccatiSettings {
@@ -45,6 +51,8 @@ impl Default for RiccatiSettings {
             step_fraction: 0.995,
             min_initial_slack: 1e-2,
             regularization: 1e-10,
+            warm_start: true,
+            warm_start_floor: 1e-3,
         }
     }
 }
@@ -168,6 +176,13 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     pi_new: Vec<SVector<f64, NX>>,
     /// Dynamics residuals `A x + B u + b − x_next`.
     r_dyn: Vec<SVector<f64, NX>>,
+    /// Scratch for `P A` and `P B` in the factorisation.
+    pa: SMatrix<f64, NX, NX>,
+    pb: SMatrix<f64, NX, NU>,
+    pa_t: SMatrix<f64, NX, NX>,
+    pb_t: SMatrix<f64, NU, NX>,
+    /// Whether the state holds a solution to warm-start from.
+    warm: bool,
 }
 
 /// Cholesky factorisation in place of a small SPD matrix; `false` if not PD.
@@ -196,8 +211,36 @@ fn cholesky_in_place<const N: usize>(m: &mut SMatrix<f64, N, N>) -> bool {
     true
 }
 
-/// Solves `L L' X = B` for `X` in place, `L` lower triangular.
-fn cholesky_solve<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, b: &mut SMatrix<f64, N, C>) {
+/// `c = a b` (or `c += a b` with `accumulate`), skipping zero entries of
+/// `b`. Column-major loops over contiguous columns of `a`, so the inner
+/// loop vectorises.
+#[inline]
+fn gemm_sparse_right<const M: usize, const K: usize, const N: usize>(
+    c: &mut SMatrix<f64, M, N>,
+    a: &SMatrix<f64, M, K>,
+    b: &SMatrix<f64, K, N>,
+    accumulate: bool,
+) {
+    let (c, a, b) = (c.as_mut_slice(), a.as_slice(), b.as_slice());
+    if !accumulate {
+        c.fill(0.0);
+    }
+    for j in 0..N {
+        let cj = &mut c[j * M..(j + 1) * M];
+        for k in 0..K {
+            let bkj = b[j * K + k];
+            if bkj != 0.0 {
+                let ak = &a[k * M..(k + 1) * M];
+                for i in 0..M {
+                    cj[i] += ak[i] * bkj;
+                }
+            }
+        }
+    }
+}
+
+/// Solves `L Y = B` for `Y` in place, `L` lower triangular.
+fn forward_substitute<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, b: &mut SMatrix<f64, N, C>) {
     for c in 0..C {
         for i in 0..N {
             let mut s = b[(i, c)];
@@ -206,6 +249,12 @@ fn cholesky_solve<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, b: &mu
             }
             b[(i, c)] = s / l[(i, i)];
         }
+    }
+}
+
+/// Solves `L' X = Y` for `X` in place, `L` lower triangular.
+fn backward_substitute<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, b: &mut SMatrix<f64, N, C>) {
+    for c in 0..C {
         for i in (0..N).rev() {
             let mut s = b[(i, c)];
             for k in i + 1..N {
@@ -214,6 +263,12 @@ fn cholesky_solve<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, b: &mu
             b[(i, c)] = s / l[(i, i)];
         }
     }
+}
+
+/// Solves `L L' X = B` for `X` in place.
+fn cholesky_solve<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, b: &mut SMatrix<f64, N, C>) {
+    forward_substitute(l, b);
+    backward_substitute(l, b);
 }
 
 impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
@@ -247,6 +302,11 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             du: vec![SVector::zeros(); n],
             pi_new: vec![SVector::zeros(); n],
             r_dyn: vec![SVector::zeros(); n],
+            pa: SMatrix::zeros(),
+            pb: SMatrix::zeros(),
+            pa_t: SMatrix::zeros(),
+            pb_t: SMatrix::zeros(),
+            warm: false,
             dims,
         }
     }
@@ -411,47 +471,53 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 rows.weight[r] = w.min(1e20);
             }
         }
-        let mut P = qp.Q[n];
-        Self::add_barrier_hessian(qp, &self.rows[n], &mut P, None, None);
-        self.factors[n].P = P;
+        let terminal = &mut self.factors[n];
+        terminal.P.copy_from(&qp.Q[n]);
+        Self::add_barrier_hessian(qp, &self.rows[n], &mut terminal.P, None, None);
         for k in (0..n).rev() {
-            let P_next = self.factors[k + 1].P;
-            let mut Q = qp.Q[k];
-            let mut S = qp.S[k];
-            let mut R = qp.R[k];
-            Self::add_barrier_hessian(qp, &self.rows[k], &mut Q, Some(&mut S), Some(&mut R));
-            let PA = P_next * qp.A[k];
-            let PB = P_next * qp.B[k];
-            let mut Ruu = R + qp.B[k].transpose() * PB;
-            let Rux = S + qp.B[k].transpose() * PA;
-            let mut L = Ruu;
-            if !cholesky_in_place(&mut L) {
-                let scale = Ruu.diagonal().amax().max(1.0);
+            let (head, tail) = self.factors.split_at_mut(k + 1);
+            let (f, next) = (&mut head[k], &tail[0]);
+            // Barrier-augmented stage blocks, accumulated in place:
+            // f.P <- Q̃, f.Rux <- S̃, f.L <- R̃.
+            f.P.copy_from(&qp.Q[k]);
+            f.Rux.copy_from(&qp.S[k]);
+            f.L.copy_from(&qp.R[k]);
+            Self::add_barrier_hessian(qp, &self.rows[k], &mut f.P, Some(&mut f.Rux), Some(&mut f.L));
+            // Products with A or B on the right skip their structural zeros
+            // (most of the quadrotor's RK4 sensitivity is zero or identity).
+            gemm_sparse_right(&mut self.pa, &next.P, &qp.A[k], false);
+            gemm_sparse_right(&mut self.pb, &next.P, &qp.B[k], false);
+            self.pa_t.tr_copy_from(&self.pa);
+            self.pb_t.tr_copy_from(&self.pb);
+            gemm_sparse_right(&mut f.L, &self.pb_t, &qp.B[k], true); // Ruu = R̃ + B'PB
+            gemm_sparse_right(&mut f.Rux, &self.pb_t, &qp.A[k], true); // Rux = S̃ + B'PA
+            gemm_sparse_right(&mut f.P, &self.pa_t, &qp.A[k], true); // Q̃ + A'PA
+            let ruu = f.L;
+            if !cholesky_in_place(&mut f.L) {
+                f.L = ruu;
+                let scale = ruu.diagonal().amax().max(1.0);
                 for i in 0..NU {
-                    Ruu[(i, i)] += self.settings.regularization * scale;
+                    f.L[(i, i)] += self.settings.regularization * scale;
                 }
-                L = Ruu;
-                if !cholesky_in_place(&mut L) {
+                if !cholesky_in_place(&mut f.L) {
                     return Err(QpError::Numerical(format!(
                         "R + B'PB is not positive definite at stage {k} (is R positive definite?)"
                     )));
                 }
             }
-            let mut K = Rux;
-            cholesky_solve(&L, &mut K);
-            K = -K;
-            // Joseph form: a sum of PSD terms, so P stays PSD even when
-            // unstable dynamics make it large (the classic difference form
-            // Q + A'PA − K'RuuK loses definiteness to cancellation).
-            let closed = qp.A[k] + qp.B[k] * K;
-            let SK = S.transpose() * K;
-            let mut P_k = Q + K.transpose() * R * K + SK + SK.transpose() + closed.transpose() * P_next * closed;
-            P_k = (P_k + P_k.transpose()) * 0.5;
-            let f = &mut self.factors[k];
-            f.P = P_k;
-            f.K = K;
-            f.L = L;
-            f.Rux = Rux;
+            // V = L^-1 Rux; P = Q̃ + A'PA − V'V; K = −L^-T V.
+            f.K.copy_from(&f.Rux);
+            forward_substitute(&f.L, &mut f.K);
+            f.P.gemm_tr(-1.0, &f.K, &f.K, 1.0);
+            for i in 0..NX {
+                for j in 0..i {
+                    let mean = 0.5 * (f.P[(i, j)] + f.P[(j, i)]);
+                    f.P[(i, j)] = mean;
+                    f.P[(j, i)] = mean;
+                }
+            }
+            backward_substitute(&f.L, &mut f.K);
+            f.K.neg_mut();
         }
         Ok(())
     }
@@ -601,6 +667,42 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             }
         }
         if m == 0 { 0.0 } else { sum / m as f64 }
+    }
+
+    /// Warm start from the previous QP's solution: in an SQP or RTI loop the
+    /// previous step has been applied, so the new step starts at zero; the
+    /// multipliers and the active set carry over. Slacks and multipliers are
+    /// lifted off the boundary by `warm_start_floor` (relative), so the
+    /// iteration starts well-centred but close to the previous optimum.
+    fn initialize_warm(&mut self, qp: &OcpQp<NX, NU>) {
+        let n = self.dims.n;
+        self.x.iter_mut().for_each(|v| v.fill(0.0));
+        self.u.iter_mut().for_each(|v| v.fill(0.0));
+        let floor = self.settings.warm_start_floor;
+        let thr = self.settings.min_initial_slack;
+        let lam_scale = self
+            .rows
+            .iter()
+            .flat_map(|r| r.lam_l.iter().chain(r.lam_u.iter()))
+            .fold(0.0f64, |a, &b| a.max(b))
+            .max(1e-8);
+        for k in 0..=n {
+            let u = (k < n).then(|| &self.u[k]);
+            let rows = &mut self.rows[k];
+            for r in 0..rows.len() {
+                let v = Self::row_value(qp, rows.kind[r], &self.x[k], u);
+                let width = rows.ub[r] - rows.lb[r];
+                let t_floor = floor * if width.is_finite() { width.min(thr / floor) } else { thr / floor };
+                if rows.has_lb[r] {
+                    rows.t_l[r] = (v - rows.lb[r]).max(t_floor);
+                    rows.lam_l[r] = rows.lam_l[r].max(floor * lam_scale);
+                }
+                if rows.has_ub[r] {
+                    rows.t_u[r] = (rows.ub[r] - v).max(t_floor);
+                    rows.lam_u[r] = rows.lam_u[r].max(floor * lam_scale);
+                }
+            }
+        }
     }
 
     /// Starting point: the LQR solution without inequalities, slacks pushed
@@ -761,7 +863,12 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
         Self::check_data(qp)?;
         self.load_bounds(qp);
         self.check_bound_order()?;
-        self.initialize(qp)?;
+        if self.settings.warm_start && self.warm {
+            self.initialize_warm(qp);
+        } else {
+            self.initialize(qp)?;
+        }
+        self.warm = false;
         let s = self.settings.clone();
         for iteration in 0..=s.max_iter {
             let primal = self.primal_residuals(qp);
@@ -782,6 +889,7 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
                 .fold(1.0f64, f64::max);
             if primal <= s.tol_eq && stat <= s.tol_stat * stat_scale && mu <= s.tol_comp {
                 self.write_solution(solution);
+                self.warm = true;
                 return Ok(QpStats { iterations: iteration, rebuilt: false });
             }
             if iteration == s.max_iter {
