@@ -166,11 +166,23 @@ def aggregate(k_runs: list[dict], a_runs: list[dict], mode: str) -> dict:
            "kestrel_rmse_m": k_runs[0]["rmse_m"], "acados_rmse_m": a_runs[0]["rmse_m"],
            "kestrel_rmse_norm_m": k_runs[0]["rmse_norm_m"], "acados_rmse_norm_m": a_runs[0]["rmse_norm_m"],
            "acados_variant": a_runs[0]["variant"], "kestrel_qp_engine": k_runs[0]["qp_engine"]}
+    out["acados_nonzero_status_steps"] = int(sum(sum(r["status_nonzero"].values()) for r in a_runs))
+    out["kestrel_failed_steps"] = int(sum(r["failed_steps"] or 0 for r in k_runs))
+    out["kestrel_max_iteration_steps"] = int(sum(r["max_iteration_steps"] or 0 for r in k_runs))
     if mode == "rti":
         for who, runs in (("kestrel", k_runs), ("acados", a_runs)):
             out[f"{who}_prepare_ms"] = combine([r["prepare_ms"] for r in runs])
             out[f"{who}_feedback_ms"] = combine([r["feedback_ms"] for r in runs])
+        # acados at its best: the faster (p50) of one solve() per step and the
+        # split prepare + feedback; both are kept
+        out["acados_one_call_ms"] = a
         out["acados_split_total_ms"] = combine([r["split_solve_ms"] for r in a_runs])
+        if out["acados_split_total_ms"]["p50"] < a["p50"]:
+            out["acados_ms"] = a = out["acados_split_total_ms"]
+            out["acados_rti_timing"] = "split: rti_phase 1 + rti_phase 2"
+        else:
+            out["acados_rti_timing"] = "one call: rti_phase 0"
+        out["ratio_p50"], out["ratio_p99"] = k["p50"] / a["p50"], k["p99"] / a["p99"]
         out["ratio_feedback_p50"] = out["kestrel_feedback_ms"]["p50"] / out["acados_feedback_ms"]["p50"]
     # the goals, for reading the table at a glance
     goals = {"ratio_p50_le_1": out["ratio_p50"] <= 1.0, "ratio_p50_le_0.5": out["ratio_p50"] <= 0.5,
@@ -191,6 +203,14 @@ def table(rows: dict) -> str:
          "SQP it kestrel / acados | RMSE mm kestrel / acados | acados QP variant |",
          "|---|---|---|---|---:|---|---|---|---|---|---|"]
     for (sc, mode), r in rows.items():
+        warn = []
+        if r["acados_nonzero_status_steps"]:
+            warn.append(f"acados status != 0 in {r['acados_nonzero_status_steps']} steps")
+        if r["kestrel_failed_steps"] or r["kestrel_max_iteration_steps"]:
+            warn.append(f"kestrel: {r['kestrel_failed_steps']} failed, {r['kestrel_max_iteration_steps']} "
+                        "max-iteration steps")
+        if warn:
+            log(f"warning: {sc} {mode}: " + "; ".join(warn))
         if mode == "rti":
             fb = (f"{r['kestrel_feedback_ms']['p50']:.3f} / {r['acados_feedback_ms']['p50']:.3f} "
                   f"({r['ratio_feedback_p50']:.2f})")
@@ -201,7 +221,7 @@ def table(rows: dict) -> str:
                  f"{fb} | {pr} | {r['kestrel_qp_iterations']:.2f} / {r['acados_qp_iterations']:.2f} | "
                  f"{r['kestrel_sqp_iterations']:.2f} / {r['acados_sqp_iterations']:.2f} | "
                  f"{r['kestrel_rmse_norm_m'] * 1e3:.3f} / {r['acados_rmse_norm_m'] * 1e3:.3f} | "
-                 f"{r['acados_variant']} |")
+                 f"{r['acados_variant']}{' (split)' if r.get('acados_rti_timing', '').startswith('split') else ''} |")
     return "\n".join(L)
 
 
@@ -329,10 +349,12 @@ def main(argv=None) -> int:
     elapsed = time.time() - t_start
     engine = next(iter(rows.values()))["kestrel_qp_engine"]
     head = (f"kestrel (--qp {args.qp}, engine {engine}) vs acados (comma-deps-acados {info['comma_deps_acados']}, "
-            f"best QP variant per mode); times in ms per control step (kestrel: wall clock around its solver calls; "
+            f"best QP variant per mode). Times in ms per control step (kestrel: wall clock around its solver calls; "
             f"acados: its time_tot), median over {args.repeats} alternating run(s) of each run's p50 / p99, mean of "
-            f"means. RTI feedback/prepare: acados rti_phase 2 / 1 of a split run. CPU: {info['cpu_model']}, "
-            f"{info['cpus']} CPUs, load {info['loadavg_start'][0]:.2f} -> {info['loadavg_end'][0]:.2f}.")
+            f"the means. RTI: acados is the faster of one solve() per step and the split run's prepare + feedback "
+            f"(marked '(split)'); feedback / prepare = acados rti_phase 2 / 1 of the split run. "
+            f"CPU: {info['cpu_model']}, {info['cpus']} CPUs, load {info['loadavg_start'][0]:.2f} -> "
+            f"{info['loadavg_end'][0]:.2f}.")
     text = head + "\n\n" + table(rows) + "\n\nacados QP variants (screening):\n\n" + screening_table(screen)
     print(text)
     log(f"done in {elapsed:.0f} s")
