@@ -37,7 +37,7 @@ enum Command {
         #[arg(long, value_enum, default_value_t = SolverKind::Sqp)]
         solver: SolverKind,
         /// QP engine.
-        #[arg(long, value_enum, default_value_t = QpKind::Clarabel)]
+        #[arg(long, value_enum, default_value_t = QpKind::Riccati)]
         qp: QpKind,
         /// KKT tolerance of the SQP.
         #[arg(long, default_value_t = 1e-6)]
@@ -78,7 +78,7 @@ enum Command {
         #[arg(long)]
         no_plots: bool,
         /// QP engine of the controller.
-        #[arg(long, value_enum, default_value_t = QpKind::Clarabel)]
+        #[arg(long, value_enum, default_value_t = QpKind::Riccati)]
         qp: QpKind,
     },
     /// Fly every built-in scenario with both solvers and print one summary
@@ -104,7 +104,7 @@ enum Command {
         #[arg(long)]
         no_plots: bool,
         /// QP engine of the controller.
-        #[arg(long, value_enum, default_value_t = QpKind::Clarabel)]
+        #[arg(long, value_enum, default_value_t = QpKind::Riccati)]
         qp: QpKind,
     },
 }

@@ -1,12 +1,10 @@
 //! Closed-loop acceptance (issue 4, items 1, 3, 4, 5) on the `rk4` plant,
-//! with the Clarabel QP engine:
+//! with the default (Riccati) QP engine:
 //!
 //! 1. RTI on line, circle and lemniscate, SQP on the line: per-axis RMSE
 //!    within 5 % (or 0.05 mm) of the acados anchor
 //!    (`data/benchmark/acados_anchor_rmse.json`, copied from
-//!    `../shared/anchors/acados/RESULTS.md`). SQP on the circle and the
-//!    lemniscate takes ~10-20 s each with Clarabel and is `#[ignore]`d:
-//!    `cargo test --release --test closed_loop -- --ignored`.
+//!    `../shared/anchors/acados/RESULTS.md`), RTI and SQP.
 //! 3. Wind 0.05 .. 0.3 m g on the line: max and final error reported
 //!    (`-- --nocapture`) and checked against the anchor's to 5 mm.
 //! 4. Infeasible fast circle (RTI): no flip, no ground hit, reported as not
@@ -55,6 +53,26 @@ fn fly(name: &str, mode: SolverMode) -> Summary {
     Summary::of(&log)
 }
 
+/// Issue 5, correctness 3: the closed loop with the Riccati engine equals
+/// the one with Clarabel (the oracle) within 1 % per axis.
+#[test]
+fn riccati_and_clarabel_closed_loops_agree() {
+    let spec = BenchmarkSpec::builtin();
+    let scenario = Scenario::builtin(&spec, "circle", None).unwrap().remove(0);
+    let config = ClosedLoopConfig::from_spec(&spec, SolverMode::Rti);
+    let run = |mut solver: quadrotor::Solver| {
+        let mut plant = Rk4Plant::at_rest(&config.ocp.params, config.plant_step, &scenario.trajectory.start()).unwrap();
+        Summary::of(&kestrel::sim::fly(&config, &scenario, &mut solver, &mut plant, |_, _| {}).unwrap())
+    };
+    let riccati = run(config.riccati_solver().unwrap());
+    let clarabel = run(config.clarabel_solver().unwrap());
+    for axis in 0..3 {
+        let (a, b) = (riccati.rmse_m[axis], clarabel.rmse_m[axis]);
+        println!("axis {axis}: RMSE riccati {:.5} mm, clarabel {:.5} mm", a * 1e3, b * 1e3);
+        assert!((a - b).abs() <= 0.01 * b, "axis {axis}: {a} vs {b}");
+    }
+}
+
 /// Acceptance 1: per-axis RMSE within 5 % or 0.05 mm of the anchor.
 fn check_against_anchor(name: &str, mode: SolverMode) {
     let s = fly(name, mode);
@@ -100,13 +118,11 @@ fn sqp_line_matches_acados() {
 }
 
 #[test]
-#[ignore = "slow with Clarabel (~10 s): cargo test --release --test closed_loop -- --ignored"]
 fn sqp_circle_matches_acados() {
     check_against_anchor("circle", SolverMode::Sqp);
 }
 
 #[test]
-#[ignore = "slow with Clarabel (~20 s): cargo test --release --test closed_loop -- --ignored"]
 fn sqp_lemniscate_matches_acados() {
     check_against_anchor("lemniscate", SolverMode::Sqp);
 }
@@ -430,7 +446,7 @@ fn fly_physics(name: &str, mode: SolverMode) -> Summary {
     let mut sc = Scenario::builtin(&spec, name, None).unwrap().remove(0);
     sc.plant = PlantKind::Physics;
     let config = ClosedLoopConfig::from_spec(&spec, mode);
-    let mut solver = config.clarabel_solver().unwrap();
+    let mut solver = config.riccati_solver().unwrap();
     let mut plant =
         PhysicsPlant::at_rest(&spec.vehicle, config.plant_step, &sc.trajectory.start(), PhysicsSettings::default())
             .unwrap();
@@ -468,7 +484,6 @@ fn physics_sqp_line_within_issue_bounds() {
 }
 
 #[test]
-#[ignore = "slow with Clarabel: cargo test --release --test closed_loop -- --ignored"]
 fn physics_sqp_circle_within_issue_bounds() {
     check_physics_bounds("circle", SolverMode::Sqp, [24.0, 23.0, 11.0]);
 }

@@ -104,6 +104,16 @@ impl ClosedLoopConfig {
         SqpSettings { max_iter: self.sqp_max_iter, ..SqpSettings::default() }.with_tolerance(self.sqp_tol)
     }
 
+    /// A quadrotor solver with the Riccati QP engine (the default) for this
+    /// configuration.
+    ///
+    /// # Errors
+    /// [`SimError::Controller`] if the OCP or the solver cannot be built.
+    pub fn riccati_solver(&self) -> Result<quadrotor::Solver, SimError> {
+        let ocp = self.ocp.build().map_err(|e| SimError::Controller(e.to_string()))?;
+        quadrotor::Solver::with_riccati(ocp, self.sqp_settings()).map_err(|e| SimError::Controller(e.to_string()))
+    }
+
     /// A quadrotor solver with the Clarabel QP engine for this configuration.
     ///
     /// # Errors
@@ -217,7 +227,7 @@ fn reference(traj: &Trajectory, t: f64) -> (Vector3<f64>, Vector3<f64>, Vector4<
     (p.r, p.v, Vector4::new(half.cos(), 0.0, 0.0, half.sin()))
 }
 
-/// Flies `scenario` on the `rk4` plant with a Clarabel solver.
+/// Flies `scenario` on the `rk4` plant with the default (Riccati) solver.
 ///
 /// # Errors
 /// As [`fly`].
@@ -226,7 +236,7 @@ pub fn fly_rk4(
     scenario: &Scenario,
     on_step: impl FnMut(usize, usize),
 ) -> Result<RunLog, SimError> {
-    let mut solver = config.clarabel_solver()?;
+    let mut solver = config.riccati_solver()?;
     let mut plant = Rk4Plant::at_rest(&config.ocp.params, config.plant_step, &scenario.trajectory.start())?;
     fly(config, scenario, &mut solver, &mut plant, on_step)
 }
