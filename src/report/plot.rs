@@ -182,6 +182,7 @@ fn time_figure(path: &Path, title: &str, t: &[f64], panels: &[Panel]) -> PlotRes
             .configure_mesh()
             .x_desc("t (s)")
             .y_desc(panel.label.as_str())
+            .y_label_formatter(&|v| tick_label(*v))
             .label_style((FAMILY, 13))
             .axis_desc_style((FAMILY, 15))
             .light_line_style(WHITE.mix(0.0))
@@ -267,6 +268,8 @@ fn path_figure(path: &Path, title: &str, log: &RunLog) -> PlotResult {
     top.configure_mesh()
         .x_desc("x (m)")
         .y_desc("y (m)")
+        .x_label_formatter(&|v| tick_label(*v))
+        .y_label_formatter(&|v| tick_label(*v))
         .label_style((FAMILY, 13))
         .axis_desc_style((FAMILY, 15))
         .light_line_style(WHITE.mix(0.0))
@@ -370,4 +373,23 @@ pub fn euler_deg(q: [f64; 4]) -> [f64; 3] {
     let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
     let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
     [roll.to_degrees(), pitch.to_degrees(), yaw.to_degrees()]
+}
+
+/// A tick label with adaptive precision and no "-0.0".
+fn tick_label(v: f64) -> String {
+    // Ticks computed as sums of steps land at ±1e-17 instead of 0.
+    let v = if v.abs() < 1e-9 { 0.0 } else { v };
+    let digits = if v == 0.0 || v.abs() >= 10.0 {
+        0
+    } else if v.abs() >= 0.1 {
+        1
+    } else {
+        3
+    };
+    let text = format!("{v:.digits$}");
+    if text.trim_start_matches('-').chars().all(|c| c == '0' || c == '.') {
+        text.trim_start_matches('-').to_owned()
+    } else {
+        text
+    }
 }
