@@ -11,6 +11,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use kestrel::benchmark::{NY, NY_E, QuadrotorOcpConfig};
 use kestrel::instance::Instance;
 use kestrel::models::quadrotor;
+use kestrel::qp::riccati::RiccatiSettings;
 use kestrel::report::{self, Summary};
 use kestrel::sim::scenario::{self, PlantKind, Scenario};
 use kestrel::sim::{ClosedLoopConfig, SolverMode, build_plant, fly};
@@ -150,9 +151,14 @@ enum QpKind {
 }
 
 impl QpKind {
-    fn solver(self, ocp: quadrotor::Ocp, settings: SqpSettings) -> Result<quadrotor::Solver, String> {
+    /// The solver; `realtime` selects the Riccati engine's closed-loop
+    /// tolerances (`kestrel solve` keeps the strict ones).
+    fn solver(self, ocp: quadrotor::Ocp, settings: SqpSettings, realtime: bool) -> Result<quadrotor::Solver, String> {
         match self {
             Self::Clarabel => quadrotor::Solver::with_clarabel(ocp, settings),
+            Self::Riccati if realtime => {
+                quadrotor::Solver::with_riccati_settings(ocp, settings, RiccatiSettings::realtime())
+            }
             Self::Riccati => quadrotor::Solver::with_riccati(ocp, settings),
         }
         .map_err(|e| e.to_string())
@@ -264,7 +270,7 @@ fn fly_and_write(
 ) -> Result<Summary, String> {
     let config = ClosedLoopConfig::from_spec(spec, mode);
     let ocp = config.ocp.build().map_err(|e| e.to_string())?;
-    let mut solver = qp.solver(ocp, config.sqp_settings())?;
+    let mut solver = qp.solver(ocp, config.sqp_settings(), true)?;
     let bar = ProgressBar::new((sc.duration / config.control_period).round() as u64);
     bar.set_style(
         ProgressStyle::with_template("{prefix:>24} [{bar:30}] {pos}/{len} steps {elapsed_precise} eta {eta}")
@@ -403,7 +409,7 @@ fn solve(
     }
     ocp.set_yref_e(&instance.yref_e).map_err(|e| at(e.to_string()))?;
     let settings = SqpSettings { max_iter, ..SqpSettings::default() }.with_tolerance(tol);
-    let mut solver = qp.solver(ocp, settings)?;
+    let mut solver = qp.solver(ocp, settings, false)?;
     let mut hover = SVector::<f64, { quadrotor::NX }>::zeros();
     hover.fixed_rows_mut::<3>(0).copy_from_slice(&instance.x0[..3]);
     hover[quadrotor::state::QW] = 1.0;

@@ -271,8 +271,21 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     /// # Errors
     /// As [`Solver::new`].
     pub fn with_riccati(ocp: Ocp<NX, NU, NP>, settings: SqpSettings) -> Result<Self, SolverError> {
+        Self::with_riccati_settings(ocp, settings, RiccatiSettings::default())
+    }
+
+    /// A solver with the Riccati engine and its own settings, e.g.
+    /// [`RiccatiSettings::realtime`] for a control loop.
+    ///
+    /// # Errors
+    /// As [`Solver::new`].
+    pub fn with_riccati_settings(
+        ocp: Ocp<NX, NU, NP>,
+        settings: SqpSettings,
+        qp: RiccatiSettings,
+    ) -> Result<Self, SolverError> {
         let dims = QpDims { n: ocp.horizon(), idxbx: ocp.dims().idxbx.clone(), ng: ocp.dims().ng };
-        Self::new(ocp, settings, Box::new(RiccatiQp::<NX, NU>::new(dims, RiccatiSettings::default())))
+        Self::new(ocp, settings, Box::new(RiccatiQp::<NX, NU>::new(dims, qp)))
     }
 
     /// The problem data, to read.

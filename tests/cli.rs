@@ -111,7 +111,7 @@ fn solve_writes_the_converged_solution() {
         assert!(rel <= 1e-8, "{name}: cost {cost} vs acados {cost_ref} (rel {rel:e})");
         assert!(result["kkt_residual"].as_f64().unwrap() <= 1e-6, "{name}");
         assert!(result["sqp_iterations"].as_u64().unwrap() >= 1);
-        assert_eq!(result["qp_engine"], "clarabel");
+        assert_eq!(result["qp_engine"], "riccati", "the default engine");
         // X[0] is x0, and the trajectory is acados' to the solver tolerance.
         let x0 = vector(&reference, "x0");
         assert!(xs[0].iter().zip(&x0).all(|(a, b)| (a - b).abs() <= 1e-9), "{name}: X[0] != x0");

@@ -41,6 +41,18 @@ pub struct RiccatiSettings {
     pub warm_start_floor: f64,
 }
 
+impl RiccatiSettings {
+    /// Tolerances for closed-loop control: HPIPM's BALANCE/SPEED values for
+    /// the equality, inequality and complementarity residuals (1e-8), with
+    /// stationarity at 1e-8 too (HPIPM: 1e-6). The defaults stay strict
+    /// (1e-10, 1e-13) because the engine is also checked against Clarabel
+    /// and acados to 1e-9.
+    #[must_use]
+    pub fn realtime() -> Self {
+        Self { tol_stat: 1e-8, tol_eq: 1e-8, tol_comp: 1e-8, ..Self::default() }
+    }
+}
+
 impl Default for RiccatiSettings {
     fn default() -> Self {
         Self {

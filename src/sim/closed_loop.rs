@@ -18,6 +18,7 @@ use nalgebra::{Matrix4, Vector3, Vector4};
 
 use crate::benchmark::{NY, QuadrotorOcpConfig};
 use crate::models::quadrotor;
+use crate::qp::riccati::RiccatiSettings;
 use crate::sim::SimError;
 use crate::sim::plant::{Input, Plant, Rk4Plant, State, rest_state, tilt_cosine};
 use crate::sim::scenario::Scenario;
@@ -105,13 +106,15 @@ impl ClosedLoopConfig {
     }
 
     /// A quadrotor solver with the Riccati QP engine (the default) for this
-    /// configuration.
+    /// configuration, with the engine's real-time tolerances
+    /// ([`RiccatiSettings::realtime`]).
     ///
     /// # Errors
     /// [`SimError::Controller`] if the OCP or the solver cannot be built.
     pub fn riccati_solver(&self) -> Result<quadrotor::Solver, SimError> {
         let ocp = self.ocp.build().map_err(|e| SimError::Controller(e.to_string()))?;
-        quadrotor::Solver::with_riccati(ocp, self.sqp_settings()).map_err(|e| SimError::Controller(e.to_string()))
+        quadrotor::Solver::with_riccati_settings(ocp, self.sqp_settings(), RiccatiSettings::realtime())
+            .map_err(|e| SimError::Controller(e.to_string()))
     }
 
     /// A quadrotor solver with the Clarabel QP engine for this configuration.
