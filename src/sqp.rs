@@ -43,6 +43,11 @@ pub struct SqpSettings {
     pub line_search: bool,
     /// Smallest step length the line search tries before accepting it anyway.
     pub min_step: f64,
+    /// RTI: solve the QP speculatively in [`Solver::prepare`] for the
+    /// predicted state, so that [`Solver::feedback`] only corrects it for the
+    /// measured one (used with engines that hot-start, i.e. Riccati). The
+    /// feedback result is the QP solution for the measured state either way.
+    pub speculative_prepare: bool,
 }
 
 impl Default for SqpSettings {
@@ -59,6 +64,7 @@ impl Default for SqpSettings {
             tol_comp: 1e-6,
             line_search: false,
             min_step: 1.0 / 64.0,
+            speculative_prepare: true,
         }
     }
 }
@@ -655,14 +661,27 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         self.prepared = false;
         self.linearize()?;
         self.last_residuals = self.compute_residuals();
+        let linearization = start.elapsed();
+        // Speculative QP for x̂ = x_0 (the shifted prediction): an engine that
+        // can hot-start then needs only a correction once x̂ is measured. A
+        // failure here is not an error: feedback solves from scratch.
+        let (mut qp_time, mut qp_iterations) = (Duration::ZERO, 0);
+        if self.settings.speculative_prepare && self.engine.supports_hot_start() {
+            let t = Instant::now();
+            self.qp.x0.fill(0.0);
+            if let Ok(stats) = self.engine.solve(&self.qp, &mut self.step) {
+                qp_iterations = stats.iterations;
+                self.engine.hot_start_next();
+            }
+            qp_time = t.elapsed();
+        }
         self.prepared = true;
-        let elapsed = start.elapsed();
         Ok(SolveReport {
             status: SqpStatus::RtiStep,
             sqp_iterations: 0,
-            qp_iterations: 0,
+            qp_iterations,
             residuals: self.last_residuals,
-            timings: Timings { linearization: elapsed, qp: Duration::ZERO, total: elapsed },
+            timings: Timings { linearization, qp: qp_time, total: start.elapsed() },
         })
     }
 

@@ -1121,3 +1121,36 @@ fn residuals_are_within_tolerance_at_convergence_and_kkt_holds() {
         println!("{name}: defect {defect:.1e}, KKT sign violation {violation:.1e}, {} active bounds", active.len());
     }
 }
+
+/// The speculative QP in `prepare()` (Riccati hot start) changes where the
+/// feedback QP starts, not its answer: a perturbed-x0 RTI sequence gives the
+/// same iterates with and without it.
+#[test]
+fn speculative_prepare_changes_speed_not_answers() {
+    let instance = reference(CIRCLE);
+    let run = |speculative: bool| {
+        let mut ocp = config(&instance).build().unwrap();
+        load_data(&mut ocp, &instance);
+        let settings = SqpSettings { speculative_prepare: speculative, ..SqpSettings::default() };
+        let mut solver = quadrotor::Solver::with_riccati(ocp, settings).unwrap();
+        cold_start(&mut solver, &instance);
+        let (mut feedback_iterations, mut x0) = (0, SVector::<f64, NX>::from_column_slice(&instance.x0));
+        for step in 0..15 {
+            solver.prepare().unwrap();
+            x0[state::VX] += 0.01 * (step as f64).sin(); // a measurement off the prediction
+            feedback_iterations += solver.feedback(x0.as_slice()).unwrap().qp_iterations;
+            x0 = solver.states()[1];
+            solver.shift(0.01).unwrap();
+        }
+        (solver.states().to_vec(), solver.inputs().to_vec(), feedback_iterations)
+    };
+    let (xs_a, us_a, it_a) = run(true);
+    let (xs_b, us_b, it_b) = run(false);
+    println!("feedback QP iterations: {it_a} with speculative prepare, {it_b} without");
+    let (dx, du) = (max_diff(&xs_a, &xs_b), max_diff(&us_a, &us_b));
+    println!("max difference: states {dx:e}, inputs {du:e}");
+    // Both solve every QP to tolerance; over 15 steps the flat quaternion
+    // directions accumulate ~1e-7.
+    assert!(dx <= 1e-6 && du <= 1e-7);
+    assert!(it_a < it_b, "the hot start must save feedback iterations");
+}

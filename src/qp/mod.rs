@@ -196,4 +196,16 @@ pub trait QpSolver<const NX: usize, const NU: usize>: Send {
 
     /// How many times the engine built its internal solver from scratch.
     fn setups(&self) -> usize;
+
+    /// Whether the engine can restart from its last primal-dual point
+    /// ([`QpSolver::hot_start_next`]).
+    fn supports_hot_start(&self) -> bool {
+        false
+    }
+
+    /// Hint: the next [`QpSolver::solve`] gets the same QP as the last one
+    /// except for `x0` (RTI: a speculative solve in the preparation phase,
+    /// then the feedback solve with the measured state). Any QP is still
+    /// solved to tolerance; the hint only chooses the starting point.
+    fn hot_start_next(&mut self) {}
 }

@@ -42,14 +42,14 @@ pub struct RiccatiSettings {
 }
 
 impl RiccatiSettings {
-    /// Tolerances for closed-loop control: HPIPM's BALANCE/SPEED values for
-    /// the equality, inequality and complementarity residuals (1e-8), with
-    /// stationarity at 1e-8 too (HPIPM: 1e-6). The defaults stay strict
-    /// (1e-10, 1e-13) because the engine is also checked against Clarabel
-    /// and acados to 1e-9.
+    /// Tolerances for closed-loop control: stationarity and primal residuals
+    /// 1e-8 (HPIPM's BALANCE/SPEED use 1e-6 and 1e-8), complementarity 1e-10:
+    /// at 1e-9 the circle's closed-loop x RMSE moved by 1.4 % against the
+    /// Clarabel oracle, at 1e-10 it agrees to 0.01 %. The defaults stay
+    /// stricter (1e-10, 1e-13) for the reference-vector and property tests.
     #[must_use]
     pub fn realtime() -> Self {
-        Self { tol_stat: 1e-8, tol_eq: 1e-8, tol_comp: 1e-8, ..Self::default() }
+        Self { tol_stat: 1e-8, tol_eq: 1e-8, tol_comp: 1e-10, ..Self::default() }
     }
 }
 
@@ -195,6 +195,8 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     pb_t: SMatrix<f64, NU, NX>,
     /// Whether the state holds a solution to warm-start from.
     warm: bool,
+    /// Whether the next QP is the last one with a new `x0` only.
+    hot: bool,
 }
 
 /// Cholesky factorisation in place of a small SPD matrix; `false` if not PD.
@@ -319,6 +321,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             pa_t: SMatrix::zeros(),
             pb_t: SMatrix::zeros(),
             warm: false,
+            hot: false,
             dims,
         }
     }
@@ -681,6 +684,26 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         if m == 0 { 0.0 } else { sum / m as f64 }
     }
 
+    /// Hot start for the same QP with a new `x0`: keep the last primal-dual
+    /// point; only slacks and multipliers that converged to the boundary are
+    /// lifted slightly, so the step towards the new `x0` is not blocked.
+    fn initialize_hot(&mut self) {
+        let floor = 1e-6;
+        for rows in &mut self.rows {
+            for r in 0..rows.len() {
+                let width = (rows.ub[r] - rows.lb[r]).min(1.0);
+                if rows.has_lb[r] {
+                    rows.t_l[r] = rows.t_l[r].max(floor * width);
+                    rows.lam_l[r] = rows.lam_l[r].max(floor);
+                }
+                if rows.has_ub[r] {
+                    rows.t_u[r] = rows.t_u[r].max(floor * width);
+                    rows.lam_u[r] = rows.lam_u[r].max(floor);
+                }
+            }
+        }
+    }
+
     /// Warm start from the previous QP's solution: in an SQP or RTI loop the
     /// previous step has been applied, so the new step starts at zero; the
     /// multipliers and the active set carry over. Slacks and multipliers are
@@ -875,12 +898,15 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
         Self::check_data(qp)?;
         self.load_bounds(qp);
         self.check_bound_order()?;
-        if self.settings.warm_start && self.warm {
+        if self.settings.warm_start && self.warm && self.hot {
+            self.initialize_hot();
+        } else if self.settings.warm_start && self.warm {
             self.initialize_warm(qp);
         } else {
             self.initialize(qp)?;
         }
         self.warm = false;
+        self.hot = false;
         let s = self.settings.clone();
         for iteration in 0..=s.max_iter {
             let primal = self.primal_residuals(qp);
@@ -980,5 +1006,13 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
 
     fn setups(&self) -> usize {
         1
+    }
+
+    fn supports_hot_start(&self) -> bool {
+        self.settings.warm_start
+    }
+
+    fn hot_start_next(&mut self) {
+        self.hot = self.settings.warm_start && self.warm;
     }
 }

@@ -312,11 +312,16 @@ pub fn fly(
         let yref_e = [r_e.x, r_e.y, r_e.z, q_e[0], q_e[1], q_e[2], q_e[3]];
         ocp.set_yref_e(&yref_e).map_err(|e| SimError::Controller(e.to_string()))?;
 
+        // QP iterations of the speculative solve in prepare() count too.
+        let mut prepare_qp_iterations = 0;
         let (outcome, solve_ms, prepare_ms, feedback_ms) = match config.mode {
             SolverMode::Rti => {
                 let t0 = Instant::now();
                 let prepared = solver.prepare();
                 let prepare_ms = t0.elapsed().as_secs_f64() * 1e3;
+                if let Ok(report) = &prepared {
+                    prepare_qp_iterations = report.qp_iterations;
+                }
                 let t1 = Instant::now();
                 let result = prepared.and_then(|_| solver.feedback(x.as_slice()));
                 let feedback_ms = t1.elapsed().as_secs_f64() * 1e3;
@@ -336,7 +341,7 @@ pub fn fly(
                     SqpStatus::RtiStep => StepStatus::RtiStep,
                 },
                 report.sqp_iterations,
-                report.qp_iterations,
+                report.qp_iterations + prepare_qp_iterations,
             ),
             Err(_) => (StepStatus::Failed, 0, 0),
         };
