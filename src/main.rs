@@ -440,7 +440,11 @@ fn solve(
     let json = serde_json::to_string_pretty(&output).map_err(|e| e.to_string())?;
     match out {
         Some(file) => std::fs::write(file, json + "\n").map_err(|e| format!("cannot write {}: {e}", file.display()))?,
-        None => println!("{json}"),
+        // A closed pipe (`kestrel solve f.json | head`) is not a crash.
+        None => {
+            use std::io::Write as _;
+            let _ = writeln!(std::io::stdout(), "{json}");
+        }
     }
     eprintln!(
         "kestrel solve: {} after {} SQP iterations ({} QP iterations), KKT residual {:.2e}, cost {:.10e}, {:.2} ms",
