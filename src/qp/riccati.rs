@@ -836,77 +836,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         }
     }
 
-    fn check_data(qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
-        let n = qp.horizon();
-        fn finite<'a>(mut it: impl Iterator<Item = &'a f64>) -> bool {
-            it.all(|v| v.is_finite())
-        }
-        for k in 0..n {
-            if !finite(qp.A[k].iter().chain(qp.B[k].iter()).chain(qp.b[k].iter())) {
-                return Err(QpError::Numerical(format!("non-finite A, B or b at stage {k}")));
-            }
-            if !finite(
-                qp.Q[k].iter().chain(qp.S[k].iter()).chain(qp.R[k].iter()).chain(qp.q[k].iter()).chain(qp.r[k].iter()),
-            ) {
-                return Err(QpError::Numerical(format!("non-finite cost data at stage {k}")));
-            }
-            let nan_bound = qp.lbu[k]
-                .iter()
-                .chain(qp.ubu[k].iter())
-                .chain(qp.lg[k].iter())
-                .chain(qp.ug[k].iter())
-                .any(|v| v.is_nan());
-            if nan_bound {
-                return Err(QpError::Numerical(format!("NaN bound at stage {k}")));
-            }
-        }
-        if !finite(qp.Q[n].iter().chain(qp.q[n].iter()).chain(qp.x0.iter())) {
-            return Err(QpError::Numerical("non-finite terminal cost or x0".into()));
-        }
-        for k in 0..=n {
-            if qp.lbx[k].iter().chain(qp.ubx[k].iter()).any(|v| v.is_nan()) {
-                return Err(QpError::Numerical(format!("NaN state bound at stage {k}")));
-            }
-        }
-        Ok(())
-    }
-
-    fn check_bound_order(&self) -> Result<(), QpError> {
-        for rows in &self.rows {
-            for r in 0..rows.len() {
-                if rows.lb[r] > rows.ub[r] {
-                    return Err(QpError::Infeasible);
-                }
-            }
-        }
-        Ok(())
-    }
-}
-
-impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
-    fn name(&self) -> &'static str {
-        "riccati"
-    }
-
-    fn solve(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Result<QpStats, QpError> {
-        if qp.dims != self.dims {
-            return Err(QpError::Setup(format!(
-                "QP dimensions {:?} differ from the engine's {:?}",
-                qp.dims, self.dims
-            )));
-        }
-        Self::check_data(qp)?;
-        self.load_bounds(qp);
-        self.check_bound_order()?;
-        if self.settings.warm_start && self.warm && self.hot {
-            self.initialize_hot();
-        } else if self.settings.warm_start && self.warm {
-            self.initialize_warm(qp);
-        } else {
-            self.initialize(qp)?;
-        }
-        self.warm = false;
-        self.hot = false;
+    /// Interior-point iterations from the current starting point.
+    fn iterate(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Result<QpStats, QpError> {
         let s = self.settings.clone();
         for iteration in 0..=s.max_iter {
             let primal = self.primal_residuals(qp);
@@ -1002,6 +933,90 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
             return Err(QpError::Infeasible);
         }
         Err(QpError::MaxIterations(s.max_iter))
+    }
+
+    fn check_data(qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
+        let n = qp.horizon();
+        fn finite<'a>(mut it: impl Iterator<Item = &'a f64>) -> bool {
+            it.all(|v| v.is_finite())
+        }
+        for k in 0..n {
+            if !finite(qp.A[k].iter().chain(qp.B[k].iter()).chain(qp.b[k].iter())) {
+                return Err(QpError::Numerical(format!("non-finite A, B or b at stage {k}")));
+            }
+            if !finite(
+                qp.Q[k].iter().chain(qp.S[k].iter()).chain(qp.R[k].iter()).chain(qp.q[k].iter()).chain(qp.r[k].iter()),
+            ) {
+                return Err(QpError::Numerical(format!("non-finite cost data at stage {k}")));
+            }
+            let nan_bound = qp.lbu[k]
+                .iter()
+                .chain(qp.ubu[k].iter())
+                .chain(qp.lg[k].iter())
+                .chain(qp.ug[k].iter())
+                .any(|v| v.is_nan());
+            if nan_bound {
+                return Err(QpError::Numerical(format!("NaN bound at stage {k}")));
+            }
+        }
+        if !finite(qp.Q[n].iter().chain(qp.q[n].iter()).chain(qp.x0.iter())) {
+            return Err(QpError::Numerical("non-finite terminal cost or x0".into()));
+        }
+        for k in 0..=n {
+            if qp.lbx[k].iter().chain(qp.ubx[k].iter()).any(|v| v.is_nan()) {
+                return Err(QpError::Numerical(format!("NaN state bound at stage {k}")));
+            }
+        }
+        Ok(())
+    }
+
+    fn check_bound_order(&self) -> Result<(), QpError> {
+        for rows in &self.rows {
+            for r in 0..rows.len() {
+                if rows.lb[r] > rows.ub[r] {
+                    return Err(QpError::Infeasible);
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
+    fn name(&self) -> &'static str {
+        "riccati"
+    }
+
+    fn solve(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Result<QpStats, QpError> {
+        if qp.dims != self.dims {
+            return Err(QpError::Setup(format!(
+                "QP dimensions {:?} differ from the engine's {:?}",
+                qp.dims, self.dims
+            )));
+        }
+        Self::check_data(qp)?;
+        self.load_bounds(qp);
+        self.check_bound_order()?;
+        if self.settings.warm_start && self.warm && self.hot {
+            self.initialize_hot();
+        } else if self.settings.warm_start && self.warm {
+            self.initialize_warm(qp);
+        } else {
+            self.initialize(qp)?;
+        }
+        let started_warm = self.settings.warm_start && self.warm;
+        self.warm = false;
+        self.hot = false;
+        match self.iterate(qp, solution) {
+            Err(first) if started_warm => {
+                // A warm or hot start next to a very different QP (a sudden
+                // disturbance, an infeasible reference) can stall; the cold
+                // start is the robust fallback before reporting failure.
+                self.initialize(qp)?;
+                self.iterate(qp, solution).map_err(|_| first)
+            }
+            result => result,
+        }
     }
 
     fn setups(&self) -> usize {
