@@ -26,6 +26,7 @@ use kestrel::benchmark::{QuadrotorOcpConfig, default_parameters};
 use kestrel::instance::Instance;
 use kestrel::models::quadrotor::{self, state};
 use kestrel::qp::clarabel::{ClarabelQp, ClarabelSettings};
+use kestrel::spec::BenchmarkSpec;
 use kestrel::sqp::{SqpSettings, SqpStatus};
 use nalgebra::SVector;
 
@@ -46,20 +47,10 @@ fn reference(name: &str) -> Instance {
     Instance::load(&path).unwrap_or_else(|e| panic!("{e}"))
 }
 
-fn array<const N: usize>(v: &[f64]) -> [f64; N] {
-    v.try_into().expect("reference vector has the benchmark's dimensions")
-}
-
 fn config(instance: &Instance) -> QuadrotorOcpConfig {
-    QuadrotorOcpConfig {
-        horizon: instance.horizon(),
-        step: instance.step.unwrap(),
-        w_diag: array(instance.w_diag.as_ref().unwrap()),
-        w_e_diag: array(instance.w_e_diag.as_ref().unwrap()),
-        lbu: array(instance.lbu.as_ref().unwrap()),
-        ubu: array(instance.ubu.as_ref().unwrap()),
-        params: default_parameters(),
-    }
+    let defaults =
+        QuadrotorOcpConfig { params: default_parameters(), ..QuadrotorOcpConfig::from_spec(&BenchmarkSpec::builtin()) };
+    defaults.with_instance(instance).expect("reference vector has the benchmark's dimensions")
 }
 
 fn solver(instance: &Instance, engine: ClarabelSettings) -> quadrotor::Solver {

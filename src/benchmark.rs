@@ -4,6 +4,7 @@
 //! diagonal weights, box bounds on `u`: the problem the acados anchor solves.
 
 use crate::Model;
+use crate::instance::Instance;
 use crate::models::quadrotor::{self, Quadrotor};
 use crate::ocp::OcpError;
 use crate::spec::BenchmarkSpec;
@@ -84,6 +85,35 @@ impl QuadrotorOcpConfig {
         ocp.set_weight_diag(&self.w_diag)?;
         ocp.set_all_input_bounds(&self.lbu, &self.ubu)?;
         Ok(ocp)
+    }
+
+    /// These numbers with the overrides an instance file carries: its
+    /// horizon (the number of stage references) and, where given, `step`,
+    /// `W_diag`, `W_e_diag`, `lbu`, `ubu`.
+    ///
+    /// # Errors
+    /// [`OcpError::Dimension`] naming the field of the wrong length.
+    pub fn with_instance(mut self, instance: &Instance) -> Result<Self, OcpError> {
+        fn fixed<const N: usize>(field: &'static str, values: &[f64]) -> Result<[f64; N], OcpError> {
+            values.try_into().map_err(|_| OcpError::Dimension { field, stage: None, expected: N, got: values.len() })
+        }
+        self.horizon = instance.horizon();
+        if let Some(step) = instance.step {
+            self.step = step;
+        }
+        if let Some(w) = &instance.w_diag {
+            self.w_diag = fixed("W_diag", w)?;
+        }
+        if let Some(w) = &instance.w_e_diag {
+            self.w_e_diag = fixed("W_e_diag", w)?;
+        }
+        if let Some(b) = &instance.lbu {
+            self.lbu = fixed("lbu", b)?;
+        }
+        if let Some(b) = &instance.ubu {
+            self.ubu = fixed("ubu", b)?;
+        }
+        Ok(self)
     }
 
     /// The hover input `[m g, 0, 0, 0]` for these parameters.

@@ -8,7 +8,7 @@ use nalgebra::SVector;
 use serde::Serialize;
 
 use indicatif::{ProgressBar, ProgressStyle};
-use kestrel::benchmark::{NY, NY_E, QuadrotorOcpConfig};
+use kestrel::benchmark::QuadrotorOcpConfig;
 use kestrel::instance::Instance;
 use kestrel::models::quadrotor;
 use kestrel::qp::riccati::RiccatiSettings;
@@ -370,10 +370,6 @@ fn bench(
     Ok(())
 }
 
-fn fixed<const N: usize>(field: &str, values: &[f64]) -> Result<[f64; N], String> {
-    values.try_into().map_err(|_| format!("field `{field}` has length {}, expected {N}", values.len()))
-}
-
 fn solve(
     spec: &BenchmarkSpec,
     path: &Path,
@@ -385,23 +381,7 @@ fn solve(
 ) -> Result<(), String> {
     let instance = Instance::load(path).map_err(|e| e.to_string())?;
     let at = |e: String| format!("{}: {e}", path.display());
-    let mut config = QuadrotorOcpConfig::from_spec(spec);
-    config.horizon = instance.horizon();
-    if let Some(step) = instance.step {
-        config.step = step;
-    }
-    if let Some(w) = &instance.w_diag {
-        config.w_diag = fixed::<NY>("W_diag", w).map_err(at)?;
-    }
-    if let Some(w) = &instance.w_e_diag {
-        config.w_e_diag = fixed::<NY_E>("W_e_diag", w).map_err(at)?;
-    }
-    if let Some(b) = &instance.lbu {
-        config.lbu = fixed("lbu", b).map_err(at)?;
-    }
-    if let Some(b) = &instance.ubu {
-        config.ubu = fixed("ubu", b).map_err(at)?;
-    }
+    let config = QuadrotorOcpConfig::from_spec(spec).with_instance(&instance).map_err(|e| at(e.to_string()))?;
     let mut ocp = config.build().map_err(|e| at(e.to_string()))?;
     ocp.set_x0(&instance.x0).map_err(|e| at(e.to_string()))?;
     for (k, y) in instance.yref.iter().enumerate() {

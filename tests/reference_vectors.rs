@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use kestrel::benchmark::{QuadrotorOcpConfig, default_parameters};
 use kestrel::instance::Instance;
 use kestrel::models::quadrotor;
+use kestrel::spec::BenchmarkSpec;
 use kestrel::sqp::{SqpSettings, SqpStatus};
 use nalgebra::SVector;
 
@@ -21,10 +22,6 @@ fn reference_files() -> Vec<PathBuf> {
     files
 }
 
-fn array<const N: usize>(v: &[f64]) -> [f64; N] {
-    v.try_into().expect("reference vector has the benchmark's dimensions")
-}
-
 #[derive(Clone, Copy, Debug)]
 enum Engine {
     Clarabel,
@@ -32,15 +29,10 @@ enum Engine {
 }
 
 fn solver_for(instance: &Instance, settings: SqpSettings, engine: Engine) -> quadrotor::Solver {
-    let config = QuadrotorOcpConfig {
-        horizon: instance.horizon(),
-        step: instance.step.unwrap(),
-        w_diag: array(instance.w_diag.as_ref().unwrap()),
-        w_e_diag: array(instance.w_e_diag.as_ref().unwrap()),
-        lbu: array(instance.lbu.as_ref().unwrap()),
-        ubu: array(instance.ubu.as_ref().unwrap()),
-        params: default_parameters(),
-    };
+    let config =
+        QuadrotorOcpConfig { params: default_parameters(), ..QuadrotorOcpConfig::from_spec(&BenchmarkSpec::builtin()) }
+            .with_instance(instance)
+            .expect("reference vector has the benchmark's dimensions");
     let mut ocp = config.build().unwrap();
     ocp.set_x0(&instance.x0).unwrap();
     for (k, y) in instance.yref.iter().enumerate() {

@@ -13,6 +13,7 @@ use kestrel::models::quadrotor::{self, input, param, state};
 use kestrel::ocp::OcpError;
 use kestrel::qp::QpError;
 use kestrel::qp::clarabel::{ClarabelQp, ClarabelSettings};
+use kestrel::spec::BenchmarkSpec;
 use kestrel::sqp::{SolverError, SqpSettings, SqpStatus};
 use nalgebra::SVector;
 
@@ -38,21 +39,11 @@ fn reference(name: &str) -> Instance {
     Instance::load(&reference_path(name)).unwrap_or_else(|e| panic!("{e}"))
 }
 
-fn array<const N: usize>(v: &[f64]) -> [f64; N] {
-    v.try_into().expect("reference vector has the benchmark's dimensions")
-}
-
 /// The benchmark OCP's numbers as the reference file states them.
 fn config(instance: &Instance) -> QuadrotorOcpConfig {
-    QuadrotorOcpConfig {
-        horizon: instance.horizon(),
-        step: instance.step.unwrap(),
-        w_diag: array(instance.w_diag.as_ref().unwrap()),
-        w_e_diag: array(instance.w_e_diag.as_ref().unwrap()),
-        lbu: array(instance.lbu.as_ref().unwrap()),
-        ubu: array(instance.ubu.as_ref().unwrap()),
-        params: default_parameters(),
-    }
+    let defaults =
+        QuadrotorOcpConfig { params: default_parameters(), ..QuadrotorOcpConfig::from_spec(&BenchmarkSpec::builtin()) };
+    defaults.with_instance(instance).expect("reference vector has the benchmark's dimensions")
 }
 
 /// x̂ and the references of `instance`.
