@@ -16,7 +16,7 @@
 
 use std::time::{Duration, Instant};
 
-use nalgebra::SVector;
+use nalgebra::{DVector, SVector};
 
 use crate::error::ModelError;
 use crate::model::{Kernels, Model, StepSensitivities};
@@ -430,6 +430,9 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         shift_nodes(&mut self.mult.pi, theta);
         shift_nodes(&mut self.mult.lam_lbu, theta);
         shift_nodes(&mut self.mult.lam_ubu, theta);
+        for nodes in [&mut self.mult.lam_lbx, &mut self.mult.lam_ubx, &mut self.mult.lam_lg, &mut self.mult.lam_ug] {
+            shift_dynamic_nodes(nodes, theta);
+        }
         self.prepared = false;
         Ok(())
     }
@@ -712,6 +715,25 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             residuals: self.last_residuals,
             timings,
         })
+    }
+}
+
+/// [`shift_nodes`] for runtime-sized vectors, in place (no allocation):
+/// node `k` reads nodes `>= k` only, so increasing `k` never reads a node
+/// already overwritten.
+fn shift_dynamic_nodes(nodes: &mut [DVector<f64>], theta: f64) {
+    let len = nodes.len();
+    if len == 0 || theta == 0.0 {
+        return;
+    }
+    let whole = theta.floor() as usize;
+    let frac = theta - theta.floor();
+    for k in 0..len {
+        let (i0, i1) = ((k + whole).min(len - 1), (k + whole + 1).min(len - 1));
+        for e in 0..nodes[k].len() {
+            let value = nodes[i0][e] * (1.0 - frac) + nodes[i1][e] * frac;
+            nodes[k][e] = value;
+        }
     }
 }
 
