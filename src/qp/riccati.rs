@@ -453,20 +453,18 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     fn mean_complementarity(&self) -> f64 {
-        let (mut sum, mut m) = (0.0, 0usize);
+        self.complementarity_after(0.0)
+    }
+
+    /// The largest multiplier of any row (rows without a bound hold 0).
+    fn max_multiplier(&self) -> f64 {
+        let mut max = 0.0f64;
         for rows in &self.rows {
-            for r in 0..rows.len() {
-                if rows.has_lb[r] {
-                    sum += rows.t_l[r] * rows.lam_l[r];
-                    m += 1;
-                }
-                if rows.has_ub[r] {
-                    sum += rows.t_u[r] * rows.lam_u[r];
-                    m += 1;
-                }
+            for (l, u) in rows.lam_l.iter().zip(&rows.lam_u) {
+                max = max.max(*l).max(*u);
             }
         }
-        if m == 0 { 0.0 } else { sum / m as f64 }
+        max
     }
 
     /// Backward Riccati factorisation of the barrier-augmented LQR.
@@ -715,12 +713,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         self.u.iter_mut().for_each(|v| v.fill(0.0));
         let floor = self.settings.warm_start_floor;
         let thr = self.settings.min_initial_slack;
-        let lam_scale = self
-            .rows
-            .iter()
-            .flat_map(|r| r.lam_l.iter().chain(r.lam_u.iter()))
-            .fold(0.0f64, |a, &b| a.max(b))
-            .max(1e-8);
+        let lam_scale = self.max_multiplier().max(1e-8);
         for k in 0..=n {
             let u = (k < n).then(|| &self.u[k]);
             let rows = &mut self.rows[k];
@@ -866,9 +859,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             }
             // Multipliers that grow without bound while the primal residual
             // stays put certify infeasibility in practice.
-            let lam_max =
-                self.rows.iter().flat_map(|r| r.lam_l.iter().chain(r.lam_u.iter())).fold(0.0f64, |a, &b| a.max(b));
-            if lam_max > 1e14 && primal > s.tol_eq {
+            if self.max_multiplier() > 1e14 && primal > s.tol_eq {
                 return Err(QpError::Infeasible);
             }
             if let Err(e) = self.factorize(qp) {
