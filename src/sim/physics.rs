@@ -16,7 +16,7 @@ use rapier3d_f64::prelude::*;
 
 use crate::models::quadrotor::state;
 use crate::sim::SimError;
-use crate::sim::plant::{Disturbance, Input, Plant, State, steps_in};
+use crate::sim::plant::{Input, Plant, State};
 use crate::spec::Vehicle;
 
 /// Options of the physics plant (all effects off by default).
@@ -183,58 +183,6 @@ impl PhysicsPlant {
         [0, 1, 2, 3].map(|i| f[i].clamp(0.0, self.f_max))
     }
 
-    /// One rapier step of `plant_step` with command `u` and external force `f_ext`.
-    ///
-    /// # Errors
-    /// [`SimError::Plant`] if the state becomes non-finite.
-    pub fn step(&mut self, u: &Input, f_ext: &Vector3<f64>) -> Result<(), SimError> {
-        let target = self.commanded_thrusts(u);
-        match self.settings.motor_time_constant {
-            None => self.thrust = target,
-            Some(tau) => {
-                // Exact discretisation of F' = (F_cmd - F) / tau over one step.
-                let a = (-self.plant_step / tau).exp();
-                for (f, t) in self.thrust.iter_mut().zip(target) {
-                    *f = t + (*f - t) * a;
-                }
-            }
-        }
-        let rb = &mut self.bodies[self.body];
-        rb.reset_forces(false);
-        rb.reset_torques(false);
-        let pose: Pose = *rb.position();
-        let mut yaw = 0.0;
-        for ((at, &f), sign) in self.rotors_at.iter().zip(&self.thrust).zip(YAW_SIGN) {
-            rb.add_force_at_point(pose.rotation * Vector::new(0.0, 0.0, f), pose.transform_point(*at), true);
-            yaw += sign * self.drag_ratio * f;
-        }
-        rb.add_torque(pose.rotation * Vector::new(0.0, 0.0, yaw), true);
-        rb.add_force(to_vector(f_ext), true);
-        self.pipeline.step(
-            Vector::new(0.0, 0.0, -self.gravity),
-            &self.params,
-            &mut self.islands,
-            &mut self.broad_phase,
-            &mut self.narrow_phase,
-            &mut self.bodies,
-            &mut self.colliders,
-            &mut self.impulse_joints,
-            &mut self.multibody_joints,
-            &mut self.soft_bodies,
-            &mut self.ccd,
-            &(),
-            &(),
-        );
-        self.steps += 1;
-        self.t = self.steps as f64 * self.plant_step;
-        let x = self.state();
-        if x.iter().all(|v| v.is_finite()) {
-            Ok(())
-        } else {
-            Err(SimError::Plant { t: self.t, reason: "rapier state is not finite".into() })
-        }
-    }
-
     /// A standard normal sample (xorshift64* + Box-Muller; no dependency).
     fn gaussian(&mut self) -> f64 {
         let mut next = || {
@@ -291,12 +239,55 @@ impl Plant for PhysicsPlant {
         self.t
     }
 
-    fn advance(&mut self, u: &Input, duration: f64, disturbance: &Disturbance) -> Result<(), SimError> {
-        let n = steps_in(duration, self.plant_step)?;
-        for _ in 0..n {
-            let f = disturbance.force(self.t);
-            self.step(u, &f)?;
+    fn plant_step(&self) -> f64 {
+        self.plant_step
+    }
+
+    fn step(&mut self, u: &Input, f_ext: &Vector3<f64>) -> Result<(), SimError> {
+        let target = self.commanded_thrusts(u);
+        match self.settings.motor_time_constant {
+            None => self.thrust = target,
+            Some(tau) => {
+                // Exact discretisation of F' = (F_cmd - F) / tau over one step.
+                let a = (-self.plant_step / tau).exp();
+                for (f, t) in self.thrust.iter_mut().zip(target) {
+                    *f = t + (*f - t) * a;
+                }
+            }
         }
-        Ok(())
+        let rb = &mut self.bodies[self.body];
+        rb.reset_forces(false);
+        rb.reset_torques(false);
+        let pose: Pose = *rb.position();
+        let mut yaw = 0.0;
+        for ((at, &f), sign) in self.rotors_at.iter().zip(&self.thrust).zip(YAW_SIGN) {
+            rb.add_force_at_point(pose.rotation * Vector::new(0.0, 0.0, f), pose.transform_point(*at), true);
+            yaw += sign * self.drag_ratio * f;
+        }
+        rb.add_torque(pose.rotation * Vector::new(0.0, 0.0, yaw), true);
+        rb.add_force(to_vector(f_ext), true);
+        self.pipeline.step(
+            Vector::new(0.0, 0.0, -self.gravity),
+            &self.params,
+            &mut self.islands,
+            &mut self.broad_phase,
+            &mut self.narrow_phase,
+            &mut self.bodies,
+            &mut self.colliders,
+            &mut self.impulse_joints,
+            &mut self.multibody_joints,
+            &mut self.soft_bodies,
+            &mut self.ccd,
+            &(),
+            &(),
+        );
+        self.steps += 1;
+        self.t = self.steps as f64 * self.plant_step;
+        let x = self.state();
+        if x.iter().all(|v| v.is_finite()) {
+            Ok(())
+        } else {
+            Err(SimError::Plant { t: self.t, reason: "rapier state is not finite".into() })
+        }
     }
 }

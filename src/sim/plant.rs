@@ -81,12 +81,27 @@ pub trait Plant {
     }
     /// Simulation time (s).
     fn time(&self) -> f64;
+    /// The integration step (s).
+    fn plant_step(&self) -> f64;
+    /// One plant step with input `u` and world-frame external force `f_ext`.
+    ///
+    /// # Errors
+    /// [`SimError::Plant`] if the integration fails (non-finite state).
+    fn step(&mut self, u: &Input, f_ext: &Vector3<f64>) -> Result<(), SimError>;
     /// Holds `u` for `duration` seconds (zero-order hold), with the external
     /// force `disturbance` evaluated at every plant step.
     ///
     /// # Errors
-    /// [`SimError::Plant`] if the integration fails (non-finite state).
-    fn advance(&mut self, u: &Input, duration: f64, disturbance: &Disturbance) -> Result<(), SimError>;
+    /// [`SimError::Plant`] if the integration fails (non-finite state);
+    /// [`SimError::Config`] if `duration` is not a whole number of steps.
+    fn advance(&mut self, u: &Input, duration: f64, disturbance: &Disturbance) -> Result<(), SimError> {
+        let n = steps_in(duration, self.plant_step())?;
+        for _ in 0..n {
+            let f = disturbance.force(self.time());
+            self.step(u, &f)?;
+        }
+        Ok(())
+    }
 }
 
 /// The model's own dynamics, classic RK4 at `plant_step`, quaternion
@@ -137,33 +152,6 @@ impl Rk4Plant {
     pub fn at_rest(params: &[f64; quadrotor::NP], plant_step: f64, position: &Vector3<f64>) -> Result<Self, SimError> {
         Self::new(params, plant_step, &rest_state(position))
     }
-
-    /// The plant step (s).
-    #[must_use]
-    pub fn plant_step(&self) -> f64 {
-        self.plant_step
-    }
-
-    /// One RK4 step of length `plant_step` with input `u` and external force
-    /// `f_ext`, then the quaternion re-normalised.
-    ///
-    /// # Errors
-    /// [`SimError::Plant`] on a kernel failure or a non-finite state.
-    pub fn step(&mut self, u: &Input, f_ext: &Vector3<f64>) -> Result<(), SimError> {
-        self.params[quadrotor::param::FEXT_X] = f_ext.x;
-        self.params[quadrotor::param::FEXT_Y] = f_ext.y;
-        self.params[quadrotor::param::FEXT_Z] = f_ext.z;
-        let next = self
-            .kernels
-            .rk4(&self.x, u, &self.params, self.plant_step)
-            .map_err(|e| SimError::Plant { t: self.t, reason: e.to_string() })?;
-        self.x = next;
-        normalize_quaternion(&mut self.x);
-        self.steps += 1;
-        // Time from the step count: no drift from adding 1e-3 thousands of times.
-        self.t = self.steps as f64 * self.plant_step;
-        Ok(())
-    }
 }
 
 impl Plant for Rk4Plant {
@@ -179,12 +167,23 @@ impl Plant for Rk4Plant {
         self.t
     }
 
-    fn advance(&mut self, u: &Input, duration: f64, disturbance: &Disturbance) -> Result<(), SimError> {
-        let n = steps_in(duration, self.plant_step)?;
-        for _ in 0..n {
-            let f = disturbance.force(self.t);
-            self.step(u, &f)?;
-        }
+    fn plant_step(&self) -> f64 {
+        self.plant_step
+    }
+
+    fn step(&mut self, u: &Input, f_ext: &Vector3<f64>) -> Result<(), SimError> {
+        self.params[quadrotor::param::FEXT_X] = f_ext.x;
+        self.params[quadrotor::param::FEXT_Y] = f_ext.y;
+        self.params[quadrotor::param::FEXT_Z] = f_ext.z;
+        let next = self
+            .kernels
+            .rk4(&self.x, u, &self.params, self.plant_step)
+            .map_err(|e| SimError::Plant { t: self.t, reason: e.to_string() })?;
+        self.x = next;
+        normalize_quaternion(&mut self.x);
+        self.steps += 1;
+        // Time from the step count: no drift from adding 1e-3 thousands of times.
+        self.t = self.steps as f64 * self.plant_step;
         Ok(())
     }
 }
