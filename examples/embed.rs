@@ -10,6 +10,7 @@ use std::time::Duration;
 use kestrel::Model;
 use kestrel::benchmark::QuadrotorOcpConfig;
 use kestrel::models::quadrotor::{self, Quadrotor};
+use kestrel::qp::riccati::RiccatiSettings;
 use kestrel::spec::BenchmarkSpec;
 use kestrel::sqp::SqpSettings;
 use nalgebra::SVector;
@@ -27,7 +28,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let ocp = config.build()?;
     let mut solver = match engine.as_str() {
         "clarabel" => quadrotor::Solver::with_clarabel(ocp, SqpSettings::default())?,
-        _ => quadrotor::Solver::with_riccati(ocp, SqpSettings::default())?,
+        _ => quadrotor::Solver::with_riccati_settings(ocp, SqpSettings::default(), RiccatiSettings::realtime())?,
     };
 
     // Start at rest on the reference, level, hovering.
@@ -38,7 +39,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     let params = Quadrotor::default_parameters();
     let mut plant = quadrotor::Kernels::new()?;
-    let (mut prepare, mut feedback, mut worst_error, mut qp_iterations) = (Vec::new(), Vec::new(), 0.0f64, 0usize);
+    let (mut prepare, mut feedback, mut worst_error) = (Vec::new(), Vec::new(), 0.0f64);
+    let (mut prepare_qp_iterations, mut qp_iterations) = (0usize, 0usize);
     let mut yref = [0.0; 17];
     for step in 0..1200 {
         let t = step as f64 * 0.01;
@@ -55,7 +57,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let end = circle.sample(t + config.horizon as f64 * config.step).r;
         ocp.set_yref_e(&[end.x, end.y, end.z, 1.0, 0.0, 0.0, 0.0])?;
 
-        prepare.push(solver.prepare()?.timings.total);
+        let prepared = solver.prepare()?;
+        prepare.push(prepared.timings.total);
+        prepare_qp_iterations += prepared.qp_iterations;
         let report = solver.feedback(x.as_slice())?;
         feedback.push(report.timings.total);
         qp_iterations += report.qp_iterations;
@@ -70,12 +74,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         solver.shift(0.01)?;
     }
     println!(
-        "{engine}: prepare p50 {:.3} ms p99 {:.3} ms; feedback p50 {:.3} ms p99 {:.3} ms; max position error {:.4} m; {:.1} QP iterations per step",
+        "{engine}: prepare p50 {:.3} ms p99 {:.3} ms; feedback p50 {:.3} ms p99 {:.3} ms; max position error {:.4} m; QP iterations per step {:.2} in prepare, {:.2} in feedback",
         percentile(&mut prepare, 0.5),
         percentile(&mut prepare, 0.99),
         percentile(&mut feedback, 0.5),
         percentile(&mut feedback, 0.99),
         worst_error,
+        prepare_qp_iterations as f64 / prepare.len() as f64,
         qp_iterations as f64 / feedback.len() as f64
     );
     Ok(())

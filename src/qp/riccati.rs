@@ -104,8 +104,12 @@ struct Rows {
     dt_u: Vec<f64>,
     dlam_l: Vec<f64>,
     dlam_u: Vec<f64>,
-    /// `λ_l/t_l + λ_u/t_u`: the barrier's curvature.
-    weight: Vec<f64>,
+    /// `λ_l/t_l` and `λ_u/t_u` as of the last factorisation: the barrier's
+    /// curvature. Directions use these rather than the current ratios, so
+    /// a direction is an exact solve of one linear system even when the
+    /// factorisation is reused at a later iterate (the hot start).
+    weight_l: Vec<f64>,
+    weight_u: Vec<f64>,
     /// Per-row right-hand side that enters the gradient through `c`.
     grad: Vec<f64>,
 }
@@ -133,7 +137,8 @@ impl Rows {
             dt_u: zeros(),
             dlam_l: zeros(),
             dlam_u: zeros(),
-            weight: zeros(),
+            weight_l: zeros(),
+            weight_u: zeros(),
             grad: zeros(),
         }
     }
@@ -141,6 +146,15 @@ impl Rows {
     fn len(&self) -> usize {
         self.kind.len()
     }
+}
+
+/// Residual norms of an iterate.
+struct Residuals {
+    primal: f64,
+    stat: f64,
+    mu: f64,
+    /// What the stationarity tolerance is relative to.
+    stat_scale: f64,
 }
 
 /// Riccati factors of one stage.
@@ -197,6 +211,9 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     warm: bool,
     /// Whether the next QP is the last one with a new `x0` only.
     hot: bool,
+    /// Whether `factors` and the row weights hold a factorisation of the
+    /// current QP (kept after a solve for the hot start).
+    factorized: bool,
 }
 
 /// Cholesky factorisation in place of a small SPD matrix; `false` if not PD.
@@ -322,6 +339,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             pb_t: SMatrix::zeros(),
             warm: false,
             hot: false,
+            factorized: false,
             dims,
         }
     }
@@ -398,7 +416,9 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// Constraint values, primal residuals and the dynamics residuals.
     fn primal_residuals(&mut self, qp: &OcpQp<NX, NU>) -> f64 {
         let n = self.dims.n;
-        let mut worst = 0.0f64;
+        // x_0 is pinned to x0 by the direction, so after a damped step it
+        // can still be off.
+        let mut worst = (qp.x0 - self.x[0]).amax();
         for k in 0..n {
             self.r_dyn[k] = qp.A[k] * self.x[k] + qp.B[k] * self.u[k] + qp.b[k] - self.x[k + 1];
             worst = worst.max(self.r_dyn[k].amax());
@@ -470,18 +490,13 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// Backward Riccati factorisation of the barrier-augmented LQR.
     fn factorize(&mut self, qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
         let n = self.dims.n;
+        self.factorized = false;
         for rows in &mut self.rows {
             for r in 0..rows.len() {
-                let mut w = 0.0;
-                if rows.has_lb[r] {
-                    w += rows.lam_l[r] / rows.t_l[r];
-                }
-                if rows.has_ub[r] {
-                    w += rows.lam_u[r] / rows.t_u[r];
-                }
                 // A slack that reached zero would give an infinite weight; a
                 // huge finite one fixes the row just as well.
-                rows.weight[r] = w.min(1e20);
+                rows.weight_l[r] = if rows.has_lb[r] { (rows.lam_l[r] / rows.t_l[r]).min(1e20) } else { 0.0 };
+                rows.weight_u[r] = if rows.has_ub[r] { (rows.lam_u[r] / rows.t_u[r]).min(1e20) } else { 0.0 };
             }
         }
         let terminal = &mut self.factors[n];
@@ -532,6 +547,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             backward_substitute(&f.L, &mut f.K);
             f.K.neg_mut();
         }
+        self.factorized = true;
         Ok(())
     }
 
@@ -544,7 +560,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         mut R: Option<&mut SMatrix<f64, NU, NU>>,
     ) {
         for r in 0..rows.len() {
-            let w = rows.weight[r];
+            let w = rows.weight_l[r] + rows.weight_u[r];
             if w == 0.0 {
                 continue;
             }
@@ -593,10 +609,10 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             for r in 0..rows.len() {
                 let mut w = rows.lam_u[r] - rows.lam_l[r];
                 if rows.has_ub[r] {
-                    w -= (rows.rc_u[r] + rows.lam_u[r] * rows.r_u[r]) / rows.t_u[r];
+                    w -= rows.rc_u[r] / rows.t_u[r] + rows.weight_u[r] * rows.r_u[r];
                 }
                 if rows.has_lb[r] {
-                    w += (rows.rc_l[r] + rows.lam_l[r] * rows.r_l[r]) / rows.t_l[r];
+                    w += rows.rc_l[r] / rows.t_l[r] + rows.weight_l[r] * rows.r_l[r];
                 }
                 rows.grad[r] = w;
                 Self::add_row_gradient(qp, rows.kind[r], w, &mut gx, &mut gu, k < n);
@@ -632,19 +648,20 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 let dv = Self::row_value(qp, rows.kind[r], &self.dx[k], u);
                 if rows.has_lb[r] {
                     rows.dt_l[r] = dv + rows.r_l[r];
-                    rows.dlam_l[r] = -(rows.rc_l[r] + rows.lam_l[r] * rows.dt_l[r]) / rows.t_l[r];
+                    rows.dlam_l[r] = -rows.rc_l[r] / rows.t_l[r] - rows.weight_l[r] * rows.dt_l[r];
                 }
                 if rows.has_ub[r] {
                     rows.dt_u[r] = -dv + rows.r_u[r];
-                    rows.dlam_u[r] = -(rows.rc_u[r] + rows.lam_u[r] * rows.dt_u[r]) / rows.t_u[r];
+                    rows.dlam_u[r] = -rows.rc_u[r] / rows.t_u[r] - rows.weight_u[r] * rows.dt_u[r];
                 }
             }
         }
     }
 
-    /// Largest step in (0, 1] that keeps slacks and multipliers non-negative.
-    fn max_step(&self) -> f64 {
-        let mut alpha = 1.0f64;
+    /// Largest step in (0, `cap`] that keeps slacks and multipliers
+    /// non-negative.
+    fn max_step(&self, cap: f64) -> f64 {
+        let mut alpha = cap;
         let mut limit = |v: f64, dv: f64| {
             if dv < 0.0 {
                 alpha = alpha.min(-v / dv);
@@ -829,26 +846,40 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         }
     }
 
+    /// Primal, stationarity and complementarity residuals of the iterate
+    /// (also refreshes the primal residual vectors).
+    fn residuals(&mut self, qp: &OcpQp<NX, NU>) -> Residuals {
+        let primal = self.primal_residuals(qp);
+        let stat = self.stationarity(qp);
+        let mu = self.mean_complementarity();
+        // Stationarity relative to the size of the gradients and
+        // multipliers: unstable dynamics over long horizons make both
+        // large, and an absolute 1e-10 is then below round-off.
+        let mut stat_scale = 1.0f64;
+        for v in self.pi.iter().chain(&qp.q) {
+            stat_scale = stat_scale.max(v.amax());
+        }
+        for v in &qp.r {
+            stat_scale = stat_scale.max(v.amax());
+        }
+        Residuals { primal, stat, mu, stat_scale }
+    }
+
+    /// Whether the iterate solves the QP to the tolerances.
+    fn converged(&mut self, qp: &OcpQp<NX, NU>) -> bool {
+        let Residuals { primal, stat, mu, stat_scale } = self.residuals(qp);
+        let s = &self.settings;
+        primal <= s.tol_eq && stat <= s.tol_stat * stat_scale && mu <= s.tol_comp
+    }
+
     /// Interior-point iterations from the current starting point.
     fn iterate(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Result<QpStats, QpError> {
         let s = self.settings.clone();
         for iteration in 0..=s.max_iter {
-            let primal = self.primal_residuals(qp);
-            let stat = self.stationarity(qp);
-            let mu = self.mean_complementarity();
+            let Residuals { primal, stat, mu, stat_scale } = self.residuals(qp);
             if !(primal.is_finite() && stat.is_finite() && mu.is_finite()) {
                 return Err(QpError::Numerical(format!("non-finite iterate at interior-point iteration {iteration}")));
             }
-            // Stationarity relative to the size of the gradients and
-            // multipliers: unstable dynamics over long horizons make both
-            // large, and an absolute 1e-10 is then below round-off.
-            let stat_scale = self
-                .pi
-                .iter()
-                .map(|v| v.amax())
-                .chain(qp.q.iter().map(|v| v.amax()))
-                .chain(qp.r.iter().map(|v| v.amax()))
-                .fold(1.0f64, f64::max);
             if primal <= s.tol_eq && stat <= s.tol_stat * stat_scale && mu <= s.tol_comp {
                 self.write_solution(solution);
                 self.warm = true;
@@ -880,7 +911,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 }
             }
             self.solve_direction(qp);
-            let alpha_aff = self.max_step();
+            let alpha_aff = self.max_step(1.0);
             let mu_aff = self.complementarity_after(alpha_aff);
             let sigma = if mu > 0.0 { (mu_aff / mu).powi(3).min(1.0) } else { 0.0 };
             // Corrector with Mehrotra's second-order term. When the affine
@@ -896,28 +927,10 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 }
             }
             self.solve_direction(qp);
-            let alpha = (s.step_fraction * self.max_step()).min(1.0);
-            let n = self.dims.n;
-            for k in 0..=n {
-                self.x[k] += self.dx[k] * alpha;
-                if k < n {
-                    self.u[k] += self.du[k] * alpha;
-                    let dpi = self.pi_new[k] - self.pi[k];
-                    self.pi[k] += dpi * alpha;
-                }
-            }
-            for rows in &mut self.rows {
-                for r in 0..rows.len() {
-                    if rows.has_lb[r] {
-                        rows.t_l[r] += alpha * rows.dt_l[r];
-                        rows.lam_l[r] += alpha * rows.dlam_l[r];
-                    }
-                    if rows.has_ub[r] {
-                        rows.t_u[r] += alpha * rows.dt_u[r];
-                        rows.lam_u[r] += alpha * rows.dlam_u[r];
-                    }
-                }
-            }
+            // A full step when the boundary is far enough (the linear
+            // residuals then vanish), else a fraction of the way to it.
+            let alpha = (s.step_fraction * self.max_step(f64::INFINITY)).min(1.0);
+            self.take_step(alpha);
         }
         let primal = self.primal_residuals(qp);
         if primal > 1e3 * s.tol_eq.max(1e-9) {
@@ -926,10 +939,68 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         Err(QpError::MaxIterations(s.max_iter))
     }
 
+    /// Moves the iterate by `alpha` times the direction.
+    fn take_step(&mut self, alpha: f64) {
+        let n = self.dims.n;
+        for k in 0..=n {
+            self.x[k] += self.dx[k] * alpha;
+            if k < n {
+                self.u[k] += self.du[k] * alpha;
+                let dpi = self.pi_new[k] - self.pi[k];
+                self.pi[k] += dpi * alpha;
+            }
+        }
+        for rows in &mut self.rows {
+            for r in 0..rows.len() {
+                if rows.has_lb[r] {
+                    rows.t_l[r] += alpha * rows.dt_l[r];
+                    rows.lam_l[r] += alpha * rows.dlam_l[r];
+                }
+                if rows.has_ub[r] {
+                    rows.t_u[r] += alpha * rows.dt_u[r];
+                    rows.lam_u[r] += alpha * rows.dlam_u[r];
+                }
+            }
+        }
+    }
+
+    /// The hot start's first step, for the same QP with a new `x0`: a
+    /// Newton step that keeps every `t λ` product, solved with the
+    /// factorisation left by the last solve (no new factorisation). When
+    /// the active set does not change, one full step satisfies the linear
+    /// residuals to round-off and the complementarity stays put, so the QP
+    /// is solved. Returns `None` when the step would cross a bound (the
+    /// iterate untouched) or does not reach the tolerances (the iterate has
+    /// moved by the step).
+    fn hot_step(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Option<QpStats> {
+        if !self.factorized {
+            return None;
+        }
+        self.primal_residuals(qp);
+        for rows in &mut self.rows {
+            rows.rc_l.fill(0.0);
+            rows.rc_u.fill(0.0);
+        }
+        self.solve_direction(qp);
+        let s = &self.settings;
+        if s.step_fraction * self.max_step(f64::INFINITY) < 1.0 {
+            return None;
+        }
+        self.take_step(1.0);
+        if self.converged(qp) {
+            self.write_solution(solution);
+            self.warm = true;
+            return Some(QpStats { iterations: 1, rebuilt: false });
+        }
+        None
+    }
+
     fn check_data(qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
         let n = qp.horizon();
-        fn finite<'a>(mut it: impl Iterator<Item = &'a f64>) -> bool {
-            it.all(|v| v.is_finite())
+        // `v * 0` is 0 for finite v and NaN otherwise, so one sum tells
+        // (no branch per entry: this runs on every QP).
+        fn finite<'a>(it: impl Iterator<Item = &'a f64>) -> bool {
+            it.fold(0.0, |acc, v| acc + v * 0.0) == 0.0
         }
         for k in 0..n {
             if !finite(qp.A[k].iter().chain(qp.B[k].iter()).chain(qp.b[k].iter())) {
@@ -989,10 +1060,18 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
         self.load_bounds(qp);
         self.check_bound_order()?;
         if self.settings.warm_start && self.warm && self.hot {
+            self.warm = false;
+            self.hot = false;
+            if let Some(stats) = self.hot_step(qp, solution) {
+                return Ok(stats);
+            }
+            self.warm = true;
             self.initialize_hot();
         } else if self.settings.warm_start && self.warm {
+            self.factorized = false;
             self.initialize_warm(qp);
         } else {
+            self.factorized = false;
             self.initialize(qp)?;
         }
         let started_warm = self.settings.warm_start && self.warm;
