@@ -71,7 +71,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             x.fixed_rows_mut::<4>(quadrotor::state::QW).copy_from(&q);
         }
         worst_error = worst_error.max((x.fixed_rows::<3>(0) - circle.sample(t + 0.01).r).norm());
-        solver.shift(0.01)?;
+        solver.shift_with_prediction(0.01)?;
     }
     println!(
         "{engine}: prepare p50 {:.3} ms p99 {:.3} ms; feedback p50 {:.3} ms p99 {:.3} ms; max position error {:.4} m; QP iterations per step {:.2} in prepare, {:.2} in feedback",

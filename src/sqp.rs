@@ -23,7 +23,7 @@ use crate::model::{Kernels, Model, StepSensitivities};
 use crate::ocp::{Ocp, OcpError};
 use crate::qp::clarabel::{ClarabelQp, ClarabelSettings};
 use crate::qp::riccati::{RiccatiQp, RiccatiSettings};
-use crate::qp::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver};
+use crate::qp::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver, QpStats};
 
 /// Settings of the SQP driver.
 #[derive(Debug, Clone, PartialEq)]
@@ -191,6 +191,10 @@ pub struct SolveReport {
     pub sqp_iterations: usize,
     /// Interior-point iterations summed over those QPs.
     pub qp_iterations: usize,
+    /// Factorisations of the QPs' Newton systems, the bulk of a QP's cost
+    /// (fewer than `qp_iterations` when a hot-started feedback reused the
+    /// factorisation of [`Solver::prepare`]).
+    pub qp_factorizations: usize,
     /// Residuals at the last linearisation point.
     pub residuals: Residuals,
     /// Time per phase.
@@ -437,6 +441,36 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         Ok(())
     }
 
+    /// [`Solver::shift`], except that node 0 becomes the model's prediction
+    /// of the state at `t_0 + dt`: node 0 integrated over `dt` with input
+    /// `u_0` held, which is where the plant gets to if the model is right.
+    /// That is a better guess of the next measured state than the
+    /// interpolation between nodes 0 and 1, and it is the state the
+    /// speculative QP of [`Solver::prepare`] is solved for, so the RTI
+    /// feedback then has less to correct. For `dt` beyond one interval
+    /// (`dt > h`) it is the plain shift.
+    ///
+    /// # Errors
+    /// As [`Solver::shift`], and [`SolverError::Model`] when the model
+    /// fails on node 0; the iterate is unchanged then.
+    pub fn shift_with_prediction(&mut self, dt: f64) -> Result<(), SolverError> {
+        let predicted = if dt > 0.0 && dt <= self.ocp.step() {
+            let p = *self.ocp.parameters(0);
+            let x = self
+                .kernels
+                .rk4(&self.x[0], &self.u[0], &p, dt)
+                .map_err(|source| SolverError::Model { stage: 0, source })?;
+            Some(x)
+        } else {
+            None
+        };
+        self.shift(dt)?;
+        if let Some(x) = predicted {
+            self.x[0] = x;
+        }
+        Ok(())
+    }
+
     /// Linearises stage `k` into the QP (dynamics, cost gradient, bounds).
     fn linearize_stage(&mut self, k: usize) -> Result<(), SolverError> {
         let (x, u) = (self.x[k], self.u[k]);
@@ -552,10 +586,8 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         r.stat <= s.tol_stat && r.eq <= s.tol_eq && r.ineq <= s.tol_ineq && r.comp <= s.tol_comp
     }
 
-    fn solve_qp(&mut self, iteration: usize) -> Result<usize, SolverError> {
-        let stats =
-            self.engine.solve(&self.qp, &mut self.step).map_err(|source| SolverError::Qp { iteration, source })?;
-        Ok(stats.iterations)
+    fn solve_qp(&mut self, iteration: usize) -> Result<QpStats, SolverError> {
+        self.engine.solve(&self.qp, &mut self.step).map_err(|source| SolverError::Qp { iteration, source })
     }
 
     /// Applies the QP step with length `alpha`; multipliers move to the QP's.
@@ -627,7 +659,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     pub fn solve(&mut self) -> Result<SolveReport, SolverError> {
         let start = Instant::now();
         let mut timings = Timings::default();
-        let (mut qp_iterations, mut status) = (0, SqpStatus::MaxIterations);
+        let (mut qp_iterations, mut qp_factorizations, mut status) = (0, 0, SqpStatus::MaxIterations);
         let mut iteration = 0;
         loop {
             let t = Instant::now();
@@ -643,7 +675,9 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                 break;
             }
             let t = Instant::now();
-            qp_iterations += self.solve_qp(iteration)?;
+            let stats = self.solve_qp(iteration)?;
+            qp_iterations += stats.iterations;
+            qp_factorizations += stats.factorizations;
             timings.qp += t.elapsed();
             let alpha = if self.settings.line_search { self.line_search()? } else { 1.0 };
             self.apply_step(alpha);
@@ -651,7 +685,14 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         }
         self.prepared = false;
         timings.total = start.elapsed();
-        Ok(SolveReport { status, sqp_iterations: iteration, qp_iterations, residuals: self.last_residuals, timings })
+        Ok(SolveReport {
+            status,
+            sqp_iterations: iteration,
+            qp_iterations,
+            qp_factorizations,
+            residuals: self.last_residuals,
+            timings,
+        })
     }
 
     /// RTI preparation: linearises around the current (shifted) iterate,
@@ -668,12 +709,13 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         // Speculative QP for x̂ = x_0 (the shifted prediction): an engine that
         // can hot-start then needs only a correction once x̂ is measured. A
         // failure here is not an error: feedback solves from scratch.
-        let (mut qp_time, mut qp_iterations) = (Duration::ZERO, 0);
+        let (mut qp_time, mut qp_iterations, mut qp_factorizations) = (Duration::ZERO, 0, 0);
         if self.settings.speculative_prepare && self.engine.supports_hot_start() {
             let t = Instant::now();
             self.qp.x0.fill(0.0);
             if let Ok(stats) = self.engine.solve(&self.qp, &mut self.step) {
                 qp_iterations = stats.iterations;
+                qp_factorizations = stats.factorizations;
                 self.engine.hot_start_next();
             }
             qp_time = t.elapsed();
@@ -683,6 +725,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             status: SqpStatus::RtiStep,
             sqp_iterations: 0,
             qp_iterations,
+            qp_factorizations,
             residuals: self.last_residuals,
             timings: Timings { linearization, qp: qp_time, total: start.elapsed() },
         })
@@ -703,7 +746,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         }
         self.qp.x0 = self.ocp.x0() - self.x[0];
         let t = Instant::now();
-        let qp_iterations = self.solve_qp(0)?;
+        let stats = self.solve_qp(0)?;
         timings.qp = t.elapsed();
         self.apply_step(1.0);
         self.prepared = false;
@@ -711,7 +754,8 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         Ok(SolveReport {
             status: SqpStatus::RtiStep,
             sqp_iterations: 1,
-            qp_iterations,
+            qp_iterations: stats.iterations,
+            qp_factorizations: stats.factorizations,
             residuals: self.last_residuals,
             timings,
         })

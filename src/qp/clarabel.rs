@@ -424,7 +424,7 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for ClarabelQp<NX, NU> {
             return Err(QpError::Numerical("Clarabel returned a non-finite solution".into()));
         }
         self.unpack(qp, solution);
-        Ok(QpStats { iterations, rebuilt })
+        Ok(QpStats { iterations, factorizations: iterations, rebuilt })
     }
 
     fn setups(&self) -> usize {

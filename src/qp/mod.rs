@@ -156,6 +156,9 @@ impl<const NX: usize, const NU: usize> OcpQpSolution<NX, NU> {
 pub struct QpStats {
     /// Interior-point iterations.
     pub iterations: usize,
+    /// Factorisations of the Newton system (one per iteration, except
+    /// where a hot start reuses one).
+    pub factorizations: usize,
     /// Whether the engine had to rebuild its internal factorisation
     /// structure (e.g. the set of finite bounds changed).
     pub rebuilt: bool,

@@ -214,6 +214,8 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     /// Whether `factors` and the row weights hold a factorisation of the
     /// current QP (kept after a solve for the hot start).
     factorized: bool,
+    /// Factorisations in the current solve.
+    factorizations: usize,
 }
 
 /// Cholesky factorisation in place of a small SPD matrix; `false` if not PD.
@@ -340,6 +342,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             warm: false,
             hot: false,
             factorized: false,
+            factorizations: 0,
             dims,
         }
     }
@@ -491,6 +494,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     fn factorize(&mut self, qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
         let n = self.dims.n;
         self.factorized = false;
+        self.factorizations += 1;
         for rows in &mut self.rows {
             for r in 0..rows.len() {
                 // A slack that reached zero would give an infinite weight; a
@@ -699,35 +703,28 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         if m == 0 { 0.0 } else { sum / m as f64 }
     }
 
-    /// Hot start for the same QP with a new `x0`: keep the last primal-dual
-    /// point; only slacks and multipliers that converged to the boundary are
-    /// lifted slightly, so the step towards the new `x0` is not blocked.
-    fn initialize_hot(&mut self) {
-        let floor = 1e-6;
-        for rows in &mut self.rows {
-            for r in 0..rows.len() {
-                let width = (rows.ub[r] - rows.lb[r]).min(1.0);
-                if rows.has_lb[r] {
-                    rows.t_l[r] = rows.t_l[r].max(floor * width);
-                    rows.lam_l[r] = rows.lam_l[r].max(floor);
-                }
-                if rows.has_ub[r] {
-                    rows.t_u[r] = rows.t_u[r].max(floor * width);
-                    rows.lam_u[r] = rows.lam_u[r].max(floor);
-                }
-            }
-        }
+    /// Hot start for the same QP with a new `x0` after [`Self::hot_step`]
+    /// could not finish: keep the primal-dual point (the solution for the
+    /// predicted `x0`), lifted off the boundary as a warm start is.
+    fn initialize_hot(&mut self, qp: &OcpQp<NX, NU>) {
+        self.lift_off_boundary(qp);
     }
 
     /// Warm start from the previous QP's solution: in an SQP or RTI loop the
     /// previous step has been applied, so the new step starts at zero; the
-    /// multipliers and the active set carry over. Slacks and multipliers are
-    /// lifted off the boundary by `warm_start_floor` (relative), so the
-    /// iteration starts well-centred but close to the previous optimum.
+    /// multipliers and the active set carry over.
     fn initialize_warm(&mut self, qp: &OcpQp<NX, NU>) {
-        let n = self.dims.n;
         self.x.iter_mut().for_each(|v| v.fill(0.0));
         self.u.iter_mut().for_each(|v| v.fill(0.0));
+        self.lift_off_boundary(qp);
+    }
+
+    /// Slacks from the current primal point and multipliers from the last
+    /// solution, lifted off the boundary by `warm_start_floor` (relative),
+    /// so the iteration starts well-centred but close to the previous
+    /// optimum.
+    fn lift_off_boundary(&mut self, qp: &OcpQp<NX, NU>) {
+        let n = self.dims.n;
         let floor = self.settings.warm_start_floor;
         let thr = self.settings.min_initial_slack;
         let lam_scale = self.max_multiplier().max(1e-8);
@@ -883,7 +880,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             if primal <= s.tol_eq && stat <= s.tol_stat * stat_scale && mu <= s.tol_comp {
                 self.write_solution(solution);
                 self.warm = true;
-                return Ok(QpStats { iterations: iteration, rebuilt: false });
+                return Ok(QpStats { iterations: iteration, factorizations: self.factorizations, rebuilt: false });
             }
             if iteration == s.max_iter {
                 break;
@@ -899,7 +896,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 // "almost solved"), otherwise report the failure.
                 if primal <= 1e3 * s.tol_eq && stat <= 1e3 * s.tol_stat * stat_scale && mu <= 1e3 * s.tol_comp {
                     self.write_solution(solution);
-                    return Ok(QpStats { iterations: iteration, rebuilt: false });
+                    return Ok(QpStats { iterations: iteration, factorizations: self.factorizations, rebuilt: false });
                 }
                 return Err(e);
             }
@@ -929,7 +926,11 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             self.solve_direction(qp);
             // A full step when the boundary is far enough (the linear
             // residuals then vanish), else a fraction of the way to it.
-            let alpha = (s.step_fraction * self.max_step(f64::INFINITY)).min(1.0);
+            // The fraction goes to 1 with μ (as in IPOPT): with τ fixed at
+            // 0.995, multipliers of inactive rows that the step sends to 0
+            // would hold every residual to a 200-fold cut per iteration.
+            let fraction = s.step_fraction.max(1.0 - mu);
+            let alpha = (fraction * self.max_step(f64::INFINITY)).min(1.0);
             self.take_step(alpha);
         }
         let primal = self.primal_residuals(qp);
@@ -990,7 +991,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         if self.converged(qp) {
             self.write_solution(solution);
             self.warm = true;
-            return Some(QpStats { iterations: 1, rebuilt: false });
+            return Some(QpStats { iterations: 1, factorizations: 0, rebuilt: false });
         }
         None
     }
@@ -1057,6 +1058,7 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
             )));
         }
         Self::check_data(qp)?;
+        self.factorizations = 0;
         self.load_bounds(qp);
         self.check_bound_order()?;
         if self.settings.warm_start && self.warm && self.hot {
@@ -1066,7 +1068,7 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
                 return Ok(stats);
             }
             self.warm = true;
-            self.initialize_hot();
+            self.initialize_hot(qp);
         } else if self.settings.warm_start && self.warm {
             self.factorized = false;
             self.initialize_warm(qp);

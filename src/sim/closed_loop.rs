@@ -298,7 +298,7 @@ pub fn fly(
     for i in 0..m {
         let x = plant.measurement();
         if i > 0 {
-            solver.shift(dt).map_err(|e| SimError::Controller(e.to_string()))?;
+            solver.shift_with_prediction(dt).map_err(|e| SimError::Controller(e.to_string()))?;
         }
         let ocp = solver.ocp_mut();
         for k in 0..n {
