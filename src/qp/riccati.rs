@@ -202,6 +202,10 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     pi_new: Vec<SVector<f64, NX>>,
     /// Dynamics residuals `A x + B u + b − x_next`.
     r_dyn: Vec<SVector<f64, NX>>,
+    /// Cost gradients `H z + g` at the iterate, per stage (state and input
+    /// parts), shared by the residuals and both directions of an iteration.
+    gx_cost: Vec<SVector<f64, NX>>,
+    gu_cost: Vec<SVector<f64, NU>>,
     /// Scratch for `P A` and `P B` in the factorisation.
     pa: SMatrix<f64, NX, NX>,
     pb: SMatrix<f64, NX, NU>,
@@ -216,6 +220,23 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     factorized: bool,
     /// Factorisations in the current solve.
     factorizations: usize,
+}
+
+/// Whether every value is finite: `v * 0` is 0 for finite `v` and NaN
+/// otherwise, summed in four lanes so that the loop vectorises (this runs
+/// over all QP data on every solve).
+fn all_finite(values: &[f64]) -> bool {
+    let mut lanes = [0.0f64; 4];
+    let chunks = values.chunks_exact(4);
+    for v in chunks.remainder() {
+        lanes[0] += v * 0.0;
+    }
+    for c in chunks {
+        for (lane, v) in lanes.iter_mut().zip(c) {
+            *lane += v * 0.0;
+        }
+    }
+    lanes.iter().sum::<f64>() == 0.0
 }
 
 /// Cholesky factorisation in place of a small SPD matrix; `false` if not PD.
@@ -255,20 +276,23 @@ fn gemm_sparse_right<const M: usize, const K: usize, const N: usize>(
     accumulate: bool,
 ) {
     let (c, a, b) = (c.as_mut_slice(), a.as_slice(), b.as_slice());
-    if !accumulate {
-        c.fill(0.0);
-    }
     for j in 0..N {
         let cj = &mut c[j * M..(j + 1) * M];
+        // The column accumulates in registers, not through memory.
+        let mut acc = [0.0f64; M];
+        if accumulate {
+            acc.copy_from_slice(cj);
+        }
         for k in 0..K {
             let bkj = b[j * K + k];
             if bkj != 0.0 {
                 let ak = &a[k * M..(k + 1) * M];
-                for i in 0..M {
-                    cj[i] += ak[i] * bkj;
+                for (acc, a) in acc.iter_mut().zip(ak) {
+                    *acc += a * bkj;
                 }
             }
         }
+        cj.copy_from_slice(&acc);
     }
 }
 
@@ -335,6 +359,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             du: vec![SVector::zeros(); n],
             pi_new: vec![SVector::zeros(); n],
             r_dyn: vec![SVector::zeros(); n],
+            gx_cost: vec![SVector::zeros(); n + 1],
+            gu_cost: vec![SVector::zeros(); n],
             pa: SMatrix::zeros(),
             pb: SMatrix::zeros(),
             pa_t: SMatrix::zeros(),
@@ -445,16 +471,30 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         worst
     }
 
-    /// Stationarity residual of the full KKT system (inf-norm).
+    /// The cost gradients `H z + g` at the iterate.
+    fn cost_gradients(&mut self, qp: &OcpQp<NX, NU>) {
+        let n = self.dims.n;
+        for k in 0..=n {
+            let mut gx = qp.Q[k] * self.x[k] + qp.q[k];
+            if k < n {
+                gx += qp.S[k].tr_mul(&self.u[k]);
+                self.gu_cost[k] = qp.R[k] * self.u[k] + qp.S[k] * self.x[k] + qp.r[k];
+            }
+            self.gx_cost[k] = gx;
+        }
+    }
+
+    /// Stationarity residual of the full KKT system (inf-norm), from the
+    /// cost gradients of [`Self::cost_gradients`].
     fn stationarity(&self, qp: &OcpQp<NX, NU>) -> f64 {
         let n = self.dims.n;
         let mut worst = 0.0f64;
         for k in 0..=n {
-            let mut gx = qp.Q[k] * self.x[k] + qp.q[k];
+            let mut gx = self.gx_cost[k];
             let mut gu = SVector::<f64, NU>::zeros();
             if k < n {
-                gx += qp.S[k].transpose() * self.u[k] + qp.A[k].transpose() * self.pi[k];
-                gu = qp.R[k] * self.u[k] + qp.S[k] * self.x[k] + qp.r[k] + qp.B[k].transpose() * self.pi[k];
+                gx += qp.A[k].tr_mul(&self.pi[k]);
+                gu = self.gu_cost[k] + qp.B[k].tr_mul(&self.pi[k]);
             }
             if k > 0 {
                 gx -= self.pi[k - 1];
@@ -597,18 +637,15 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// Solves the Newton system for the complementarity right-hand sides in
-    /// `rc_l`, `rc_u`, using the current factorisation; writes the search
+    /// `rc_l`, `rc_u`, using the current factorisation and the cost
+    /// gradients of [`Self::cost_gradients`]; writes the search
     /// direction into `dx, du, pi_new, dt_*, dlam_*`.
     fn solve_direction(&mut self, qp: &OcpQp<NX, NU>) {
         let n = self.dims.n;
         // Gradients of the LQR: H z + g + c(λ_u − λ_l) − c[(rc_u + λ_u r_u)/t_u − (rc_l + λ_l r_l)/t_l].
         for k in 0..=n {
-            let mut gx = qp.Q[k] * self.x[k] + qp.q[k];
-            let mut gu = SVector::<f64, NU>::zeros();
-            if k < n {
-                gx += qp.S[k].transpose() * self.u[k];
-                gu = qp.R[k] * self.u[k] + qp.S[k] * self.x[k] + qp.r[k];
-            }
+            let mut gx = self.gx_cost[k];
+            let mut gu = if k < n { self.gu_cost[k] } else { SVector::<f64, NU>::zeros() };
             let rows = &mut self.rows[k];
             for r in 0..rows.len() {
                 let mut w = rows.lam_u[r] - rows.lam_l[r];
@@ -627,13 +664,13 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         // Backward pass for the affine terms.
         self.factors[n].p = self.factors[n].gx;
         for k in (0..n).rev() {
-            let (P_next, p_next) = (self.factors[k + 1].P, self.factors[k + 1].p);
-            let v = P_next * self.r_dyn[k] + p_next;
-            let f = &mut self.factors[k];
-            let mut kff = SMatrix::<f64, NU, 1>::from(f.gu + qp.B[k].transpose() * v);
+            let (head, tail) = self.factors.split_at_mut(k + 1);
+            let (f, next) = (&mut head[k], &tail[0]);
+            let v = next.P * self.r_dyn[k] + next.p;
+            let mut kff = SMatrix::<f64, NU, 1>::from(f.gu + qp.B[k].tr_mul(&v));
             cholesky_solve(&f.L, &mut kff);
             f.kff = -kff;
-            f.p = f.gx + qp.A[k].transpose() * v + f.Rux.transpose() * f.kff;
+            f.p = f.gx + qp.A[k].tr_mul(&v) + f.Rux.tr_mul(&f.kff);
         }
         // Forward roll-out; x_0 is fixed, so dx_0 = x0 − x_0.
         self.dx[0] = qp.x0 - self.x[0];
@@ -770,6 +807,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             rows.r_l.fill(0.0);
             rows.r_u.fill(0.0);
         }
+        self.cost_gradients(qp);
         self.solve_direction(qp);
         for k in 0..=n {
             self.x[k] += self.dx[k];
@@ -847,6 +885,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// (also refreshes the primal residual vectors).
     fn residuals(&mut self, qp: &OcpQp<NX, NU>) -> Residuals {
         let primal = self.primal_residuals(qp);
+        self.cost_gradients(qp);
         let stat = self.stationarity(qp);
         let mu = self.mean_complementarity();
         // Stationarity relative to the size of the gradients and
@@ -978,6 +1017,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             return None;
         }
         self.primal_residuals(qp);
+        self.cost_gradients(qp);
         for rows in &mut self.rows {
             rows.rc_l.fill(0.0);
             rows.rc_u.fill(0.0);
@@ -998,18 +1038,14 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     fn check_data(qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
         let n = qp.horizon();
-        // `v * 0` is 0 for finite v and NaN otherwise, so one sum tells
-        // (no branch per entry: this runs on every QP).
-        fn finite<'a>(it: impl Iterator<Item = &'a f64>) -> bool {
-            it.fold(0.0, |acc, v| acc + v * 0.0) == 0.0
-        }
+        let finite = |parts: &[&[f64]]| parts.iter().all(|p| all_finite(p));
         for k in 0..n {
-            if !finite(qp.A[k].iter().chain(qp.B[k].iter()).chain(qp.b[k].iter())) {
+            if !finite(&[qp.A[k].as_slice(), qp.B[k].as_slice(), qp.b[k].as_slice()]) {
                 return Err(QpError::Numerical(format!("non-finite A, B or b at stage {k}")));
             }
-            if !finite(
-                qp.Q[k].iter().chain(qp.S[k].iter()).chain(qp.R[k].iter()).chain(qp.q[k].iter()).chain(qp.r[k].iter()),
-            ) {
+            let cost =
+                [qp.Q[k].as_slice(), qp.S[k].as_slice(), qp.R[k].as_slice(), qp.q[k].as_slice(), qp.r[k].as_slice()];
+            if !finite(&cost) {
                 return Err(QpError::Numerical(format!("non-finite cost data at stage {k}")));
             }
             let nan_bound = qp.lbu[k]
@@ -1022,7 +1058,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 return Err(QpError::Numerical(format!("NaN bound at stage {k}")));
             }
         }
-        if !finite(qp.Q[n].iter().chain(qp.q[n].iter()).chain(qp.x0.iter())) {
+        if !finite(&[qp.Q[n].as_slice(), qp.q[n].as_slice(), qp.x0.as_slice()]) {
             return Err(QpError::Numerical("non-finite terminal cost or x0".into()));
         }
         for k in 0..=n {
