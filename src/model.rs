@@ -120,8 +120,25 @@ fn check_step(h: f64) -> Result<(), ModelError> {
     if h.is_finite() && h > 0.0 { Ok(()) } else { Err(ModelError::Step(h)) }
 }
 
+/// Whether every value is finite: `v * 0` is 0 for finite `v` and NaN
+/// otherwise, summed in four lanes so that the loop vectorises (this runs
+/// over all QP data on every solve).
+pub(crate) fn all_finite(values: &[f64]) -> bool {
+    let mut lanes = [0.0f64; 4];
+    let chunks = values.chunks_exact(4);
+    for v in chunks.remainder() {
+        lanes[0] += v * 0.0;
+    }
+    for c in chunks {
+        for (lane, v) in lanes.iter_mut().zip(c) {
+            *lane += v * 0.0;
+        }
+    }
+    lanes.iter().sum::<f64>() == 0.0
+}
+
 fn check_output(function: &CasadiFunction, port: usize, values: &[f64]) -> Result<(), ModelError> {
-    if values.iter().all(|v| v.is_finite()) {
+    if all_finite(values) {
         Ok(())
     } else {
         Err(ModelError::NonFiniteOutput {

@@ -1,10 +1,12 @@
 //! The solve path allocates nothing after construction: SQP iterations, RTI
 //! preparation and feedback, shifting, with the Riccati engine.
 //!
-//! A counting global allocator wraps the system one; this file is its own
-//! test binary with a single test, so no other thread allocates meanwhile.
+//! A counting global allocator wraps the system one and counts the calls
+//! made on the test's own thread (the test harness's threads may allocate
+//! at any time).
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use kestrel::benchmark::QuadrotorOcpConfig;
@@ -17,10 +19,22 @@ struct Counting;
 
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    /// Whether allocations on this thread count (const-initialised, so
+    /// reading it does not allocate).
+    static COUNTED: Cell<bool> = const { Cell::new(false) };
+}
+
+fn count() {
+    if COUNTED.with(Cell::get) {
+        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+    }
+}
+
 // SAFETY: forwards to the system allocator unchanged; only counts calls.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count();
         // SAFETY: same contract as the caller's.
         unsafe { System.alloc(layout) }
     }
@@ -29,7 +43,7 @@ unsafe impl GlobalAlloc for Counting {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count();
         // SAFETY: same contract as the caller's.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
@@ -57,6 +71,7 @@ fn solve_path_allocates_nothing() {
     let mut yref = [0.0; 17];
     let mut yref_e = [0.0; 7];
 
+    COUNTED.with(|c| c.set(true));
     let before = allocations();
     let (mut sqp_iterations, mut rti_steps) = (0, 0);
     for step in 0..200 {
@@ -86,7 +101,16 @@ fn solve_path_allocates_nothing() {
         solver.shift(0.01).unwrap();
     }
     let during = allocations() - before;
+    COUNTED.with(|c| c.set(false));
     println!("{rti_steps} RTI steps and {sqp_iterations} SQP iterations: {during} allocations");
     assert!(sqp_iterations > 100, "the loop must exercise the SQP path");
     assert_eq!(during, 0, "the solve path allocated");
+
+    // The counter sees an allocation on this thread.
+    COUNTED.with(|c| c.set(true));
+    let before = allocations();
+    std::hint::black_box(vec![0u8; 64]);
+    let counted = allocations() - before;
+    COUNTED.with(|c| c.set(false));
+    assert_eq!(counted, 1, "the counting allocator must count");
 }

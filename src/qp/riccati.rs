@@ -15,6 +15,7 @@
 use nalgebra::{SMatrix, SVector};
 
 use super::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver, QpStats};
+use crate::model::all_finite;
 
 /// Settings of the Riccati interior-point engine.
 #[derive(Debug, Clone, PartialEq)]
@@ -220,23 +221,12 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     factorized: bool,
     /// Factorisations in the current solve.
     factorizations: usize,
-}
-
-/// Whether every value is finite: `v * 0` is 0 for finite `v` and NaN
-/// otherwise, summed in four lanes so that the loop vectorises (this runs
-/// over all QP data on every solve).
-fn all_finite(values: &[f64]) -> bool {
-    let mut lanes = [0.0f64; 4];
-    let chunks = values.chunks_exact(4);
-    for v in chunks.remainder() {
-        lanes[0] += v * 0.0;
-    }
-    for c in chunks {
-        for (lane, v) in lanes.iter_mut().zip(c) {
-            *lane += v * 0.0;
-        }
-    }
-    lanes.iter().sum::<f64>() == 0.0
+    /// Whether the primal iterate is all zeros (a warm start's first
+    /// iteration), so the products with it can be skipped.
+    primal_zero: bool,
+    /// Whether the residual vectors and cost gradients are those of the
+    /// current iterate.
+    residuals_current: bool,
 }
 
 /// Cholesky factorisation in place of a small SPD matrix; `false` if not PD.
@@ -369,6 +359,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             hot: false,
             factorized: false,
             factorizations: 0,
+            primal_zero: false,
+            residuals_current: false,
             dims,
         }
     }
@@ -449,7 +441,11 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         // can still be off.
         let mut worst = (qp.x0 - self.x[0]).amax();
         for k in 0..n {
-            self.r_dyn[k] = qp.A[k] * self.x[k] + qp.B[k] * self.u[k] + qp.b[k] - self.x[k + 1];
+            self.r_dyn[k] = if self.primal_zero {
+                qp.b[k]
+            } else {
+                &qp.A[k] * &self.x[k] + &qp.B[k] * &self.u[k] + qp.b[k] - self.x[k + 1]
+            };
             worst = worst.max(self.r_dyn[k].amax());
         }
         for k in 0..=n {
@@ -474,11 +470,16 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// The cost gradients `H z + g` at the iterate.
     fn cost_gradients(&mut self, qp: &OcpQp<NX, NU>) {
         let n = self.dims.n;
+        if self.primal_zero {
+            self.gx_cost.copy_from_slice(&qp.q);
+            self.gu_cost.copy_from_slice(&qp.r);
+            return;
+        }
         for k in 0..=n {
-            let mut gx = qp.Q[k] * self.x[k] + qp.q[k];
+            let mut gx = &qp.Q[k] * &self.x[k] + qp.q[k];
             if k < n {
                 gx += qp.S[k].tr_mul(&self.u[k]);
-                self.gu_cost[k] = qp.R[k] * self.u[k] + qp.S[k] * self.x[k] + qp.r[k];
+                self.gu_cost[k] = &qp.R[k] * &self.u[k] + &qp.S[k] * &self.x[k] + qp.r[k];
             }
             self.gx_cost[k] = gx;
         }
@@ -666,7 +667,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         for k in (0..n).rev() {
             let (head, tail) = self.factors.split_at_mut(k + 1);
             let (f, next) = (&mut head[k], &tail[0]);
-            let v = next.P * self.r_dyn[k] + next.p;
+            let v = &next.P * &self.r_dyn[k] + next.p;
             let mut kff = SMatrix::<f64, NU, 1>::from(f.gu + qp.B[k].tr_mul(&v));
             cholesky_solve(&f.L, &mut kff);
             f.kff = -kff;
@@ -676,10 +677,10 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         self.dx[0] = qp.x0 - self.x[0];
         for k in 0..n {
             let f = &self.factors[k];
-            self.du[k] = f.K * self.dx[k] + f.kff;
-            self.dx[k + 1] = qp.A[k] * self.dx[k] + qp.B[k] * self.du[k] + self.r_dyn[k];
+            self.du[k] = &f.K * &self.dx[k] + f.kff;
+            self.dx[k + 1] = &qp.A[k] * &self.dx[k] + &qp.B[k] * &self.du[k] + self.r_dyn[k];
             let next = &self.factors[k + 1];
-            self.pi_new[k] = next.P * self.dx[k + 1] + next.p;
+            self.pi_new[k] = &next.P * &self.dx[k + 1] + next.p;
         }
         // Slack and multiplier directions.
         for k in 0..=n {
@@ -753,6 +754,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     fn initialize_warm(&mut self, qp: &OcpQp<NX, NU>) {
         self.x.iter_mut().for_each(|v| v.fill(0.0));
         self.u.iter_mut().for_each(|v| v.fill(0.0));
+        self.primal_zero = true;
         self.lift_off_boundary(qp);
     }
 
@@ -761,6 +763,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// so the iteration starts well-centred but close to the previous
     /// optimum.
     fn lift_off_boundary(&mut self, qp: &OcpQp<NX, NU>) {
+        self.residuals_current = false;
         let n = self.dims.n;
         let floor = self.settings.warm_start_floor;
         let thr = self.settings.min_initial_slack;
@@ -790,6 +793,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         let n = self.dims.n;
         self.x.iter_mut().for_each(|v| v.fill(0.0));
         self.u.iter_mut().for_each(|v| v.fill(0.0));
+        self.primal_zero = true;
+        self.residuals_current = false;
         self.pi.iter_mut().for_each(|v| v.fill(0.0));
         for rows in &mut self.rows {
             rows.t_l.fill(1.0);
@@ -809,6 +814,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         }
         self.cost_gradients(qp);
         self.solve_direction(qp);
+        self.primal_zero = false;
         for k in 0..=n {
             self.x[k] += self.dx[k];
             if k < n {
@@ -898,6 +904,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         for v in &qp.r {
             stat_scale = stat_scale.max(v.amax());
         }
+        self.residuals_current = true;
         Residuals { primal, stat, mu, stat_scale }
     }
 
@@ -981,6 +988,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     /// Moves the iterate by `alpha` times the direction.
     fn take_step(&mut self, alpha: f64) {
+        self.primal_zero = false;
+        self.residuals_current = false;
         let n = self.dims.n;
         for k in 0..=n {
             self.x[k] += self.dx[k] * alpha;
@@ -1016,8 +1025,12 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         if !self.factorized {
             return None;
         }
-        self.primal_residuals(qp);
-        self.cost_gradients(qp);
+        // Residuals and gradients do not depend on x0: those of the last
+        // convergence test still hold.
+        if !self.residuals_current {
+            self.primal_residuals(qp);
+            self.cost_gradients(qp);
+        }
         for rows in &mut self.rows {
             rows.rc_l.fill(0.0);
             rows.rc_u.fill(0.0);
@@ -1093,7 +1106,14 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
                 qp.dims, self.dims
             )));
         }
-        Self::check_data(qp)?;
+        // A hot start is for the QP checked last time with a new x0.
+        if self.hot && self.warm {
+            if !all_finite(qp.x0.as_slice()) {
+                return Err(QpError::Numerical("non-finite x0".into()));
+            }
+        } else {
+            Self::check_data(qp)?;
+        }
         self.factorizations = 0;
         self.load_bounds(qp);
         self.check_bound_order()?;
