@@ -444,7 +444,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             self.r_dyn[k] = if self.primal_zero {
                 qp.b[k]
             } else {
-                &qp.A[k] * &self.x[k] + &qp.B[k] * &self.u[k] + qp.b[k] - self.x[k + 1]
+                qp.A[k] * self.x[k] + qp.B[k] * self.u[k] + qp.b[k] - self.x[k + 1]
             };
             worst = worst.max(self.r_dyn[k].amax());
         }
@@ -476,10 +476,10 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             return;
         }
         for k in 0..=n {
-            let mut gx = &qp.Q[k] * &self.x[k] + qp.q[k];
+            let mut gx = qp.Q[k] * self.x[k] + qp.q[k];
             if k < n {
                 gx += qp.S[k].tr_mul(&self.u[k]);
-                self.gu_cost[k] = &qp.R[k] * &self.u[k] + &qp.S[k] * &self.x[k] + qp.r[k];
+                self.gu_cost[k] = qp.R[k] * self.u[k] + qp.S[k] * self.x[k] + qp.r[k];
             }
             self.gx_cost[k] = gx;
         }
@@ -667,7 +667,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         for k in (0..n).rev() {
             let (head, tail) = self.factors.split_at_mut(k + 1);
             let (f, next) = (&mut head[k], &tail[0]);
-            let v = &next.P * &self.r_dyn[k] + next.p;
+            let v = next.P * self.r_dyn[k] + next.p;
             let mut kff = SMatrix::<f64, NU, 1>::from(f.gu + qp.B[k].tr_mul(&v));
             cholesky_solve(&f.L, &mut kff);
             f.kff = -kff;
@@ -677,10 +677,10 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         self.dx[0] = qp.x0 - self.x[0];
         for k in 0..n {
             let f = &self.factors[k];
-            self.du[k] = &f.K * &self.dx[k] + f.kff;
-            self.dx[k + 1] = &qp.A[k] * &self.dx[k] + &qp.B[k] * &self.du[k] + self.r_dyn[k];
+            self.du[k] = f.K * self.dx[k] + f.kff;
+            self.dx[k + 1] = qp.A[k] * self.dx[k] + qp.B[k] * self.du[k] + self.r_dyn[k];
             let next = &self.factors[k + 1];
-            self.pi_new[k] = &next.P * &self.dx[k + 1] + next.p;
+            self.pi_new[k] = next.P * self.dx[k + 1] + next.p;
         }
         // Slack and multiplier directions.
         for k in 0..=n {
