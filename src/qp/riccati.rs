@@ -224,9 +224,6 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     /// Whether the primal iterate is all zeros (a warm start's first
     /// iteration), so the products with it can be skipped.
     primal_zero: bool,
-    /// Whether the residual vectors and cost gradients are those of the
-    /// current iterate.
-    residuals_current: bool,
 }
 
 /// Cholesky factorisation in place of a small SPD matrix; `false` if not PD.
@@ -360,7 +357,6 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             factorized: false,
             factorizations: 0,
             primal_zero: false,
-            residuals_current: false,
             dims,
         }
     }
@@ -763,7 +759,6 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// so the iteration starts well-centred but close to the previous
     /// optimum.
     fn lift_off_boundary(&mut self, qp: &OcpQp<NX, NU>) {
-        self.residuals_current = false;
         let n = self.dims.n;
         let floor = self.settings.warm_start_floor;
         let thr = self.settings.min_initial_slack;
@@ -794,7 +789,6 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         self.x.iter_mut().for_each(|v| v.fill(0.0));
         self.u.iter_mut().for_each(|v| v.fill(0.0));
         self.primal_zero = true;
-        self.residuals_current = false;
         self.pi.iter_mut().for_each(|v| v.fill(0.0));
         for rows in &mut self.rows {
             rows.t_l.fill(1.0);
@@ -904,7 +898,6 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         for v in &qp.r {
             stat_scale = stat_scale.max(v.amax());
         }
-        self.residuals_current = true;
         Residuals { primal, stat, mu, stat_scale }
     }
 
@@ -989,7 +982,6 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// Moves the iterate by `alpha` times the direction.
     fn take_step(&mut self, alpha: f64) {
         self.primal_zero = false;
-        self.residuals_current = false;
         let n = self.dims.n;
         for k in 0..=n {
             self.x[k] += self.dx[k] * alpha;
@@ -1013,34 +1005,47 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         }
     }
 
-    /// The hot start's first step, for the same QP with a new `x0`: a
-    /// Newton step that keeps every `t λ` product, solved with the
-    /// factorisation left by the last solve (no new factorisation). When
-    /// the active set does not change, one full step satisfies the linear
-    /// residuals to round-off and the complementarity stays put, so the QP
-    /// is solved. Returns `None` when the step would cross a bound (the
-    /// iterate untouched) or does not reach the tolerances (the iterate has
-    /// moved by the step).
+    /// The hot start's only step, for the same QP with a new `x0`: the
+    /// response of the last Newton system to the change of `x0` alone,
+    /// added to the solution. The system is linear in `x0` and every other
+    /// part of its right-hand side stays, so the response is a forward
+    /// roll-out through the Riccati gains of the last factorisation (no
+    /// factorisation, no backward pass); it keeps the dynamics, the rows and
+    /// stationarity of that system exactly. Slacks and multipliers that the
+    /// response would push through zero keep a fraction `1 − τ` of their
+    /// value instead (those of inactive rows sit next to zero after the last
+    /// step, and any push would block a common step length); the full
+    /// convergence test then decides. Returns `None` when it fails (the
+    /// iterate has moved).
     fn hot_step(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Option<QpStats> {
         if !self.factorized {
             return None;
         }
-        // Residuals and gradients do not depend on x0: those of the last
-        // convergence test still hold.
-        if !self.residuals_current {
-            self.primal_residuals(qp);
-            self.cost_gradients(qp);
+        let n = self.dims.n;
+        let keep = 1.0 - self.settings.step_fraction;
+        let mut ddx = qp.x0 - self.x[0];
+        for k in 0..=n {
+            let ddu = (k < n).then(|| self.factors[k].K * ddx);
+            let rows = &mut self.rows[k];
+            for r in 0..rows.len() {
+                let dv = Self::row_value(qp, rows.kind[r], &ddx, ddu.as_ref());
+                if rows.has_lb[r] {
+                    rows.t_l[r] = (rows.t_l[r] + dv).max(keep * rows.t_l[r]);
+                    rows.lam_l[r] = (rows.lam_l[r] - rows.weight_l[r] * dv).max(keep * rows.lam_l[r]);
+                }
+                if rows.has_ub[r] {
+                    rows.t_u[r] = (rows.t_u[r] - dv).max(keep * rows.t_u[r]);
+                    rows.lam_u[r] = (rows.lam_u[r] + rows.weight_u[r] * dv).max(keep * rows.lam_u[r]);
+                }
+            }
+            self.x[k] += ddx;
+            if let Some(ddu) = ddu {
+                self.u[k] += ddu;
+                ddx = qp.A[k] * ddx + qp.B[k] * ddu;
+                self.pi[k] += self.factors[k + 1].P * ddx;
+            }
         }
-        for rows in &mut self.rows {
-            rows.rc_l.fill(0.0);
-            rows.rc_u.fill(0.0);
-        }
-        self.solve_direction(qp);
-        let s = &self.settings;
-        if s.step_fraction * self.max_step(f64::INFINITY) < 1.0 {
-            return None;
-        }
-        self.take_step(1.0);
+        self.primal_zero = false;
         if self.converged(qp) {
             self.write_solution(solution);
             self.warm = true;
