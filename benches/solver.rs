@@ -1,21 +1,24 @@
-//! Solver benchmarks (criterion, `harness = false`):
+//! Solver benchmarks (criterion, `harness = false`), each with both QP
+//! engines (`riccati` with [`RiccatiSettings::realtime`], `clarabel`):
 //!
-//! * `sqp_cold_start/<reference>`: SQP to convergence (default settings,
-//!   tolerance 1e-6) on each acados reference vector, from the hover guess
-//!   every time;
-//! * `rti/prepare`, `rti/feedback`: the two halves of one RTI iteration,
-//!   timed separately in a closed-loop-like sequence (solve once, then
-//!   repeatedly `shift(0.01)`, `prepare()`, `feedback(x̂)` with x̂ the
-//!   predicted state slightly perturbed);
+//! * `sqp_cold_start/<engine>/<reference>`: SQP to convergence (default
+//!   settings, tolerance 1e-6) on each acados reference vector, from the
+//!   hover guess every time;
+//! * `rti/<engine>/prepare`, `rti/<engine>/feedback`: the two halves of one
+//!   RTI iteration, timed separately in a closed-loop-like sequence (solve
+//!   once, then repeatedly `shift_with_prediction(0.01)`, `prepare()`,
+//!   `feedback(x̂)` with x̂ the predicted state slightly perturbed);
 //! * `clarabel_engine/...`: the Clarabel engine updating its data in place
 //!   against `ClarabelSettings { rebuild_every_solve: true, .. }`, on a
 //!   cold-start SQP and on RTI feedbacks.
 //!
 //! Criterion reports means and medians; `percentile_report` then times the
-//! same operations in its own loop and prints median and p99 (only under
-//! `cargo bench`, not in criterion's test mode).
+//! same operations in its own loop and prints median, p99 and the ratio
+//! Riccati / Clarabel of the medians (only under `cargo bench`, not in
+//! criterion's test mode). The comparison with acados is
+//! `bench/acados/run`.
 //!
-//! `cargo bench --bench solver` (about a minute and a half).
+//! `cargo bench --bench solver` (about two minutes).
 
 use std::hint::black_box;
 use std::path::PathBuf;
@@ -25,7 +28,9 @@ use criterion::{Criterion, SamplingMode};
 use kestrel::benchmark::{QuadrotorOcpConfig, default_parameters};
 use kestrel::instance::Instance;
 use kestrel::models::quadrotor::{self, state};
+use kestrel::qp::QpSolver;
 use kestrel::qp::clarabel::{ClarabelQp, ClarabelSettings};
+use kestrel::qp::riccati::{RiccatiQp, RiccatiSettings};
 use kestrel::spec::BenchmarkSpec;
 use kestrel::sqp::{SqpSettings, SqpStatus};
 use nalgebra::SVector;
@@ -53,14 +58,49 @@ fn config(instance: &Instance) -> QuadrotorOcpConfig {
     defaults.with_instance(instance).expect("reference vector has the benchmark's dimensions")
 }
 
-fn solver(instance: &Instance, engine: ClarabelSettings) -> quadrotor::Solver {
+/// A QP engine and its settings.
+#[derive(Clone)]
+enum Engine {
+    Riccati,
+    Clarabel(Box<ClarabelSettings>),
+}
+
+impl Engine {
+    fn label(&self) -> &'static str {
+        match self {
+            Engine::Riccati => "riccati",
+            Engine::Clarabel(_) => "clarabel",
+        }
+    }
+
+    fn build(
+        &self,
+        ocp: &kestrel::ocp::Ocp<{ quadrotor::NX }, { quadrotor::NU }, { quadrotor::NP }>,
+    ) -> Box<dyn QpSolver<{ quadrotor::NX }, { quadrotor::NU }>> {
+        match self {
+            Engine::Riccati => {
+                let dims = kestrel::qp::QpDims { n: ocp.horizon(), idxbx: ocp.dims().idxbx.clone(), ng: ocp.dims().ng };
+                Box::new(RiccatiQp::new(dims, RiccatiSettings::realtime()))
+            }
+            Engine::Clarabel(settings) => Box::new(ClarabelQp::new((**settings).clone())),
+        }
+    }
+}
+
+/// The engines compared, the peer last.
+fn engines() -> [Engine; 2] {
+    [Engine::Riccati, Engine::Clarabel(Box::default())]
+}
+
+fn solver(instance: &Instance, engine: Engine) -> quadrotor::Solver {
     let mut ocp = config(instance).build().unwrap();
     ocp.set_x0(&instance.x0).unwrap();
     for (k, y) in instance.yref.iter().enumerate() {
         ocp.set_yref(k, y).unwrap();
     }
     ocp.set_yref_e(&instance.yref_e).unwrap();
-    quadrotor::Solver::new(ocp, SqpSettings::default(), Box::new(ClarabelQp::new(engine))).unwrap()
+    let qp = engine.build(&ocp);
+    quadrotor::Solver::new(ocp, SqpSettings::default(), qp).unwrap()
 }
 
 fn rebuilding() -> ClarabelSettings {
@@ -74,7 +114,7 @@ struct ColdStart {
 }
 
 impl ColdStart {
-    fn new(instance: &Instance, engine: ClarabelSettings) -> Self {
+    fn new(instance: &Instance, engine: Engine) -> Self {
         let mut x = X::zeros();
         x.fixed_rows_mut::<3>(0).copy_from_slice(&instance.x0[..3]);
         x[state::QW] = 1.0;
@@ -103,7 +143,7 @@ struct ClosedLoop {
 }
 
 impl ClosedLoop {
-    fn new(instance: &Instance, engine: ClarabelSettings) -> Self {
+    fn new(instance: &Instance, engine: Engine) -> Self {
         let mut cold = ColdStart::new(instance, engine);
         cold.run();
         let solution = (cold.solver.states().to_vec(), cold.solver.inputs().to_vec());
@@ -123,7 +163,7 @@ impl ClosedLoop {
             self.solver.ocp_mut().set_x0(&self.x0).unwrap();
         }
         self.steps += 1;
-        self.solver.shift(CONTROL_DT).unwrap();
+        self.solver.shift_with_prediction(CONTROL_DT).unwrap();
         let start = Instant::now();
         black_box(self.solver.prepare().unwrap());
         let prepare = start.elapsed();
@@ -147,9 +187,13 @@ impl ClosedLoop {
 fn bench_sqp(c: &mut Criterion) {
     let mut group = c.benchmark_group("sqp_cold_start");
     group.sampling_mode(SamplingMode::Flat).sample_size(10);
-    for name in REFERENCES {
-        let mut cold = ColdStart::new(&reference(name), ClarabelSettings::default());
-        group.bench_function(name, |b| b.iter_custom(|iters| (0..iters).map(|_| cold.run()).sum()));
+    for engine in engines() {
+        for name in REFERENCES {
+            let mut cold = ColdStart::new(&reference(name), engine.clone());
+            group.bench_function(format!("{}/{name}", engine.label()), |b| {
+                b.iter_custom(|iters| (0..iters).map(|_| cold.run()).sum())
+            });
+        }
     }
     group.finish();
 }
@@ -157,13 +201,20 @@ fn bench_sqp(c: &mut Criterion) {
 fn bench_rti(c: &mut Criterion) {
     let instance = reference(ENGINE_CASE);
     let mut group = c.benchmark_group("rti");
-    group.sample_size(30);
-    let mut lp = ClosedLoop::new(&instance, ClarabelSettings::default());
-    group.bench_function("prepare", |b| b.iter_custom(|iters| (0..iters).map(|_| lp.step().0).sum()));
-    // Each timed feedback costs a whole control step (milliseconds): flat sampling.
-    group.sampling_mode(SamplingMode::Flat).sample_size(20);
-    let mut lp = ClosedLoop::new(&instance, ClarabelSettings::default());
-    group.bench_function("feedback", |b| b.iter_custom(|iters| (0..iters).map(|_| lp.step().1).sum()));
+    for engine in engines() {
+        let label = engine.label();
+        group.sampling_mode(SamplingMode::Auto).sample_size(30);
+        let mut lp = ClosedLoop::new(&instance, engine.clone());
+        group.bench_function(format!("{label}/prepare"), |b| {
+            b.iter_custom(|iters| (0..iters).map(|_| lp.step().0).sum())
+        });
+        // Each timed feedback costs a whole control step: flat sampling.
+        group.sampling_mode(SamplingMode::Flat).sample_size(20);
+        let mut lp = ClosedLoop::new(&instance, engine);
+        group.bench_function(format!("{label}/feedback"), |b| {
+            b.iter_custom(|iters| (0..iters).map(|_| lp.step().1).sum())
+        });
+    }
     group.finish();
 }
 
@@ -172,11 +223,11 @@ fn bench_engine(c: &mut Criterion) {
     let mut group = c.benchmark_group("clarabel_engine");
     group.sampling_mode(SamplingMode::Flat).sample_size(10);
     for (label, engine) in [("in_place", ClarabelSettings::default()), ("rebuild", rebuilding())] {
-        let mut cold = ColdStart::new(&instance, engine.clone());
+        let mut cold = ColdStart::new(&instance, Engine::Clarabel(Box::new(engine.clone())));
         group.bench_function(format!("sqp_cold_start/{label}"), |b| {
             b.iter_custom(|iters| (0..iters).map(|_| cold.run()).sum())
         });
-        let mut lp = ClosedLoop::new(&instance, engine);
+        let mut lp = ClosedLoop::new(&instance, Engine::Clarabel(Box::new(engine)));
         group.bench_function(format!("rti_feedback/{label}"), |b| {
             b.iter_custom(|iters| (0..iters).map(|_| lp.step().1).sum())
         });
@@ -191,8 +242,15 @@ fn percentile(sorted: &[Duration], p: f64) -> Duration {
 }
 
 /// Runs `sample` for about `budget` (at least `min` and at most `max`
-/// times) and prints its median and p99.
-fn report_line(name: &str, budget: Duration, min: usize, max: usize, mut sample: impl FnMut() -> Duration) {
+/// times), prints its median and p99 (and the ratio of the median to
+/// `peer_median`, if given) and returns the median.
+fn report_line(
+    name: &str,
+    budget: Duration,
+    (min, max): (usize, usize),
+    peer_median: Option<Duration>,
+    mut sample: impl FnMut() -> Duration,
+) -> Duration {
     let start = Instant::now();
     let mut samples = Vec::with_capacity(max);
     while samples.len() < max && (samples.len() < min || start.elapsed() < budget) {
@@ -200,35 +258,53 @@ fn report_line(name: &str, budget: Duration, min: usize, max: usize, mut sample:
     }
     samples.sort_unstable();
     let us = |d: Duration| d.as_secs_f64() * 1e6;
+    let median = percentile(&samples, 50.0);
+    let ratio = peer_median.map_or(String::new(), |peer| format!("{:>8.3}", median.as_secs_f64() / peer.as_secs_f64()));
     println!(
-        "{name:<42} {:>6} {:>12.1} {:>12.1} {:>12.1}",
+        "{name:<46} {:>6} {:>10.1} {:>10.1} {:>10.1} {ratio}",
         samples.len(),
-        us(percentile(&samples, 50.0)),
+        us(median),
         us(percentile(&samples, 99.0)),
         us(*samples.last().unwrap())
     );
+    median
 }
 
-/// Median and p99 per benchmark from a plain timing loop (criterion prints no p99).
+/// Median and p99 per benchmark from a plain timing loop (criterion prints
+/// no p99); each Riccati line also gives its ratio to the Clarabel line
+/// measured just before it.
 fn percentile_report() {
     let budget = Duration::from_secs(1);
+    let (few, many) = ((10, 2000), (200, 20_000));
     println!();
-    println!("percentiles from a separate timing loop (one sample = one call, µs):");
-    println!("{:<42} {:>6} {:>12} {:>12} {:>12}", "benchmark", "n", "median", "p99", "max");
+    println!("percentiles from a separate timing loop (one sample = one call, µs; ratio = riccati / clarabel median):");
+    println!("{:<46} {:>6} {:>10} {:>10} {:>10} {:>8}", "benchmark", "n", "median", "p99", "max", "ratio");
+    let [riccati, clarabel] = engines();
     for name in REFERENCES {
-        let mut cold = ColdStart::new(&reference(name), ClarabelSettings::default());
-        report_line(&format!("sqp_cold_start/{name}"), budget, 10, 2000, || cold.run());
+        let mut cold = ColdStart::new(&reference(name), clarabel.clone());
+        let peer = report_line(&format!("sqp_cold_start/clarabel/{name}"), budget, few, None, || cold.run());
+        let mut cold = ColdStart::new(&reference(name), riccati.clone());
+        report_line(&format!("sqp_cold_start/riccati/{name}"), budget, few, Some(peer), || cold.run());
     }
     let instance = reference(ENGINE_CASE);
-    let mut lp = ClosedLoop::new(&instance, ClarabelSettings::default());
-    report_line("rti/prepare", budget, 200, 20_000, || lp.step().0);
-    let mut lp = ClosedLoop::new(&instance, ClarabelSettings::default());
-    report_line("rti/feedback", budget, 200, 20_000, || lp.step().1);
+    for phase in [0, 1] {
+        let name = ["prepare", "feedback"][phase];
+        let mut lp = ClosedLoop::new(&instance, clarabel.clone());
+        let peer = report_line(&format!("rti/clarabel/{name}"), budget, many, None, || {
+            let (prepare, feedback) = lp.step();
+            [prepare, feedback][phase]
+        });
+        let mut lp = ClosedLoop::new(&instance, riccati.clone());
+        report_line(&format!("rti/riccati/{name}"), budget, many, Some(peer), || {
+            let (prepare, feedback) = lp.step();
+            [prepare, feedback][phase]
+        });
+    }
     for (label, engine) in [("in_place", ClarabelSettings::default()), ("rebuild", rebuilding())] {
-        let mut cold = ColdStart::new(&instance, engine.clone());
-        report_line(&format!("clarabel_engine/sqp_cold_start/{label}"), budget, 10, 2000, || cold.run());
-        let mut lp = ClosedLoop::new(&instance, engine);
-        report_line(&format!("clarabel_engine/rti_feedback/{label}"), budget, 200, 20_000, || lp.step().1);
+        let mut cold = ColdStart::new(&instance, Engine::Clarabel(Box::new(engine.clone())));
+        report_line(&format!("clarabel_engine/sqp_cold_start/{label}"), budget, few, None, || cold.run());
+        let mut lp = ClosedLoop::new(&instance, Engine::Clarabel(Box::new(engine)));
+        report_line(&format!("clarabel_engine/rti_feedback/{label}"), budget, many, None, || lp.step().1);
     }
 }
 

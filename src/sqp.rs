@@ -44,9 +44,12 @@ pub struct SqpSettings {
     /// Smallest step length the line search tries before accepting it anyway.
     pub min_step: f64,
     /// RTI: solve the QP speculatively in [`Solver::prepare`] for the
-    /// predicted state, so that [`Solver::feedback`] only corrects it for the
-    /// measured one (used with engines that hot-start, i.e. Riccati). The
-    /// feedback result is the QP solution for the measured state either way.
+    /// predicted state (node 0; see [`Solver::shift_with_prediction`]), so
+    /// that [`Solver::feedback`] only corrects it for the measured one (used
+    /// with engines that hot-start, i.e. Riccati, where the correction is a
+    /// forward roll-out without factorisation). The feedback result is the
+    /// QP solution for the measured state either way; the speculative solve
+    /// moves work out of the feedback, not out of the control step.
     pub speculative_prepare: bool,
 }
 

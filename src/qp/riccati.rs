@@ -10,6 +10,24 @@
 //! Mehrotra's predictor-corrector reuses the factorisation for both right-hand
 //! sides. All memory is allocated in [`RiccatiQp::new`]; a solve allocates
 //! nothing.
+//!
+//! What makes it fast in a control loop:
+//! - Warm start from the previous solution (the step starts at zero, the
+//!   multipliers carry over, lifted off the boundary), and a step fraction
+//!   `max(τ, 1 − μ)` that tends to 1 as the complementarity vanishes: with τ
+//!   fixed at 0.995 the multipliers of inactive rows, which every step sends
+//!   towards zero, would hold each residual to a 200-fold cut per iteration;
+//!   with it a warm-started QP whose active set does not change converges in
+//!   one iteration.
+//! - Hot start ([`QpSolver::hot_start_next`]): when the next QP is the last
+//!   one with a new `x0` (RTI feedback after a speculative solve in
+//!   prepare), the solution is corrected by the response of the last Newton
+//!   system to the change of `x0`, a forward roll-out through the stored
+//!   Riccati gains with no factorisation, and accepted when the full
+//!   convergence test passes.
+//! - Products with `A` and `B` skip their structural zeros; the cost
+//!   gradients are computed once per iteration; the first iteration of a
+//!   warm start skips the products with the zero step.
 #![allow(non_snake_case)]
 
 use nalgebra::{SMatrix, SVector};
@@ -28,7 +46,8 @@ pub struct RiccatiSettings {
     pub tol_eq: f64,
     /// Tolerance on the mean complementarity `t'λ / m`.
     pub tol_comp: f64,
-    /// Fraction of the distance to the boundary a step may go.
+    /// Fraction τ of the distance to the boundary a step may go (the
+    /// fraction used is `max(τ, 1 − μ)`).
     pub step_fraction: f64,
     /// Smallest initial slack.
     pub min_initial_slack: f64,
