@@ -216,3 +216,48 @@ fn warm_started_riccati_matches_clarabel_on_sequences() {
     }
     println!("warm-started sequences: worst |Riccati - Clarabel| {worst:.2e}");
 }
+
+#[test]
+fn hot_started_riccati_matches_clarabel_for_a_new_x0() {
+    // RTI's feedback: the same QP solved again for a new x0 after
+    // `hot_start_next`. The answer must be the new QP's (Clarabel from
+    // scratch); for small changes it must mostly come without a
+    // factorisation (18 of 20 here at the strict default tolerances: rows
+    // that were nearly active can push the roll-out off tolerance, and then
+    // interior-point iterations finish the job).
+    let mut rng = StdRng::seed_from_u64(23);
+    let (mut worst, mut hot, mut small) = (0.0f64, 0, 0);
+    for case in 0..60 {
+        let mut qp = random_qp(&mut rng, 5 + case % 20, case % 2 == 0, case % 3);
+        let dims = qp.dims.clone();
+        let mut riccati = RiccatiQp::<NX, NU>::new(dims.clone(), RiccatiSettings::default());
+        let (mut a, mut b) = (OcpQpSolution::new(&dims), OcpQpSolution::new(&dims));
+        if riccati.solve(&qp, &mut a).is_err() {
+            continue; // an infeasible draw
+        }
+        let change = [1e-6, 1e-3, 1e-1][case % 3];
+        riccati.hot_start_next();
+        qp.x0 += uniform::<NX, 1>(&mut rng, change);
+        let mut clarabel = ClarabelQp::<NX, NU>::new(ClarabelSettings::default());
+        match (riccati.solve(&qp, &mut a), clarabel.solve(&qp, &mut b)) {
+            (Ok(stats), Ok(_)) => {
+                let diff = max_diff(&a, &b);
+                assert!(diff <= 1e-6, "case {case}: hot-started Riccati differs by {diff:e}");
+                assert!(kkt_residual(&qp, &a) <= 1e-6, "case {case}: KKT");
+                worst = worst.max(diff);
+                if change <= 1e-6 {
+                    small += 1;
+                    hot += usize::from(stats.factorizations == 0);
+                }
+            }
+            (Err(QpError::Infeasible), Err(QpError::Infeasible)) => {}
+            (ra, rb) => panic!("case {case}: engines disagree: {ra:?} vs {rb:?}"),
+        }
+        // Still usable for an unrelated solve afterwards.
+        riccati.solve(&qp, &mut a).unwrap();
+    }
+    println!(
+        "hot starts: worst |Riccati - Clarabel| {worst:.2e}; {hot} of {small} small changes without factorisation"
+    );
+    assert!(small >= 15 && hot * 4 >= small * 3, "only {hot} of {small} hot starts needed no factorisation");
+}
