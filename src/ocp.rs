@@ -161,6 +161,14 @@ pub struct Ocp<const NX: usize, const NU: usize, const NP: usize> {
     ref_map_e: DMatrix<f64>,
 }
 
+/// Work vectors of [`Ocp::cost_with`] (stage and terminal output residuals
+/// and their weighted images), sized on first use.
+#[derive(Debug, Clone, Default)]
+pub struct CostScratch {
+    stage: (DVector<f64>, DVector<f64>),
+    terminal: (DVector<f64>, DVector<f64>),
+}
+
 /// The constant Hessian blocks of the least-squares cost.
 #[derive(Debug, Clone)]
 pub struct CostBlocks<const NX: usize, const NU: usize> {
@@ -544,18 +552,54 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
 
     /// The objective in acados' convention at a trajectory.
     ///
-    /// Allocates a small residual vector per call; it is not on the solve path.
+    /// Allocates two small work vectors per call; [`Ocp::cost_with`] reuses
+    /// them.
     #[must_use]
     pub fn cost(&self, xs: &[SVector<f64, NX>], us: &[SVector<f64, NU>]) -> f64 {
-        let h = self.dims.step;
-        let stages: f64 = (0..self.dims.horizon)
-            .map(|k| {
-                let y = &self.vx * xs[k] + &self.vu * us[k] - &self.yref[k];
-                0.5 * h * y.dot(&(&self.w * &y))
-            })
-            .sum();
-        let y_e = &self.vx_e * xs[self.dims.horizon] - &self.yref_e;
-        stages + 0.5 * y_e.dot(&(&self.w_e * &y_e))
+        self.cost_with(xs, us, &mut CostScratch::default())
+    }
+
+    /// Work vectors for [`Ocp::cost_with`], sized for the current output
+    /// dimensions.
+    #[must_use]
+    pub fn cost_scratch(&self) -> CostScratch {
+        let pair = |n: usize| (DVector::zeros(n), DVector::zeros(n));
+        CostScratch { stage: pair(self.dims.ny), terminal: pair(self.dims.ny_e) }
+    }
+
+    /// [`Ocp::cost`] with caller-owned work vectors: allocation-free once
+    /// they have the output dimensions.
+    #[must_use]
+    pub fn cost_with(&self, xs: &[SVector<f64, NX>], us: &[SVector<f64, NU>], scratch: &mut CostScratch) -> f64 {
+        // y = vx x + vu u − yref, then y'W y.
+        fn weighted_square(
+            (y, wy): &mut (DVector<f64>, DVector<f64>),
+            len: usize,
+            fill: impl FnOnce(&mut DVector<f64>),
+            w: &DMatrix<f64>,
+        ) -> f64 {
+            if y.len() != len {
+                *y = DVector::zeros(len);
+                *wy = DVector::zeros(len);
+            }
+            fill(y);
+            wy.gemv(1.0, w, y, 0.0);
+            y.dot(wy)
+        }
+        let mut total = 0.0;
+        for k in 0..self.dims.horizon {
+            let fill = |y: &mut DVector<f64>| {
+                y.copy_from(&self.yref[k]);
+                y.gemv(1.0, &self.vx, &xs[k], -1.0);
+                y.gemv(1.0, &self.vu, &us[k], 1.0);
+            };
+            total += 0.5 * self.dims.step * weighted_square(&mut scratch.stage, self.dims.ny, fill, &self.w);
+        }
+        let fill = |y: &mut DVector<f64>| {
+            y.copy_from(&self.yref_e);
+            y.gemv(1.0, &self.vx_e, &xs[self.dims.horizon], -1.0);
+        };
+        total + 0.5 * weighted_square(&mut scratch.terminal, self.dims.ny_e, fill, &self.w_e)
     }
 
     fn refresh_cost(&mut self) {

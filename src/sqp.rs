@@ -20,7 +20,7 @@ use nalgebra::{DVector, SVector};
 
 use crate::error::ModelError;
 use crate::model::{Kernels, Model, StepSensitivities};
-use crate::ocp::{Ocp, OcpError};
+use crate::ocp::{CostScratch, Ocp, OcpError};
 use crate::qp::clarabel::{ClarabelQp, ClarabelSettings};
 use crate::qp::riccati::{RiccatiQp, RiccatiSettings};
 use crate::qp::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver, QpStats};
@@ -220,6 +220,10 @@ pub struct Solver<M, const NX: usize, const NU: usize, const NP: usize> {
     x: Vec<SVector<f64, NX>>,
     u: Vec<SVector<f64, NU>>,
     sens: StepSensitivities<NX, NU>,
+    /// The line search's trial point and cost work vectors.
+    trial_x: Vec<SVector<f64, NX>>,
+    trial_u: Vec<SVector<f64, NU>>,
+    cost_scratch: CostScratch,
     prepared: bool,
     last_residuals: Residuals,
 }
@@ -264,6 +268,9 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             x: vec![x0; n + 1],
             u: vec![SVector::zeros(); n],
             sens: StepSensitivities::default(),
+            trial_x: vec![SVector::zeros(); n + 1],
+            trial_u: vec![SVector::zeros(); n],
+            cost_scratch: ocp.cost_scratch(),
             prepared: false,
             last_residuals: Residuals::default(),
             ocp,
@@ -617,35 +624,80 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         }
     }
 
-    /// L1 merit `J + mu (‖defects‖₁ + ‖violations‖₁)` of `(x + a dx, u + a du)`.
-    fn merit(&mut self, alpha: f64, mu: f64) -> Result<f64, SolverError> {
+    /// Cost `J` and infeasibility `‖defects‖₁ + ‖violations‖₁` of
+    /// `(x + a dx, u + a du)`, the parts of the L1 merit; the violations are
+    /// those of the input, state and general bounds.
+    fn merit_parts(&mut self, alpha: f64) -> Result<(f64, f64), SolverError> {
         let n = self.ocp.horizon();
-        let trial_x: Vec<_> = (0..=n).map(|k| self.x[k] + self.step.x[k] * alpha).collect();
-        let trial_u: Vec<_> = (0..n).map(|k| self.u[k] + self.step.u[k] * alpha).collect();
-        let mut infeas = (self.ocp.x0() - trial_x[0]).lp_norm(1);
+        for k in 0..=n {
+            self.trial_x[k] = self.x[k] + self.step.x[k] * alpha;
+        }
         for k in 0..n {
+            self.trial_u[k] = self.u[k] + self.step.u[k] * alpha;
+        }
+        let (xs, us) = (&self.trial_x, &self.trial_u);
+        let outside = |v: f64, lb: f64, ub: f64| (lb - v).max(0.0) + (v - ub).max(0.0);
+        let idxbx = &self.ocp.dims().idxbx;
+        let (c, d) = self.ocp.general_constraints();
+        let mut infeas = (self.ocp.x0() - xs[0]).lp_norm(1);
+        for k in 0..=n {
+            if k > 0 {
+                let (lbx, ubx) = self.ocp.state_bounds(k);
+                for (b, &i) in idxbx.iter().enumerate() {
+                    infeas += outside(xs[k][i], lbx[b], ubx[b]);
+                }
+            }
+            if k == n {
+                break;
+            }
             let next = self
                 .kernels
-                .rk4(&trial_x[k], &trial_u[k], self.ocp.parameters(k), self.ocp.step())
+                .rk4(&xs[k], &us[k], self.ocp.parameters(k), self.ocp.step())
                 .map_err(|source| SolverError::Model { stage: k, source })?;
-            infeas += (next - trial_x[k + 1]).lp_norm(1);
-            let (lb, ub) = self.ocp.input_bounds(k);
+            infeas += (next - xs[k + 1]).lp_norm(1);
+            let (lbu, ubu) = self.ocp.input_bounds(k);
             for j in 0..NU {
-                infeas += (lb[j] - trial_u[k][j]).max(0.0) + (trial_u[k][j] - ub[j]).max(0.0);
+                infeas += outside(us[k][j], lbu[j], ubu[j]);
+            }
+            let (lg, ug) = self.ocp.general_bounds(k);
+            for g in 0..c.nrows() {
+                let value = (0..NX).map(|j| c[(g, j)] * xs[k][j]).sum::<f64>()
+                    + (0..NU).map(|j| d[(g, j)] * us[k][j]).sum::<f64>();
+                infeas += outside(value, lg[g], ug[g]);
             }
         }
-        Ok(self.ocp.cost(&trial_x, &trial_u) + mu * infeas)
+        Ok((self.ocp.cost_with(xs, us, &mut self.cost_scratch), infeas))
     }
 
     fn line_search(&mut self) -> Result<f64, SolverError> {
+        // The penalty must exceed every multiplier for the L1 merit to be
+        // exact.
         let m = &self.step;
+        let largest = |v: &[SVector<f64, NU>]| v.iter().map(|v| v.amax()).fold(0.0, f64::max);
+        let largest_dyn = |v: &[DVector<f64>]| v.iter().map(|v| v.amax()).fold(0.0, f64::max);
         let mu = 1.0
             + m.pi.iter().map(|v| v.amax()).fold(0.0, f64::max)
-            + m.lam_lbu.iter().chain(m.lam_ubu.iter()).map(|v| v.amax()).fold(0.0, f64::max);
-        let phi0 = self.merit(0.0, mu)?;
+            + largest(&m.lam_lbu).max(largest(&m.lam_ubu))
+            + largest_dyn(&m.lam_lbx).max(largest_dyn(&m.lam_ubx))
+            + largest_dyn(&m.lam_lg).max(largest_dyn(&m.lam_ug));
+        let (cost0, infeas0) = self.merit_parts(0.0)?;
+        let phi0 = cost0 + mu * infeas0;
+        // Directional derivative of the merit along a step that satisfies
+        // the linearised constraints: ∇J'Δz − mu·infeasibility (the QP's
+        // gradients are the cost's at the iterate).
+        let n = self.ocp.horizon();
+        let mut slope = -mu * infeas0;
+        for k in 0..n {
+            slope += self.qp.q[k].dot(&self.step.x[k]) + self.qp.r[k].dot(&self.step.u[k]);
+        }
+        slope += self.qp.q[n].dot(&self.step.x[n]);
+        if slope >= 0.0 {
+            return Ok(1.0); // not a descent direction for this penalty: a full step, as without the search
+        }
         let mut alpha = 1.0;
         while alpha > self.settings.min_step {
-            if self.merit(alpha, mu)? <= phi0 * (1.0 - 1e-4 * alpha) || phi0 == 0.0 {
+            let (cost, infeas) = self.merit_parts(alpha)?;
+            if cost + mu * infeas <= phi0 + 1e-4 * alpha * slope {
                 return Ok(alpha);
             }
             alpha *= 0.5;

@@ -106,6 +106,36 @@ fn solve_path_allocates_nothing() {
     assert!(sqp_iterations > 100, "the loop must exercise the SQP path");
     assert_eq!(during, 0, "the solve path allocated");
 
+    // SQP with the line search (merit evaluations on the trial point).
+    let settings = SqpSettings { line_search: true, ..SqpSettings::default() };
+    let mut solver = quadrotor::Solver::with_riccati(config.build().unwrap(), settings).unwrap();
+    // Hover at the origin as the reference, level attitude.
+    yref.fill(0.0);
+    yref[6] = 1.0;
+    yref[13..].copy_from_slice(&hover);
+    yref_e.fill(0.0);
+    yref_e[3] = 1.0;
+    for k in 0..config.horizon {
+        solver.ocp_mut().set_yref(k, &yref).unwrap();
+    }
+    solver.ocp_mut().set_yref_e(&yref_e).unwrap();
+    let mut x0 = SVector::<f64, 13>::zeros();
+    x0[quadrotor::state::QW] = 1.0;
+    solver.set_constant_guess(&x0, &SVector::from(config.hover_input())).unwrap();
+    COUNTED.with(|c| c.set(true));
+    let before = allocations();
+    let mut line_search_iterations = 0;
+    for step in 0..20 {
+        x0[quadrotor::state::PX] = 0.05 * (step as f64).sin();
+        solver.ocp_mut().set_x0(x0.as_slice()).unwrap();
+        line_search_iterations += solver.solve().unwrap().sqp_iterations;
+    }
+    let during = allocations() - before;
+    COUNTED.with(|c| c.set(false));
+    println!("{line_search_iterations} SQP iterations with the line search: {during} allocations");
+    assert!(line_search_iterations >= 20);
+    assert_eq!(during, 0, "the line search allocated");
+
     // The counter sees an allocation on this thread.
     COUNTED.with(|c| c.set(true));
     let before = allocations();

@@ -828,25 +828,33 @@ fn active_state_and_general_constraints_hold_at_the_solution() {
     // Cap the altitude 1 cm below the unconstrained optimum at the end, and
     // the thrust at 0.3 N (the optimum uses 0.24..0.33 N; hover is 0.265 N).
     let cap = star.x[n][state::PZ] - 0.01;
-    let mut ocp = constrained_ocp(&instance, vec![state::PZ], 1);
-    let mut d = [0.0; NU];
-    d[input::FZ] = 1.0;
-    ocp.set_general_constraints(&[0.0; NX], &d).unwrap();
-    for k in 1..=n {
-        ocp.set_state_bounds(k, &[-INF], &[cap]).unwrap();
+    let mut solutions = Vec::new();
+    // Full steps and the line search (whose merit counts the state and
+    // general rows too) reach the same constrained optimum.
+    for line_search in [false, true] {
+        let mut ocp = constrained_ocp(&instance, vec![state::PZ], 1);
+        let mut d = [0.0; NU];
+        d[input::FZ] = 1.0;
+        ocp.set_general_constraints(&[0.0; NX], &d).unwrap();
+        for k in 1..=n {
+            ocp.set_state_bounds(k, &[-INF], &[cap]).unwrap();
+        }
+        for k in 0..n {
+            ocp.set_general_bounds(k, &[-INF], &[0.3]).unwrap();
+        }
+        let mut solver = constrained_solver(ocp, &instance, SqpSettings { line_search, ..tight() });
+        let report = solver.solve().unwrap();
+        assert_eq!(report.status, SqpStatus::Converged, "line search {line_search}: {report:?}");
+        assert!(report.residuals.max() <= 1e-10);
+        let top = solver.states().iter().map(|x| x[state::PZ]).fold(-INF, f64::max);
+        let thrust = solver.inputs().iter().map(|u| u[input::FZ]).fold(-INF, f64::max);
+        assert!((cap - 1e-6..=cap + 1e-9).contains(&top), "altitude cap {cap} not active: max pz {top}");
+        assert!((0.3 - 1e-6..=0.3 + 1e-9).contains(&thrust), "thrust cap not active: max fz {thrust}");
+        assert!(solver.cost() > star.cost, "constraints cannot lower the cost");
+        solutions.push((solver.states().to_vec(), solver.inputs().to_vec()));
     }
-    for k in 0..n {
-        ocp.set_general_bounds(k, &[-INF], &[0.3]).unwrap();
-    }
-    let mut solver = constrained_solver(ocp, &instance, tight());
-    let report = solver.solve().unwrap();
-    assert_eq!(report.status, SqpStatus::Converged, "{report:?}");
-    assert!(report.residuals.max() <= 1e-10);
-    let top = solver.states().iter().map(|x| x[state::PZ]).fold(-INF, f64::max);
-    let thrust = solver.inputs().iter().map(|u| u[input::FZ]).fold(-INF, f64::max);
-    assert!((cap - 1e-6..=cap + 1e-9).contains(&top), "altitude cap {cap} not active: max pz {top}");
-    assert!((0.3 - 1e-6..=0.3 + 1e-9).contains(&thrust), "thrust cap not active: max fz {thrust}");
-    assert!(solver.cost() > star.cost, "constraints cannot lower the cost");
+    let (dx, du) = (max_diff(&solutions[0].0, &solutions[1].0), max_diff(&solutions[0].1, &solutions[1].1));
+    assert!(dx <= 1e-8 && du <= 1e-8, "full steps and line search differ: {dx:e}, {du:e}");
 }
 
 #[test]
