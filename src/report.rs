@@ -137,6 +137,9 @@ pub struct Summary {
     pub sqp_iterations: IterStats,
     /// QP iterations per step (summed over its SQP iterations).
     pub qp_iterations: IterStats,
+    /// Factorisations per RTI feedback (0 = the hot start did it without
+    /// one); `null` for SQP.
+    pub feedback_factorizations: Option<IterStats>,
     /// SQP steps that stopped at the iteration limit.
     pub max_iteration_steps: usize,
     /// Steps whose solver call failed.
@@ -225,6 +228,7 @@ impl Summary {
             feedback_ms: phase(|s| s.feedback_ms),
             sqp_iterations: IterStats::of(steps.iter().map(|s| s.sqp_iterations)),
             qp_iterations: IterStats::of(steps.iter().map(|s| s.qp_iterations)),
+            feedback_factorizations: rti.then(|| IterStats::of(steps.iter().map(|s| s.feedback_factorizations))),
             max_iteration_steps: steps.iter().filter(|s| s.status == StepStatus::MaxIterations).count(),
             failed_steps: steps.iter().filter(|s| s.status == StepStatus::Failed).count(),
             saturation,
@@ -296,15 +300,15 @@ pub fn markdown_table(summaries: &[Summary]) -> String {
 #[must_use]
 pub fn rti_phase_table(summaries: &[Summary]) -> String {
     let mut out = String::from(
-        "| scenario | plant | prepare ms mean / p50 / p99 / max | feedback ms mean / p50 / p99 / max |\n|---|---|---|---|\n",
+        "| scenario | plant | prepare ms mean / p50 / p99 / max | feedback ms mean / p50 / p99 / max | feedback factorisations mean / max |\n|---|---|---|---|---|\n",
     );
     let mut any = false;
     for s in summaries {
-        if let (Some(p), Some(f)) = (&s.prepare_ms, &s.feedback_ms) {
+        if let (Some(p), Some(f), Some(fact)) = (&s.prepare_ms, &s.feedback_ms, &s.feedback_factorizations) {
             any = true;
             out += &format!(
-                "| {} | {} | {:.3} / {:.3} / {:.3} / {:.3} | {:.3} / {:.3} / {:.3} / {:.3} |\n",
-                s.scenario, s.plant, p.mean, p.p50, p.p99, p.max, f.mean, f.p50, f.p99, f.max
+                "| {} | {} | {:.3} / {:.3} / {:.3} / {:.3} | {:.3} / {:.3} / {:.3} / {:.3} | {:.2} / {} |\n",
+                s.scenario, s.plant, p.mean, p.p50, p.p99, p.max, f.mean, f.p50, f.p99, f.max, fact.mean, fact.max
             );
         }
     }

@@ -151,6 +151,14 @@ fn rti_wind_sweep_reports_offset() {
         assert!((s.final_error_m - want_final).abs() < 5e-3, "wind {f}: final error {}", s.final_error_m);
         assert!(!s.lost && !s.flipped);
         assert!(s.final_error_m > last_final, "the offset grows with the force");
+        // The wind is not in the model, so every measurement is off the
+        // prediction; the hot start must still finish without factorising.
+        let factorizations = s.feedback_factorizations.as_ref().unwrap();
+        println!(
+            "wind {f:.2} m g: feedback factorisations mean {:.3}, max {}",
+            factorizations.mean, factorizations.max
+        );
+        assert!(factorizations.mean < 0.05, "wind {f}: {factorizations:?} factorisations per feedback");
         last_final = s.final_error_m;
     }
 }

@@ -181,6 +181,9 @@ pub struct StepRecord {
     pub sqp_iterations: usize,
     /// QP interior-point iterations, summed.
     pub qp_iterations: usize,
+    /// Factorisations in the RTI feedback (0 when the hot start needed
+    /// none); 0 in SQP mode.
+    pub feedback_factorizations: usize,
     /// How the solver call ended.
     pub status: StepStatus,
     /// Each input at (within 1e-6 of its range of) a bound.
@@ -333,6 +336,10 @@ pub fn fly(
                 (result, t0.elapsed().as_secs_f64() * 1e3, 0.0, 0.0)
             }
         };
+        let feedback_factorizations = match (&outcome, config.mode) {
+            (Ok(report), SolverMode::Rti) => report.qp_factorizations,
+            _ => 0,
+        };
         let (status, sqp_iterations, qp_iterations) = match &outcome {
             Ok(report) => (
                 match report.status {
@@ -365,6 +372,7 @@ pub fn fly(
             feedback_ms,
             sqp_iterations,
             qp_iterations,
+            feedback_factorizations,
             status,
             saturated,
             f_ext,
