@@ -835,28 +835,50 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 self.pi[k] = self.pi_new[k];
             }
         }
-        let thr = self.settings.min_initial_slack;
+        // Slacks as Mehrotra starts them: those of the LQR solution, all
+        // shifted by 1.5 times the worst violation, so that every slack is
+        // positive and none is tiny next to the violations; multipliers on
+        // the central path at μ0 = the mean slack. (Clamping violated
+        // slacks at a floor instead left a large primal residual and a
+        // badly centred start: 16 iterations on the benchmark QP, 9-10 now.)
+        let mut worst_raw = f64::INFINITY;
         for k in 0..=n {
             let u = (k < n).then(|| &self.u[k]);
             let rows = &mut self.rows[k];
             for r in 0..rows.len() {
                 let v = Self::row_value(qp, rows.kind[r], &self.x[k], u);
-                // Scale the floor by the width of the range so that narrow
-                // boxes (torques of a few mN m) start well inside.
-                let width = rows.ub[r] - rows.lb[r];
-                let floor = if width.is_finite() { thr.min(0.25 * width).max(1e-12) } else { thr };
                 if rows.has_lb[r] {
-                    rows.t_l[r] = (v - rows.lb[r]).max(floor);
-                    rows.lam_l[r] = 1.0 / rows.t_l[r].max(1e-8);
+                    rows.t_l[r] = v - rows.lb[r];
+                    worst_raw = worst_raw.min(rows.t_l[r]);
                 }
                 if rows.has_ub[r] {
-                    rows.t_u[r] = (rows.ub[r] - v).max(floor);
-                    rows.lam_u[r] = 1.0 / rows.t_u[r].max(1e-8);
+                    rows.t_u[r] = rows.ub[r] - v;
+                    worst_raw = worst_raw.min(rows.t_u[r]);
                 }
             }
         }
-        // Centre: λ t = μ0 for every row.
-        let mu0 = self.mean_complementarity().max(1e-8);
+        let shift = (-1.5 * worst_raw).max(0.0);
+        let thr = self.settings.min_initial_slack;
+        let (mut sum, mut m) = (0.0, 0usize);
+        for rows in &mut self.rows {
+            for r in 0..rows.len() {
+                // A floor keeps a slack that sits exactly on its bound off
+                // zero; narrow boxes (torques of a few mN m) get a narrow one.
+                let width = rows.ub[r] - rows.lb[r];
+                let floor = if width.is_finite() { thr.min(0.25 * width).max(1e-12) } else { thr };
+                if rows.has_lb[r] {
+                    rows.t_l[r] = (rows.t_l[r] + shift).max(floor);
+                    sum += rows.t_l[r];
+                    m += 1;
+                }
+                if rows.has_ub[r] {
+                    rows.t_u[r] = (rows.t_u[r] + shift).max(floor);
+                    sum += rows.t_u[r];
+                    m += 1;
+                }
+            }
+        }
+        let mu0 = if m == 0 { 1.0 } else { sum / m as f64 };
         for rows in &mut self.rows {
             for r in 0..rows.len() {
                 if rows.has_lb[r] {
