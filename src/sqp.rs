@@ -198,6 +198,9 @@ pub struct SolveReport {
     /// (fewer than `qp_iterations` when a hot-started feedback reused the
     /// factorisation of [`Solver::prepare`]).
     pub qp_factorizations: usize,
+    /// The shortest step length taken (1 with full steps; below 1 when the
+    /// line search backtracked).
+    pub shortest_step: f64,
     /// Residuals at the last linearisation point.
     pub residuals: Residuals,
     /// Time per phase.
@@ -318,7 +321,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     /// bounds, parameters, x̂). Changing the general constraint matrices
     /// here has effect at the next [`Solver::prepare`] or [`Solver::solve`].
     pub fn ocp_mut(&mut self) -> &mut Ocp<NX, NU, NP> {
-        self.prepared = false;
+        self.invalidate_prepared();
         &mut self.ocp
     }
 
@@ -405,7 +408,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         self.x.copy_from_slice(xs);
         self.u.copy_from_slice(us);
         self.reset_multipliers();
-        self.prepared = false;
+        self.invalidate_prepared();
         Ok(())
     }
 
@@ -447,7 +450,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         for nodes in [&mut self.mult.lam_lbx, &mut self.mult.lam_ubx, &mut self.mult.lam_lg, &mut self.mult.lam_ug] {
             shift_dynamic_nodes(nodes, theta);
         }
-        self.prepared = false;
+        self.invalidate_prepared();
         Ok(())
     }
 
@@ -479,6 +482,14 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             self.x[0] = x;
         }
         Ok(())
+    }
+
+    /// Forgets the preparation: the data or the iterate changed, so the
+    /// next QP is not the prepared one with a new x̂, and the engine must
+    /// not hot-start it.
+    fn invalidate_prepared(&mut self) {
+        self.prepared = false;
+        self.engine.cancel_hot_start();
     }
 
     /// Linearises stage `k` into the QP (dynamics, cost gradient, bounds).
@@ -691,8 +702,12 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             slope += self.qp.q[k].dot(&self.step.x[k]) + self.qp.r[k].dot(&self.step.u[k]);
         }
         slope += self.qp.q[n].dot(&self.step.x[n]);
-        if slope >= 0.0 {
-            return Ok(1.0); // not a descent direction for this penalty: a full step, as without the search
+        // Not a descent direction for this penalty, or a predicted decrease
+        // below what the merit can resolve (near a solution the defects are
+        // round-off and so is mu times their norm): a full step, as without
+        // the search.
+        if slope >= -1e-10 * phi0.abs() {
+            return Ok(1.0);
         }
         let mut alpha = 1.0;
         while alpha > self.settings.min_step {
@@ -713,8 +728,10 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     /// the last accepted step and the solver stays usable.
     pub fn solve(&mut self) -> Result<SolveReport, SolverError> {
         let start = Instant::now();
+        self.invalidate_prepared();
         let mut timings = Timings::default();
         let (mut qp_iterations, mut qp_factorizations, mut status) = (0, 0, SqpStatus::MaxIterations);
+        let mut shortest_step = 1.0f64;
         let mut iteration = 0;
         loop {
             let t = Instant::now();
@@ -735,16 +752,18 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             qp_factorizations += stats.factorizations;
             timings.qp += t.elapsed();
             let alpha = if self.settings.line_search { self.line_search()? } else { 1.0 };
+            shortest_step = shortest_step.min(alpha);
             self.apply_step(alpha);
             iteration += 1;
         }
-        self.prepared = false;
+        self.invalidate_prepared();
         timings.total = start.elapsed();
         Ok(SolveReport {
             status,
             sqp_iterations: iteration,
             qp_iterations,
             qp_factorizations,
+            shortest_step,
             residuals: self.last_residuals,
             timings,
         })
@@ -757,7 +776,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     /// [`SolverError::Model`]; the solver stays usable.
     pub fn prepare(&mut self) -> Result<SolveReport, SolverError> {
         let start = Instant::now();
-        self.prepared = false;
+        self.invalidate_prepared();
         self.linearize()?;
         self.last_residuals = self.compute_residuals();
         let linearization = start.elapsed();
@@ -781,6 +800,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             sqp_iterations: 0,
             qp_iterations,
             qp_factorizations,
+            shortest_step: 1.0,
             residuals: self.last_residuals,
             timings: Timings { linearization, qp: qp_time, total: start.elapsed() },
         })
@@ -796,21 +816,28 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         let start = Instant::now();
         self.ocp.set_x0(x0)?;
         let mut timings = Timings::default();
+        // Work of a preparation done here counts in this report.
+        let (mut qp_iterations, mut qp_factorizations) = (0, 0);
         if !self.prepared {
-            timings.linearization = self.prepare()?.timings.linearization;
+            let prepared = self.prepare()?;
+            timings.linearization = prepared.timings.linearization;
+            timings.qp = prepared.timings.qp;
+            qp_iterations = prepared.qp_iterations;
+            qp_factorizations = prepared.qp_factorizations;
         }
         self.qp.x0 = self.ocp.x0() - self.x[0];
         let t = Instant::now();
         let stats = self.solve_qp(0)?;
-        timings.qp = t.elapsed();
+        timings.qp += t.elapsed();
         self.apply_step(1.0);
-        self.prepared = false;
+        self.invalidate_prepared();
         timings.total = start.elapsed();
         Ok(SolveReport {
             status: SqpStatus::RtiStep,
             sqp_iterations: 1,
-            qp_iterations: stats.iterations,
-            qp_factorizations: stats.factorizations,
+            qp_iterations: qp_iterations + stats.iterations,
+            qp_factorizations: qp_factorizations + stats.factorizations,
+            shortest_step: 1.0,
             residuals: self.last_residuals,
             timings,
         })

@@ -153,6 +153,7 @@ fn rti_wind_sweep_reports_offset() {
         assert!(s.final_error_m > last_final, "the offset grows with the force");
         // The wind is not in the model, so every measurement is off the
         // prediction; the hot start must still finish without factorising.
+        assert_eq!(s.failed_steps, 0, "wind {f}: a failed step would count as no factorisation");
         let factorizations = s.feedback_factorizations.as_ref().unwrap();
         println!(
             "wind {f:.2} m g: feedback factorisations mean {:.3}, max {}",

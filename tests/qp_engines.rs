@@ -217,37 +217,46 @@ fn warm_started_riccati_matches_clarabel_on_sequences() {
     println!("warm-started sequences: worst |Riccati - Clarabel| {worst:.2e}");
 }
 
+fn all_finite(s: &OcpQpSolution<NX, NU>) -> bool {
+    s.x.iter().chain(&s.pi).all(|v| v.iter().all(|e| e.is_finite()))
+        && s.u.iter().all(|v| v.iter().all(|e| e.is_finite()))
+}
+
 #[test]
 fn hot_started_riccati_matches_clarabel_for_a_new_x0() {
     // RTI's feedback: the same QP solved again for a new x0 after
     // `hot_start_next`. The answer must be the new QP's (Clarabel from
     // scratch); for small changes it must mostly come without a
-    // factorisation (16 of 20 here at the strict default tolerances: rows
-    // that were nearly active can push the roll-out off tolerance, and then
-    // interior-point iterations finish the job).
+    // factorisation. At the strict default tolerances rows that were nearly
+    // active can push the roll-out off tolerance, and interior-point
+    // iterations then finish the job.
     let mut rng = StdRng::seed_from_u64(23);
-    let (mut worst, mut hot, mut small) = (0.0f64, 0, 0);
-    for case in 0..60 {
-        let mut qp = random_qp(&mut rng, 5 + case % 20, case % 2 == 0, case % 3);
+    let mut worst = 0.0f64;
+    // Per number of general rows: (small changes, solved without factorising).
+    let mut hot = [(0usize, 0usize); 3];
+    for case in 0..180 {
+        let ng = case % 3;
+        let mut qp = random_qp(&mut rng, 5 + case % 20, (case / 3) % 2 == 0, ng);
         let dims = qp.dims.clone();
         let mut riccati = RiccatiQp::<NX, NU>::new(dims.clone(), RiccatiSettings::default());
         let (mut a, mut b) = (OcpQpSolution::new(&dims), OcpQpSolution::new(&dims));
         if riccati.solve(&qp, &mut a).is_err() {
             continue; // an infeasible draw
         }
-        let change = [1e-6, 1e-3, 1e-1][case % 3];
+        let change = [1e-6, 1e-3, 1e-1][(case / 6) % 3];
         riccati.hot_start_next();
         qp.x0 += uniform::<NX, 1>(&mut rng, change);
         let mut clarabel = ClarabelQp::<NX, NU>::new(ClarabelSettings::default());
         match (riccati.solve(&qp, &mut a), clarabel.solve(&qp, &mut b)) {
             (Ok(stats), Ok(_)) => {
+                assert!(all_finite(&a), "case {case}: non-finite hot-started solution");
                 let diff = max_diff(&a, &b);
                 assert!(diff <= 1e-6, "case {case}: hot-started Riccati differs by {diff:e}");
                 assert!(kkt_residual(&qp, &a) <= 1e-6, "case {case}: KKT");
                 worst = worst.max(diff);
                 if change <= 1e-6 {
-                    small += 1;
-                    hot += usize::from(stats.factorizations == 0);
+                    hot[ng].0 += 1;
+                    hot[ng].1 += usize::from(stats.factorizations == 0);
                 }
             }
             (Err(QpError::Infeasible), Err(QpError::Infeasible)) => {}
@@ -257,7 +266,63 @@ fn hot_started_riccati_matches_clarabel_for_a_new_x0() {
         riccati.solve(&qp, &mut a).unwrap();
     }
     println!(
-        "hot starts: worst |Riccati - Clarabel| {worst:.2e}; {hot} of {small} small changes without factorisation"
+        "hot starts: worst |Riccati - Clarabel| {worst:.2e}; small changes without factorisation (solved / tried) by general rows 0, 1, 2: {hot:?}"
     );
-    assert!(small >= 15 && hot * 3 >= small * 2, "only {hot} of {small} hot starts needed no factorisation");
+    let (tried, solved) = hot.iter().fold((0, 0), |(t, s), h| (t + h.0, s + h.1));
+    assert!(hot.iter().all(|h| h.0 >= 10 && h.1 * 2 >= h.0), "{hot:?}");
+    assert!(solved * 3 >= tried * 2, "only {solved} of {tried} hot starts needed no factorisation");
+}
+
+#[test]
+fn hot_start_on_non_finite_data_is_an_error_not_a_nan_solution() {
+    // A caller that breaks the hot-start contract with a NaN: the engine
+    // must not return it as a solution, and must stay usable.
+    let mut rng = StdRng::seed_from_u64(29);
+    for case in 0..20 {
+        let mut qp = random_qp(&mut rng, 10, false, case % 2);
+        let dims = qp.dims.clone();
+        let mut riccati = RiccatiQp::<NX, NU>::new(dims.clone(), RiccatiSettings::default());
+        let mut a = OcpQpSolution::new(&dims);
+        if riccati.solve(&qp, &mut a).is_err() {
+            continue;
+        }
+        riccati.hot_start_next();
+        let good = qp.clone();
+        qp.A[7][(1, 2)] = f64::NAN;
+        qp.x0 += uniform::<NX, 1>(&mut rng, 1e-6);
+        match riccati.solve(&qp, &mut a) {
+            Err(QpError::Numerical(_)) => {}
+            other => panic!("case {case}: NaN in A after a hot-start hint gave {other:?}"),
+        }
+        riccati.solve(&good, &mut a).unwrap();
+        assert!(all_finite(&a));
+    }
+}
+
+/// Many cold solves (no warm-start fallback behind them): every QP Clarabel
+/// solves, the Riccati engine solves too, with the same answer. (A step
+/// fraction allowed to reach 1 once failed 5 of these with NaN.)
+#[test]
+fn cold_riccati_solves_thousands_of_random_qps() {
+    let mut rng = StdRng::seed_from_u64(1234);
+    let (mut solved, mut worst) = (0, 0.0f64);
+    for case in 0..3000 {
+        let qp = random_qp(&mut rng, [1, 2, 5, 10, 20, 40][case % 6], case % 2 == 0, case % 3);
+        let dims = qp.dims.clone();
+        let settings = RiccatiSettings { warm_start: false, ..RiccatiSettings::default() };
+        let mut riccati = RiccatiQp::<NX, NU>::new(dims.clone(), settings);
+        let (mut a, mut b) = (OcpQpSolution::new(&dims), OcpQpSolution::new(&dims));
+        let mut clarabel = ClarabelQp::<NX, NU>::new(ClarabelSettings::default());
+        match (riccati.solve(&qp, &mut a), clarabel.solve(&qp, &mut b)) {
+            (Ok(_), Ok(_)) => {
+                solved += 1;
+                worst = worst.max(max_diff(&a, &b));
+                assert!(all_finite(&a) && max_diff(&a, &b) <= 1e-6, "case {case}: {:e}", max_diff(&a, &b));
+            }
+            (Err(QpError::Infeasible), Err(QpError::Infeasible)) => {}
+            (ra, rb) => panic!("case {case}: {ra:?} vs {rb:?}"),
+        }
+    }
+    println!("{solved} of 3000 cold random QPs solved by both, worst |Riccati - Clarabel| {worst:.2e}");
+    assert!(solved > 2500);
 }

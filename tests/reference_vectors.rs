@@ -116,3 +116,33 @@ fn cold_start_from_hover_converges_with_default_settings() {
         println!("{engine:?} {}: converged in {} iterations", path.display(), report.sqp_iterations);
     }
 }
+
+/// The line search backtracks from a far guess (no thrust anywhere on the
+/// saturated vector), converges, and lands on the full-step solution; from
+/// the hover guess it takes full steps, so it costs no iterations.
+#[test]
+fn line_search_backtracks_far_away_and_reaches_the_same_solution() {
+    let path = reference_files().into_iter().find(|p| p.ends_with("circle_t0.50_saturated.json")).unwrap();
+    let instance = Instance::load(&path).unwrap();
+    let tight =
+        |line_search| SqpSettings { line_search, max_iter: 200, ..SqpSettings::default() }.with_tolerance(1e-10);
+    let mut full = solver_for(&instance, tight(false), Engine::Riccati);
+    let full_report = full.solve().unwrap();
+    let mut searched = solver_for(&instance, tight(true), Engine::Riccati);
+    let near = searched.solve().unwrap();
+    assert_eq!(near.shortest_step, 1.0, "from the hover guess every step is full");
+    assert_eq!(near.sqp_iterations, full_report.sqp_iterations);
+    let mut hover = SVector::<f64, 13>::zeros();
+    hover[quadrotor::state::QW] = 1.0;
+    searched.set_constant_guess(&hover, &SVector::zeros()).unwrap();
+    let far = searched.solve().unwrap();
+    println!(
+        "line search from zero thrust: {:?} in {} iterations, shortest step {}",
+        far.status, far.sqp_iterations, far.shortest_step
+    );
+    assert_eq!(far.status, SqpStatus::Converged);
+    assert!(far.shortest_step < 1.0, "the search must have backtracked");
+    let dx = full.states().iter().zip(searched.states()).map(|(a, b)| (a - b).amax()).fold(0.0, f64::max);
+    let du = full.inputs().iter().zip(searched.inputs()).map(|(a, b)| (a - b).amax()).fold(0.0, f64::max);
+    assert!(dx <= 1e-8 && du <= 1e-8, "different solutions: {dx:e}, {du:e}");
+}

@@ -1127,36 +1127,45 @@ fn residuals_are_within_tolerance_at_convergence_and_kkt_holds() {
 /// the feedback is one step on the speculative factorisation.
 #[test]
 fn speculative_prepare_changes_speed_not_answers() {
-    let instance = reference(CIRCLE);
-    let run = |speculative: bool, measurement_error: f64| {
-        let mut ocp = config(&instance).build().unwrap();
-        load_data(&mut ocp, &instance);
-        let settings = SqpSettings { speculative_prepare: speculative, ..SqpSettings::default() };
-        let mut solver = quadrotor::Solver::with_riccati(ocp, settings).unwrap();
-        cold_start(&mut solver, &instance);
-        let mut plant = quadrotor::Kernels::new().unwrap();
-        let (mut feedback_iterations, mut x0) = (0, SVector::<f64, NX>::from_column_slice(&instance.x0));
-        for step in 0..15 {
-            solver.prepare().unwrap();
-            feedback_iterations += solver.feedback(x0.as_slice()).unwrap().qp_factorizations;
-            // The model as the plant over 10 ms, measured with an error.
-            x0 = plant.rk4(&x0, solver.u0(), &SVector::from(default_parameters()), 0.01).unwrap();
-            x0[state::VX] += measurement_error * (step as f64).sin();
-            solver.shift_with_prediction(0.01).unwrap();
+    for name in [CIRCLE, SATURATED] {
+        let instance = reference(name);
+        // Per feedback, the factorisations it needed.
+        let run = |speculative: bool, measurement_error: f64| {
+            let mut ocp = config(&instance).build().unwrap();
+            load_data(&mut ocp, &instance);
+            let settings = SqpSettings { speculative_prepare: speculative, ..SqpSettings::default() };
+            let mut solver = quadrotor::Solver::with_riccati(ocp, settings).unwrap();
+            cold_start(&mut solver, &instance);
+            let mut plant = quadrotor::Kernels::new().unwrap();
+            let (mut factorizations, mut x0) = (Vec::new(), SVector::<f64, NX>::from_column_slice(&instance.x0));
+            for step in 0..15 {
+                solver.prepare().unwrap();
+                factorizations.push(solver.feedback(x0.as_slice()).unwrap().qp_factorizations);
+                // The model as the plant over 10 ms, measured with an error.
+                x0 = plant.rk4(&x0, solver.u0(), &SVector::from(default_parameters()), 0.01).unwrap();
+                x0[state::VX] += measurement_error * (step as f64).sin();
+                solver.shift_with_prediction(0.01).unwrap();
+            }
+            (solver.states().to_vec(), solver.inputs().to_vec(), factorizations)
+        };
+        for measurement_error in [1e-2, 1e-4] {
+            let (xs_a, us_a, hot) = run(true, measurement_error);
+            let (xs_b, us_b, plain) = run(false, measurement_error);
+            println!(
+                "{name}, measurement error {measurement_error} m/s: feedback factorisations {hot:?} with speculative prepare, {plain:?} without"
+            );
+            let (dx, du) = (max_diff(&xs_a, &xs_b), max_diff(&us_a, &us_b));
+            println!("max difference: states {dx:e}, inputs {du:e}");
+            // Both solve every QP to tolerance; over 15 steps the flat
+            // quaternion directions accumulate ~1e-7.
+            assert!(dx <= 1e-6 && du <= 1e-7, "{name}: {dx:e} {du:e}");
+            assert!(hot.iter().sum::<usize>() < plain.iter().sum(), "the hot start must save feedback factorisations");
+            assert!(plain[1..].iter().all(|&f| f >= 1), "without it every feedback factorises");
+            if name == CIRCLE {
+                // The first measurement is far from the cold guess; after that
+                // the roll-out finishes every feedback.
+                assert!(hot[1..].iter().all(|&f| f == 0), "{name}: {hot:?}");
+            }
         }
-        (solver.states().to_vec(), solver.inputs().to_vec(), feedback_iterations)
-    };
-    for measurement_error in [1e-2, 1e-4] {
-        let (xs_a, us_a, it_a) = run(true, measurement_error);
-        let (xs_b, us_b, it_b) = run(false, measurement_error);
-        println!(
-            "measurement error {measurement_error} m/s: feedback QP factorisations {it_a} with speculative prepare, {it_b} without"
-        );
-        let (dx, du) = (max_diff(&xs_a, &xs_b), max_diff(&us_a, &us_b));
-        println!("max difference: states {dx:e}, inputs {du:e}");
-        // Both solve every QP to tolerance; over 15 steps the flat quaternion
-        // directions accumulate ~1e-7.
-        assert!(dx <= 1e-6 && du <= 1e-7);
-        assert!(it_a < it_b, "the hot start must save feedback factorisations");
     }
 }

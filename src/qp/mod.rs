@@ -211,4 +211,8 @@ pub trait QpSolver<const NX: usize, const NU: usize>: Send {
     /// then the feedback solve with the measured state). Any QP is still
     /// solved to tolerance; the hint only chooses the starting point.
     fn hot_start_next(&mut self) {}
+
+    /// Withdraws a [`QpSolver::hot_start_next`] hint: the next QP may differ
+    /// in more than `x0`.
+    fn cancel_hot_start(&mut self) {}
 }

@@ -168,6 +168,21 @@ impl Rows {
     }
 }
 
+/// The largest step fraction: `1 − μ` rounds to 1 for μ < 1e-16, and a
+/// step all the way to the boundary leaves a zero slack (0/0 next).
+const MAX_STEP_FRACTION: f64 = 1.0 - 1e-10;
+
+/// `max` that keeps NaN (`f64::max` drops it, and a NaN residual must
+/// never pass a tolerance test).
+fn max_nan(a: f64, b: f64) -> f64 {
+    if a.is_nan() || b.is_nan() { f64::NAN } else { a.max(b) }
+}
+
+/// The largest absolute entry, NaN if there is one.
+fn amax_nan(values: &[f64]) -> f64 {
+    values.iter().fold(0.0, |m, v| max_nan(m, v.abs()))
+}
+
 /// Residual norms of an iterate.
 struct Residuals {
     primal: f64,
@@ -454,14 +469,14 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         let n = self.dims.n;
         // x_0 is pinned to x0 by the direction, so after a damped step it
         // can still be off.
-        let mut worst = (qp.x0 - self.x[0]).amax();
+        let mut worst = amax_nan((qp.x0 - self.x[0]).as_slice());
         for k in 0..n {
             self.r_dyn[k] = if self.primal_zero {
                 qp.b[k]
             } else {
                 qp.A[k] * self.x[k] + qp.B[k] * self.u[k] + qp.b[k] - self.x[k + 1]
             };
-            worst = worst.max(self.r_dyn[k].amax());
+            worst = max_nan(worst, amax_nan(self.r_dyn[k].as_slice()));
         }
         for k in 0..=n {
             let u = (k < n).then(|| &self.u[k]);
@@ -471,11 +486,11 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 rows.value[r] = v;
                 if rows.has_lb[r] {
                     rows.r_l[r] = v - rows.lb[r] - rows.t_l[r];
-                    worst = worst.max(rows.r_l[r].abs());
+                    worst = max_nan(worst, rows.r_l[r].abs());
                 }
                 if rows.has_ub[r] {
                     rows.r_u[r] = rows.ub[r] - v - rows.t_u[r];
-                    worst = worst.max(rows.r_u[r].abs());
+                    worst = max_nan(worst, rows.r_u[r].abs());
                 }
             }
         }
@@ -522,10 +537,10 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             }
             // x_0 is fixed: its stationarity is absorbed by the x0 multiplier.
             if k > 0 {
-                worst = worst.max(gx.amax());
+                worst = max_nan(worst, amax_nan(gx.as_slice()));
             }
             if k < n {
-                worst = worst.max(gu.amax());
+                worst = max_nan(worst, amax_nan(gu.as_slice()));
             }
         }
         worst
@@ -721,7 +736,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         let mut alpha = cap;
         let mut limit = |v: f64, dv: f64| {
             if dv < 0.0 {
-                alpha = alpha.min(-v / dv);
+                // Never negative, even if round-off left `v` below zero.
+                alpha = alpha.min((-v / dv).max(0.0));
             }
         };
         for rows in &self.rows {
@@ -1008,8 +1024,10 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             // residuals then vanish), else a fraction of the way to it.
             // The fraction goes to 1 with μ (as in IPOPT): with τ fixed at
             // 0.995, multipliers of inactive rows that the step sends to 0
-            // would hold every residual to a 200-fold cut per iteration.
-            let fraction = s.step_fraction.max(1.0 - mu);
+            // would hold every residual to a 200-fold cut per iteration. It
+            // stays below 1, or a blocking slack would land on 0 once
+            // 1 − μ rounds to 1.
+            let fraction = s.step_fraction.max(1.0 - mu).min(MAX_STEP_FRACTION);
             let alpha = (fraction * self.max_step(f64::INFINITY)).min(1.0);
             self.take_step(alpha);
         }
@@ -1203,5 +1221,9 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
 
     fn hot_start_next(&mut self) {
         self.hot = self.settings.warm_start && self.warm;
+    }
+
+    fn cancel_hot_start(&mut self) {
+        self.hot = false;
     }
 }
