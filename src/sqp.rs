@@ -16,7 +16,7 @@
 
 use std::time::{Duration, Instant};
 
-use nalgebra::{DVector, SVector};
+use nalgebra::{DMatrix, DVector, SVector};
 
 use crate::error::ModelError;
 use crate::model::{Kernels, Model, StepSensitivities};
@@ -516,8 +516,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             let (c, d) = self.ocp.general_constraints();
             let (lg, ug) = self.ocp.general_bounds(k);
             for g in 0..ng {
-                let value =
-                    (0..NX).map(|j| c[(g, j)] * x[j]).sum::<f64>() + (0..NU).map(|j| d[(g, j)] * u[j]).sum::<f64>();
+                let value = general_row_value(c, d, g, &x, &u);
                 qp.lg[k][g] = lg[g] - value;
                 qp.ug[k][g] = ug[g] - value;
             }
@@ -672,9 +671,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             }
             let (lg, ug) = self.ocp.general_bounds(k);
             for g in 0..c.nrows() {
-                let value = (0..NX).map(|j| c[(g, j)] * xs[k][j]).sum::<f64>()
-                    + (0..NU).map(|j| d[(g, j)] * us[k][j]).sum::<f64>();
-                infeas += outside(value, lg[g], ug[g]);
+                infeas += outside(general_row_value(c, d, g, &xs[k], &us[k]), lg[g], ug[g]);
             }
         }
         Ok((self.ocp.cost_with(xs, us, &mut self.cost_scratch), infeas))
@@ -842,6 +839,17 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             timings,
         })
     }
+}
+
+/// `C[g,:] x + D[g,:] u`, general constraint row `g` at `(x, u)`.
+fn general_row_value<const NX: usize, const NU: usize>(
+    c: &DMatrix<f64>,
+    d: &DMatrix<f64>,
+    g: usize,
+    x: &SVector<f64, NX>,
+    u: &SVector<f64, NU>,
+) -> f64 {
+    (0..NX).map(|j| c[(g, j)] * x[j]).sum::<f64>() + (0..NU).map(|j| d[(g, j)] * u[j]).sum::<f64>()
 }
 
 /// [`shift_nodes`] for runtime-sized vectors, in place (no allocation):

@@ -14,11 +14,11 @@
 //! What makes it fast in a control loop:
 //! - Warm start from the previous solution (the step starts at zero, the
 //!   multipliers carry over, lifted off the boundary), and a step fraction
-//!   `max(τ, 1 − μ)` that tends to 1 as the complementarity vanishes: with τ
-//!   fixed at 0.995 the multipliers of inactive rows, which every step sends
-//!   towards zero, would hold each residual to a 200-fold cut per iteration;
-//!   with it a warm-started QP whose active set does not change converges in
-//!   one iteration.
+//!   `max(τ, 1 − μ)` (kept below 1) that tends to 1 as the complementarity
+//!   vanishes: with τ fixed at 0.995 the multipliers of inactive rows, which
+//!   every step sends towards zero, would hold each residual to a 200-fold
+//!   cut per iteration; with it a warm-started QP whose active set does not
+//!   change converges in one iteration.
 //! - Hot start ([`QpSolver::hot_start_next`]): when the next QP is the last
 //!   one with a new `x0` (RTI feedback after a speculative solve in
 //!   prepare), the solution is corrected by the response of the last Newton
@@ -47,7 +47,7 @@ pub struct RiccatiSettings {
     /// Tolerance on the mean complementarity `t'λ / m`.
     pub tol_comp: f64,
     /// Fraction τ of the distance to the boundary a step may go (the
-    /// fraction used is `max(τ, 1 − μ)`).
+    /// fraction used is `max(τ, 1 − μ)`, at most `1 − 1e-10`).
     pub step_fraction: f64,
     /// Smallest initial slack.
     pub min_initial_slack: f64,
@@ -772,13 +772,6 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         if m == 0 { 0.0 } else { sum / m as f64 }
     }
 
-    /// Hot start for the same QP with a new `x0` after [`Self::hot_step`]
-    /// could not finish: keep the primal-dual point (the solution for the
-    /// predicted `x0`), lifted off the boundary as a warm start is.
-    fn initialize_hot(&mut self, qp: &OcpQp<NX, NU>) {
-        self.lift_off_boundary(qp);
-    }
-
     /// Warm start from the previous QP's solution: in an SQP or RTI loop the
     /// previous step has been applied, so the new step starts at zero; the
     /// multipliers and the active set carry over.
@@ -817,8 +810,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         }
     }
 
-    /// Starting point: the LQR solution without inequalities, slacks pushed
-    /// into the interior, multipliers on the central path with `μ = 1`-ish.
+    /// Starting point: the LQR solution without inequalities, its slacks
+    /// shifted into the interior, multipliers on the central path.
     fn initialize(&mut self, qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
         let n = self.dims.n;
         self.x.iter_mut().for_each(|v| v.fill(0.0));
@@ -1187,8 +1180,10 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
             if let Some(stats) = self.hot_step(qp, solution) {
                 return Ok(stats);
             }
+            // Go on from where the roll-out got to, lifted off the boundary
+            // as a warm start is.
             self.warm = true;
-            self.initialize_hot(qp);
+            self.lift_off_boundary(qp);
         } else if self.settings.warm_start && self.warm {
             self.factorized = false;
             self.initialize_warm(qp);
