@@ -28,9 +28,8 @@ use criterion::{Criterion, SamplingMode};
 use kestrel::benchmark::{QuadrotorOcpConfig, default_parameters};
 use kestrel::instance::Instance;
 use kestrel::models::quadrotor::{self, state};
-use kestrel::qp::QpSolver;
 use kestrel::qp::clarabel::{ClarabelQp, ClarabelSettings};
-use kestrel::qp::riccati::{RiccatiQp, RiccatiSettings};
+use kestrel::qp::riccati::RiccatiSettings;
 use kestrel::spec::BenchmarkSpec;
 use kestrel::sqp::{SqpSettings, SqpStatus};
 use nalgebra::SVector;
@@ -73,17 +72,16 @@ impl Engine {
         }
     }
 
-    fn build(
-        &self,
-        ocp: &kestrel::ocp::Ocp<{ quadrotor::NX }, { quadrotor::NU }, { quadrotor::NP }>,
-    ) -> Box<dyn QpSolver<{ quadrotor::NX }, { quadrotor::NU }>> {
+    /// The SQP solver for `ocp` on this engine.
+    fn solver(&self, ocp: quadrotor::Ocp) -> quadrotor::Solver {
+        let settings = SqpSettings::default();
         match self {
-            Engine::Riccati => {
-                let dims = kestrel::qp::QpDims { n: ocp.horizon(), idxbx: ocp.dims().idxbx.clone(), ng: ocp.dims().ng };
-                Box::new(RiccatiQp::new(dims, RiccatiSettings::realtime()))
+            Engine::Riccati => quadrotor::Solver::with_riccati_settings(ocp, settings, RiccatiSettings::realtime()),
+            Engine::Clarabel(clarabel) => {
+                quadrotor::Solver::new(ocp, settings, Box::new(ClarabelQp::new((**clarabel).clone())))
             }
-            Engine::Clarabel(settings) => Box::new(ClarabelQp::new((**settings).clone())),
         }
+        .unwrap()
     }
 }
 
@@ -99,8 +97,7 @@ fn solver(instance: &Instance, engine: Engine) -> quadrotor::Solver {
         ocp.set_yref(k, y).unwrap();
     }
     ocp.set_yref_e(&instance.yref_e).unwrap();
-    let qp = engine.build(&ocp);
-    quadrotor::Solver::new(ocp, SqpSettings::default(), qp).unwrap()
+    engine.solver(ocp)
 }
 
 fn rebuilding() -> ClarabelSettings {
