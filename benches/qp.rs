@@ -14,14 +14,14 @@ use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 use criterion::Criterion;
-use kestrel::benchmark::QuadrotorOcpConfig;
-use kestrel::models::quadrotor::{self, Quadrotor, state};
+use kestrel::nalgebra::SVector;
 use kestrel::qp::clarabel::{ClarabelQp, ClarabelSettings};
 use kestrel::qp::riccati::{RiccatiQp, RiccatiSettings};
 use kestrel::qp::{OcpQp, OcpQpSolution, QpDims, QpSolver};
-use kestrel::spec::BenchmarkSpec;
 use kestrel::{Model, StepSensitivities};
-use nalgebra::SVector;
+use kestrel_app::benchmark::QuadrotorOcpConfig;
+use kestrel_app::models::quadrotor::{self, Quadrotor, state};
+use kestrel_app::spec::BenchmarkSpec;
 
 const NX: usize = quadrotor::NX;
 const NU: usize = quadrotor::NU;

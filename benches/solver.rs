@@ -25,14 +25,14 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use criterion::{Criterion, SamplingMode};
-use kestrel::benchmark::{QuadrotorOcpConfig, default_parameters};
-use kestrel::instance::Instance;
-use kestrel::models::quadrotor::{self, state};
+use kestrel::nalgebra::SVector;
 use kestrel::qp::clarabel::{ClarabelQp, ClarabelSettings};
 use kestrel::qp::riccati::RiccatiSettings;
-use kestrel::spec::BenchmarkSpec;
 use kestrel::sqp::{SqpSettings, SqpStatus};
-use nalgebra::SVector;
+use kestrel_app::benchmark::{QuadrotorOcpConfig, default_parameters};
+use kestrel_app::instance::Instance;
+use kestrel_app::models::quadrotor::{self, state};
+use kestrel_app::spec::BenchmarkSpec;
 
 type X = SVector<f64, { quadrotor::NX }>;
 type U = SVector<f64, { quadrotor::NU }>;

@@ -8,12 +8,12 @@
 use std::time::Duration;
 
 use kestrel::Model;
-use kestrel::benchmark::QuadrotorOcpConfig;
-use kestrel::models::quadrotor::{self, Quadrotor};
+use kestrel::nalgebra::SVector;
 use kestrel::qp::riccati::RiccatiSettings;
-use kestrel::spec::BenchmarkSpec;
 use kestrel::sqp::SqpSettings;
-use nalgebra::SVector;
+use kestrel_app::benchmark::QuadrotorOcpConfig;
+use kestrel_app::models::quadrotor::{self, Quadrotor};
+use kestrel_app::spec::BenchmarkSpec;
 
 fn percentile(times: &mut [Duration], q: f64) -> f64 {
     times.sort();

@@ -3,11 +3,11 @@
 //! Stage output `y = [x; u]` (17), terminal output `y_e = [r; q]` (7),
 //! diagonal weights, box bounds on `u`: the problem the acados anchor solves.
 
-use crate::Model;
 use crate::instance::Instance;
 use crate::models::quadrotor::{self, Quadrotor};
-use crate::ocp::OcpError;
 use crate::spec::BenchmarkSpec;
+use kestrel::Model;
+use kestrel::ocp::OcpError;
 
 /// Stage cost outputs: all states and inputs.
 pub const NY: usize = quadrotor::NX + quadrotor::NU;

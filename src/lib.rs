@@ -1,17 +1,15 @@
-//! # kestrel
+//! # kestrel-app
 //!
-//! Code-generating nonlinear model predictive control. A model is declared
-//! once in Python with CasADi (`codegen/`); its continuous dynamics
-//! `x' = f(x, u, p)`, their Jacobians, the RK4 step
-//! `x+ = F(x, u, p, h)` and its forward sensitivities are emitted as C into
-//! `generated/<model>/`, compiled by `build.rs` and exposed here as typed
-//! Rust: one module per model in [`models`], implementing [`Model`], and
-//! evaluated through [`Kernels`].
+//! The `kestrel` command line and the quadrotor benchmark it flies, built on
+//! the [`kestrel`] runtime exactly as a downstream crate would be: the
+//! in-tree models come from `generated/` through `kestrel-build`, and
+//! everything here (spec, trajectories, plants, closed loop, reports, plots)
+//! uses the runtime's public API only.
 //!
 //! ```
-//! use kestrel::models::quadrotor::{self, Quadrotor};
 //! use kestrel::Model;
-//! use nalgebra::SVector;
+//! use kestrel::nalgebra::SVector;
+//! use kestrel_app::models::quadrotor::{self, Quadrotor};
 //!
 //! let mut kernels = quadrotor::Kernels::new()?;
 //! let p = Quadrotor::default_parameters();
@@ -23,27 +21,18 @@
 //! # Ok::<(), kestrel::ModelError>(())
 //! ```
 #![deny(missing_docs)]
-#![deny(unsafe_op_in_unsafe_fn)]
-#![warn(clippy::undocumented_unsafe_blocks)]
+#![deny(unsafe_code)]
 
 pub mod benchmark;
-pub mod casadi;
-pub mod error;
 pub mod instance;
-pub mod model;
-pub mod ocp;
-pub mod qp;
 pub mod report;
 pub mod sim;
 pub mod spec;
-pub mod sqp;
 pub mod trajectory;
 
-/// The generated models, one module each (written by `build.rs` from
-/// `generated/*/manifest.json`).
+/// The in-tree models (quadrotor, cart-pole), one module each, written by
+/// `kestrel-build` from `generated/*/manifest.json`.
+#[allow(unsafe_code)] // the generated FFI declarations
 pub mod models {
-    include!(concat!(env!("OUT_DIR"), "/models.rs"));
+    kestrel::include_models!();
 }
-
-pub use error::ModelError;
-pub use model::{Kernels, Model, StepSensitivities};

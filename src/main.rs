@@ -4,19 +4,19 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
-use nalgebra::SVector;
+use kestrel::nalgebra::SVector;
 use serde::Serialize;
 
 use indicatif::{ProgressBar, ProgressStyle};
-use kestrel::benchmark::QuadrotorOcpConfig;
-use kestrel::instance::Instance;
-use kestrel::models::quadrotor;
 use kestrel::qp::riccati::RiccatiSettings;
-use kestrel::report::{self, Summary};
-use kestrel::sim::scenario::{self, PlantKind, Scenario};
-use kestrel::sim::{ClosedLoopConfig, SolverMode, build_plant, fly};
-use kestrel::spec::BenchmarkSpec;
 use kestrel::sqp::{SqpSettings, SqpStatus};
+use kestrel_app::benchmark::QuadrotorOcpConfig;
+use kestrel_app::instance::Instance;
+use kestrel_app::models::quadrotor;
+use kestrel_app::report::{self, Summary};
+use kestrel_app::sim::scenario::{self, PlantKind, Scenario};
+use kestrel_app::sim::{ClosedLoopConfig, SolverMode, build_plant, fly};
+use kestrel_app::spec::BenchmarkSpec;
 
 #[derive(Parser)]
 #[command(name = "kestrel", version, about = "Code-generated NMPC: solve and fly the quadrotor benchmark")]

@@ -22,7 +22,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Matrix4, Vector3};
+use kestrel::nalgebra::{Matrix4, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::trajectory::{AscendCircle, Lemniscate3d, QuinticLine, Trajectory};
@@ -1114,7 +1114,7 @@ mod tests {
     fn mixer_matches_the_toml_and_inverts() {
         let v = BenchmarkSpec::builtin().vehicle;
         let m = v.mixer();
-        let rotors = nalgebra::Vector4::new(0.01, 0.02, 0.03, 0.05);
+        let rotors = kestrel::nalgebra::Vector4::new(0.01, 0.02, 0.03, 0.05);
         let u = m * rotors;
         let (l, k) = (v.arm, v.drag_ratio());
         let expected = [0.11, l * (0.02 - 0.05), l * (0.03 - 0.01), k * (0.01 - 0.02 + 0.03 - 0.05)];
@@ -1129,7 +1129,7 @@ mod tests {
         let mut lo = [f64::INFINITY; 4];
         let mut hi = [f64::NEG_INFINITY; 4];
         for corner in 0..16u32 {
-            let f = nalgebra::Vector4::from_fn(|i, _| if corner >> i & 1 == 1 { v.f_max() } else { 0.0 });
+            let f = kestrel::nalgebra::Vector4::from_fn(|i, _| if corner >> i & 1 == 1 { v.f_max() } else { 0.0 });
             let u = m * f;
             for i in 0..4 {
                 lo[i] = lo[i].min(u[i]);

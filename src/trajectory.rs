@@ -14,7 +14,7 @@
 
 use core::f64::consts::PI;
 
-use nalgebra::Vector3;
+use kestrel::nalgebra::Vector3;
 
 /// Quintic smoothstep `s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5` on `[0, 1]`:
 /// `s(0) = 0`, `s(1) = 1`, first and second derivatives zero at both ends.

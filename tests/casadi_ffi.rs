@@ -7,10 +7,10 @@ mod common;
 use std::path::PathBuf;
 
 use kestrel::model::{Kernel, StepSensitivities, vector_from_slice};
-use kestrel::models::cartpole::{self, Cartpole};
-use kestrel::models::quadrotor::{self, Quadrotor};
+use kestrel::nalgebra::SVector;
 use kestrel::{Kernels, Model, ModelError};
-use nalgebra::SVector;
+use kestrel_app::models::cartpole::{self, Cartpole};
+use kestrel_app::models::quadrotor::{self, Quadrotor};
 use rand::Rng;
 use serde_json::Value;
 
@@ -55,9 +55,9 @@ fn manifest_matches_bindings<M: Model<NX, NU, NP>, const NX: usize, const NU: us
     assert_eq!(functions.len(), 4);
     for (kind, def) in [("ode", defs.ode), ("ode_jac", defs.ode_jac), ("rk4", defs.rk4), ("rk4_sens", defs.rk4_sens)] {
         let f = functions.iter().find(|f| f["kind"] == kind).unwrap_or_else(|| panic!("no `{kind}` in manifest"));
-        assert_eq!(f["symbol"], def.symbol);
-        assert_eq!(def.symbol, format!("{}_{kind}", M::NAME));
-        for (key, ports) in [("inputs", def.inputs), ("outputs", def.outputs)] {
+        assert_eq!(f["symbol"], def.symbol());
+        assert_eq!(def.symbol(), format!("{}_{kind}", M::NAME));
+        for (key, ports) in [("inputs", def.inputs()), ("outputs", def.outputs())] {
             let listed = f[key].as_array().expect("ports");
             assert_eq!(listed.len(), ports.len(), "{kind} {key}");
             for (j, port) in listed.iter().zip(ports) {
@@ -70,15 +70,15 @@ fn manifest_matches_bindings<M: Model<NX, NU, NP>, const NX: usize, const NU: us
     // The port layout every model shares.
     let shapes = |ports: &[kestrel::casadi::PortShape]| ports.iter().map(|p| (p.name, p.len())).collect::<Vec<_>>();
     let xup = [("x", NX), ("u", NU), ("p", NP)];
-    assert_eq!(shapes(defs.ode.inputs), xup);
-    assert_eq!(shapes(defs.ode.outputs), [("xdot", NX)]);
-    assert_eq!(shapes(defs.ode_jac.inputs), xup);
-    assert_eq!(shapes(defs.ode_jac.outputs), [("xdot", NX), ("dfdx", NX * NX), ("dfdu", NX * NU)]);
+    assert_eq!(shapes(defs.ode.inputs()), xup);
+    assert_eq!(shapes(defs.ode.outputs()), [("xdot", NX)]);
+    assert_eq!(shapes(defs.ode_jac.inputs()), xup);
+    assert_eq!(shapes(defs.ode_jac.outputs()), [("xdot", NX), ("dfdx", NX * NX), ("dfdu", NX * NU)]);
     let xuph = [("x", NX), ("u", NU), ("p", NP), ("h", 1)];
-    assert_eq!(shapes(defs.rk4.inputs), xuph);
-    assert_eq!(shapes(defs.rk4.outputs), [("x_next", NX)]);
-    assert_eq!(shapes(defs.rk4_sens.inputs), xuph);
-    assert_eq!(shapes(defs.rk4_sens.outputs), [("x_next", NX), ("a", NX * NX), ("b", NX * NU)]);
+    assert_eq!(shapes(defs.rk4.inputs()), xuph);
+    assert_eq!(shapes(defs.rk4.outputs()), [("x_next", NX)]);
+    assert_eq!(shapes(defs.rk4_sens.inputs()), xuph);
+    assert_eq!(shapes(defs.rk4_sens.outputs()), [("x_next", NX), ("a", NX * NX), ("b", NX * NU)]);
     // The compiled functions agree (checked against the C sparsity by `new`).
     Kernels::<M, NX, NU, NP>::new().expect("compiled kernels match the manifest");
 }

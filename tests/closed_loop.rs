@@ -21,16 +21,16 @@
 
 use std::path::Path;
 
-use nalgebra::Vector3;
+use kestrel::nalgebra::Vector3;
 use serde_json::Value;
 
-use kestrel::models::quadrotor::{self, state};
-use kestrel::report::{self, Summary};
-use kestrel::sim::physics::{PhysicsPlant, PhysicsSettings};
-use kestrel::sim::plant::{Disturbance, Input, Plant, Rk4Plant, State, default_parameters, rest_state};
-use kestrel::sim::scenario::{self, PlantKind, Scenario, ScenarioFile};
-use kestrel::sim::{ClosedLoopConfig, SolverMode, fly_rk4};
-use kestrel::spec::BenchmarkSpec;
+use kestrel_app::models::quadrotor::{self, state};
+use kestrel_app::report::{self, Summary};
+use kestrel_app::sim::physics::{PhysicsPlant, PhysicsSettings};
+use kestrel_app::sim::plant::{Disturbance, Input, Plant, Rk4Plant, State, default_parameters, rest_state};
+use kestrel_app::sim::scenario::{self, PlantKind, Scenario, ScenarioFile};
+use kestrel_app::sim::{ClosedLoopConfig, SolverMode, fly_rk4};
+use kestrel_app::spec::BenchmarkSpec;
 
 fn anchor() -> Value {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/benchmark/acados_anchor_rmse.json");
@@ -62,7 +62,7 @@ fn riccati_and_clarabel_closed_loops_agree() {
     let config = ClosedLoopConfig::from_spec(&spec, SolverMode::Rti);
     let run = |mut solver: quadrotor::Solver| {
         let mut plant = Rk4Plant::at_rest(&config.ocp.params, config.plant_step, &scenario.trajectory.start()).unwrap();
-        Summary::of(&kestrel::sim::fly(&config, &scenario, &mut solver, &mut plant, |_, _| {}).unwrap())
+        Summary::of(&kestrel_app::sim::fly(&config, &scenario, &mut solver, &mut plant, |_, _| {}).unwrap())
     };
     let riccati = run(config.riccati_solver().unwrap());
     let clarabel = run(config.clarabel_solver().unwrap());
@@ -459,7 +459,7 @@ fn fly_physics(name: &str, mode: SolverMode) -> Summary {
     let mut plant =
         PhysicsPlant::at_rest(&spec.vehicle, config.plant_step, &sc.trajectory.start(), PhysicsSettings::default())
             .unwrap();
-    Summary::of(&kestrel::sim::fly(&config, &sc, &mut solver, &mut plant, |_, _| {}).unwrap())
+    Summary::of(&kestrel_app::sim::fly(&config, &sc, &mut solver, &mut plant, |_, _| {}).unwrap())
 }
 
 fn check_physics_bounds(name: &str, mode: SolverMode, bound: [f64; 3]) {
@@ -546,7 +546,7 @@ fn physics_rotors_clip_and_make_the_yaw_torque() {
     assert_eq!(plant.commanded_thrusts(&Input::new(10.0, 0.0, 0.0, 0.0)), [f_max; 4]);
     assert_eq!(plant.commanded_thrusts(&Input::new(-1.0, 0.0, 0.0, 0.0)), [0.0; 4]);
     let f = plant.commanded_thrusts(&Input::new(0.2, 0.0, 0.0, 1e-3));
-    let want = v.inverse_mixer() * nalgebra::Vector4::new(0.2, 0.0, 0.0, 1e-3);
+    let want = v.inverse_mixer() * kestrel::nalgebra::Vector4::new(0.2, 0.0, 0.0, 1e-3);
     for i in 0..4 {
         assert!((f[i] - want[i]).abs() < 1e-15);
     }

@@ -12,9 +12,9 @@
 mod common;
 
 use common::{FdScheme, Sampler, Vehicle, Worst, fd_jacobian, worst_scaled_error};
-use kestrel::models::{cartpole, quadrotor};
+use kestrel::nalgebra::SVector;
 use kestrel::{Kernels, Model};
-use nalgebra::SVector;
+use kestrel_app::models::{cartpole, quadrotor};
 use rand::rngs::StdRng;
 
 /// Points per model and check.
@@ -196,7 +196,7 @@ fn cartpole_derivative_kernels_return_the_same_values() {
 fn fd_helper_recovers_an_analytic_jacobian() {
     let f = |x: &SVector<f64, 3>| SVector::<f64, 2>::new(x[0].sin() * x[1].powi(3), 4e4 * x[2] + (0.5 * x[1]).exp());
     let exact = |x: &SVector<f64, 3>| {
-        nalgebra::SMatrix::<f64, 2, 3>::new(
+        kestrel::nalgebra::SMatrix::<f64, 2, 3>::new(
             x[0].cos() * x[1].powi(3),
             3.0 * x[0].sin() * x[1].powi(2),
             0.0,

@@ -9,11 +9,11 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use kestrel::benchmark::QuadrotorOcpConfig;
-use kestrel::models::quadrotor;
-use kestrel::spec::BenchmarkSpec;
+use kestrel::nalgebra::SVector;
 use kestrel::sqp::SqpSettings;
-use nalgebra::SVector;
+use kestrel_app::benchmark::QuadrotorOcpConfig;
+use kestrel_app::models::quadrotor;
+use kestrel_app::spec::BenchmarkSpec;
 
 struct Counting;
 

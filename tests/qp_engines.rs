@@ -2,10 +2,10 @@
 //! OCP-structured QPs: unstable dynamics, PSD state costs, PD input costs,
 //! active input, state and general bounds, horizons from 1 to 40.
 
+use kestrel::nalgebra::{DMatrix, SMatrix, SVector};
 use kestrel::qp::clarabel::{ClarabelQp, ClarabelSettings};
 use kestrel::qp::riccati::{RiccatiQp, RiccatiSettings};
 use kestrel::qp::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver};
-use nalgebra::{DMatrix, SMatrix, SVector};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 

@@ -8,8 +8,8 @@ mod common;
 
 use common::{QuadP, QuadU, QuadX, Vehicle, Worst, uniform, worst_scaled_error};
 use kestrel::Model;
-use kestrel::models::quadrotor::{self, Quadrotor, input, param, state};
-use nalgebra::{Matrix4, Vector3, Vector4};
+use kestrel::nalgebra::{Matrix4, Vector3, Vector4};
+use kestrel_app::models::quadrotor::{self, Quadrotor, input, param, state};
 
 /// Agreement of the transcription with the generated code.
 const TRANSCRIPTION_TOLERANCE: f64 = 1e-12;

@@ -3,12 +3,12 @@
 
 use std::path::PathBuf;
 
-use kestrel::benchmark::{QuadrotorOcpConfig, default_parameters};
-use kestrel::instance::Instance;
-use kestrel::models::quadrotor;
-use kestrel::spec::BenchmarkSpec;
+use kestrel::nalgebra::SVector;
 use kestrel::sqp::{SqpSettings, SqpStatus};
-use nalgebra::SVector;
+use kestrel_app::benchmark::{QuadrotorOcpConfig, default_parameters};
+use kestrel_app::instance::Instance;
+use kestrel_app::models::quadrotor;
+use kestrel_app::spec::BenchmarkSpec;
 
 fn reference_files() -> Vec<PathBuf> {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/benchmark/reference");

@@ -8,9 +8,9 @@
 mod common;
 
 use common::{Point, Sampler, Vehicle, Worst, uniform, worst_scaled_error};
-use kestrel::models::{cartpole, quadrotor};
+use kestrel::nalgebra::SVector;
 use kestrel::{Kernels, Model};
-use nalgebra::SVector;
+use kestrel_app::models::{cartpole, quadrotor};
 use rand::rngs::StdRng;
 
 /// Substeps of the reference integration over one step.

@@ -7,15 +7,15 @@
 
 use std::path::PathBuf;
 
-use kestrel::benchmark::{NY, NY_E, QuadrotorOcpConfig, TERMINAL_STATES, default_parameters};
-use kestrel::instance::Instance;
-use kestrel::models::quadrotor::{self, input, param, state};
+use kestrel::nalgebra::SVector;
 use kestrel::ocp::OcpError;
 use kestrel::qp::QpError;
 use kestrel::qp::clarabel::{ClarabelQp, ClarabelSettings};
-use kestrel::spec::BenchmarkSpec;
 use kestrel::sqp::{SolverError, SqpSettings, SqpStatus};
-use nalgebra::SVector;
+use kestrel_app::benchmark::{NY, NY_E, QuadrotorOcpConfig, TERMINAL_STATES, default_parameters};
+use kestrel_app::instance::Instance;
+use kestrel_app::models::quadrotor::{self, input, param, state};
+use kestrel_app::spec::BenchmarkSpec;
 
 const NX: usize = quadrotor::NX;
 const NU: usize = quadrotor::NU;

@@ -5,8 +5,8 @@
 
 use std::path::Path;
 
-use kestrel::spec::{BenchmarkSpec, SpecError};
-use kestrel::trajectory::Trajectory;
+use kestrel_app::spec::{BenchmarkSpec, SpecError};
+use kestrel_app::trajectory::Trajectory;
 use rand::{Rng, SeedableRng, rngs::StdRng};
 use serde::Deserialize;
 
@@ -73,7 +73,7 @@ fn trajectories_start_at_their_first_sample_and_hold_at_rest() {
 }
 
 /// Central difference of `r` at `t`.
-fn fd_velocity(tr: &Trajectory, t: f64) -> nalgebra::Vector3<f64> {
+fn fd_velocity(tr: &Trajectory, t: f64) -> kestrel::nalgebra::Vector3<f64> {
     let h = 1e-6;
     (tr.sample(t + h).r - tr.sample(t - h).r) / (2.0 * h)
 }

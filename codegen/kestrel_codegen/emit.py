@@ -32,6 +32,8 @@ CODEGEN_OPTIONS = {
 }
 # Common-subexpression elimination on every function (CasADi >= 3.6).
 FUNCTION_OPTIONS = {"cse": True}
+# This package's directory: its *.py are hashed into every manifest.
+PACKAGE = Path(__file__).resolve().parent
 
 
 def rk4_step(f: ca.Function, x: ca.SX, u: ca.SX, p: ca.SX, h: ca.SX) -> ca.SX:
@@ -84,28 +86,40 @@ def _ports(fn: ca.Function, inputs: bool) -> list[dict]:
     return ports
 
 
-def source_hash(paths: Sequence[Path]) -> str:
-    """sha256 over the sources that produced a model (path names relative, sorted)."""
+def source_hash(model_file: Path, sources: Sequence[Path] = ()) -> str:
+    """sha256 over everything that produced a model, independent of where it lives.
+
+    Each file is hashed under a name: this package's ``*.py`` as
+    ``kestrel_codegen/<file name>`` (the same from a pip-installed copy and from
+    the source tree), `model_file` and `sources` by their path relative to the
+    model file's directory (posix separators). Files are taken in name order.
+    """
+    base = Path(model_file).resolve().parent
+    named = [(f"kestrel_codegen/{path.name}", path) for path in PACKAGE.glob("*.py")]
+    for path in (Path(p).resolve() for p in [model_file, *sources]):
+        named.append((os.path.relpath(path, base).replace(os.sep, "/"), path))
     digest = hashlib.sha256()
-    root = Path(__file__).resolve().parents[1]
-    for path in sorted(Path(p).resolve() for p in paths):
-        rel = os.path.relpath(path, root).replace(os.sep, "/")
-        digest.update(rel.encode() + b"\0" + path.read_bytes() + b"\0")
+    for name, path in sorted(named):
+        digest.update(name.encode() + b"\0" + path.read_bytes() + b"\0")
     return digest.hexdigest()
 
 
-def emit(model: Model, out_dir: Path, sources: Sequence[Path]) -> Path:
-    """Write ``out_dir/<name>/`` for `model`; `sources` are hashed into the manifest."""
+def emit(model: Model, out_dir: Path, sources: Sequence[Path] = (), *, model_file: Path) -> Path:
+    """Write ``out_dir/<name>/`` for `model`.
+
+    `model_file` is the file that declares the model and `sources` the extra
+    files it reads (not including `model_file`); all are hashed into the
+    manifest, see `source_hash`.
+    """
+    functions = kernels(model)
     target = Path(out_dir) / model.name
     target.mkdir(parents=True, exist_ok=True)
-    functions = kernels(model)
     gen = ca.CodeGenerator(f"{model.name}.c", CODEGEN_OPTIONS)
     for fn in functions:
         gen.add(fn)
     # CasADi writes <prefix><name>.c and .h; the prefix must end in a separator.
     gen.generate(str(target) + os.sep)
 
-    package = sorted(Path(__file__).resolve().parent.glob("*.py"))
     manifest = {
         "schema": "kestrel-model/1",
         "name": model.name,
@@ -130,7 +144,7 @@ def emit(model: Model, out_dir: Path, sources: Sequence[Path]) -> Path:
         "casadi_version": ca.__version__,
         "codegen_options": CODEGEN_OPTIONS,
         "function_options": FUNCTION_OPTIONS,
-        "source_sha256": source_hash([*package, *sources]),
+        "source_sha256": source_hash(model_file, sources),
     }
     (target / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
     return target

@@ -5,26 +5,26 @@
 //!   `t + k h`: `yref_k = [r_des, v_des, q_des, 0, 0, 0, m g, 0, 0, 0]`,
 //!   terminal `[r_des(t + N h); q_des]`;
 //! * the warm start is the previous solution shifted by the control period
-//!   ([`Solver::shift`](crate::sqp::Solver::shift)); the first guess is hover
+//!   ([`Solver::shift`](kestrel::sqp::Solver::shift)); the first guess is hover
 //!   at the start point;
-//! * RTI: [`prepare`](crate::sqp::Solver::prepare) then
-//!   [`feedback`](crate::sqp::Solver::feedback) each step; SQP:
-//!   [`solve`](crate::sqp::Solver::solve) to the spec's tolerance;
+//! * RTI: [`prepare`](kestrel::sqp::Solver::prepare) then
+//!   [`feedback`](kestrel::sqp::Solver::feedback) each step; SQP:
+//!   [`solve`](kestrel::sqp::Solver::solve) to the spec's tolerance;
 //! * `u_0`, clipped to the input box, is held for one control period.
 
 use std::time::Instant;
 
-use nalgebra::{Matrix4, Vector3, Vector4};
+use kestrel::nalgebra::{Matrix4, Vector3, Vector4};
 
 use crate::benchmark::{NY, QuadrotorOcpConfig};
 use crate::models::quadrotor;
-use crate::qp::riccati::RiccatiSettings;
 use crate::sim::SimError;
 use crate::sim::plant::{Input, Plant, Rk4Plant, State, rest_state, tilt_cosine};
 use crate::sim::scenario::Scenario;
 use crate::spec::BenchmarkSpec;
-use crate::sqp::{SqpSettings, SqpStatus};
 use crate::trajectory::Trajectory;
+use kestrel::qp::riccati::RiccatiSettings;
+use kestrel::sqp::{SqpSettings, SqpStatus};
 
 /// How the controller solves each OCP.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]

@@ -5,7 +5,7 @@
 //! through four clipped rotors, with ground contact).
 //!
 //! The runner sees the controller only through the public solver API
-//! ([`crate::sqp::Solver`]: `shift`, `ocp_mut`, `prepare`/`feedback` or
+//! ([`kestrel::sqp::Solver`]: `shift`, `ocp_mut`, `prepare`/`feedback` or
 //! `solve`), as an embedding application would, and the plant only through
 //! [`Plant`]. Timing follows `[closed_loop]` of the benchmark toml: plant
 //! step 1 ms, controller at 100 Hz with zero-order hold.
@@ -49,7 +49,7 @@ pub fn build_plant(
     kind: PlantKind,
     vehicle: &crate::spec::Vehicle,
     config: &ClosedLoopConfig,
-    start: &nalgebra::Vector3<f64>,
+    start: &kestrel::nalgebra::Vector3<f64>,
 ) -> Result<Box<dyn Plant>, SimError> {
     Ok(match kind {
         PlantKind::Rk4 => Box::new(Rk4Plant::at_rest(&config.ocp.params, config.plant_step, start)?),

@@ -10,7 +10,7 @@
 //! the forces are reset every step. Optional Gaussian sensor noise is added
 //! to what the controller measures, not to the logged state.
 
-use nalgebra::{Matrix4, Quaternion, UnitQuaternion, Vector3, Vector4};
+use kestrel::nalgebra::{Matrix4, Quaternion, UnitQuaternion, Vector3, Vector4};
 use rapier3d_f64::math::{Pose, Vector};
 use rapier3d_f64::prelude::*;
 

@@ -3,11 +3,11 @@
 //! re-normalised after every step, exactly as the acados anchor's plant
 //! (`data/benchmark/quadrotor.toml`, `[closed_loop]`).
 
-use nalgebra::{SVector, Vector3};
+use kestrel::nalgebra::{SVector, Vector3};
 
-use crate::Model;
 use crate::models::quadrotor::{self, Quadrotor};
 use crate::sim::SimError;
+use kestrel::Model;
 
 /// Quadrotor state `[r, v, q, w]`.
 pub type State = SVector<f64, { quadrotor::NX }>;

@@ -8,7 +8,7 @@
 
 use std::path::{Path, PathBuf};
 
-use nalgebra::Vector3;
+use kestrel::nalgebra::Vector3;
 use serde::Deserialize;
 
 use crate::sim::closed_loop::SolverMode;

@@ -10,9 +10,9 @@ use std::f64::consts::PI;
 use std::path::PathBuf;
 
 use kestrel::Model;
-use kestrel::models::cartpole::{self, Cartpole};
-use kestrel::models::quadrotor::{self, Quadrotor};
-use nalgebra::{SMatrix, SVector};
+use kestrel::nalgebra::{SMatrix, SVector};
+use kestrel_app::models::cartpole::{self, Cartpole};
+use kestrel_app::models::quadrotor::{self, Quadrotor};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
@@ -57,7 +57,7 @@ pub fn uniform_quaternion(rng: &mut impl Rng) -> SVector<f64, 4> {
 }
 
 /// The `[vehicle]` table of `data/benchmark/quadrotor.toml`, read with the
-/// `toml` crate (independently of `kestrel::spec`).
+/// `toml` crate (independently of `kestrel_app::spec`).
 #[derive(Debug, Clone, Copy)]
 pub struct Vehicle {
     /// kg.

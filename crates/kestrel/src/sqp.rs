@@ -21,6 +21,7 @@ use nalgebra::{DMatrix, DVector, SVector};
 use crate::error::ModelError;
 use crate::model::{Kernels, Model, StepSensitivities};
 use crate::ocp::{CostScratch, Ocp, OcpError};
+#[cfg(feature = "clarabel")]
 use crate::qp::clarabel::{ClarabelQp, ClarabelSettings};
 use crate::qp::riccati::{RiccatiQp, RiccatiSettings};
 use crate::qp::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver, QpStats};
@@ -280,10 +281,11 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         })
     }
 
-    /// A solver with the Clarabel QP engine.
+    /// A solver with the Clarabel QP engine (crate feature `clarabel`).
     ///
     /// # Errors
     /// As [`Solver::new`].
+    #[cfg(feature = "clarabel")]
     pub fn with_clarabel(ocp: Ocp<NX, NU, NP>, settings: SqpSettings) -> Result<Self, SolverError> {
         Self::new(ocp, settings, Box::new(ClarabelQp::<NX, NU>::new(ClarabelSettings::default())))
     }

@@ -17,6 +17,7 @@
 //! bound multipliers are non-negative, `lam_ub*` pushing down, `lam_lb*` up.
 #![allow(non_snake_case)]
 
+#[cfg(feature = "clarabel")]
 pub mod clarabel;
 pub mod riccati;
 

@@ -1,6 +1,8 @@
 //! Safe calls into CasADi-generated C functions.
 //!
-//! This is the only module with `unsafe` code. A [`CasadiFunction`] owns its
+//! This is the only module with `unsafe` code. A [`FunctionDef`] can be
+//! built only through an `unsafe` constructor whose contract is CasADi's
+//! ABI, so safe code cannot make the runtime call an arbitrary address. A [`CasadiFunction`] owns its
 //! own work vectors (sized once from `<fn>_work`), so instances are reentrant
 //! and an evaluation allocates nothing.
 
@@ -48,26 +50,99 @@ impl PortShape {
 }
 
 /// The entry points of one generated CasADi function and its declared shapes.
+///
+/// Only [`FunctionDef::new`], an `unsafe fn`, builds one: its fields are
+/// private, so safe code cannot hand the runtime a function pointer of its
+/// own. The generated bindings (written by `kestrel-build`) are the one
+/// intended caller.
+///
+/// ```compile_fail,E0451
+/// // A struct literal does not compile: the fields are private.
+/// use kestrel::casadi::FunctionDef;
+/// const STRAY: FunctionDef = FunctionDef { symbol: "stray", inputs: &[], outputs: &[] };
+/// ```
+///
+/// ```compile_fail,E0133
+/// // Nor does calling the constructor outside `unsafe`.
+/// use kestrel::casadi::{CasadiInt, FunctionDef};
+/// unsafe extern "C" fn eval(_: *const *const f64, _: *mut *mut f64, _: *mut CasadiInt, _: *mut f64, _: core::ffi::c_int) -> core::ffi::c_int { 0 }
+/// unsafe extern "C" fn work(_: *mut CasadiInt, _: *mut CasadiInt, _: *mut CasadiInt, _: *mut CasadiInt) -> core::ffi::c_int { 0 }
+/// unsafe extern "C" fn count() -> CasadiInt { 0 }
+/// unsafe extern "C" fn sparsity(_: CasadiInt) -> *const CasadiInt { core::ptr::null() }
+/// let stray = FunctionDef::new("stray", eval, work, count, count, sparsity, sparsity, &[], &[]);
+/// ```
+///
+/// The same call inside `unsafe` compiles (it is the caller's promise that
+/// the functions are CasADi's):
+///
+/// ```no_run
+/// # use kestrel::casadi::{CasadiInt, FunctionDef};
+/// # unsafe extern "C" fn eval(_: *const *const f64, _: *mut *mut f64, _: *mut CasadiInt, _: *mut f64, _: core::ffi::c_int) -> core::ffi::c_int { 0 }
+/// # unsafe extern "C" fn work(_: *mut CasadiInt, _: *mut CasadiInt, _: *mut CasadiInt, _: *mut CasadiInt) -> core::ffi::c_int { 0 }
+/// # unsafe extern "C" fn count() -> CasadiInt { 0 }
+/// # unsafe extern "C" fn sparsity(_: CasadiInt) -> *const CasadiInt { core::ptr::null() }
+/// // SAFETY: not upheld here; this example is never run.
+/// let def = unsafe { FunctionDef::new("stray", eval, work, count, count, sparsity, sparsity, &[], &[]) };
+/// assert_eq!(def.symbol(), "stray");
+/// ```
 #[derive(Debug, Clone, Copy)]
 pub struct FunctionDef {
+    symbol: &'static str,
+    eval: EvalFn,
+    work: WorkFn,
+    n_in: CountFn,
+    n_out: CountFn,
+    sparsity_in: SparsityFn,
+    sparsity_out: SparsityFn,
+    inputs: &'static [PortShape],
+    outputs: &'static [PortShape],
+}
+
+impl FunctionDef {
+    /// Bundles the entry points of one CasADi-generated function.
+    ///
+    /// # Safety
+    /// The six functions must be the ones CasADi's code generator emitted for
+    /// one function named `symbol`, compiled with `casadi_int = long long int`
+    /// and `casadi_real = double`: `eval` reads and writes only through the
+    /// pointers it is given, within the sizes that `work`, `n_in`, `n_out` and
+    /// the sparsity patterns report; `sparsity_in(i)` / `sparsity_out(i)`
+    /// return a pointer to a complete static CasADi sparsity pattern (or null)
+    /// for every `i`. The runtime relies on this for memory safety; it checks
+    /// the declared `inputs` / `outputs` against the compiled sparsity itself.
+    #[allow(clippy::too_many_arguments)]
+    #[must_use]
+    pub const unsafe fn new(
+        symbol: &'static str,
+        eval: EvalFn,
+        work: WorkFn,
+        n_in: CountFn,
+        n_out: CountFn,
+        sparsity_in: SparsityFn,
+        sparsity_out: SparsityFn,
+        inputs: &'static [PortShape],
+        outputs: &'static [PortShape],
+    ) -> Self {
+        Self { symbol, eval, work, n_in, n_out, sparsity_in, sparsity_out, inputs, outputs }
+    }
+
     /// C symbol, e.g. `quadrotor_rk4_sens`.
-    pub symbol: &'static str,
-    /// The function itself.
-    pub eval: EvalFn,
-    /// Work-vector sizes.
-    pub work: WorkFn,
-    /// Number of inputs.
-    pub n_in: CountFn,
-    /// Number of outputs.
-    pub n_out: CountFn,
-    /// Sparsity of input `i`.
-    pub sparsity_in: SparsityFn,
-    /// Sparsity of output `i`.
-    pub sparsity_out: SparsityFn,
-    /// Input shapes from the manifest.
-    pub inputs: &'static [PortShape],
-    /// Output shapes from the manifest.
-    pub outputs: &'static [PortShape],
+    #[must_use]
+    pub const fn symbol(&self) -> &'static str {
+        self.symbol
+    }
+
+    /// Input shapes as the manifest declares them.
+    #[must_use]
+    pub const fn inputs(&self) -> &'static [PortShape] {
+        self.inputs
+    }
+
+    /// Output shapes as the manifest declares them.
+    #[must_use]
+    pub const fn outputs(&self) -> &'static [PortShape] {
+        self.outputs
+    }
 }
 
 /// A callable CasADi function with its own workspace.
