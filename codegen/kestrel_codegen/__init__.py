@@ -32,7 +32,7 @@ never parses C. Generated code is reproducible only with the pinned CasADi,
 """
 
 __version__ = "0.1.0"
-# Also pinned in pyproject.toml and requirements.txt (which build.rs reads).
+# Also pinned in pyproject.toml (a test checks that the two agree).
 CASADI_VERSION = "3.8.2"
 
 __all__ = ["CASADI_VERSION", "Model", "Symbols", "__version__", "emit"]

@@ -377,17 +377,22 @@ pub fn find_python() -> Result<PathBuf, Error> {
     for var in ["KESTREL_PYTHON", "PYO3_PYTHON", "VIRTUAL_ENV", "CONDA_PREFIX", "PATH"] {
         println!("cargo:rerun-if-env-changed={var}");
     }
-    for var in ["KESTREL_PYTHON", "PYO3_PYTHON"] {
-        if let Some(value) = env::var_os(var) {
+    find_python_in(|var| env::var_os(var))
+}
+
+/// [`find_python`] over the variables `var` returns (for tests).
+fn find_python_in(var: impl Fn(&str) -> Option<std::ffi::OsString>) -> Result<PathBuf, Error> {
+    for name in ["KESTREL_PYTHON", "PYO3_PYTHON"] {
+        if let Some(value) = var(name) {
             let path = PathBuf::from(value);
             return match python_version(&path) {
                 Ok(_) => Ok(path),
-                Err(why) => Err(Error::Python(format!("{var}={} {why}; fix or unset {var}", path.display()))),
+                Err(why) => Err(Error::Python(format!("{name}={} {why}; fix or unset {name}", path.display()))),
             };
         }
     }
     let windows = cfg!(windows);
-    let environment = match (env::var_os("VIRTUAL_ENV"), env::var_os("CONDA_PREFIX")) {
+    let environment = match (var("VIRTUAL_ENV"), var("CONDA_PREFIX")) {
         (Some(venv), None) => {
             let venv = PathBuf::from(venv);
             Some(if windows { venv.join("Scripts").join("python.exe") } else { venv.join("bin").join("python") })
@@ -467,5 +472,42 @@ fn regenerate(sources: &Path, generated: &Path, package: Option<&Path>) -> Resul
         Ok(())
     } else {
         Err(Error::Codegen(format!("kestrel-codegen failed ({}): {}", output.status, stderr.trim())))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_explicit_interpreter_that_does_not_exist_is_an_error_naming_it() {
+        let err = find_python_in(|v| (v == "KESTREL_PYTHON").then(|| "/no/such/python".into())).unwrap_err();
+        let message = err.to_string();
+        assert!(message.contains("KESTREL_PYTHON=/no/such/python does not run"), "{message}");
+        // PYO3_PYTHON is just as strict, and KESTREL_PYTHON wins over it.
+        let err = find_python_in(|v| (v == "PYO3_PYTHON").then(|| "/no/such/python3".into())).unwrap_err();
+        assert!(err.to_string().contains("PYO3_PYTHON=/no/such/python3"), "{err}");
+    }
+
+    #[test]
+    fn a_virtualenv_without_python_is_skipped_and_reported() {
+        let result = find_python_in(|v| (v == "VIRTUAL_ENV").then(|| "/no/such/venv".into()));
+        // Falls through to `python` / `python3` on PATH, which may exist here;
+        // if none does, the message lists the venv's interpreter first.
+        if let Err(err) = result {
+            let message = err.to_string();
+            let expected = if cfg!(windows) { "Scripts" } else { "/no/such/venv/bin/python" };
+            assert!(message.contains(expected), "{message}");
+        }
+    }
+
+    #[test]
+    fn bindings_name_the_runtime_by_the_given_path() {
+        let text = include_str!("../tests/data/cartpole_manifest.json");
+        let manifest = Manifest::from_json(text).unwrap();
+        let code = bindings_for(&manifest, "::my_kestrel");
+        assert!(code.contains("impl ::my_kestrel::Model<4, 1, 4> for Cartpole"), "{code}");
+        assert!(code.contains("unsafe {\n        FunctionDef::new("), "{code}");
+        assert!(!code.contains("crate::"), "generated code must not name `crate::` paths");
     }
 }

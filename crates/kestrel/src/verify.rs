@@ -260,16 +260,25 @@ impl Checks {
             return Err(fail("rk4 vs classic RK4", format!("worst scaled error {classic}")));
         }
 
+        // Where the one-step error is near the round-off of the reference
+        // integration (nearly linear dynamics at that point), the ratio
+        // says nothing: such points are reported and not asserted.
         let (lo, hi) = self.order_ratio;
+        let mut asserted = 0;
         for i in 0..self.order_points {
             let (x, u, p) = sample(&mut rng);
             let h = self.order_step;
             let coarse = one_step_error(&mut kernels, &x, &u, &p, h).map_err(model_error("rk4 order"))?;
             let fine = one_step_error(&mut kernels, &x, &u, &p, h / 2.0).map_err(model_error("rk4 order"))?;
             let ratio = coarse / fine;
-            report
-                .lines
-                .push(format!("rk4 order, point {i}: error {coarse:.2e} -> {fine:.2e} at h = {h}, ratio {ratio:.2}"));
+            let floor = ORDER_ERROR_FLOOR * x.amax().max(1.0);
+            let line = format!("rk4 order, point {i}: error {coarse:.2e} -> {fine:.2e} at h = {h}, ratio {ratio:.2}");
+            if fine < floor {
+                report.lines.push(format!("{line} (below {floor:.0e}: round-off, not asserted)"));
+                continue;
+            }
+            report.lines.push(line);
+            asserted += 1;
             if !(lo..=hi).contains(&ratio) {
                 return Err(fail(
                     "rk4 order",
@@ -279,6 +288,15 @@ impl Checks {
                     ),
                 ));
             }
+        }
+        if asserted == 0 && self.order_points > 0 {
+            return Err(fail(
+                "rk4 order",
+                format!(
+                    "the one-step error is below round-off at every point; raise `order_step` (now {})",
+                    self.order_step
+                ),
+            ));
         }
 
         let (x, u, p) = sample(&mut rng);
@@ -335,6 +353,10 @@ pub fn hand_rk4<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP
     let k4 = kernels.ode(&(x + k3 * h), u, p)?;
     Ok(x + (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0))
 }
+
+/// One-step errors below this (times `max(1, |x|)`) are round-off of the
+/// reference integration rather than truncation error.
+const ORDER_ERROR_FLOOR: f64 = 1e-11;
 
 /// Substeps of the reference integration over one step: its error is
 /// `1000⁴` times below the one-step error under test.
