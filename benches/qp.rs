@@ -94,8 +94,10 @@ fn time_solves(engine: &mut dyn QpSolver<NX, NU>, qp: &OcpQp<NX, NU>, samples: u
     (times, iterations)
 }
 
+/// Quantile `q` in microseconds, by the reports' one percentile definition.
 fn quantile_us(sorted: &[Duration], q: f64) -> f64 {
-    sorted[((sorted.len() - 1) as f64 * q).round() as usize].as_secs_f64() * 1e6
+    let us: Vec<f64> = sorted.iter().map(|d| d.as_secs_f64() * 1e6).collect();
+    kestrel_app::report::percentile(&us, q * 100.0)
 }
 
 fn criterion_benches(c: &mut Criterion) {

@@ -232,10 +232,10 @@ fn bench_engine(c: &mut Criterion) {
     group.finish();
 }
 
-/// Nearest-rank percentile of sorted samples.
+/// Percentile `p` of sorted samples, by the reports' one definition.
 fn percentile(sorted: &[Duration], p: f64) -> Duration {
-    let rank = ((p / 100.0) * sorted.len() as f64).ceil() as usize;
-    sorted[rank.clamp(1, sorted.len()) - 1]
+    let seconds: Vec<f64> = sorted.iter().map(Duration::as_secs_f64).collect();
+    Duration::from_secs_f64(kestrel_app::report::percentile(&seconds, p))
 }
 
 /// Runs `sample` for about `budget` (at least `min` and at most `max`

@@ -270,7 +270,7 @@ fn fly_and_write(
 ) -> Result<Summary, String> {
     let config = ClosedLoopConfig::from_spec(spec, mode);
     let ocp = config.ocp.build().map_err(|e| e.to_string())?;
-    let mut solver = qp.solver(ocp, config.sqp_settings(), true)?;
+    let solver = qp.solver(ocp, config.sqp_settings(), true)?;
     let bar = ProgressBar::new((sc.duration / config.control_period).round() as u64);
     bar.set_style(
         ProgressStyle::with_template("{prefix:>24} [{bar:30}] {pos}/{len} steps {elapsed_precise} eta {eta}")
@@ -284,7 +284,7 @@ fn fly_and_write(
         }
     };
     let log = build_plant(sc.plant, &spec.vehicle, &config, &sc.trajectory.start())
-        .and_then(|mut plant| fly(&config, sc, &mut solver, plant.as_mut(), progress))
+        .and_then(|mut plant| fly(&config, sc, solver, plant.as_mut(), progress))
         .map_err(|e| format!("{}: {e}", sc.name))?;
     bar.finish_and_clear();
     let summary = Summary::of(&log);
@@ -314,7 +314,7 @@ fn fly_and_write(
 
 fn print_tables(summaries: &[Summary]) {
     if let Some(first) = summaries.first() {
-        println!("QP engine: {}; times in ms per control step (wall clock around the solver calls)\n", first.qp_engine);
+        println!("QP engine: {}; times in ms per control step (wall clock around the solver calls); percentiles interpolate linearly between closest ranks (numpy's default)\n", first.qp_engine);
     }
     println!("{}", report::markdown_table(summaries));
     let phases = report::rti_phase_table(summaries);

@@ -9,14 +9,14 @@
 //! `trajectory.line.move_duration`, ...).
 //!
 //! ```
-//! use kestrel::spec::BenchmarkSpec;
+//! use kestrel_app::spec::BenchmarkSpec;
 //!
 //! let spec = BenchmarkSpec::builtin();
 //! let (lbu, ubu) = spec.vehicle.input_bounds();
 //! assert!(lbu[0] <= spec.vehicle.hover_thrust() && spec.vehicle.hover_thrust() <= ubu[0]);
 //! let line = spec.trajectory("line")?;
 //! assert_eq!(line.sample(line.duration() + 1.0).v.norm(), 0.0);
-//! # Ok::<(), kestrel::spec::SpecError>(())
+//! # Ok::<(), kestrel_app::spec::SpecError>(())
 //! ```
 
 use std::collections::BTreeMap;

@@ -60,9 +60,9 @@ fn riccati_and_clarabel_closed_loops_agree() {
     let spec = BenchmarkSpec::builtin();
     let scenario = Scenario::builtin(&spec, "circle", None).unwrap().remove(0);
     let config = ClosedLoopConfig::from_spec(&spec, SolverMode::Rti);
-    let run = |mut solver: quadrotor::Solver| {
+    let run = |solver: quadrotor::Solver| {
         let mut plant = Rk4Plant::at_rest(&config.ocp.params, config.plant_step, &scenario.trajectory.start()).unwrap();
-        Summary::of(&kestrel_app::sim::fly(&config, &scenario, &mut solver, &mut plant, |_, _| {}).unwrap())
+        Summary::of(&kestrel_app::sim::fly(&config, &scenario, solver, &mut plant, |_, _| {}).unwrap())
     };
     let riccati = run(config.riccati_solver().unwrap());
     let clarabel = run(config.clarabel_solver().unwrap());
@@ -455,11 +455,11 @@ fn fly_physics(name: &str, mode: SolverMode) -> Summary {
     let mut sc = Scenario::builtin(&spec, name, None).unwrap().remove(0);
     sc.plant = PlantKind::Physics;
     let config = ClosedLoopConfig::from_spec(&spec, mode);
-    let mut solver = config.riccati_solver().unwrap();
+    let solver = config.riccati_solver().unwrap();
     let mut plant =
         PhysicsPlant::at_rest(&spec.vehicle, config.plant_step, &sc.trajectory.start(), PhysicsSettings::default())
             .unwrap();
-    Summary::of(&kestrel_app::sim::fly(&config, &sc, &mut solver, &mut plant, |_, _| {}).unwrap())
+    Summary::of(&kestrel_app::sim::fly(&config, &sc, solver, &mut plant, |_, _| {}).unwrap())
 }
 
 fn check_physics_bounds(name: &str, mode: SolverMode, bound: [f64; 3]) {

@@ -10,9 +10,9 @@ fn read(path: &str) -> String {
 }
 
 /// The text between `prefix` and the next `"` on the first line containing `prefix`.
-fn quoted_after<'a>(text: &'a str, prefix: &str) -> &'a str {
+fn quoted_after(text: &str, prefix: &str) -> String {
     let start = text.find(prefix).unwrap_or_else(|| panic!("`{prefix}` not found")) + prefix.len();
-    &text[start..start + text[start..].find('"').expect("closing quote")]
+    text[start..start + text[start..].find('"').expect("closing quote")].to_owned()
 }
 
 #[test]

@@ -16,8 +16,9 @@ use std::time::Instant;
 
 use kestrel::nalgebra::{Matrix4, Vector3, Vector4};
 
-use crate::benchmark::{NY, QuadrotorOcpConfig};
-use crate::models::quadrotor;
+use crate::benchmark::QuadrotorOcpConfig;
+use crate::models::quadrotor::{self, Quadrotor};
+use kestrel::control::{ControlError, Controller, ControllerSettings, Mode, References};
 use crate::sim::SimError;
 use crate::sim::plant::{Input, Plant, Rk4Plant, State, rest_state, tilt_cosine};
 use crate::sim::scenario::Scenario;
@@ -225,6 +226,19 @@ pub struct RunLog {
     pub diverged: bool,
 }
 
+/// The benchmark's references by name: stage `y = [x; u]` with position,
+/// velocity and attitude from the trajectory, zero rates and the hover input;
+/// terminal `[r; q]`.
+fn benchmark_references(hover_thrust: f64) -> Result<References, ControlError> {
+    let terminal = ["px", "py", "pz", "qw", "qx", "qy", "qz"];
+    let channels = ["px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz"];
+    let mut references = References::for_model::<Quadrotor, { quadrotor::NX }, { quadrotor::NU }, { quadrotor::NP }>(
+        &terminal, &channels,
+    )?;
+    references.set_constant("fz", hover_thrust)?;
+    Ok(references)
+}
+
 /// The reference of the benchmark at time `t`: position and velocity from
 /// the trajectory, attitude from its yaw.
 fn reference(traj: &Trajectory, t: f64) -> (Vector3<f64>, Vector3<f64>, Vector4<f64>) {
@@ -242,13 +256,15 @@ pub fn fly_rk4(
     scenario: &Scenario,
     on_step: impl FnMut(usize, usize),
 ) -> Result<RunLog, SimError> {
-    let mut solver = config.riccati_solver()?;
+    let solver = config.riccati_solver()?;
     let mut plant = Rk4Plant::at_rest(&config.ocp.params, config.plant_step, &scenario.trajectory.start())?;
-    fly(config, scenario, &mut solver, &mut plant, on_step)
+    fly(config, scenario, solver, &mut plant, on_step)
 }
 
 /// Flies `scenario` with `solver` (any QP engine, its OCP built from
 /// `config.ocp`) on `plant`, which must start at the trajectory's start.
+/// The solver runs inside the runtime's [`Controller`] (cold start, shift,
+/// clipping, fallback) with the references filled by name.
 /// `on_step(i, m)` is called after each of the `m` control steps.
 ///
 /// # Errors
@@ -258,13 +274,12 @@ pub fn fly_rk4(
 pub fn fly(
     config: &ClosedLoopConfig,
     scenario: &Scenario,
-    solver: &mut quadrotor::Solver,
+    solver: quadrotor::Solver,
     plant: &mut dyn Plant,
     mut on_step: impl FnMut(usize, usize),
 ) -> Result<RunLog, SimError> {
     let dt = config.control_period;
     let h = solver.ocp().step();
-    let n = solver.ocp().horizon();
     if !(dt.is_finite() && dt > 0.0) {
         return Err(SimError::Config(format!("control_period must be positive, got {dt}")));
     }
@@ -279,12 +294,19 @@ pub fn fly(
     };
 
     let traj = &scenario.trajectory;
-    let hover = config.ocp.hover_input();
+    let hover = Input::from(config.ocp.hover_input());
     let (lbu, ubu) = (config.ocp.lbu, config.ocp.ubu);
     let x_start = plant.state();
-    solver
-        .set_constant_guess(&rest_state(&x_start.fixed_rows::<3>(0).into_owned()), &Input::from(hover))
-        .map_err(|e| SimError::Controller(e.to_string()))?;
+    let mode = match config.mode {
+        SolverMode::Rti => Mode::Rti,
+        SolverMode::Sqp => Mode::Sqp,
+    };
+    let controller_error = |e: ControlError| SimError::Controller(e.to_string());
+    let qp_engine = solver.engine_name().to_owned();
+    let mut controller =
+        Controller::new(solver, ControllerSettings { mode, control_period: dt, safe_input: hover }).map_err(controller_error)?;
+    controller.reset(&rest_state(&x_start.fixed_rows::<3>(0).into_owned()), &hover).map_err(controller_error)?;
+    let mut references = benchmark_references(hover[quadrotor::input::FZ]).map_err(controller_error)?;
 
     let mut samples = Vec::with_capacity(m + 1);
     let mut steps = Vec::with_capacity(m);
@@ -295,52 +317,36 @@ pub fn fly(
     };
     samples.push(sample_at(0, x_start));
     let mut diverged = false;
-    let mut yref = [0.0; NY];
-    yref[quadrotor::NX..].copy_from_slice(&hover);
 
     for i in 0..m {
         let x = plant.measurement();
-        if i > 0 {
-            solver.shift_with_prediction(dt).map_err(|e| SimError::Controller(e.to_string()))?;
-        }
-        let ocp = solver.ocp_mut();
-        for k in 0..n {
-            let (r, v, q) = reference(traj, time_at(i, k));
-            yref[0..3].copy_from_slice(r.as_slice());
-            yref[3..6].copy_from_slice(v.as_slice());
-            yref[6..10].copy_from_slice(q.as_slice());
-            ocp.set_yref(k, &yref).map_err(|e| SimError::Controller(e.to_string()))?;
-        }
-        let (r_e, _, q_e) = reference(traj, time_at(i, n));
-        let yref_e = [r_e.x, r_e.y, r_e.z, q_e[0], q_e[1], q_e[2], q_e[3]];
-        ocp.set_yref_e(&yref_e).map_err(|e| SimError::Controller(e.to_string()))?;
+        let ocp = controller.begin_step().map_err(controller_error)?;
+        references
+            .fill(ocp, |k| time_at(i, k), |t, out| {
+                let (r, v, q) = reference(traj, t);
+                out[0..3].copy_from_slice(r.as_slice());
+                out[3..6].copy_from_slice(v.as_slice());
+                out[6..10].copy_from_slice(q.as_slice());
+            })
+            .map_err(controller_error)?;
 
-        // QP iterations of the speculative solve in prepare() count too.
-        let mut prepare_qp_iterations = 0;
-        let (outcome, solve_ms, prepare_ms, feedback_ms) = match config.mode {
-            SolverMode::Rti => {
-                let t0 = Instant::now();
-                let prepared = solver.prepare();
-                let prepare_ms = t0.elapsed().as_secs_f64() * 1e3;
-                if let Ok(report) = &prepared {
-                    prepare_qp_iterations = report.qp_iterations;
-                }
-                let t1 = Instant::now();
-                let result = prepared.and_then(|_| solver.feedback(x.as_slice()));
-                let feedback_ms = t1.elapsed().as_secs_f64() * 1e3;
-                (result, prepare_ms + feedback_ms, prepare_ms, feedback_ms)
-            }
-            SolverMode::Sqp => {
-                let t0 = Instant::now();
-                let result = solver.ocp_mut().set_x0(x.as_slice()).map_err(Into::into).and_then(|()| solver.solve());
-                (result, t0.elapsed().as_secs_f64() * 1e3, 0.0, 0.0)
-            }
+        let t0 = Instant::now();
+        controller.prepare();
+        let prepare_ms = t0.elapsed().as_secs_f64() * 1e3;
+        let t1 = Instant::now();
+        let control = controller.feedback(x.as_slice());
+        let feedback_ms = t1.elapsed().as_secs_f64() * 1e3;
+        let (solve_ms, prepare_ms, feedback_ms) = match config.mode {
+            SolverMode::Rti => (prepare_ms + feedback_ms, prepare_ms, feedback_ms),
+            SolverMode::Sqp => (prepare_ms + feedback_ms, 0.0, 0.0),
         };
-        let feedback_factorizations = match (&outcome, config.mode) {
+        // QP iterations of the speculative solve in prepare() count too.
+        let prepare_qp_iterations = control.prepared.map_or(0, |r| r.qp_iterations);
+        let feedback_factorizations = match (&control.result, config.mode) {
             (Ok(report), SolverMode::Rti) => report.qp_factorizations,
             _ => 0,
         };
-        let (status, sqp_iterations, qp_iterations) = match &outcome {
+        let (status, sqp_iterations, qp_iterations) = match &control.result {
             Ok(report) => (
                 match report.status {
                     SqpStatus::Converged => StepStatus::Converged,
@@ -352,16 +358,7 @@ pub fn fly(
             ),
             Err(_) => (StepStatus::Failed, 0, 0),
         };
-        let mut u = *solver.u0();
-        if !u.iter().all(|v| v.is_finite()) {
-            u = Input::from(hover);
-        }
-        let mut saturated = [false; quadrotor::NU];
-        for j in 0..quadrotor::NU {
-            u[j] = u[j].clamp(lbu[j], ubu[j]);
-            let tol = 1e-6 * (ubu[j] - lbu[j]);
-            saturated[j] = u[j] - lbu[j] < tol || ubu[j] - u[j] < tol;
-        }
+        let (u, saturated) = (control.u, control.saturated);
         let f_ext = scenario.disturbance.force(plant.time());
         let rotor = config.inverse_mixer * Vector4::from(u);
         steps.push(StepRecord {
@@ -392,7 +389,7 @@ pub fn fly(
         scenario: scenario.name.clone(),
         mode: config.mode,
         plant: plant.name().to_owned(),
-        qp_engine: solver.engine_name().to_owned(),
+        qp_engine,
         control_period: dt,
         lbu,
         ubu,
