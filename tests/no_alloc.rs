@@ -1,5 +1,7 @@
 //! The solve path allocates nothing after construction: SQP iterations, RTI
-//! preparation and feedback, shifting, with the Riccati engine.
+//! preparation and feedback, shifting, with the Riccati engine, and a
+//! control step through `kestrel::control` (references, warm start,
+//! clipping, fallback).
 //!
 //! A counting global allocator wraps the system one and counts the calls
 //! made on the test's own thread (the test harness's threads may allocate
@@ -9,6 +11,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+use kestrel::control::{Controller, ControllerSettings, References};
 use kestrel::nalgebra::SVector;
 use kestrel::sqp::SqpSettings;
 use kestrel_app::benchmark::QuadrotorOcpConfig;
@@ -135,6 +138,58 @@ fn solve_path_allocates_nothing() {
     println!("{line_search_iterations} SQP iterations with the line search: {during} allocations");
     assert!(line_search_iterations >= 20);
     assert_eq!(during, 0, "the line search allocated");
+
+    // A control loop through the runtime's Controller and References, in
+    // both modes, with a rejected (NaN) measurement taking the fallback.
+    for settings in
+        [ControllerSettings::rti(0.01, SVector::from(hover)), ControllerSettings::sqp(0.01, SVector::from(hover))]
+    {
+        let solver = quadrotor::Solver::with_riccati(config.build().unwrap(), SqpSettings::default()).unwrap();
+        let mut controller = Controller::new(solver, settings).unwrap();
+        let terminal = ["px", "py", "pz", "qw", "qx", "qy", "qz"];
+        let mut references =
+            References::for_model::<quadrotor::Quadrotor, 13, 4, 8>(&terminal, &["px", "py", "pz", "vx", "vy", "vz"])
+                .unwrap();
+        references.set_constant("qw", 1.0).unwrap();
+        references.set_constant("fz", hover[0]).unwrap();
+        let mut x = SVector::<f64, 13>::zeros();
+        x.fixed_rows_mut::<3>(0).copy_from(&trajectory.sample(0.0).r);
+        x[quadrotor::state::QW] = 1.0;
+        controller.reset(&x, &SVector::from(hover)).unwrap();
+        let mut nan = x;
+        nan[0] = f64::NAN;
+        COUNTED.with(|c| c.set(true));
+        let before = allocations();
+        let (mut solved, mut fallbacks) = (0, 0);
+        for step in 0..100 {
+            let t = step as f64 * 0.01;
+            let ocp = controller.begin_step().unwrap();
+            references
+                .fill(
+                    ocp,
+                    |k| t + k as f64 * config.step,
+                    |t, out| {
+                        let p = trajectory.sample(t);
+                        out[..3].copy_from_slice(p.r.as_slice());
+                        out[3..].copy_from_slice(p.v.as_slice());
+                    },
+                )
+                .unwrap();
+            controller.prepare();
+            let measured = if step == 50 { &nan } else { &x };
+            let control = controller.feedback(measured.as_slice());
+            match control.result {
+                Ok(_) => solved += 1,
+                Err(_) => fallbacks += 1,
+            }
+            x = controller.solver().states()[1];
+        }
+        let during = allocations() - before;
+        COUNTED.with(|c| c.set(false));
+        println!("{:?} controller: {solved} steps solved, {fallbacks} fallbacks: {during} allocations", settings.mode);
+        assert_eq!((solved, fallbacks), (99, 1));
+        assert_eq!(during, 0, "the controller's step allocated");
+    }
 
     // The counter sees an allocation on this thread.
     COUNTED.with(|c| c.set(true));
