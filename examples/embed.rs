@@ -56,11 +56,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for step in 0..1200 {
         let t = step as f64 * CONTROL_PERIOD;
         let h = config.step;
-        references.fill(controller.begin_step()?, |k| t + k as f64 * h, |t, out| {
-            let p = circle.sample(t);
-            out[..3].copy_from_slice(p.r.as_slice());
-            out[3..].copy_from_slice(p.v.as_slice());
-        })?;
+        references.fill(
+            controller.begin_step()?,
+            |k| t + k as f64 * h,
+            |t, out| {
+                let p = circle.sample(t);
+                out[..3].copy_from_slice(p.r.as_slice());
+                out[3..].copy_from_slice(p.v.as_slice());
+            },
+        )?;
 
         let started = Instant::now();
         prepare_qp_iterations += controller.prepare().map_or(0, |r| r.qp_iterations);

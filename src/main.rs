@@ -314,7 +314,10 @@ fn fly_and_write(
 
 fn print_tables(summaries: &[Summary]) {
     if let Some(first) = summaries.first() {
-        println!("QP engine: {}; times in ms per control step (wall clock around the solver calls); percentiles interpolate linearly between closest ranks (numpy's default)\n", first.qp_engine);
+        println!(
+            "QP engine: {}; times in ms per control step (wall clock around the solver calls); percentiles interpolate linearly between closest ranks (numpy's default)\n",
+            first.qp_engine
+        );
     }
     println!("{}", report::markdown_table(summaries));
     let phases = report::rti_phase_table(summaries);

@@ -18,12 +18,12 @@ use kestrel::nalgebra::{Matrix4, Vector3, Vector4};
 
 use crate::benchmark::QuadrotorOcpConfig;
 use crate::models::quadrotor::{self, Quadrotor};
-use kestrel::control::{ControlError, Controller, ControllerSettings, Mode, References};
 use crate::sim::SimError;
 use crate::sim::plant::{Input, Plant, Rk4Plant, State, rest_state, tilt_cosine};
 use crate::sim::scenario::Scenario;
 use crate::spec::BenchmarkSpec;
 use crate::trajectory::Trajectory;
+use kestrel::control::{ControlError, Controller, ControllerSettings, Mode, References};
 use kestrel::qp::riccati::RiccatiSettings;
 use kestrel::sqp::{SqpSettings, SqpStatus};
 
@@ -303,8 +303,8 @@ pub fn fly(
     };
     let controller_error = |e: ControlError| SimError::Controller(e.to_string());
     let qp_engine = solver.engine_name().to_owned();
-    let mut controller =
-        Controller::new(solver, ControllerSettings { mode, control_period: dt, safe_input: hover }).map_err(controller_error)?;
+    let mut controller = Controller::new(solver, ControllerSettings { mode, control_period: dt, safe_input: hover })
+        .map_err(controller_error)?;
     controller.reset(&rest_state(&x_start.fixed_rows::<3>(0).into_owned()), &hover).map_err(controller_error)?;
     let mut references = benchmark_references(hover[quadrotor::input::FZ]).map_err(controller_error)?;
 
@@ -322,12 +322,16 @@ pub fn fly(
         let x = plant.measurement();
         let ocp = controller.begin_step().map_err(controller_error)?;
         references
-            .fill(ocp, |k| time_at(i, k), |t, out| {
-                let (r, v, q) = reference(traj, t);
-                out[0..3].copy_from_slice(r.as_slice());
-                out[3..6].copy_from_slice(v.as_slice());
-                out[6..10].copy_from_slice(q.as_slice());
-            })
+            .fill(
+                ocp,
+                |k| time_at(i, k),
+                |t, out| {
+                    let (r, v, q) = reference(traj, t);
+                    out[0..3].copy_from_slice(r.as_slice());
+                    out[3..6].copy_from_slice(v.as_slice());
+                    out[6..10].copy_from_slice(q.as_slice());
+                },
+            )
             .map_err(controller_error)?;
 
         let t0 = Instant::now();
