@@ -92,11 +92,7 @@ fn engines() -> [Engine; 2] {
 
 fn solver(instance: &Instance, engine: Engine) -> quadrotor::Solver {
     let mut ocp = config(instance).build().unwrap();
-    ocp.set_x0(&instance.x0).unwrap();
-    for (k, y) in instance.yref.iter().enumerate() {
-        ocp.set_yref(k, y).unwrap();
-    }
-    ocp.set_yref_e(&instance.yref_e).unwrap();
+    instance.apply(&mut ocp).unwrap();
     engine.solver(ocp)
 }
 

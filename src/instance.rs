@@ -4,7 +4,10 @@
 
 use std::path::Path;
 
+use kestrel::ocp::OcpError;
 use serde::{Deserialize, Serialize};
+
+use crate::models::quadrotor;
 
 /// Errors reading an instance.
 #[derive(Debug, thiserror::Error)]
@@ -125,5 +128,21 @@ impl Instance {
     #[must_use]
     pub fn horizon(&self) -> usize {
         self.n.unwrap_or(self.yref.len())
+    }
+
+    /// Loads this instance's data into `ocp`: x̂ (`x0`), the stage
+    /// references (`yref`, one per stage) and the terminal reference
+    /// (`yref_e`). The OCP's numbers (horizon, step, weights, bounds) come
+    /// from [`QuadrotorOcpConfig::with_instance`](crate::benchmark::QuadrotorOcpConfig::with_instance).
+    ///
+    /// # Errors
+    /// The [`OcpError`] of the first value the OCP rejects (wrong length,
+    /// non-finite, more stages than the horizon).
+    pub fn apply(&self, ocp: &mut quadrotor::Ocp) -> Result<(), OcpError> {
+        ocp.set_x0(&self.x0)?;
+        for (k, y) in self.yref.iter().enumerate() {
+            ocp.set_yref(k, y)?;
+        }
+        ocp.set_yref_e(&self.yref_e)
     }
 }

@@ -386,11 +386,7 @@ fn solve(
     let at = |e: String| format!("{}: {e}", path.display());
     let config = QuadrotorOcpConfig::from_spec(spec).with_instance(&instance).map_err(|e| at(e.to_string()))?;
     let mut ocp = config.build().map_err(|e| at(e.to_string()))?;
-    ocp.set_x0(&instance.x0).map_err(|e| at(e.to_string()))?;
-    for (k, y) in instance.yref.iter().enumerate() {
-        ocp.set_yref(k, y).map_err(|e| at(e.to_string()))?;
-    }
-    ocp.set_yref_e(&instance.yref_e).map_err(|e| at(e.to_string()))?;
+    instance.apply(&mut ocp).map_err(|e| at(e.to_string()))?;
     let settings = SqpSettings { max_iter, ..SqpSettings::default() }.with_tolerance(tol);
     let mut solver = qp.solver(ocp, settings, false)?;
     let mut hover = SVector::<f64, { quadrotor::NX }>::zeros();

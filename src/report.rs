@@ -9,7 +9,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use crate::models::quadrotor;
-use crate::sim::closed_loop::{RunLog, SolverMode, StepStatus};
+use crate::sim::closed_loop::{RunLog, Sample, SolverMode, StepRecord, StepStatus};
 use crate::sim::plant::tilt_cosine;
 
 /// Statistics of a series (times in ms per control step).
@@ -102,7 +102,8 @@ pub struct Saturation {
     pub rotor_out_of_range: usize,
 }
 
-/// The run summary written by `--json`: the fields of issue 4 and a few more.
+/// The run summary written by `--json`: tracking error, solve times,
+/// iterations, saturation, and whether the run was lost, flipped or diverged.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Summary {
     /// Scenario name.
@@ -207,8 +208,7 @@ impl Summary {
         saturation.fraction_any = if steps.is_empty() { 0.0 } else { saturation.any as f64 / steps.len() as f64 };
         let times: Vec<f64> = steps.iter().map(|s| s.solve_ms).collect();
         let rti = log.mode == SolverMode::Rti;
-        let phase =
-            |f: fn(&crate::sim::StepRecord) -> f64| rti.then(|| Stats::of(&steps.iter().map(f).collect::<Vec<_>>()));
+        let phase = |f: fn(&StepRecord) -> f64| rti.then(|| Stats::of(&steps.iter().map(f).collect::<Vec<_>>()));
         let lost = t_lost.is_some();
         let flipped = log.flipped();
         Self {
@@ -371,50 +371,145 @@ pub const CSV_COLUMNS: [&str; 52] = [
     "solver",
 ];
 
+/// One row of the CSV log; its field names are [`CSV_COLUMNS`], in order.
+/// The step fields are `None` (an empty cell) in the last row, after the
+/// final step. Numbers are written as the shortest decimal that reads back
+/// to the same `f64`.
+#[derive(Serialize)]
+struct CsvRow<'a> {
+    t: f64,
+    px: f64,
+    py: f64,
+    pz: f64,
+    vx: f64,
+    vy: f64,
+    vz: f64,
+    qw: f64,
+    qx: f64,
+    qy: f64,
+    qz: f64,
+    wx: f64,
+    wy: f64,
+    wz: f64,
+    px_ref: f64,
+    py_ref: f64,
+    pz_ref: f64,
+    vx_ref: f64,
+    vy_ref: f64,
+    vz_ref: f64,
+    qw_ref: f64,
+    qx_ref: f64,
+    qy_ref: f64,
+    qz_ref: f64,
+    error: f64,
+    fz: Option<f64>,
+    tx: Option<f64>,
+    ty: Option<f64>,
+    tz: Option<f64>,
+    f1: Option<f64>,
+    f2: Option<f64>,
+    f3: Option<f64>,
+    f4: Option<f64>,
+    solve_ms: Option<f64>,
+    prepare_ms: Option<f64>,
+    feedback_ms: Option<f64>,
+    sqp_iterations: Option<usize>,
+    qp_iterations: Option<usize>,
+    status: Option<StepStatus>,
+    sat_fz: Option<u8>,
+    sat_tx: Option<u8>,
+    sat_ty: Option<u8>,
+    sat_tz: Option<u8>,
+    fext_x: Option<f64>,
+    fext_y: Option<f64>,
+    fext_z: Option<f64>,
+    tilt_deg: f64,
+    ex: f64,
+    ey: f64,
+    ez: f64,
+    scenario: &'a str,
+    solver: SolverMode,
+}
+
+impl<'a> CsvRow<'a> {
+    fn new(log: &'a RunLog, s: &Sample, step: Option<&StepRecord>) -> Self {
+        use quadrotor::{input as iu, state as is};
+        let x = &s.x;
+        let e = s.position_error();
+        let u = |i: usize| step.map(|st| st.u[i]);
+        let rotor = |i: usize| step.map(|st| st.rotor[i]);
+        let sat = |i: usize| step.map(|st| u8::from(st.saturated[i]));
+        let fext = |i: usize| step.map(|st| st.f_ext[i]);
+        Self {
+            t: s.t,
+            px: x[is::PX],
+            py: x[is::PY],
+            pz: x[is::PZ],
+            vx: x[is::VX],
+            vy: x[is::VY],
+            vz: x[is::VZ],
+            qw: x[is::QW],
+            qx: x[is::QX],
+            qy: x[is::QY],
+            qz: x[is::QZ],
+            wx: x[is::WX],
+            wy: x[is::WY],
+            wz: x[is::WZ],
+            px_ref: s.r_ref[0],
+            py_ref: s.r_ref[1],
+            pz_ref: s.r_ref[2],
+            vx_ref: s.v_ref[0],
+            vy_ref: s.v_ref[1],
+            vz_ref: s.v_ref[2],
+            qw_ref: s.q_ref[0],
+            qx_ref: s.q_ref[1],
+            qy_ref: s.q_ref[2],
+            qz_ref: s.q_ref[3],
+            error: e.norm(),
+            fz: u(iu::FZ),
+            tx: u(iu::TX),
+            ty: u(iu::TY),
+            tz: u(iu::TZ),
+            f1: rotor(0),
+            f2: rotor(1),
+            f3: rotor(2),
+            f4: rotor(3),
+            solve_ms: step.map(|st| st.solve_ms),
+            prepare_ms: step.map(|st| st.prepare_ms),
+            feedback_ms: step.map(|st| st.feedback_ms),
+            sqp_iterations: step.map(|st| st.sqp_iterations),
+            qp_iterations: step.map(|st| st.qp_iterations),
+            status: step.map(|st| st.status),
+            sat_fz: sat(iu::FZ),
+            sat_tx: sat(iu::TX),
+            sat_ty: sat(iu::TY),
+            sat_tz: sat(iu::TZ),
+            fext_x: fext(0),
+            fext_y: fext(1),
+            fext_z: fext(2),
+            tilt_deg: tilt_cosine(x).clamp(-1.0, 1.0).acos().to_degrees(),
+            ex: e[0],
+            ey: e[1],
+            ez: e[2],
+            scenario: &log.scenario,
+            solver: log.mode,
+        }
+    }
+}
+
 /// Writes the CSV log: one row per control instant `t_i`, with the state
 /// and reference at `t_i` and the input held from `t_i` on (empty in the
-/// last row, after the final step).
+/// last row, after the final step). Numbers are the shortest decimal that
+/// reads back to the same `f64` (`1.0`, `0.01`, `1.3213455233901475e-7`).
 ///
 /// # Errors
 /// I/O errors.
-pub fn write_csv(log: &RunLog, mut w: impl Write) -> std::io::Result<()> {
-    writeln!(w, "{}", CSV_COLUMNS.join(","))?;
+pub fn write_csv(log: &RunLog, w: impl Write) -> std::io::Result<()> {
+    let mut w = csv::Writer::from_writer(w);
     for (i, s) in log.samples.iter().enumerate() {
-        let mut row: Vec<String> = Vec::with_capacity(CSV_COLUMNS.len());
-        row.push(format!("{:.3}", s.t));
-        row.extend(s.x.iter().map(|v| format!("{v:.9e}")));
-        row.extend(s.r_ref.iter().chain(s.v_ref.iter()).chain(s.q_ref.iter()).map(|v| format!("{v:.9e}")));
-        let e = s.position_error();
-        row.push(format!("{:.6e}", e.norm()));
-        match log.steps.get(i) {
-            Some(st) => {
-                row.extend(st.u.iter().chain(st.rotor.iter()).map(|v| format!("{v:.9e}")));
-                row.push(format!("{:.4}", st.solve_ms));
-                row.push(format!("{:.4}", st.prepare_ms));
-                row.push(format!("{:.4}", st.feedback_ms));
-                row.push(st.sqp_iterations.to_string());
-                row.push(st.qp_iterations.to_string());
-                row.push(
-                    match st.status {
-                        StepStatus::Converged => "converged",
-                        StepStatus::MaxIterations => "max_iterations",
-                        StepStatus::RtiStep => "rti_step",
-                        StepStatus::Failed => "failed",
-                    }
-                    .into(),
-                );
-                row.extend(st.saturated.iter().map(|&b| u8::from(b).to_string()));
-                row.extend(st.f_ext.iter().map(|v| format!("{v:.6e}")));
-            }
-            None => row.extend(std::iter::repeat_n(String::new(), 21)),
-        }
-        row.push(format!("{:.4}", tilt_cosine(&s.x).clamp(-1.0, 1.0).acos().to_degrees()));
-        row.extend(e.iter().map(|v| format!("{v:.6e}")));
-        row.push(log.scenario.clone());
-        row.push(log.mode.to_string());
-        writeln!(w, "{}", row.join(","))?;
+        w.serialize(CsvRow::new(log, s, log.steps.get(i)))?;
     }
-    Ok(())
+    w.flush()
 }
 
 /// Writes the CSV log to `path`.
@@ -432,8 +527,8 @@ pub fn write_csv_file(log: &RunLog, path: &Path) -> std::io::Result<()> {
 /// copied from `../shared/anchors/acados/RESULTS.md`).
 pub const ANCHOR_JSON: &str = include_str!("../data/benchmark/acados_anchor_rmse.json");
 
-/// Issue 4, acceptance 2: per-axis RMSE bounds (mm) on the `physics`
-/// plant, a third of the paper's (17.6, 17.6, 12.5) and (73.2, 68, 34) mm.
+/// Per-axis RMSE bounds (mm) for the line and the circle on the `physics`
+/// plant: a third of the paper's (17.6, 17.6, 12.5) and (73.2, 68, 34) mm.
 pub const PHYSICS_RMSE_BOUND_MM: [(&str, [f64; 3]); 2] = [("line", [5.9, 5.9, 4.2]), ("circle", [24.0, 23.0, 11.0])];
 
 fn anchor_mode(mode: SolverMode) -> &'static str {
@@ -444,7 +539,7 @@ fn anchor_mode(mode: SolverMode) -> &'static str {
 }
 
 /// Per-axis RMSE against the acados anchor for the `rk4`-plant runs of the
-/// anchor's scenarios (acceptance 1: within 5 % or 0.05 mm), and the wind
+/// anchor's scenarios (they agree within 5 % or 0.05 mm), and the wind
 /// runs' max and final error against the anchor's. Empty if no run matches.
 #[must_use]
 pub fn anchor_tables(summaries: &[Summary]) -> String {
@@ -497,7 +592,7 @@ pub fn anchor_tables(summaries: &[Summary]) -> String {
         );
     }
     let mut physics = String::from(
-        "| scenario | solver | plant | RMSE x / y / z (mm) | issue 4 bound (mm) | within | flipped | min z (m) |\n|---|---|---|---|---|---|---|---:|\n",
+        "| scenario | solver | plant | RMSE x / y / z (mm) | RMSE bound x / y / z (mm) | within | flipped | min z (m) |\n|---|---|---|---|---|---|---|---:|\n",
     );
     let mut n_physics = 0;
     for s in summaries.iter().filter(|s| s.plant == "physics") {

@@ -529,7 +529,13 @@ impl BenchmarkSpec {
     /// wrong types; [`SpecError::Invalid`] for out-of-range or inconsistent
     /// values. Both name the dotted key.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, SpecError> {
-        let raw: RawSpec = toml::from_str(text).map_err(|e| parse_error(text, origin, &e))?;
+        let raw: RawSpec = from_toml(text).map_err(|TomlError { key, line, column, message }| SpecError::Parse {
+            origin: origin.to_owned(),
+            key,
+            line,
+            column,
+            message,
+        })?;
         raw.validate(origin)
     }
 
@@ -612,8 +618,9 @@ impl BenchmarkSpec {
 
 /// The toml as deserialized, before validation. Trajectories are read into a
 /// flat struct (every field of every kind optional) rather than a serde
-/// tagged enum: tagged enums buffer their content and lose the source spans,
-/// which would make type errors inside a trajectory unlocatable.
+/// tagged enum: tagged enums buffer their content and lose the key path and
+/// the source span, which would make type errors inside a trajectory
+/// unlocatable.
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawSpec {
@@ -1002,65 +1009,43 @@ fn validate_trajectory(c: &Checker<'_>, name: &str, spec: &TrajectorySpec) -> Re
     Ok(())
 }
 
-/// A [`SpecError::Parse`] with the dotted key located from the error's span.
-fn parse_error(text: &str, origin: &str, err: &toml::de::Error) -> SpecError {
-    let span = err.span().unwrap_or(0..0);
-    let message = err.message().to_owned();
-    let mut key = locate_key(text, span.clone());
-    // A missing key is reported at its table; name the key itself.
-    if let Some(field) = message.strip_prefix("missing field `").and_then(|m| m.split('`').next()) {
-        key = Some(match key {
-            Some(table) => format!("{table}.{field}"),
-            None => field.to_owned(),
-        });
-    }
-    let before = &text[..span.start.min(text.len())];
-    let line = before.matches('\n').count() + 1;
-    let column = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
-    SpecError::Parse { origin: origin.to_owned(), key, line, column, message }
+/// A TOML syntax or type error: the dotted key path of the offending entry
+/// and where toml's own error puts it.
+#[derive(Debug)]
+pub(crate) struct TomlError {
+    /// Dotted key path (for a missing key: the key that is missing); `None`
+    /// for a syntax error or an error at the top level.
+    pub key: Option<String>,
+    /// 1-based line of toml's error span.
+    pub line: usize,
+    /// 1-based column (in characters) of toml's error span.
+    pub column: usize,
+    /// toml's message, without the source excerpt.
+    pub message: String,
 }
 
-/// Dotted path of the deepest key or value of `text` whose source span
-/// contains `span`; `None` if the text does not parse or nothing matches.
-fn locate_key(text: &str, span: core::ops::Range<usize>) -> Option<String> {
-    use toml::de::{DeTable, DeValue};
-
-    fn covers(outer: &core::ops::Range<usize>, inner: &core::ops::Range<usize>) -> bool {
-        outer.start <= inner.start && inner.end <= outer.end
-    }
-
-    fn visit(value: &DeValue<'_>, path: &str, span: &core::ops::Range<usize>, best: &mut Option<(usize, String)>) {
-        let depth = |p: &str| p.matches(['.', '[']).count();
-        match value {
-            DeValue::Table(table) => {
-                for (k, v) in table.iter() {
-                    let p = if path.is_empty() { k.get_ref().to_string() } else { format!("{path}.{}", k.get_ref()) };
-                    if (covers(&k.span(), span) || covers(&v.span(), span))
-                        && best.as_ref().is_none_or(|(d, _)| depth(&p) >= *d)
-                    {
-                        *best = Some((depth(&p), p.clone()));
-                    }
-                    // Table spans cover only their header: search every child.
-                    visit(v.get_ref(), &p, span, best);
-                }
-            }
-            DeValue::Array(items) => {
-                for (i, item) in items.iter().enumerate() {
-                    let p = format!("{path}[{i}]");
-                    if covers(&item.span(), span) && best.as_ref().is_none_or(|(d, _)| depth(&p) >= *d) {
-                        *best = Some((depth(&p), p.clone()));
-                    }
-                    visit(item.get_ref(), &p, span, best);
-                }
-            }
-            _ => {}
+/// Deserializes a TOML document; errors name the key path
+/// (`serde_path_to_error`) and keep toml's line and column.
+pub(crate) fn from_toml<T: serde::de::DeserializeOwned>(text: &str) -> Result<T, TomlError> {
+    let error = |err: toml::de::Error, mut key: Option<String>| {
+        let message = err.message().to_owned();
+        // A missing key is reported at its table; name the key itself.
+        if let Some(field) = message.strip_prefix("missing field `").and_then(|m| m.split('`').next()) {
+            key = Some(match key {
+                Some(table) => format!("{table}.{field}"),
+                None => field.to_owned(),
+            });
         }
-    }
-
-    let doc = DeTable::parse(text).ok()?;
-    let mut best = None;
-    visit(&DeValue::Table(doc.into_inner()), "", &span, &mut best);
-    best.map(|(_, p)| p)
+        let before = &text[..err.span().map_or(0, |s| s.start).min(text.len())];
+        let line = before.matches('\n').count() + 1;
+        let column = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+        TomlError { key, line, column, message }
+    };
+    let de = toml::de::Deserializer::parse(text).map_err(|e| error(e, None))?;
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let key = e.path().iter().next().is_some().then(|| e.path().to_string());
+        error(e.into_inner(), key)
+    })
 }
 
 #[cfg(test)]

@@ -1,21 +1,21 @@
-//! Closed-loop acceptance (issue 4, items 1, 3, 4, 5) on the `rk4` plant,
-//! with the default (Riccati) QP engine:
+//! Closed-loop checks on the `rk4` plant, with the default (Riccati) QP
+//! engine:
 //!
-//! 1. RTI on line, circle and lemniscate, SQP on the line: per-axis RMSE
-//!    within 5 % (or 0.05 mm) of the acados anchor
-//!    (`data/benchmark/acados_anchor_rmse.json`, copied from
-//!    `../shared/anchors/acados/RESULTS.md`), RTI and SQP.
-//! 3. Wind 0.05 .. 0.3 m g on the line: max and final error reported
-//!    (`-- --nocapture`) and checked against the anchor's to 5 mm.
-//! 4. Infeasible fast circle (RTI): no flip, no ground hit, reported as not
-//!    trackable, back within 0.05 m at the final hover.
-//! 5. The plant alone: free fall, hover, constant push and constant yaw
-//!    torque against their analytic solutions.
+//! - RTI on line, circle and lemniscate, SQP on the line: per-axis RMSE
+//!   within 5 % (or 0.05 mm) of the acados anchor
+//!   (`data/benchmark/acados_anchor_rmse.json`, copied from
+//!   `../shared/anchors/acados/RESULTS.md`), RTI and SQP.
+//! - Wind 0.05 .. 0.3 m g on the line: max and final error reported
+//!   (`-- --nocapture`) and checked against the anchor's to 5 mm.
+//! - Infeasible fast circle (RTI): no flip, no ground hit, reported as not
+//!   trackable, back within 0.05 m at the final hover.
+//! - The plant alone: free fall, hover, constant push and constant yaw
+//!   torque against their analytic solutions.
 //!
-//! And acceptance 2 on the `physics` plant (rapier3d): line and circle
-//! per-axis RMSE within (5.9, 5.9, 4.2) and (24, 23, 11) mm, no flip, no
-//! ground penetration beyond the contact tolerance; its free fall, hover,
-//! ground rest, rotor clipping, yaw drag torque, motor lag and sensor noise.
+//! And on the `physics` plant (rapier3d): line and circle per-axis RMSE
+//! within (5.9, 5.9, 4.2) and (24, 23, 11) mm, no flip, no ground
+//! penetration beyond the contact tolerance; its free fall, hover, ground
+//! rest, rotor clipping, yaw drag torque, motor lag and sensor noise.
 //!
 //! Plus the report (JSON fields, CSV, PNGs) and scenario files.
 
@@ -53,8 +53,8 @@ fn fly(name: &str, mode: SolverMode) -> Summary {
     Summary::of(&log)
 }
 
-/// Issue 5, correctness 3: the closed loop with the Riccati engine equals
-/// the one with Clarabel (the oracle) within 1 % per axis.
+/// The closed loop with the Riccati engine equals the one with Clarabel
+/// (the oracle) within 1 % per axis.
 #[test]
 fn riccati_and_clarabel_closed_loops_agree() {
     let spec = BenchmarkSpec::builtin();
@@ -73,7 +73,7 @@ fn riccati_and_clarabel_closed_loops_agree() {
     }
 }
 
-/// Acceptance 1: per-axis RMSE within 5 % or 0.05 mm of the anchor.
+/// Per-axis RMSE within 5 % or 0.05 mm of the anchor.
 fn check_against_anchor(name: &str, mode: SolverMode) {
     let s = fly(name, mode);
     let a = anchor();
@@ -127,8 +127,8 @@ fn sqp_lemniscate_matches_acados() {
     check_against_anchor("lemniscate", SolverMode::Sqp);
 }
 
-/// Acceptance 3: the wind sweep on the line (the nominal controller keeps an
-/// offset that grows with the force).
+/// The wind sweep on the line (the nominal controller keeps an offset that
+/// grows with the force).
 #[test]
 fn rti_wind_sweep_reports_offset() {
     let spec = BenchmarkSpec::builtin();
@@ -164,7 +164,7 @@ fn rti_wind_sweep_reports_offset() {
     }
 }
 
-/// Acceptance 4: the infeasible fast circle with RTI.
+/// The infeasible fast circle with RTI.
 #[test]
 fn rti_infeasible_circle_survives_and_recovers() {
     let spec = BenchmarkSpec::builtin();
@@ -203,8 +203,8 @@ fn rti_infeasible_circle_survives_and_recovers() {
     assert!(settled, "back within 0.05 m in the last 1.5 s of the hover");
 }
 
-/// Acceptance 5: free fall from rest: r = -g t^2 / 2, v = -g t (RK4 is exact
-/// for this quadratic), attitude untouched.
+/// Free fall from rest: r = -g t^2 / 2, v = -g t (RK4 is exact for this
+/// quadratic), attitude untouched.
 #[test]
 fn plant_free_fall_is_analytic() {
     let p = default_parameters();
@@ -221,7 +221,7 @@ fn plant_free_fall_is_analytic() {
     assert!(x.fixed_rows::<3>(state::WX).amax() == 0.0);
 }
 
-/// Acceptance 5: hover thrust keeps the vehicle still.
+/// Hover thrust keeps the vehicle still.
 #[test]
 fn plant_hover_stays_put() {
     let p = default_parameters();
@@ -284,7 +284,7 @@ fn gust_profile() {
     assert!((d.max_magnitude() - 5f64.sqrt()).abs() < 1e-15);
 }
 
-/// The summary JSON has the fields of issue 4; the CSV and the PNGs are written.
+/// The summary JSON has the documented fields; the CSV and the PNGs are written.
 #[test]
 fn report_json_csv_and_plots() {
     let spec = BenchmarkSpec::builtin();
@@ -345,7 +345,7 @@ fn report_json_csv_and_plots() {
         let text = String::from_utf8(csv).unwrap();
         let lines: Vec<&str> = text.lines().collect();
         assert_eq!(lines.len(), 32);
-        assert_eq!(lines[0].split(',').count(), report::CSV_COLUMNS.len());
+        assert_eq!(lines[0], report::CSV_COLUMNS.join(","));
         assert!(lines.iter().all(|l| l.split(',').count() == report::CSV_COLUMNS.len()));
 
         let table = report::markdown_table(&[s]);
@@ -478,22 +478,22 @@ fn check_physics_bounds(name: &str, mode: SolverMode, bound: [f64; 3]) {
 }
 
 #[test]
-fn physics_rti_line_within_issue_bounds() {
+fn physics_rti_line_within_rmse_bounds() {
     check_physics_bounds("line", SolverMode::Rti, [5.9, 5.9, 4.2]);
 }
 
 #[test]
-fn physics_rti_circle_within_issue_bounds() {
+fn physics_rti_circle_within_rmse_bounds() {
     check_physics_bounds("circle", SolverMode::Rti, [24.0, 23.0, 11.0]);
 }
 
 #[test]
-fn physics_sqp_line_within_issue_bounds() {
+fn physics_sqp_line_within_rmse_bounds() {
     check_physics_bounds("line", SolverMode::Sqp, [5.9, 5.9, 4.2]);
 }
 
 #[test]
-fn physics_sqp_circle_within_issue_bounds() {
+fn physics_sqp_circle_within_rmse_bounds() {
     check_physics_bounds("circle", SolverMode::Sqp, [24.0, 23.0, 11.0]);
 }
 

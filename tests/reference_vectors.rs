@@ -34,11 +34,7 @@ fn solver_for(instance: &Instance, settings: SqpSettings, engine: Engine) -> qua
             .with_instance(instance)
             .expect("reference vector has the benchmark's dimensions");
     let mut ocp = config.build().unwrap();
-    ocp.set_x0(&instance.x0).unwrap();
-    for (k, y) in instance.yref.iter().enumerate() {
-        ocp.set_yref(k, y).unwrap();
-    }
-    ocp.set_yref_e(&instance.yref_e).unwrap();
+    instance.apply(&mut ocp).unwrap();
     let mut solver = match engine {
         Engine::Clarabel => quadrotor::Solver::with_clarabel(ocp, settings),
         Engine::Riccati => quadrotor::Solver::with_riccati(ocp, settings),

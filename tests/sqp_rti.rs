@@ -46,15 +46,6 @@ fn config(instance: &Instance) -> QuadrotorOcpConfig {
     defaults.with_instance(instance).expect("reference vector has the benchmark's dimensions")
 }
 
-/// x̂ and the references of `instance`.
-fn load_data(ocp: &mut quadrotor::Ocp, instance: &Instance) {
-    ocp.set_x0(&instance.x0).unwrap();
-    for (k, y) in instance.yref.iter().enumerate() {
-        ocp.set_yref(k, y).unwrap();
-    }
-    ocp.set_yref_e(&instance.yref_e).unwrap();
-}
-
 /// Hover at the initial position, level attitude (the reference tests' cold start).
 fn hover(instance: &Instance) -> (X, U) {
     let mut x = X::zeros();
@@ -70,7 +61,7 @@ fn cold_start(solver: &mut quadrotor::Solver, instance: &Instance) {
 
 fn solver_for(instance: &Instance, settings: SqpSettings) -> quadrotor::Solver {
     let mut ocp = config(instance).build().unwrap();
-    load_data(&mut ocp, instance);
+    instance.apply(&mut ocp).unwrap();
     let mut solver = quadrotor::Solver::with_clarabel(ocp, settings).unwrap();
     cold_start(&mut solver, instance);
     solver
@@ -93,7 +84,7 @@ fn constrained_ocp(instance: &Instance, idxbx: Vec<usize>, ng: usize) -> quadrot
     ocp.set_terminal_cost(NY_E, &vx_e, &w_e).unwrap();
     ocp.set_weight_diag(&cfg.w_diag).unwrap();
     ocp.set_all_input_bounds(&cfg.lbu, &cfg.ubu).unwrap();
-    load_data(&mut ocp, instance);
+    instance.apply(&mut ocp).unwrap();
     ocp
 }
 
@@ -1008,7 +999,7 @@ fn rebuild_every_solve_gives_the_same_answer_with_one_setup_per_qp() {
     let instance = reference(LEMNISCATE);
     let star = fresh_solution(&instance);
     let mut ocp = config(&instance).build().unwrap();
-    load_data(&mut ocp, &instance);
+    instance.apply(&mut ocp).unwrap();
     let engine = ClarabelQp::new(ClarabelSettings { rebuild_every_solve: true, ..ClarabelSettings::default() });
     let mut solver = quadrotor::Solver::new(ocp, tight(), Box::new(engine)).unwrap();
     assert_eq!(solver.engine_name(), "clarabel");
@@ -1132,7 +1123,7 @@ fn speculative_prepare_changes_speed_not_answers() {
         // Per feedback, the factorisations it needed.
         let run = |speculative: bool, measurement_error: f64| {
             let mut ocp = config(&instance).build().unwrap();
-            load_data(&mut ocp, &instance);
+            instance.apply(&mut ocp).unwrap();
             let settings = SqpSettings { speculative_prepare: speculative, ..SqpSettings::default() };
             let mut solver = quadrotor::Solver::with_riccati(ocp, settings).unwrap();
             cold_start(&mut solver, &instance);

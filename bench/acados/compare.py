@@ -184,7 +184,7 @@ def aggregate(k_runs: list[dict], a_runs: list[dict], mode: str) -> dict:
             out["acados_rti_timing"] = "one call: rti_phase 0"
         out["ratio_p50"], out["ratio_p99"] = k["p50"] / a["p50"], k["p99"] / a["p99"]
         out["ratio_feedback_p50"] = out["kestrel_feedback_ms"]["p50"] / out["acados_feedback_ms"]["p50"]
-    # the goals, for reading the table at a glance
+    # the timing goals, for reading the table at a glance
     goals = {"ratio_p50_le_1": out["ratio_p50"] <= 1.0, "ratio_p50_le_0.5": out["ratio_p50"] <= 0.5,
              "p99_le_acados": k["p99"] <= a["p99"]}
     if mode == "rti":

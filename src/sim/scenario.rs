@@ -13,7 +13,7 @@ use serde::Deserialize;
 
 use crate::sim::closed_loop::SolverMode;
 use crate::sim::plant::Disturbance;
-use crate::spec::{BenchmarkSpec, SpecError, TrajectorySpec};
+use crate::spec::{BenchmarkSpec, SpecError, TomlError, TrajectorySpec, from_toml};
 use crate::trajectory::Trajectory;
 
 /// Names of the built-in scenarios, in the order `kestrel bench` flies them.
@@ -89,12 +89,19 @@ pub enum ScenarioError {
         /// The OS error.
         source: std::io::Error,
     },
-    /// TOML syntax, unknown or missing keys, wrong types (the message names the key).
-    #[error("{origin}: {message}")]
+    /// TOML syntax, unknown or missing keys, wrong types.
+    #[error("{origin}:{line}:{column}: {}{message}", .key.as_ref().map(|k| format!("`{k}`: ")).unwrap_or_default())]
     Parse {
         /// The file.
         origin: String,
-        /// The parser's message with the key and line.
+        /// Dotted key of the offending entry, when there is one (for a
+        /// missing key: the key that is missing).
+        key: Option<String>,
+        /// 1-based line of the error.
+        line: usize,
+        /// 1-based column of the error (in characters).
+        column: usize,
+        /// The parser's message.
         message: String,
     },
     /// A value that is out of range or inconsistent.
@@ -118,6 +125,7 @@ impl ScenarioError {
     pub fn key(&self) -> Option<&str> {
         match self {
             Self::Invalid { key, .. } => Some(key),
+            Self::Parse { key, .. } => key.as_deref(),
             Self::Spec(e) => e.key(),
             _ => None,
         }
@@ -245,8 +253,9 @@ impl ScenarioFile {
     /// # Errors
     /// As [`ScenarioFile::load`].
     pub fn parse(text: &str, origin: &str, dir: Option<&Path>) -> Result<Self, ScenarioError> {
-        let raw: RawScenario =
-            toml::from_str(text).map_err(|e| ScenarioError::Parse { origin: origin.into(), message: e.to_string() })?;
+        let raw: RawScenario = from_toml(text).map_err(|TomlError { key, line, column, message }| {
+            ScenarioError::Parse { origin: origin.into(), key, line, column, message }
+        })?;
         let invalid =
             |key: &str, reason: String| ScenarioError::Invalid { origin: origin.into(), key: key.into(), reason };
         let spec = match raw.spec.as_deref() {

@@ -24,6 +24,8 @@
 //! to be committed.
 
 #![deny(missing_docs)]
+// The crate example is a whole build.rs: its `fn main` is the point.
+#![allow(clippy::needless_doctest_main)]
 
 pub mod manifest;
 

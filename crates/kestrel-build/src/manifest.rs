@@ -249,7 +249,8 @@ mod tests {
 
     #[test]
     fn inconsistent_manifests_are_rejected() {
-        let cases: [(&str, fn(&mut Manifest)); 7] = [
+        type Edit = fn(&mut Manifest);
+        let cases: [(&str, Edit); 7] = [
             ("schema", |m| m.schema = "kestrel-model/0".into()),
             ("Rust keyword", |m| m.name = "loop".into()),
             ("casadi_int", |m| m.codegen_options.casadi_int = "int".into()),

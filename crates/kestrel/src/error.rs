@@ -73,12 +73,18 @@ pub enum ModelError {
     },
 }
 
+/// Index of the first NaN or infinity in `values`, the one every finiteness
+/// error of the crate names.
+pub(crate) fn first_non_finite(values: &[f64]) -> Option<usize> {
+    values.iter().position(|v| !v.is_finite())
+}
+
 /// Checks that every entry of `values` is finite.
 ///
 /// # Errors
 /// [`ModelError::NonFinite`] naming `what` and the first bad index.
 pub fn ensure_finite(what: &'static str, values: &[f64]) -> Result<(), ModelError> {
-    match values.iter().position(|v| !v.is_finite()) {
+    match first_non_finite(values) {
         None => Ok(()),
         Some(index) => Err(ModelError::NonFinite { what, index, value: values[index] }),
     }

@@ -91,8 +91,12 @@ fn check_len(field: &'static str, stage: Option<usize>, expected: usize, values:
     Ok(())
 }
 
-fn check_finite(field: &'static str, stage: Option<usize>, values: &[f64]) -> Result<(), OcpError> {
-    match values.iter().position(|v| !v.is_finite()) {
+/// [`OcpError::NonFinite`] at the first entry that [`ensure_finite`]
+/// would reject.
+///
+/// [`ensure_finite`]: crate::error::ensure_finite
+pub(crate) fn check_finite(field: &'static str, stage: Option<usize>, values: &[f64]) -> Result<(), OcpError> {
+    match crate::error::first_non_finite(values) {
         None => Ok(()),
         Some(index) => Err(OcpError::NonFinite { field, stage, index, value: values[index] }),
     }

@@ -20,7 +20,7 @@ use nalgebra::{DMatrix, DVector, SVector};
 
 use crate::error::ModelError;
 use crate::model::{Kernels, Model, StepSensitivities};
-use crate::ocp::{CostScratch, Ocp, OcpError};
+use crate::ocp::{CostScratch, Ocp, OcpError, check_finite};
 #[cfg(feature = "clarabel")]
 use crate::qp::clarabel::{ClarabelQp, ClarabelSettings};
 use crate::qp::riccati::{RiccatiQp, RiccatiSettings};
@@ -398,14 +398,10 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             return Err(SolverError::Dimension { what: "input guess", expected: n, got: us.len() });
         }
         for (k, x) in xs.iter().enumerate() {
-            if let Some(index) = x.iter().position(|v| !v.is_finite()) {
-                return Err(OcpError::NonFinite { field: "state guess", stage: Some(k), index, value: x[index] }.into());
-            }
+            check_finite("state guess", Some(k), x.as_slice())?;
         }
         for (k, u) in us.iter().enumerate() {
-            if let Some(index) = u.iter().position(|v| !v.is_finite()) {
-                return Err(OcpError::NonFinite { field: "input guess", stage: Some(k), index, value: u[index] }.into());
-            }
+            check_finite("input guess", Some(k), u.as_slice())?;
         }
         self.x.copy_from_slice(xs);
         self.u.copy_from_slice(us);

@@ -14,6 +14,7 @@ use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 
 use super::{OcpQp, OcpQpSolution, QpError, QpSolver, QpStats};
+use crate::model::all_finite;
 
 /// Settings of the Clarabel engine.
 #[derive(Debug, Clone)]
@@ -376,19 +377,20 @@ impl<const NX: usize, const NU: usize> ClarabelQp<NX, NU> {
 
 fn finite_data<const NX: usize, const NU: usize>(qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
     let bad = |what: &str, k: usize| Err(QpError::Numerical(format!("non-finite `{what}` at stage {k}")));
+    let finite = |parts: &[&[f64]]| parts.iter().all(|p| all_finite(p));
     for k in 0..qp.horizon() {
-        if !qp.A[k].iter().chain(qp.B[k].iter()).chain(qp.b[k].iter()).all(|v| v.is_finite()) {
+        if !finite(&[qp.A[k].as_slice(), qp.B[k].as_slice(), qp.b[k].as_slice()]) {
             return bad("A, B or b", k);
         }
-        if !qp.Q[k].iter().chain(qp.S[k].iter()).chain(qp.R[k].iter()).all(|v| v.is_finite()) {
+        if !finite(&[qp.Q[k].as_slice(), qp.S[k].as_slice(), qp.R[k].as_slice()]) {
             return bad("Q, S or R", k);
         }
-        if !qp.q[k].iter().chain(qp.r[k].iter()).all(|v| v.is_finite()) {
+        if !finite(&[qp.q[k].as_slice(), qp.r[k].as_slice()]) {
             return bad("q or r", k);
         }
     }
     let n = qp.horizon();
-    if !qp.Q[n].iter().chain(qp.q[n].iter()).chain(qp.x0.iter()).all(|v| v.is_finite()) {
+    if !finite(&[qp.Q[n].as_slice(), qp.q[n].as_slice(), qp.x0.as_slice()]) {
         return bad("Q_N, q_N or x0", n);
     }
     Ok(())
@@ -420,7 +422,7 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for ClarabelQp<NX, NU> {
             SolverStatus::MaxIterations => return Err(QpError::MaxIterations(iterations)),
             other => return Err(QpError::Numerical(format!("Clarabel status {other:?}"))),
         }
-        if !solver.solution.x.iter().chain(solver.solution.z.iter()).all(|v| v.is_finite()) {
+        if !(all_finite(&solver.solution.x) && all_finite(&solver.solution.z)) {
             return Err(QpError::Numerical("Clarabel returned a non-finite solution".into()));
         }
         self.unpack(qp, solution);
