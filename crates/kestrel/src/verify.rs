@@ -363,7 +363,7 @@ const ORDER_ERROR_FLOOR: f64 = 1e-11;
 const REFERENCE_SUBSTEPS: usize = 1000;
 
 /// Largest absolute entry of the generated `rk4`'s one-step error against
-/// [`REFERENCE_SUBSTEPS`] classic RK4 steps of `h / REFERENCE_SUBSTEPS`.
+/// 1000 classic RK4 steps of `h / 1000`.
 ///
 /// # Errors
 /// Any [`ModelError`].
