@@ -128,3 +128,40 @@ impl QuadrotorOcpConfig {
 pub fn default_parameters() -> [f64; quadrotor::NP] {
     Quadrotor::DEFAULT_PARAMETERS
 }
+
+/// How far `‖q‖` of a given state may be from 1 and still be normalised
+/// (with a warning) instead of rejected.
+pub const QUATERNION_TOLERANCE: f64 = 1e-3;
+
+/// Checks the attitude of a quadrotor state `x` (13 entries) as a user gives
+/// it (an instance's `x0`): a quaternion within [`QUATERNION_TOLERANCE`] of
+/// unit length (but farther than round-off) is normalised in place, with a
+/// warning; an upside-down
+/// attitude (`1 − 2 (qx² + qy²) < 0`) is kept, with a warning.
+///
+/// # Errors
+/// A message for a wrong length, a non-finite entry, or a quaternion
+/// farther from unit length (zero included).
+pub fn check_attitude(x: &mut [f64]) -> Result<Vec<String>, String> {
+    use quadrotor::state::{QW, QX, QY, QZ};
+    if x.len() != quadrotor::NX {
+        return Err(format!("`x0` has {} entries, the quadrotor state {}", x.len(), quadrotor::NX));
+    }
+    let norm = x[QW..=QZ].iter().map(|v| v * v).sum::<f64>().sqrt();
+    let mut warnings = Vec::new();
+    if !norm.is_finite() || (norm - 1.0).abs() > QUATERNION_TOLERANCE {
+        return Err(format!(
+            "the quaternion of `x0` has norm {norm}; it must be a unit quaternion (within {QUATERNION_TOLERANCE})"
+        ));
+    }
+    // Round-off away from unit length is left as it is (a state read from a
+    // file reproduces bit for bit).
+    if (norm - 1.0).abs() > 1e-12 {
+        x[QW..=QZ].iter_mut().for_each(|v| *v /= norm);
+        warnings.push(format!("the quaternion of `x0` had norm {norm:.6}; normalised"));
+    }
+    if 1.0 - 2.0 * (x[QX] * x[QX] + x[QY] * x[QY]) < 0.0 {
+        warnings.push("`x0` is upside down (tilt above 90 degrees)".into());
+    }
+    Ok(warnings)
+}

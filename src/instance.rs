@@ -41,9 +41,30 @@ pub enum InstanceError {
     },
 }
 
+/// What [`Instance::load_with`] accepts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Limits {
+    /// Largest file (bytes); default 64 MiB.
+    pub max_bytes: u64,
+    /// Most stages; default 10 000.
+    pub max_horizon: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self { max_bytes: 64 << 20, max_horizon: 10_000 }
+    }
+}
+
 /// An OCP instance: initial state, references and optional overrides of the
 /// benchmark's weights, bounds, step and horizon.
+///
+/// Unknown keys are errors naming the key (a typo such as `w_diag` would
+/// otherwise fall back to the defaults without a word). The descriptive
+/// keys of the acados reference vectors and of `kestrel solve`'s output are
+/// known and carried as they are, so both files read back.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
 pub struct Instance {
     /// Initial state (13).
     pub x0: Vec<f64>,
@@ -78,6 +99,50 @@ pub struct Instance {
     /// A reference solution's cost.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub cost: Option<f64>,
+    // Descriptive keys of the reference vectors and of solve outputs: where
+    // the file came from and how it was solved; none changes the problem.
+    /// Descriptive (`name`), not used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub name: Option<serde_json::Value>,
+    /// Descriptive (`source`), not used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<serde_json::Value>,
+    /// Descriptive (`note`), not used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub note: Option<serde_json::Value>,
+    /// Descriptive (`solver`), not used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub solver: Option<serde_json::Value>,
+    /// Descriptive (`check`), not used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub check: Option<serde_json::Value>,
+    /// Descriptive (`cost_convention`), not used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cost_convention: Option<serde_json::Value>,
+    /// Descriptive (`kkt_residual`), not used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kkt_residual: Option<serde_json::Value>,
+    /// Descriptive (`residuals`), not used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub residuals: Option<serde_json::Value>,
+    /// Descriptive (`active_input_bounds`), not used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub active_input_bounds: Option<serde_json::Value>,
+    /// Descriptive (`status`), not used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub status: Option<serde_json::Value>,
+    /// Descriptive (`sqp_iterations`), not used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sqp_iterations: Option<serde_json::Value>,
+    /// Descriptive (`qp_iterations`), not used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub qp_iterations: Option<serde_json::Value>,
+    /// Descriptive (`solve_ms`), not used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub solve_ms: Option<serde_json::Value>,
+    /// Descriptive (`qp_engine`), not used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub qp_engine: Option<serde_json::Value>,
 }
 
 impl Instance {
@@ -87,9 +152,42 @@ impl Instance {
     /// # Errors
     /// [`InstanceError`] naming the file and the field.
     pub fn load(path: &Path) -> Result<Self, InstanceError> {
+        Self::load_with(path, &Limits::default())
+    }
+
+    /// [`Instance::load`] with explicit [`Limits`]: the file is read up to
+    /// `max_bytes` (a device such as `/dev/zero` or a huge file is refused,
+    /// not read to exhaustion) and may hold at most `max_horizon` stages.
+    ///
+    /// # Errors
+    /// As [`Instance::load`], and [`InstanceError::Field`] beyond a limit.
+    pub fn load_with(path: &Path, limits: &Limits) -> Result<Self, InstanceError> {
+        use std::io::Read as _;
         let name = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| InstanceError::Io { path: name.clone(), source })?;
-        Self::parse(&text, &name)
+        let io = |source| InstanceError::Io { path: name.clone(), source };
+        let mut text = String::new();
+        let file = std::fs::File::open(path).map_err(io)?;
+        file.take(limits.max_bytes.saturating_add(1)).read_to_string(&mut text).map_err(io)?;
+        if text.len() as u64 > limits.max_bytes {
+            return Err(InstanceError::Field {
+                path: name,
+                field: "(file)".into(),
+                reason: format!("larger than {} bytes (Limits::max_bytes)", limits.max_bytes),
+            });
+        }
+        let instance = Self::parse(&text, &name)?;
+        if instance.horizon() > limits.max_horizon {
+            return Err(InstanceError::Field {
+                path: name,
+                field: "yref".into(),
+                reason: format!(
+                    "{} stages, more than {} (Limits::max_horizon)",
+                    instance.horizon(),
+                    limits.max_horizon
+                ),
+            });
+        }
+        Ok(instance)
     }
 
     /// Parses an instance from JSON text; `origin` names it in errors.

@@ -71,6 +71,11 @@ enum Command {
         /// Write the run summary as JSON here (an array for several runs).
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Replace the CSV, JSON and PNG files of an earlier run in a
+        /// non-empty output folder (without it such a folder is refused, so
+        /// that two runs never mix).
+        #[arg(long)]
+        force: bool,
         /// Wind force in m g for the wind scenario (default: each recorded
         /// fraction of the spec in turn).
         #[arg(long)]
@@ -104,6 +109,9 @@ enum Command {
         /// With --out: skip the PNG plots.
         #[arg(long)]
         no_plots: bool,
+        /// With --out: replace the files of earlier runs (see `track --force`).
+        #[arg(long)]
+        force: bool,
         /// QP engine of the controller.
         #[arg(long, value_enum, default_value_t = QpKind::Riccati)]
         qp: QpKind,
@@ -204,13 +212,17 @@ fn run(cli: Cli) -> Result<(), String> {
         Command::Solve { instance, solver, qp, tol, max_iter, out } => {
             solve(&spec, &instance, solver, qp, tol, max_iter, out.as_deref())
         }
-        Command::Track { scenario, solver, plant, out, json, wind_fraction, no_plots, qp } => {
+        Command::Track { scenario, solver, plant, out, json, force, wind_fraction, no_plots, qp } => {
             let (spec, scenarios, file_solver) =
                 scenario::resolve(&spec, &scenario, wind_fraction).map_err(|e| e.to_string())?;
             let mode = solver.map(SolverKind::mode).or(file_solver).unwrap_or(SolverMode::Rti);
             let plant = plant.map(PlantArg::kind);
             let several = scenarios.len() > 1;
-            let mut summaries = Vec::new();
+            // Every output place is checked (and made) before the first flight.
+            if let Some(file) = &json {
+                check_output_file(file)?;
+            }
+            let mut runs = Vec::new();
             for mut sc in scenarios {
                 if let Some(p) = plant {
                     sc.plant = p;
@@ -220,8 +232,16 @@ fn run(cli: Cli) -> Result<(), String> {
                     Some(d) => d.clone(),
                     None => Path::new("out").join(run_dir_name(&sc, mode)),
                 };
-                let summary = fly_and_write(&spec, &sc, mode, qp, Some(&dir), !no_plots, true)?;
-                summaries.push(summary);
+                // A run that cannot be flown fails here, before any folder is made.
+                ClosedLoopConfig::from_spec(&spec, mode)
+                    .control_steps(sc.duration)
+                    .map_err(|e| format!("{}: {e}", sc.name))?;
+                prepare_output_dir(&dir, force)?;
+                runs.push((sc, dir));
+            }
+            let mut summaries = Vec::new();
+            for (sc, dir) in &runs {
+                summaries.push(fly_and_write(&spec, sc, mode, qp, Some(dir), !no_plots, true)?);
             }
             print_tables(&summaries);
             if let Some(file) = json {
@@ -235,26 +255,92 @@ fn run(cli: Cli) -> Result<(), String> {
             }
             Ok(())
         }
-        Command::Bench { json, only, solvers, plants, out, no_plots, qp } => {
+        Command::Bench { json, only, solvers, plants, out, no_plots, force, qp } => {
             let plants: Vec<PlantKind> = if plants.is_empty() {
                 vec![PlantKind::Rk4, PlantKind::Physics]
             } else {
                 plants.into_iter().map(PlantArg::kind).collect()
             };
-            bench(&spec, &only, &solvers, &plants, qp, json.as_deref(), out.as_deref(), !no_plots)
+            if let Some(file) = &json {
+                check_output_file(file)?;
+            }
+            let output = out.as_deref().map(|dir| (dir, force));
+            bench(&spec, &only, &solvers, &plants, qp, json.as_deref(), output, !no_plots)
         }
     }
 }
 
+/// `<scenario>-<solver>-<plant>` as one file name: a scenario name from a
+/// file may hold anything (`../../x`, `/etc`), so every character but
+/// letters, digits, `.`, `_` and `-` becomes `_`, and a leading `.` too.
 fn run_dir_name(sc: &Scenario, mode: SolverMode) -> String {
-    format!("{}-{}-{}", sc.name, mode, sc.plant.name())
+    let name: String = sc
+        .name
+        .chars()
+        .enumerate()
+        .map(|(i, c)| if c.is_ascii_alphanumeric() || c == '_' || c == '-' || (c == '.' && i > 0) { c } else { '_' })
+        .collect();
+    format!("{name}-{mode}-{}", sc.plant.name())
 }
 
-fn write_text(file: &Path, text: &str) -> Result<(), String> {
-    if let Some(parent) = file.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent).map_err(|e| format!("cannot create {}: {e}", parent.display()))?;
+/// The files a run writes into its folder.
+fn is_run_output(path: &Path) -> bool {
+    path.is_file() && matches!(path.extension().and_then(|e| e.to_str()), Some("csv" | "json" | "png"))
+}
+
+/// Makes `dir` for a run's files. An existing folder must be empty, or with
+/// `force` its CSV, JSON and PNG files (an earlier run's) are removed first;
+/// anything else in it is left alone and reported.
+fn prepare_output_dir(dir: &Path, force: bool) -> Result<(), String> {
+    let cannot = |what: &str, e: std::io::Error| format!("cannot {what} {}: {e}", dir.display());
+    if dir.exists() {
+        if !dir.is_dir() {
+            return Err(format!("{} exists and is not a folder", dir.display()));
+        }
+        let entries: Vec<PathBuf> =
+            std::fs::read_dir(dir).map_err(|e| cannot("read", e))?.filter_map(|e| e.ok().map(|e| e.path())).collect();
+        if !entries.is_empty() && !force {
+            return Err(format!(
+                "{} already holds {} entries (an earlier run?); pass --force to replace its files or choose another --out",
+                dir.display(),
+                entries.len()
+            ));
+        }
+        for path in entries.iter().filter(|p| is_run_output(p)) {
+            std::fs::remove_file(path).map_err(|e| format!("cannot remove {}: {e}", path.display()))?;
+        }
     }
-    std::fs::write(file, format!("{text}\n")).map_err(|e| format!("cannot write {}: {e}", file.display()))
+    std::fs::create_dir_all(dir).map_err(|e| cannot("create", e))
+}
+
+/// Checks before a run that `file` can be written: not a folder, in a
+/// folder that exists.
+fn check_output_file(file: &Path) -> Result<(), String> {
+    if file.is_dir() {
+        return Err(format!("{} is a folder, not a file", file.display()));
+    }
+    match file.parent().filter(|p| !p.as_os_str().is_empty()) {
+        Some(parent) if !parent.is_dir() => Err(format!(
+            "cannot write {}: {} is not a folder{}",
+            file.display(),
+            parent.display(),
+            if parent.exists() { "" } else { " (it does not exist)" }
+        )),
+        _ => Ok(()),
+    }
+}
+
+/// Writes `text` and a newline to `file` whole or not at all: into a
+/// temporary file beside it, then renamed over it.
+fn write_text(file: &Path, text: &str) -> Result<(), String> {
+    check_output_file(file)?;
+    let mut temporary = file.as_os_str().to_owned();
+    temporary.push(".partial");
+    let temporary = PathBuf::from(temporary);
+    std::fs::write(&temporary, format!("{text}\n")).and_then(|()| std::fs::rename(&temporary, file)).map_err(|e| {
+        let _ = std::fs::remove_file(&temporary);
+        format!("cannot write {}: {e}", file.display())
+    })
 }
 
 /// Flies one scenario (progress bar on stderr), writes the CSV log and the
@@ -338,7 +424,7 @@ fn bench(
     plants: &[PlantKind],
     qp: QpKind,
     json: Option<&Path>,
-    out: Option<&Path>,
+    out: Option<(&Path, bool)>,
     plots: bool,
 ) -> Result<(), String> {
     let names: Vec<String> =
@@ -348,18 +434,27 @@ fn bench(
     } else {
         solvers.iter().map(|s| s.mode()).collect()
     };
-    let mut summaries = Vec::new();
+    // Every run and its folder first, so that a bad name or folder stops
+    // the benchmark before the first flight.
+    let mut runs = Vec::new();
     for name in &names {
         let scenarios = Scenario::builtin(spec, name, None).map_err(|e| e.to_string())?;
         for &plant in plants {
             for &mode in &modes {
                 for sc in &scenarios {
                     let sc = Scenario { plant, ..sc.clone() };
-                    let dir = out.map(|d| d.join(run_dir_name(&sc, mode)));
-                    summaries.push(fly_and_write(spec, &sc, mode, qp, dir.as_deref(), plots, false)?);
+                    let dir = out.map(|(d, _)| d.join(run_dir_name(&sc, mode)));
+                    if let (Some(dir), Some((_, force))) = (&dir, out) {
+                        prepare_output_dir(dir, force)?;
+                    }
+                    runs.push((sc, mode, dir));
                 }
             }
         }
+    }
+    let mut summaries = Vec::new();
+    for (sc, mode, dir) in &runs {
+        summaries.push(fly_and_write(spec, sc, *mode, qp, dir.as_deref(), plots, false)?);
     }
     print_tables(&summaries);
     if let Some(file) = json {
@@ -382,8 +477,14 @@ fn solve(
     max_iter: usize,
     out: Option<&Path>,
 ) -> Result<(), String> {
-    let instance = Instance::load(path).map_err(|e| e.to_string())?;
+    if let Some(file) = out {
+        check_output_file(file)?;
+    }
+    let mut instance = Instance::load(path).map_err(|e| e.to_string())?;
     let at = |e: String| format!("{}: {e}", path.display());
+    for warning in kestrel_app::benchmark::check_attitude(&mut instance.x0).map_err(at)? {
+        eprintln!("kestrel solve: warning: {}: {warning}", path.display());
+    }
     let config = QuadrotorOcpConfig::from_spec(spec).with_instance(&instance).map_err(|e| at(e.to_string()))?;
     let mut ocp = config.build().map_err(|e| at(e.to_string()))?;
     instance.apply(&mut ocp).map_err(|e| at(e.to_string()))?;
@@ -418,7 +519,7 @@ fn solve(
     };
     let json = serde_json::to_string_pretty(&output).map_err(|e| e.to_string())?;
     match out {
-        Some(file) => std::fs::write(file, json + "\n").map_err(|e| format!("cannot write {}: {e}", file.display()))?,
+        Some(file) => write_text(file, &json)?,
         // A closed pipe (`kestrel solve f.json | head`) is not a crash.
         None => {
             use std::io::Write as _;

@@ -247,9 +247,9 @@ impl Summary {
 
 /// Header of [`markdown_table`].
 const TABLE_HEADER: &str = "| scenario | solver | plant | RMSE x / y / z (mm) | max e (m) | final e (m) \
-| solve ms mean / std / p50 / p99 / max | SQP it mean / max | QP it mean / max | sat. steps (fz/tx/ty/tz) \
-| lost | flipped | max tilt (deg) |\n\
-|---|---|---|---|---:|---:|---|---|---|---|---|---|---:|\n";
+| solve ms mean / std / p50 / p99 / max | SQP it mean / max | QP it mean / max | failed / at it. limit (steps) \
+| sat. steps (fz/tx/ty/tz) | lost | flipped | max tilt (deg) |\n\
+|---|---|---|---|---:|---:|---|---|---|---|---|---|---|---:|\n";
 
 /// One Markdown row per run: tracking, solve time, iterations, saturation.
 #[must_use]
@@ -264,7 +264,7 @@ pub fn markdown_table(summaries: &[Summary]) -> String {
         };
         out += &format!(
             "| {} | {} | {} | {:.2} / {:.2} / {:.2} | {:.4} | {:.4} | {:.2} / {:.2} / {:.2} / {:.2} / {:.2} \
-| {:.2} / {} | {:.2} / {} | {} ({}/{}/{}/{}) | {}{} | {} | {:.1} |\n",
+| {:.2} / {} | {:.2} / {} | {} / {} | {} ({}/{}/{}/{}) | {}{} | {} | {:.1} |\n",
             s.scenario,
             s.solver,
             s.plant,
@@ -282,6 +282,8 @@ pub fn markdown_table(summaries: &[Summary]) -> String {
             s.sqp_iterations.max,
             s.qp_iterations.mean,
             s.qp_iterations.max,
+            s.failed_steps,
+            s.max_iteration_steps,
             sat.any,
             sat.per_input[0],
             sat.per_input[1],
@@ -316,7 +318,7 @@ pub fn rti_phase_table(summaries: &[Summary]) -> String {
 }
 
 /// Columns of the CSV log, in order.
-pub const CSV_COLUMNS: [&str; 52] = [
+pub const CSV_COLUMNS: [&str; 53] = [
     "t",
     "px",
     "py",
@@ -369,6 +371,7 @@ pub const CSV_COLUMNS: [&str; 52] = [
     "ez",
     "scenario",
     "solver",
+    "solver_error",
 ];
 
 /// One row of the CSV log; its field names are [`CSV_COLUMNS`], in order.
@@ -429,10 +432,12 @@ struct CsvRow<'a> {
     ez: f64,
     scenario: &'a str,
     solver: SolverMode,
+    /// Why the step's solver call failed (empty unless it did).
+    solver_error: Option<&'a str>,
 }
 
 impl<'a> CsvRow<'a> {
-    fn new(log: &'a RunLog, s: &Sample, step: Option<&StepRecord>) -> Self {
+    fn new(log: &'a RunLog, s: &Sample, index: usize, step: Option<&StepRecord>) -> Self {
         use quadrotor::{input as iu, state as is};
         let x = &s.x;
         let e = s.position_error();
@@ -493,6 +498,11 @@ impl<'a> CsvRow<'a> {
             ez: e[2],
             scenario: &log.scenario,
             solver: log.mode,
+            solver_error: log
+                .errors
+                .binary_search_by_key(&index, |(i, _)| *i)
+                .ok()
+                .map(|found| log.errors[found].1.as_str()),
         }
     }
 }
@@ -507,7 +517,7 @@ impl<'a> CsvRow<'a> {
 pub fn write_csv(log: &RunLog, w: impl Write) -> std::io::Result<()> {
     let mut w = csv::Writer::from_writer(w);
     for (i, s) in log.samples.iter().enumerate() {
-        w.serialize(CsvRow::new(log, s, log.steps.get(i)))?;
+        w.serialize(CsvRow::new(log, s, i, log.steps.get(i)))?;
     }
     w.flush()
 }

@@ -331,3 +331,84 @@ fn bad_command_line_arguments_fail() {
         assert!(!stderr(&output).is_empty() && !stderr(&output).contains("panicked"), "{args:?}: {}", stderr(&output));
     }
 }
+
+#[test]
+fn unknown_keys_and_bad_attitudes_in_an_instance_are_named() {
+    let scratch = Scratch::new("strict");
+    let path = edited(&scratch, "typo.json", |v| {
+        let w = v["W_diag"].clone();
+        v.as_object_mut().unwrap().insert("w_diag".into(), w);
+    });
+    assert_rejected(&scratch, &path, &["w_diag", "unknown field"]);
+    let path = edited(&scratch, "zero-quaternion.json", |v| {
+        for i in 6..10 {
+            v["x0"][i] = Value::from(0.0);
+        }
+    });
+    assert_rejected(&scratch, &path, &["quaternion", "norm 0"]);
+    // Slightly off unit length: normalised, with a warning, and solved.
+    let path = edited(&scratch, "nearly-unit.json", |v| {
+        let qw = v["x0"][6].as_f64().unwrap();
+        v["x0"][6] = Value::from(qw * 1.0004);
+    });
+    let out = kestrel(&["solve", path.to_str().unwrap(), "--out", scratch.path("nearly.json").to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stderr(&out).contains("normalised"), "{}", stderr(&out));
+}
+
+#[cfg(unix)]
+#[test]
+fn an_endless_input_file_is_refused_without_reading_it_all() {
+    let out = kestrel(&["solve", "/dev/zero"]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("larger than"), "{}", stderr(&out));
+}
+
+#[test]
+fn a_run_never_writes_outside_its_folder_nor_mixes_with_an_earlier_one() {
+    let scratch = Scratch::new("outputs");
+    let scenario = scratch.write("evil.toml", "name = \"../../escaped\"\ntrajectory = \"line\"\nduration = 0.05\n");
+    let out_dir = scratch.path("out");
+    let args = |extra: &[&str]| {
+        let mut a = vec!["track", scenario.to_str().unwrap(), "--no-plots", "--out"];
+        a.push(out_dir.to_str().unwrap());
+        a.extend_from_slice(extra);
+        a.iter().map(|s| (*s).to_owned()).collect::<Vec<String>>()
+    };
+    let run = |extra: &[&str]| {
+        let a = args(extra);
+        kestrel(&a.iter().map(String::as_str).collect::<Vec<_>>())
+    };
+    let first = run(&[]);
+    assert!(first.status.success(), "{}", stderr(&first));
+    assert!(out_dir.join("log.csv").is_file());
+    assert!(!scratch.path("escaped").exists() && !scratch.0.parent().unwrap().join("escaped").exists());
+    // A second run into the same folder is refused, and writes nothing.
+    std::fs::write(out_dir.join("old.png"), b"not a plot").unwrap();
+    let second = run(&[]);
+    assert!(!second.status.success());
+    assert!(stderr(&second).contains("--force"), "{}", stderr(&second));
+    // With --force the earlier run's files go; nothing of it is left to mix.
+    let forced = run(&["--force"]);
+    assert!(forced.status.success(), "{}", stderr(&forced));
+    assert!(!out_dir.join("old.png").exists());
+    assert!(out_dir.join("log.csv").is_file() && out_dir.join("summary.json").is_file());
+    // A JSON path that cannot be written fails before the flight.
+    let blocked = scratch.write("file", "");
+    let json = blocked.join("summary.json");
+    let out = run(&["--force", "--json", json.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("not a folder"), "{}", stderr(&out));
+}
+
+#[test]
+fn degenerate_and_oversized_runs_are_errors() {
+    let scratch = Scratch::new("durations");
+    for (duration, needle) in [("1e300", "more than the limit"), ("0.001", "shorter than one control period")] {
+        let scenario = scratch.write("run.toml", &format!("trajectory = \"line\"\nduration = {duration}\n"));
+        let out_dir = scratch.path(&format!("out-{duration}"));
+        let out = kestrel(&["track", scenario.to_str().unwrap(), "--no-plots", "--out", out_dir.to_str().unwrap()]);
+        assert!(!out.status.success(), "{duration}");
+        assert!(stderr(&out).contains(needle), "{duration}: {}", stderr(&out));
+    }
+}

@@ -6,9 +6,10 @@
 
 mod common;
 
-use common::{QuadP, QuadU, QuadX, Vehicle, Worst, uniform, worst_scaled_error};
+use common::{QuadP, QuadU, QuadX, Vehicle, uniform};
 use kestrel::Model;
 use kestrel::nalgebra::{Matrix4, Vector3, Vector4};
+use kestrel::verify::{Worst, worst_scaled_error};
 use kestrel_app::models::quadrotor::{self, Quadrotor, input, param, state};
 
 /// Agreement of the transcription with the generated code.

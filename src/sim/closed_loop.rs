@@ -78,7 +78,17 @@ pub struct ClosedLoopConfig {
     pub inverse_mixer: Matrix4<f64>,
     /// Largest thrust of one rotor (N).
     pub f_max: f64,
+    /// Most control steps one run may have (the log holds every one):
+    /// [`DEFAULT_MAX_STEPS`], one hour at 100 Hz.
+    pub max_steps: usize,
 }
+
+/// Default [`ClosedLoopConfig::max_steps`]: one hour at 100 Hz, about 150 MB
+/// of log.
+pub const DEFAULT_MAX_STEPS: usize = 360_000;
+/// Most plant integration steps per control period: beyond it a run takes
+/// hours per simulated second (e.g. a 1e-10 s plant step).
+pub const MAX_PLANT_STEPS_PER_CONTROL: usize = 10_000;
 
 impl ClosedLoopConfig {
     /// The benchmark's closed loop: the OCP, timing and SQP settings of
@@ -97,7 +107,48 @@ impl ClosedLoopConfig {
             divergence_threshold: 20.0,
             inverse_mixer: spec.vehicle.inverse_mixer(),
             f_max: spec.vehicle.f_max(),
+            max_steps: DEFAULT_MAX_STEPS,
         }
+    }
+
+    /// The number of control steps in `duration`, after checking what would
+    /// otherwise exhaust memory or time: a positive, finite control period
+    /// and plant step, at most [`MAX_PLANT_STEPS_PER_CONTROL`] plant steps
+    /// per control period, at least one and at most
+    /// [`ClosedLoopConfig::max_steps`] control steps.
+    ///
+    /// # Errors
+    /// [`SimError::Config`] saying which limit, before anything is allocated.
+    pub fn control_steps(&self, duration: f64) -> Result<usize, SimError> {
+        let (dt, plant_step) = (self.control_period, self.plant_step);
+        let bad = |message: String| Err(SimError::Config(message));
+        if !(dt.is_finite() && dt > 0.0) {
+            return bad(format!("control_period must be positive and finite, got {dt}"));
+        }
+        if !(plant_step.is_finite() && plant_step > 0.0) {
+            return bad(format!("plant_step must be positive and finite, got {plant_step}"));
+        }
+        if dt / plant_step > MAX_PLANT_STEPS_PER_CONTROL as f64 {
+            return bad(format!(
+                "control_period / plant_step = {:.3e}: more than {MAX_PLANT_STEPS_PER_CONTROL} plant steps per control period",
+                dt / plant_step
+            ));
+        }
+        if !(duration.is_finite() && duration >= 0.0) {
+            return bad(format!("duration must be finite and not negative, got {duration}"));
+        }
+        let steps = (duration / dt).round();
+        if steps < 1.0 {
+            return bad(format!("duration {duration} s is shorter than one control period ({dt} s): nothing to fly"));
+        }
+        if steps > self.max_steps as f64 {
+            return bad(format!(
+                "duration {duration} s is {steps:.3e} control steps, more than the limit of {} (ClosedLoopConfig::max_steps)",
+                self.max_steps
+            ));
+        }
+        // In range: `steps` is a whole number in 1..=max_steps.
+        Ok(steps as usize)
     }
 
     /// Solver settings for [`ClosedLoopConfig::mode`].
@@ -224,7 +275,13 @@ pub struct RunLog {
     /// The run was stopped: error above the divergence threshold or a
     /// non-finite state.
     pub diverged: bool,
+    /// `(step, error text)` of each failed solver call, in step order (the
+    /// first [`MAX_KEPT_ERRORS`]; [`StepStatus::Failed`] counts them all).
+    pub errors: Vec<(usize, String)>,
 }
+
+/// Most error texts one [`RunLog`] keeps.
+pub const MAX_KEPT_ERRORS: usize = 10_000;
 
 /// The benchmark's references by name: stage `y = [x; u]` with position,
 /// velocity and attitude from the trajectory, zero rates and the hover input;
@@ -280,11 +337,7 @@ pub fn fly(
 ) -> Result<RunLog, SimError> {
     let dt = config.control_period;
     let h = solver.ocp().step();
-    if !(dt.is_finite() && dt > 0.0) {
-        return Err(SimError::Config(format!("control_period must be positive, got {dt}")));
-    }
-    let duration = scenario.duration;
-    let m = (duration / dt).round() as usize;
+    let m = config.control_steps(scenario.duration)?;
     // The anchor samples the reference on the control grid, t + k h = (i + k ratio) dt,
     // when h is a multiple of dt; the same here, so that the numbers are the same to the bit.
     let ratio = (h / dt).round();
@@ -317,6 +370,7 @@ pub fn fly(
     };
     samples.push(sample_at(0, x_start));
     let mut diverged = false;
+    let mut errors = Vec::new();
 
     for i in 0..m {
         let x = plant.measurement();
@@ -360,7 +414,12 @@ pub fn fly(
                 report.sqp_iterations,
                 report.qp_iterations + prepare_qp_iterations,
             ),
-            Err(_) => (StepStatus::Failed, 0, 0),
+            Err(e) => {
+                if errors.len() < MAX_KEPT_ERRORS {
+                    errors.push((i, e.to_string()));
+                }
+                (StepStatus::Failed, 0, 0)
+            }
         };
         let (u, saturated) = (control.u, control.saturated);
         let f_ext = scenario.disturbance.force(plant.time());
@@ -403,6 +462,7 @@ pub fn fly(
         samples,
         steps,
         diverged,
+        errors,
     })
 }
 

@@ -15,7 +15,10 @@ pub mod physics;
 pub mod plant;
 pub mod scenario;
 
-pub use closed_loop::{ClosedLoopConfig, RunLog, Sample, SolverMode, StepRecord, StepStatus, fly, fly_rk4};
+pub use closed_loop::{
+    ClosedLoopConfig, DEFAULT_MAX_STEPS, MAX_PLANT_STEPS_PER_CONTROL, RunLog, Sample, SolverMode, StepRecord,
+    StepStatus, fly, fly_rk4,
+};
 pub use physics::{PhysicsPlant, PhysicsSettings};
 pub use plant::{Disturbance, Plant, Rk4Plant};
 pub use scenario::{PlantKind, Scenario, ScenarioError};

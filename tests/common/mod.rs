@@ -1,6 +1,7 @@
 //! Shared helpers of the integration tests: seeded sampling of states,
 //! inputs and parameters of the generated models, the vehicle spec of
-//! `data/benchmark/quadrotor.toml`, and finite-difference Jacobians.
+//! `data/benchmark/quadrotor.toml` (finite differences and error measures
+//! are the runtime's, in `kestrel::verify`).
 //!
 //! Every test binary includes this module with `mod common;` and uses only a
 //! part of it.
@@ -10,17 +11,11 @@ use std::f64::consts::PI;
 use std::path::PathBuf;
 
 use kestrel::Model;
-use kestrel::nalgebra::{SMatrix, SVector};
+use kestrel::nalgebra::SVector;
 use kestrel_app::models::cartpole::{self, Cartpole};
 use kestrel_app::models::quadrotor::{self, Quadrotor};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
-
-/// One point `(x, u, p)` of a model.
-pub type Point<const NX: usize, const NU: usize, const NP: usize> =
-    (SVector<f64, NX>, SVector<f64, NU>, SVector<f64, NP>);
-/// Draws one point of a model.
-pub type Sampler<const NX: usize, const NU: usize, const NP: usize> = fn(&mut StdRng) -> Point<NX, NU, NP>;
 
 /// Quadrotor state.
 pub type QuadX = SVector<f64, { quadrotor::NX }>;
@@ -199,107 +194,4 @@ pub fn random_cartpole_parameters(rng: &mut impl Rng) -> CartP {
         p[i] *= uniform(rng, 0.8, 1.2);
     }
     p
-}
-
-/// Finite-difference schemes of [`fd_jacobian`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum FdScheme {
-    /// `(f(x + h e_j) - f(x - h e_j)) / 2h`, error `O(h^2)`.
-    Central,
-    /// `(4 D(h/2) - D(h)) / 3` of central differences `D`, error `O(h^4)`.
-    Richardson,
-}
-
-/// The per-entry step `h_j = cbrt(eps) max(1, |x_j|)`, which balances the
-/// `O(h^2)` truncation of a central difference against its `eps |f| / h`
-/// rounding for a function and derivatives of order one. The rounding floor
-/// is about `4e-11 |f_i|` absolute per entry, so a component `f_i` much larger
-/// than its derivatives limits the attainable accuracy.
-#[must_use]
-pub fn fd_step(xj: f64) -> f64 {
-    f64::EPSILON.cbrt() * xj.abs().max(1.0)
-}
-
-/// Central difference of `f` along `e_j` with nominal step `h`; divides by
-/// the step actually taken, `(x_j + h) - (x_j - h)` in floating point.
-fn central_column<const N: usize, const M: usize>(
-    f: &mut impl FnMut(&SVector<f64, N>) -> SVector<f64, M>,
-    x: &SVector<f64, N>,
-    j: usize,
-    h: f64,
-) -> SVector<f64, M> {
-    let (mut xp, mut xm) = (*x, *x);
-    xp[j] += h;
-    xm[j] -= h;
-    let step = xp[j] - xm[j];
-    (f(&xp) - f(&xm)) / step
-}
-
-/// Finite-difference Jacobian `df/dx` of `f` at `x`, with the step of
-/// [`fd_step`] for every column.
-pub fn fd_jacobian<const N: usize, const M: usize>(
-    mut f: impl FnMut(&SVector<f64, N>) -> SVector<f64, M>,
-    x: &SVector<f64, N>,
-    scheme: FdScheme,
-) -> SMatrix<f64, M, N> {
-    let mut jac = SMatrix::<f64, M, N>::zeros();
-    for j in 0..N {
-        let h = fd_step(x[j]);
-        let column = match scheme {
-            FdScheme::Central => central_column(&mut f, x, j, h),
-            FdScheme::Richardson => {
-                let coarse = central_column(&mut f, x, j, h);
-                let fine = central_column(&mut f, x, j, h / 2.0);
-                (fine * 4.0 - coarse) / 3.0
-            }
-        };
-        jac.set_column(j, &column);
-    }
-    jac
-}
-
-/// The worst entry of `|exact - approx| / max(1, |exact|)`, with its
-/// `(row, column)`.
-#[must_use]
-pub fn worst_scaled_error<const R: usize, const C: usize>(
-    exact: &SMatrix<f64, R, C>,
-    approx: &SMatrix<f64, R, C>,
-) -> (f64, (usize, usize)) {
-    let mut worst = (0.0, (0, 0));
-    for c in 0..C {
-        for r in 0..R {
-            let e = (exact[(r, c)] - approx[(r, c)]).abs() / exact[(r, c)].abs().max(1.0);
-            if e.is_nan() || e > worst.0 {
-                worst = (e, (r, c));
-            }
-        }
-    }
-    worst
-}
-
-/// A running maximum of an error over sample points, remembering where it
-/// occurred.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct Worst {
-    /// Largest error seen.
-    pub error: f64,
-    /// Sample index of it.
-    pub sample: usize,
-    /// Matrix entry `(row, column)` of it.
-    pub entry: (usize, usize),
-}
-
-impl Worst {
-    /// Records `(error, entry)` measured at sample `sample`.
-    pub fn record(&mut self, sample: usize, (error, entry): (f64, (usize, usize))) {
-        if error.is_nan() || error > self.error {
-            *self = Self { error, sample, entry };
-        }
-    }
-}
-
-impl core::fmt::Display for Worst {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        write!(f, "{:.3e} (sample {}, entry {:?})", self.error, self.sample, self.entry)
-    }
 }

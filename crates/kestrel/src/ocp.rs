@@ -91,6 +91,19 @@ fn check_len(field: &'static str, stage: Option<usize>, expected: usize, values:
     Ok(())
 }
 
+/// A cost needs at least one output, and `ny` must match the given data
+/// before `ny * nx` is formed (so a huge `ny` cannot overflow it).
+fn check_output_count(field: &'static str, ny: usize, nx: usize, nu: usize, vx_len: usize) -> Result<(), OcpError> {
+    if ny == 0 {
+        return Err(OcpError::Invalid { field, reason: "a cost needs at least one output row".into() });
+    }
+    let fits = ny.checked_mul(ny).is_some() && ny.checked_mul(nu).is_some() && ny.checked_mul(nx) == Some(vx_len);
+    if !fits {
+        return Err(OcpError::Invalid { field, reason: format!("{ny} rows do not match {vx_len} entries of Vx") });
+    }
+    Ok(())
+}
+
 /// [`OcpError::NonFinite`] at the first entry that [`ensure_finite`]
 /// would reject.
 ///
@@ -280,6 +293,7 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
     /// # Errors
     /// Shape, finiteness or symmetry errors naming the field.
     pub fn set_stage_cost(&mut self, ny: usize, vx: &[f64], vu: &[f64], w: &[f64]) -> Result<(), OcpError> {
+        check_output_count("ny", ny, NX, NU, vx.len())?;
         check_len("Vx", None, ny * NX, vx)?;
         check_len("Vu", None, ny * NU, vu)?;
         check_len("W", None, ny * ny, w)?;
@@ -304,6 +318,7 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
     /// # Errors
     /// As [`Ocp::set_stage_cost`].
     pub fn set_terminal_cost(&mut self, ny_e: usize, vx_e: &[f64], w_e: &[f64]) -> Result<(), OcpError> {
+        check_output_count("ny_e", ny_e, NX, NU, vx_e.len())?;
         check_len("Vx_e", None, ny_e * NX, vx_e)?;
         check_len("W_e", None, ny_e * ny_e, w_e)?;
         check_finite("Vx_e", None, vx_e)?;
@@ -488,12 +503,18 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
     }
 
     /// Parameters of stage `k`.
+    ///
+    /// # Panics
+    /// If `k` is beyond stage N − 1 ([`Ocp::horizon`] is N).
     #[must_use]
     pub fn parameters(&self, k: usize) -> &SVector<f64, NP> {
         &self.params[k]
     }
 
     /// Stage reference `k`.
+    ///
+    /// # Panics
+    /// If `k` is beyond stage N − 1 ([`Ocp::horizon`] is N).
     #[must_use]
     pub fn yref(&self, k: usize) -> &DVector<f64> {
         &self.yref[k]
@@ -506,12 +527,18 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
     }
 
     /// Input bounds of stage `k`.
+    ///
+    /// # Panics
+    /// If `k` is beyond stage N − 1 ([`Ocp::horizon`] is N).
     #[must_use]
     pub fn input_bounds(&self, k: usize) -> (&SVector<f64, NU>, &SVector<f64, NU>) {
         (&self.lbu[k], &self.ubu[k])
     }
 
     /// State bounds of stage `k`.
+    ///
+    /// # Panics
+    /// If `k` is beyond stage N ([`Ocp::horizon`] is N).
     #[must_use]
     pub fn state_bounds(&self, k: usize) -> (&DVector<f64>, &DVector<f64>) {
         (&self.lbx[k], &self.ubx[k])
@@ -524,6 +551,9 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
     }
 
     /// General bounds of stage `k`.
+    ///
+    /// # Panics
+    /// If `k` is beyond stage N − 1 ([`Ocp::horizon`] is N).
     #[must_use]
     pub fn general_bounds(&self, k: usize) -> (&DVector<f64>, &DVector<f64>) {
         (&self.lg[k], &self.ug[k])
@@ -536,6 +566,9 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
     }
 
     /// Cost gradient at stage `k` (k < N): `(Q x + S' u − gx_ref, S x + R u − gu_ref)`.
+    ///
+    /// # Panics
+    /// If `k >= N`.
     #[must_use]
     pub fn stage_gradient(
         &self,
@@ -558,6 +591,10 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
     ///
     /// Allocates two small work vectors per call; [`Ocp::cost_with`] reuses
     /// them.
+    ///
+    /// # Panics
+    /// If `xs` has fewer than N + 1 or `us` fewer than N entries (the
+    /// solver's own trajectories always have them).
     #[must_use]
     pub fn cost(&self, xs: &[SVector<f64, NX>], us: &[SVector<f64, NU>]) -> f64 {
         self.cost_with(xs, us, &mut CostScratch::default())
@@ -573,6 +610,9 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
 
     /// [`Ocp::cost`] with caller-owned work vectors: allocation-free once
     /// they have the output dimensions.
+    ///
+    /// # Panics
+    /// As [`Ocp::cost`].
     #[must_use]
     pub fn cost_with(&self, xs: &[SVector<f64, NX>], us: &[SVector<f64, NU>], scratch: &mut CostScratch) -> f64 {
         // y = vx x + vu u − yref, then y'W y.

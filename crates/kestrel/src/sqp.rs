@@ -303,12 +303,13 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     /// [`RiccatiSettings::realtime`] for a control loop.
     ///
     /// # Errors
-    /// As [`Solver::new`].
+    /// As [`Solver::new`], and [`SolverError::Settings`] for invalid `qp` settings.
     pub fn with_riccati_settings(
         ocp: Ocp<NX, NU, NP>,
         settings: SqpSettings,
         qp: RiccatiSettings,
     ) -> Result<Self, SolverError> {
+        qp.validate().map_err(|e| SolverError::Settings(format!("Riccati engine: {e}")))?;
         let dims = QpDims { n: ocp.horizon(), idxbx: ocp.dims().idxbx.clone(), ng: ocp.dims().ng };
         Self::new(ocp, settings, Box::new(RiccatiQp::<NX, NU>::new(dims, qp)))
     }
@@ -858,15 +859,21 @@ fn shift_dynamic_nodes(nodes: &mut [DVector<f64>], theta: f64) {
     if len == 0 || theta == 0.0 {
         return;
     }
-    let whole = theta.floor() as usize;
-    let frac = theta - theta.floor();
+    let (whole, frac) = split_shift(theta, len);
     for k in 0..len {
-        let (i0, i1) = ((k + whole).min(len - 1), (k + whole + 1).min(len - 1));
+        let (i0, i1) = (k.saturating_add(whole).min(len - 1), k.saturating_add(whole + 1).min(len - 1));
         for e in 0..nodes[k].len() {
             let value = nodes[i0][e] * (1.0 - frac) + nodes[i1][e] * frac;
             nodes[k][e] = value;
         }
     }
+}
+
+/// Whole nodes and the fraction of a shift by `theta >= 0` intervals; a
+/// shift past the end (any `theta >= len`, however large) moves every node
+/// to the last one, so the index arithmetic cannot overflow.
+fn split_shift(theta: f64, len: usize) -> (usize, f64) {
+    if theta >= len as f64 { (len, 0.0) } else { (theta.floor() as usize, theta - theta.floor()) }
 }
 
 /// Moves every node to the linear interpolation at `k + theta`; nodes past
@@ -879,11 +886,10 @@ where
     if len == 0 || theta == 0.0 {
         return;
     }
-    let whole = theta.floor() as usize;
-    let frac = theta - theta.floor();
+    let (whole, frac) = split_shift(theta, len);
     for k in 0..len {
-        let i0 = (k + whole).min(len - 1);
-        let i1 = (k + whole + 1).min(len - 1);
+        let i0 = k.saturating_add(whole).min(len - 1);
+        let i1 = k.saturating_add(whole + 1).min(len - 1);
         nodes[k] = nodes[i0] * (1.0 - frac) + nodes[i1] * frac;
     }
 }

@@ -402,6 +402,8 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for ClarabelQp<NX, NU> {
     }
 
     fn solve(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Result<QpStats, QpError> {
+        qp.check_shapes()?;
+        solution.check_shapes(&qp.dims)?;
         finite_data(qp)?;
         let n_eq = NX + qp.horizon() * NX;
         let pattern_changed = self.solver.is_none() || Self::layout(qp, n_eq).0 != self.rows;

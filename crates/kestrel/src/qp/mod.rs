@@ -108,6 +108,65 @@ impl<const NX: usize, const NU: usize> OcpQp<NX, NU> {
     pub fn horizon(&self) -> usize {
         self.dims.n
     }
+
+    /// Checks that every public vector has the length and every row the size
+    /// that [`OcpQp::dims`] implies (the fields are public, so a caller can
+    /// break them); engines call it before touching the data.
+    ///
+    /// # Errors
+    /// [`QpError::Setup`] naming the first field that disagrees.
+    pub fn check_shapes(&self) -> Result<(), QpError> {
+        let (n, nbx, ng) = (self.dims.n, self.dims.idxbx.len(), self.dims.ng);
+        let counts = [
+            ("A", self.A.len(), n),
+            ("B", self.B.len(), n),
+            ("b", self.b.len(), n),
+            ("Q", self.Q.len(), n + 1),
+            ("S", self.S.len(), n),
+            ("R", self.R.len(), n),
+            ("q", self.q.len(), n + 1),
+            ("r", self.r.len(), n),
+            ("lbu", self.lbu.len(), n),
+            ("ubu", self.ubu.len(), n),
+            ("lbx", self.lbx.len(), n + 1),
+            ("ubx", self.ubx.len(), n + 1),
+            ("lg", self.lg.len(), n),
+            ("ug", self.ug.len(), n),
+            ("C rows", self.C.nrows(), ng),
+            ("D rows", self.D.nrows(), ng),
+            ("C columns", self.C.ncols(), NX),
+            ("D columns", self.D.ncols(), NU),
+        ];
+        check_counts("QP", &counts)?;
+        if let Some(&bad) = self.dims.idxbx.iter().find(|&&i| i >= NX) {
+            return Err(QpError::Setup(format!("QP `idxbx` holds {bad}, but the state has {NX} entries")));
+        }
+        check_rows("QP", "lbx", &self.lbx, nbx)?;
+        check_rows("QP", "ubx", &self.ubx, nbx)?;
+        check_rows("QP", "lg", &self.lg, ng)?;
+        check_rows("QP", "ug", &self.ug, ng)
+    }
+}
+
+/// `(field, found, expected)` counts must agree.
+fn check_counts(what: &str, counts: &[(&str, usize, usize)]) -> Result<(), QpError> {
+    match counts.iter().find(|(_, found, expected)| found != expected) {
+        None => Ok(()),
+        Some((field, found, expected)) => {
+            Err(QpError::Setup(format!("{what} `{field}` has {found} entries, its dimensions need {expected}")))
+        }
+    }
+}
+
+/// Every vector in `rows` has length `len`.
+fn check_rows(what: &str, field: &str, rows: &[DVector<f64>], len: usize) -> Result<(), QpError> {
+    match rows.iter().position(|v| v.len() != len) {
+        None => Ok(()),
+        Some(k) => Err(QpError::Setup(format!(
+            "{what} `{field}` at stage {k} has {} entries, its dimensions need {len}",
+            rows[k].len()
+        ))),
+    }
 }
 
 /// A primal-dual solution of an [`OcpQp`].
@@ -134,6 +193,30 @@ pub struct OcpQpSolution<const NX: usize, const NU: usize> {
 }
 
 impl<const NX: usize, const NU: usize> OcpQpSolution<NX, NU> {
+    /// Checks that every vector has the length `dims` implies.
+    ///
+    /// # Errors
+    /// [`QpError::Setup`] naming the first field that disagrees.
+    pub fn check_shapes(&self, dims: &QpDims) -> Result<(), QpError> {
+        let (n, nbx, ng) = (dims.n, dims.idxbx.len(), dims.ng);
+        let counts = [
+            ("x", self.x.len(), n + 1),
+            ("u", self.u.len(), n),
+            ("pi", self.pi.len(), n),
+            ("lam_lbu", self.lam_lbu.len(), n),
+            ("lam_ubu", self.lam_ubu.len(), n),
+            ("lam_lbx", self.lam_lbx.len(), n + 1),
+            ("lam_ubx", self.lam_ubx.len(), n + 1),
+            ("lam_lg", self.lam_lg.len(), n),
+            ("lam_ug", self.lam_ug.len(), n),
+        ];
+        check_counts("solution", &counts)?;
+        check_rows("solution", "lam_lbx", &self.lam_lbx, nbx)?;
+        check_rows("solution", "lam_ubx", &self.lam_ubx, nbx)?;
+        check_rows("solution", "lam_lg", &self.lam_lg, ng)?;
+        check_rows("solution", "lam_ug", &self.lam_ug, ng)
+    }
+
     /// A zero solution for QPs of dimensions `dims`.
     #[must_use]
     pub fn new(dims: &QpDims) -> Self {

@@ -62,6 +62,38 @@ pub struct RiccatiSettings {
 }
 
 impl RiccatiSettings {
+    /// Checks every field: tolerances positive and finite, the step
+    /// fraction in `(0, 1)`, the initial slack, regularisation and warm-start
+    /// floor positive and finite, at least one iteration.
+    ///
+    /// # Errors
+    /// A message naming the field and the value.
+    pub fn validate(&self) -> Result<(), String> {
+        let positive = [
+            ("tol_stat", self.tol_stat),
+            ("tol_eq", self.tol_eq),
+            ("tol_comp", self.tol_comp),
+            ("min_initial_slack", self.min_initial_slack),
+            ("regularization", self.regularization),
+            ("warm_start_floor", self.warm_start_floor),
+        ];
+        for (field, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(format!("`{field}` must be positive and finite, got {value}"));
+            }
+        }
+        if !(self.step_fraction > 0.0 && self.step_fraction < 1.0) {
+            return Err(format!("`step_fraction` must be in (0, 1), got {}", self.step_fraction));
+        }
+        if self.warm_start_floor >= 1.0 {
+            return Err(format!("`warm_start_floor` must be below 1, got {}", self.warm_start_floor));
+        }
+        if self.max_iter == 0 {
+            return Err("`max_iter` must be at least 1".into());
+        }
+        Ok(())
+    }
+
     /// Tolerances for closed-loop control: stationarity and primal residuals
     /// 1e-8 (HPIPM's BALANCE/SPEED use 1e-6 and 1e-8), complementarity 1e-10:
     /// at 1e-9 the circle's closed-loop x RMSE moved by 1.4 % against the
@@ -951,11 +983,23 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         Residuals { primal, stat, mu, stat_scale }
     }
 
-    /// Whether the iterate solves the QP to the tolerances.
+    /// Whether the iterate solves the QP to the tolerances, strictly inside
+    /// the cone (a residual test alone passes a point with a zero or
+    /// negative slack or multiplier).
     fn converged(&mut self, qp: &OcpQp<NX, NU>) -> bool {
         let Residuals { primal, stat, mu, stat_scale } = self.residuals(qp);
         let s = &self.settings;
-        primal <= s.tol_eq && stat <= s.tol_stat * stat_scale && mu <= s.tol_comp
+        primal <= s.tol_eq && stat <= s.tol_stat * stat_scale && mu <= s.tol_comp && self.strictly_interior()
+    }
+
+    /// Every slack and multiplier of a bounded side is positive (NaN is not).
+    fn strictly_interior(&self) -> bool {
+        self.rows.iter().all(|rows| {
+            (0..rows.len()).all(|r| {
+                (!rows.has_lb[r] || (rows.t_l[r] > 0.0 && rows.lam_l[r] > 0.0))
+                    && (!rows.has_ub[r] || (rows.t_u[r] > 0.0 && rows.lam_u[r] > 0.0))
+            })
+        })
     }
 
     /// Interior-point iterations from the current starting point.
@@ -966,7 +1010,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             if !(primal.is_finite() && stat.is_finite() && mu.is_finite()) {
                 return Err(QpError::Numerical(format!("non-finite iterate at interior-point iteration {iteration}")));
             }
-            if primal <= s.tol_eq && stat <= s.tol_stat * stat_scale && mu <= s.tol_comp {
+            if primal <= s.tol_eq && stat <= s.tol_stat * stat_scale && mu <= s.tol_comp && self.strictly_interior() {
                 self.write_solution(solution);
                 self.warm = true;
                 return Ok(QpStats { iterations: iteration, factorizations: self.factorizations, rebuilt: false });
@@ -983,7 +1027,9 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 // Past the point where the barrier conditioning allows more
                 // progress: accept a nearly converged iterate (Clarabel's
                 // "almost solved"), otherwise report the failure.
-                if primal <= 1e3 * s.tol_eq && stat <= 1e3 * s.tol_stat * stat_scale && mu <= 1e3 * s.tol_comp {
+                let nearly =
+                    primal <= 1e3 * s.tol_eq && stat <= 1e3 * s.tol_stat * stat_scale && mu <= 1e3 * s.tol_comp;
+                if nearly && self.strictly_interior() {
                     self.write_solution(solution);
                     return Ok(QpStats { iterations: iteration, factorizations: self.factorizations, rebuilt: false });
                 }
@@ -1157,12 +1203,15 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
     }
 
     fn solve(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Result<QpStats, QpError> {
+        self.settings.validate().map_err(QpError::Setup)?;
         if qp.dims != self.dims {
             return Err(QpError::Setup(format!(
                 "QP dimensions {:?} differ from the engine's {:?}",
                 qp.dims, self.dims
             )));
         }
+        qp.check_shapes()?;
+        solution.check_shapes(&self.dims)?;
         // A hot start is for the QP checked last time with a new x0.
         if self.hot && self.warm {
             if !all_finite(qp.x0.as_slice()) {

@@ -1,0 +1,170 @@
+//! Hostile input to the public API: each case is a typed error (or a
+//! correct answer), never a panic, and the object stays usable.
+
+use kestrel::nalgebra::SVector;
+use kestrel::ocp::OcpError;
+use kestrel::qp::riccati::{RiccatiQp, RiccatiSettings};
+use kestrel::qp::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver};
+use kestrel::sqp::{SolverError, SqpSettings};
+use kestrel_app::benchmark::{QuadrotorOcpConfig, check_attitude};
+use kestrel_app::models::quadrotor;
+use kestrel_app::sim::{ClosedLoopConfig, SimError, SolverMode};
+use kestrel_app::spec::BenchmarkSpec;
+
+fn config() -> QuadrotorOcpConfig {
+    QuadrotorOcpConfig::from_spec(&BenchmarkSpec::builtin())
+}
+
+#[test]
+fn riccati_settings_are_validated() {
+    type Break = fn(&mut RiccatiSettings);
+    let broken: [(&str, Break); 6] = [
+        ("step_fraction", |s| s.step_fraction = f64::NAN),
+        ("step_fraction", |s| s.step_fraction = 1.0),
+        ("tol_stat", |s| s.tol_stat = 0.0),
+        ("tol_comp", |s| s.tol_comp = f64::INFINITY),
+        ("regularization", |s| s.regularization = -1.0),
+        ("max_iter", |s| s.max_iter = 0),
+    ];
+    for (field, apply) in broken {
+        let mut settings = RiccatiSettings::realtime();
+        apply(&mut settings);
+        let message = settings.validate().unwrap_err();
+        assert!(message.contains(field), "{message}");
+        let ocp = config().build().unwrap();
+        match quadrotor::Solver::with_riccati_settings(ocp, SqpSettings::default(), settings.clone()) {
+            Err(SolverError::Settings(m)) => assert!(m.contains(field), "{m}"),
+            other => panic!("{field}: expected a settings error, got {other:?}"),
+        }
+        // An engine built directly refuses to solve with them.
+        let dims = QpDims { n: 3, idxbx: vec![], ng: 0 };
+        let mut engine = RiccatiQp::<13, 4>::new(dims.clone(), settings);
+        let qp = OcpQp::<13, 4>::new(dims.clone());
+        let mut solution = OcpQpSolution::new(&dims);
+        assert!(matches!(engine.solve(&qp, &mut solution), Err(QpError::Setup(m)) if m.contains(field)));
+    }
+}
+
+/// A small well-posed QP: identity Hessians, identity dynamics, input box.
+fn small_qp(n: usize) -> OcpQp<2, 1> {
+    let mut qp = OcpQp::new(QpDims { n, idxbx: vec![0], ng: 1 });
+    for k in 0..n {
+        qp.A[k] = kestrel::nalgebra::SMatrix::identity();
+        qp.B[k][(1, 0)] = 0.1;
+        qp.Q[k] = kestrel::nalgebra::SMatrix::identity();
+        qp.R[k] = kestrel::nalgebra::SMatrix::identity();
+        qp.lbu[k][0] = -1.0;
+        qp.ubu[k][0] = 1.0;
+    }
+    qp.Q[n] = kestrel::nalgebra::SMatrix::identity();
+    qp.x0 = SVector::from([1.0, -1.0]);
+    qp
+}
+
+#[test]
+fn qp_vectors_that_disagree_with_their_dimensions_are_errors() {
+    let n = 5;
+    let good = small_qp(n);
+    let mut engine = RiccatiQp::<2, 1>::new(good.dims.clone(), RiccatiSettings::default());
+    let mut solution = OcpQpSolution::new(&good.dims);
+    let reference = engine.solve(&good, &mut solution).map(|_| solution.u.clone()).unwrap();
+    type Break = fn(&mut OcpQp<2, 1>);
+    let breaks: [(&str, Break); 6] = [
+        ("`A`", |qp| {
+            qp.A.pop();
+        }),
+        ("`q`", |qp| {
+            qp.q.pop();
+        }),
+        ("`lbx`", |qp| qp.lbx[2] = kestrel::nalgebra::DVector::zeros(3)),
+        ("`ug`", |qp| qp.ug.push(kestrel::nalgebra::DVector::zeros(1))),
+        ("`C rows`", |qp| qp.C = kestrel::nalgebra::DMatrix::zeros(2, 2)),
+        ("`D columns`", |qp| qp.D = kestrel::nalgebra::DMatrix::zeros(1, 3)),
+    ];
+    for (field, apply) in breaks {
+        let mut qp = good.clone();
+        apply(&mut qp);
+        match engine.solve(&qp, &mut solution) {
+            Err(QpError::Setup(m)) => assert!(m.contains(field), "{field}: {m}"),
+            other => panic!("{field}: expected a setup error, got {other:?}"),
+        }
+    }
+    let mut short = OcpQpSolution::new(&good.dims);
+    short.u.pop();
+    assert!(matches!(engine.solve(&good, &mut short), Err(QpError::Setup(m)) if m.contains("`u`")));
+    // Still usable, with the same answer.
+    engine.solve(&good, &mut solution).unwrap();
+    for (a, b) in solution.u.iter().zip(&reference) {
+        assert!((a - b).amax() < 1e-9);
+    }
+}
+
+#[test]
+fn a_cost_without_outputs_or_with_absurd_sizes_is_rejected() {
+    let mut ocp = config().build().unwrap();
+    assert!(matches!(ocp.set_stage_cost(0, &[], &[], &[]), Err(OcpError::Invalid { field: "ny", .. })));
+    assert!(matches!(ocp.set_terminal_cost(0, &[], &[]), Err(OcpError::Invalid { field: "ny_e", .. })));
+    assert!(matches!(ocp.set_stage_cost(usize::MAX / 2, &[], &[], &[]), Err(OcpError::Invalid { .. })));
+    assert!(matches!(ocp.set_terminal_cost(usize::MAX, &[0.0; 13], &[0.0]), Err(OcpError::Invalid { .. })));
+    // The OCP is unchanged and still solves.
+    let mut solver = quadrotor::Solver::with_riccati(ocp, SqpSettings::default()).unwrap();
+    let mut x = SVector::<f64, 13>::zeros();
+    x[quadrotor::state::QW] = 1.0;
+    solver.set_constant_guess(&x, &SVector::from(config().hover_input())).unwrap();
+    solver.ocp_mut().set_x0(x.as_slice()).unwrap();
+    solver.solve().unwrap();
+}
+
+#[test]
+fn shifting_by_huge_or_bad_steps_does_not_overflow() {
+    let ocp = config().build().unwrap();
+    let mut solver = quadrotor::Solver::with_riccati(ocp, SqpSettings::default()).unwrap();
+    let mut x = SVector::<f64, 13>::zeros();
+    x[quadrotor::state::QW] = 1.0;
+    solver.set_constant_guess(&x, &SVector::from(config().hover_input())).unwrap();
+    for dt in [1e300, f64::MAX, 1e18] {
+        solver.shift(dt).unwrap();
+    }
+    for dt in [f64::NAN, f64::INFINITY, -1.0] {
+        assert!(matches!(solver.shift(dt), Err(SolverError::Settings(_))));
+    }
+    assert!(solver.states().iter().all(|s| s.iter().all(|v| v.is_finite())));
+}
+
+#[test]
+fn closed_loops_that_would_exhaust_memory_or_time_are_refused_before_they_start() {
+    let spec = BenchmarkSpec::builtin();
+    let config = ClosedLoopConfig::from_spec(&spec, SolverMode::Rti);
+    for (duration, needle) in [
+        (1e300, "more than the limit"),
+        (1e7, "more than the limit"),
+        (f64::NAN, "finite"),
+        (-1.0, "not negative"),
+        (0.001, "shorter than one control period"),
+    ] {
+        match config.control_steps(duration) {
+            Err(SimError::Config(m)) => assert!(m.contains(needle), "{duration}: {m}"),
+            other => panic!("{duration}: expected a config error, got {other:?}"),
+        }
+    }
+    let tiny_plant_step = ClosedLoopConfig { plant_step: 1e-10, ..config.clone() };
+    assert!(matches!(tiny_plant_step.control_steps(10.0), Err(SimError::Config(m)) if m.contains("plant steps")));
+    assert_eq!(config.control_steps(10.0).unwrap(), 1000);
+}
+
+#[test]
+fn attitudes_in_a_given_state_are_checked() {
+    let mut x = vec![0.0; 13];
+    x[quadrotor::state::QW] = 1.0005;
+    let warnings = check_attitude(&mut x).unwrap();
+    assert!(warnings[0].contains("normalised") && (x[quadrotor::state::QW] - 1.0).abs() < 1e-15);
+    x[quadrotor::state::QW] = 0.0;
+    x[quadrotor::state::QX] = 1.0;
+    assert!(check_attitude(&mut x).unwrap().iter().any(|w| w.contains("upside down")));
+    for bad in [0.0, 0.9, f64::NAN] {
+        let mut x = vec![0.0; 13];
+        x[quadrotor::state::QW] = bad;
+        assert!(check_attitude(&mut x).is_err(), "{bad}");
+    }
+    assert!(check_attitude(&mut [1.0; 4]).is_err());
+}
