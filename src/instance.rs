@@ -46,13 +46,13 @@ pub enum InstanceError {
 pub struct Limits {
     /// Largest file (bytes); default 64 MiB.
     pub max_bytes: u64,
-    /// Most stages; default 10 000.
+    /// Most stages; default [`kestrel::ocp::MAX_HORIZON`].
     pub max_horizon: usize,
 }
 
 impl Default for Limits {
     fn default() -> Self {
-        Self { max_bytes: 64 << 20, max_horizon: 10_000 }
+        Self { max_bytes: 64 << 20, max_horizon: kestrel::ocp::MAX_HORIZON }
     }
 }
 

@@ -2,6 +2,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::time::Duration;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use kestrel::nalgebra::SVector;
@@ -63,9 +64,10 @@ enum Command {
         /// Plant; default: the scenario file's `plant`, else rk4.
         #[arg(long, value_enum)]
         plant: Option<PlantArg>,
-        /// Output folder for the CSV log and the plots
-        /// (default out/<scenario>-<solver>-<plant>/; with several runs, one
-        /// subfolder each).
+        /// Output folder for the CSV log and the plots (default
+        /// out/<scenario>-<solver>-<plant>/, or the next free
+        /// out/<scenario>-<solver>-<plant>-2/ ... when that one holds an
+        /// earlier run; with several runs, one subfolder each).
         #[arg(long)]
         out: Option<PathBuf>,
         /// Write the run summary as JSON here (an array for several runs).
@@ -86,6 +88,10 @@ enum Command {
         /// QP engine of the controller.
         #[arg(long, value_enum, default_value_t = QpKind::Riccati)]
         qp: QpKind,
+        /// Wall-clock budget of each SQP solve in ms: a step that spends it
+        /// flies the best iterate so far and is counted (default: none).
+        #[arg(long)]
+        sqp_budget_ms: Option<f64>,
     },
     /// Fly every built-in scenario with both solvers and print one summary
     /// table (Markdown).
@@ -212,7 +218,13 @@ fn run(cli: Cli) -> Result<(), String> {
         Command::Solve { instance, solver, qp, tol, max_iter, out } => {
             solve(&spec, &instance, solver, qp, tol, max_iter, out.as_deref())
         }
-        Command::Track { scenario, solver, plant, out, json, force, wind_fraction, no_plots, qp } => {
+        Command::Track { scenario, solver, plant, out, json, force, wind_fraction, no_plots, qp, sqp_budget_ms } => {
+            let sqp_budget = match sqp_budget_ms {
+                Some(ms) if ms.is_finite() && ms > 0.0 && ms < 1e9 => Some(Duration::from_secs_f64(ms * 1e-3)),
+                Some(ms) => return Err(format!("--sqp-budget-ms must be a positive number of milliseconds, got {ms}")),
+                None => None,
+            };
+            let options = RunOptions { qp, plots: !no_plots, announce: true, sqp_budget };
             let (spec, scenarios, file_solver) =
                 scenario::resolve(&spec, &scenario, wind_fraction).map_err(|e| e.to_string())?;
             let mode = solver.map(SolverKind::mode).or(file_solver).unwrap_or(SolverMode::Rti);
@@ -230,7 +242,10 @@ fn run(cli: Cli) -> Result<(), String> {
                 let dir = match &out {
                     Some(d) if several => d.join(run_dir_name(&sc, mode)),
                     Some(d) => d.clone(),
-                    None => Path::new("out").join(run_dir_name(&sc, mode)),
+                    // The default place never refuses: an earlier run's
+                    // folder is kept and this run gets the next free name.
+                    None if force => Path::new("out").join(run_dir_name(&sc, mode)),
+                    None => fresh_dir(&Path::new("out").join(run_dir_name(&sc, mode))),
                 };
                 // A run that cannot be flown fails here, before any folder is made.
                 ClosedLoopConfig::from_spec(&spec, mode)
@@ -241,7 +256,7 @@ fn run(cli: Cli) -> Result<(), String> {
             }
             let mut summaries = Vec::new();
             for (sc, dir) in &runs {
-                summaries.push(fly_and_write(&spec, sc, mode, qp, Some(dir), !no_plots, true)?);
+                summaries.push(fly_and_write(&spec, sc, mode, &options, Some(dir))?);
             }
             print_tables(&summaries);
             if let Some(file) = json {
@@ -281,6 +296,18 @@ fn run_dir_name(sc: &Scenario, mode: SolverMode) -> String {
         .map(|(i, c)| if c.is_ascii_alphanumeric() || c == '_' || c == '-' || (c == '.' && i > 0) { c } else { '_' })
         .collect();
     format!("{name}-{mode}-{}", sc.plant.name())
+}
+
+/// `base` if it does not exist or is empty, else the first free
+/// `base-2`, `base-3`, ...
+fn fresh_dir(base: &Path) -> PathBuf {
+    let free = |p: &Path| std::fs::read_dir(p).map_or(true, |mut entries| entries.next().is_none());
+    if free(base) {
+        return base.to_path_buf();
+    }
+    let mut name = base.as_os_str().to_owned();
+    name.push("-");
+    (2..).map(|i| PathBuf::from(format!("{}{i}", name.to_string_lossy()))).find(|p| free(p)).unwrap_or_default()
 }
 
 /// The files a run writes into its folder.
@@ -343,18 +370,29 @@ fn write_text(file: &Path, text: &str) -> Result<(), String> {
     })
 }
 
+/// How `fly_and_write` runs and what it writes.
+#[derive(Clone, Copy)]
+struct RunOptions {
+    qp: QpKind,
+    /// Write the PNG plots (with a folder).
+    plots: bool,
+    /// Say on stderr what was written.
+    announce: bool,
+    /// Wall-clock budget of each SQP solve.
+    sqp_budget: Option<Duration>,
+}
+
 /// Flies one scenario (progress bar on stderr), writes the CSV log and the
 /// plots into `dir` when given, and returns the summary.
 fn fly_and_write(
     spec: &BenchmarkSpec,
     sc: &Scenario,
     mode: SolverMode,
-    qp: QpKind,
+    options: &RunOptions,
     dir: Option<&Path>,
-    plots: bool,
-    announce: bool,
 ) -> Result<Summary, String> {
-    let config = ClosedLoopConfig::from_spec(spec, mode);
+    let RunOptions { qp, plots, announce, sqp_budget } = *options;
+    let config = ClosedLoopConfig { sqp_time_limit: sqp_budget, ..ClosedLoopConfig::from_spec(spec, mode) };
     let ocp = config.ocp.build().map_err(|e| e.to_string())?;
     let solver = qp.solver(ocp, config.sqp_settings(), true)?;
     let bar = ProgressBar::new((sc.duration / config.control_period).round() as u64);
@@ -454,7 +492,8 @@ fn bench(
     }
     let mut summaries = Vec::new();
     for (sc, mode, dir) in &runs {
-        summaries.push(fly_and_write(spec, sc, *mode, qp, dir.as_deref(), plots, false)?);
+        let options = RunOptions { qp, plots, announce: false, sqp_budget: None };
+        summaries.push(fly_and_write(spec, sc, *mode, &options, dir.as_deref())?);
     }
     print_tables(&summaries);
     if let Some(file) = json {
@@ -510,6 +549,7 @@ fn solve(
         status: match report.status {
             SqpStatus::Converged => "converged",
             SqpStatus::MaxIterations => "max_iterations",
+            SqpStatus::TimeLimit => "time_limit",
             SqpStatus::RtiStep => "rti_step",
         },
         sqp_iterations: report.sqp_iterations,

@@ -102,10 +102,29 @@ pub struct Saturation {
     pub rotor_out_of_range: usize,
 }
 
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RunStatus {
+    /// Flown to the end of the scenario.
+    Completed,
+    /// Stopped early: the error exceeded the divergence threshold or the
+    /// state stopped being finite.
+    Diverged,
+}
+
 /// The run summary written by `--json`: tracking error, solve times,
 /// iterations, saturation, and whether the run was lost, flipped or diverged.
+///
+/// Every number is finite, and an optional one is absent rather than
+/// `null`: `status` says whether the run was flown to its end.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Summary {
+    /// Whether the run was flown to its end or stopped as diverged.
+    pub status: RunStatus,
+    /// Samples left out of the error statistics because their state was not
+    /// finite (only the last one of a diverged run can be).
+    pub non_finite_samples: usize,
     /// Scenario name.
     pub scenario: String,
     /// `sqp` or `rti`.
@@ -119,6 +138,7 @@ pub struct Summary {
     /// Simulated time (s).
     pub duration_s: f64,
     /// Wind force in `m g` (wind runs).
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub wind_fraction: Option<f64>,
     /// Per-axis position RMSE over the control instants, `t = 0` included (m).
     pub rmse_m: [f64; 3],
@@ -130,19 +150,24 @@ pub struct Summary {
     pub final_error_m: f64,
     /// Controller time per step (ms): RTI prepare + feedback, or SQP solve.
     pub solve_ms: Stats,
-    /// RTI preparation (ms); `null` for SQP.
+    /// RTI preparation (ms); absent for SQP.
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub prepare_ms: Option<Stats>,
-    /// RTI feedback (ms); `null` for SQP.
+    /// RTI feedback (ms); absent for SQP.
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub feedback_ms: Option<Stats>,
     /// SQP iterations per step.
     pub sqp_iterations: IterStats,
     /// QP iterations per step (summed over its SQP iterations).
     pub qp_iterations: IterStats,
     /// Factorisations per RTI feedback (0 = the hot start did it without
-    /// one); `null` for SQP.
+    /// one); absent for SQP.
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub feedback_factorizations: Option<IterStats>,
     /// SQP steps that stopped at the iteration limit.
     pub max_iteration_steps: usize,
+    /// Steps whose SQP spent its time budget.
+    pub time_limit_steps: usize,
     /// Steps whose solver call failed.
     pub failed_steps: usize,
     /// Input saturation.
@@ -150,6 +175,7 @@ pub struct Summary {
     /// The error exceeded the loss threshold.
     pub lost: bool,
     /// When it first did (s).
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub t_lost_s: Option<f64>,
     /// The loss threshold (m).
     pub loss_threshold_m: f64,
@@ -171,13 +197,16 @@ impl Summary {
     /// Summarises a run.
     #[must_use]
     pub fn of(log: &RunLog) -> Self {
-        let samples = &log.samples;
+        // A diverged run's last sample may hold a non-finite state; the error
+        // statistics are over the finite ones, so that every number is one.
+        let samples: Vec<&Sample> = log.samples.iter().filter(|s| s.x.iter().all(|v| v.is_finite())).collect();
+        let non_finite_samples = log.samples.len() - samples.len();
         let n = samples.len().max(1) as f64;
         let mut sq = [0.0; 3];
         let mut norm_sq = 0.0;
         let (mut max_err, mut t_lost) = (0.0_f64, None);
         let (mut max_tilt, mut max_rate, mut min_z) = (0.0_f64, 0.0_f64, f64::INFINITY);
-        for s in samples {
+        for s in &samples {
             let e = s.position_error();
             for a in 0..3 {
                 sq[a] += e[a] * e[a];
@@ -212,6 +241,8 @@ impl Summary {
         let lost = t_lost.is_some();
         let flipped = log.flipped();
         Self {
+            status: if log.diverged { RunStatus::Diverged } else { RunStatus::Completed },
+            non_finite_samples,
             scenario: log.scenario.clone(),
             solver: log.mode,
             plant: log.plant.clone(),
@@ -230,6 +261,7 @@ impl Summary {
             qp_iterations: IterStats::of(steps.iter().map(|s| s.qp_iterations)),
             feedback_factorizations: rti.then(|| IterStats::of(steps.iter().map(|s| s.feedback_factorizations))),
             max_iteration_steps: steps.iter().filter(|s| s.status == StepStatus::MaxIterations).count(),
+            time_limit_steps: steps.iter().filter(|s| s.status == StepStatus::TimeLimit).count(),
             failed_steps: steps.iter().filter(|s| s.status == StepStatus::Failed).count(),
             saturation,
             lost,
@@ -247,7 +279,7 @@ impl Summary {
 
 /// Header of [`markdown_table`].
 const TABLE_HEADER: &str = "| scenario | solver | plant | RMSE x / y / z (mm) | max e (m) | final e (m) \
-| solve ms mean / std / p50 / p99 / max | SQP it mean / max | QP it mean / max | failed / at it. limit (steps) \
+| solve ms mean / std / p50 / p99 / max | SQP it mean / max | QP it mean / max | failed / it. limit / time limit (steps) \
 | sat. steps (fz/tx/ty/tz) | lost | flipped | max tilt (deg) |\n\
 |---|---|---|---|---:|---:|---|---|---|---|---|---|---|---:|\n";
 
@@ -264,7 +296,7 @@ pub fn markdown_table(summaries: &[Summary]) -> String {
         };
         out += &format!(
             "| {} | {} | {} | {:.2} / {:.2} / {:.2} | {:.4} | {:.4} | {:.2} / {:.2} / {:.2} / {:.2} / {:.2} \
-| {:.2} / {} | {:.2} / {} | {} / {} | {} ({}/{}/{}/{}) | {}{} | {} | {:.1} |\n",
+| {:.2} / {} | {:.2} / {} | {} / {} / {} | {} ({}/{}/{}/{}) | {}{} | {} | {:.1} |\n",
             s.scenario,
             s.solver,
             s.plant,
@@ -284,6 +316,7 @@ pub fn markdown_table(summaries: &[Summary]) -> String {
             s.qp_iterations.max,
             s.failed_steps,
             s.max_iteration_steps,
+            s.time_limit_steps,
             sat.any,
             sat.per_input[0],
             sat.per_input[1],

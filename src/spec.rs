@@ -839,8 +839,11 @@ impl RawSpec {
         }
 
         let o = &self.ocp;
-        if o.horizon_steps == 0 {
-            return Err(c.invalid("ocp.horizon_steps", "must be at least 1, got 0".into()));
+        if o.horizon_steps == 0 || o.horizon_steps > kestrel::ocp::MAX_HORIZON {
+            return Err(c.invalid(
+                "ocp.horizon_steps",
+                format!("must be in 1..={}, got {}", kestrel::ocp::MAX_HORIZON, o.horizon_steps),
+            ));
         }
         c.positive("ocp.step", o.step)?;
         c.equals("ocp.integrator", &o.integrator, "rk4", "one explicit RK4 step per interval")?;

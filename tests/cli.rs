@@ -412,3 +412,22 @@ fn degenerate_and_oversized_runs_are_errors() {
         assert!(stderr(&out).contains(needle), "{duration}: {}", stderr(&out));
     }
 }
+
+#[test]
+fn the_default_output_folder_never_refuses_and_never_mixes() {
+    let scratch = Scratch::new("default-out");
+    let scenario = scratch.write("short.toml", "trajectory = \"line\"\nduration = 0.05\n");
+    let run = || {
+        Command::new(env!("CARGO_BIN_EXE_kestrel"))
+            .args(["track", scenario.to_str().unwrap(), "--no-plots"])
+            .current_dir(&scratch.0)
+            .output()
+            .unwrap()
+    };
+    for _ in 0..2 {
+        let out = run();
+        assert!(out.status.success(), "{}", stderr(&out));
+    }
+    assert!(scratch.path("out/line-rti-rk4/log.csv").is_file());
+    assert!(scratch.path("out/line-rti-rk4-2/log.csv").is_file(), "the second run gets the next free folder");
+}

@@ -310,8 +310,6 @@ fn report_json_csv_and_plots() {
             "max_error_m",
             "final_error_m",
             "solve_ms",
-            "prepare_ms",
-            "feedback_ms",
             "sqp_iterations",
             "qp_iterations",
             "lost",
@@ -327,6 +325,8 @@ fn report_json_csv_and_plots() {
         assert_eq!(json["rmse_m"].as_array().unwrap().len(), 3);
         assert_eq!(json["scenario"], "circle");
         assert_eq!(json["plant"], "rk4");
+        assert_eq!(json["status"], "completed");
+        assert!(!json.to_string().contains("null"), "the summary holds a null: {json}");
         match mode {
             SolverMode::Rti => {
                 assert_eq!(json["solver"], "rti");
@@ -335,7 +335,7 @@ fn report_json_csv_and_plots() {
             }
             SolverMode::Sqp => {
                 assert_eq!(json["solver"], "sqp");
-                assert!(json["prepare_ms"].is_null());
+                assert!(json.get("prepare_ms").is_none(), "an RTI-only number is absent, not null");
                 assert!(s.sqp_iterations.max >= 1);
             }
         }

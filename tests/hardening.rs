@@ -168,3 +168,23 @@ fn attitudes_in_a_given_state_are_checked() {
     }
     assert!(check_attitude(&mut [1.0; 4]).is_err());
 }
+
+#[test]
+fn a_spent_time_budget_returns_the_iterate_with_its_status() {
+    use kestrel::sqp::SqpStatus;
+    use std::time::Duration;
+    let config = config();
+    let settings = SqpSettings { time_limit: Some(Duration::from_nanos(1)), ..SqpSettings::default() };
+    let mut solver = quadrotor::Solver::with_riccati(config.build().unwrap(), settings).unwrap();
+    let mut x = SVector::<f64, 13>::zeros();
+    x[quadrotor::state::QW] = 1.0;
+    solver.set_constant_guess(&x, &SVector::from(config.hover_input())).unwrap();
+    // Far from the guess: needs several iterations, gets one.
+    x[quadrotor::state::PX] = 1.0;
+    solver.ocp_mut().set_x0(x.as_slice()).unwrap();
+    let report = solver.solve().unwrap();
+    assert_eq!((report.status, report.sqp_iterations), (SqpStatus::TimeLimit, 1));
+    assert!(solver.inputs().iter().all(|u| u.iter().all(|v| v.is_finite())));
+    let zero = SqpSettings { time_limit: Some(Duration::ZERO), ..SqpSettings::default() };
+    assert!(matches!(zero.validate(), Err(SolverError::Settings(m)) if m.contains("time_limit")));
+}

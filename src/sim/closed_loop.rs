@@ -70,6 +70,9 @@ pub struct ClosedLoopConfig {
     pub sqp_tol: f64,
     /// Iteration limit of SQP mode.
     pub sqp_max_iter: usize,
+    /// Wall-clock budget of one SQP solve (`None`: none); a step that
+    /// spends it flies its best iterate and counts as time-limited.
+    pub sqp_time_limit: Option<std::time::Duration>,
     /// Position error (m) above which the run counts as lost.
     pub loss_threshold: f64,
     /// Position error (m) at which the run is stopped as diverged.
@@ -103,6 +106,7 @@ impl ClosedLoopConfig {
             plant_step: spec.closed_loop.plant_step,
             sqp_tol: spec.solver.sqp_tol,
             sqp_max_iter: spec.solver.sqp_max_iter,
+            sqp_time_limit: None,
             loss_threshold,
             divergence_threshold: 20.0,
             inverse_mixer: spec.vehicle.inverse_mixer(),
@@ -154,7 +158,8 @@ impl ClosedLoopConfig {
     /// Solver settings for [`ClosedLoopConfig::mode`].
     #[must_use]
     pub fn sqp_settings(&self) -> SqpSettings {
-        SqpSettings { max_iter: self.sqp_max_iter, ..SqpSettings::default() }.with_tolerance(self.sqp_tol)
+        SqpSettings { max_iter: self.sqp_max_iter, time_limit: self.sqp_time_limit, ..SqpSettings::default() }
+            .with_tolerance(self.sqp_tol)
     }
 
     /// A quadrotor solver with the Riccati QP engine (the default) for this
@@ -210,6 +215,8 @@ pub enum StepStatus {
     Converged,
     /// SQP stopped at its iteration limit.
     MaxIterations,
+    /// SQP stopped when its time budget was spent.
+    TimeLimit,
     /// One RTI iteration.
     RtiStep,
     /// The solver returned an error; the shifted guess's `u_0` was applied.
@@ -409,6 +416,7 @@ pub fn fly(
                 match report.status {
                     SqpStatus::Converged => StepStatus::Converged,
                     SqpStatus::MaxIterations => StepStatus::MaxIterations,
+                    SqpStatus::TimeLimit => StepStatus::TimeLimit,
                     SqpStatus::RtiStep => StepStatus::RtiStep,
                 },
                 report.sqp_iterations,

@@ -18,6 +18,11 @@
 
 use nalgebra::{DMatrix, DVector, SMatrix, SVector};
 
+/// The longest horizon [`Ocp::new`] accepts: far beyond any real-time use,
+/// and small enough that the buffers of the OCP, the solver and the QP
+/// (tens of kilobytes per stage) fit in memory.
+pub const MAX_HORIZON: usize = 10_000;
+
 /// Why problem data was rejected.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[non_exhaustive]
@@ -208,8 +213,11 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
     /// an `idxbx` entry out of range; parameter errors as in
     /// [`Ocp::set_parameters`].
     pub fn new(horizon: usize, step: f64, params: &[f64], idxbx: Vec<usize>, ng: usize) -> Result<Self, OcpError> {
-        if horizon == 0 {
-            return Err(OcpError::Invalid { field: "horizon", reason: "must be at least 1".into() });
+        if horizon == 0 || horizon > MAX_HORIZON {
+            return Err(OcpError::Invalid {
+                field: "horizon",
+                reason: format!("must be in 1..={MAX_HORIZON}, got {horizon}"),
+            });
         }
         if !(step.is_finite() && step > 0.0) {
             return Err(OcpError::Invalid {

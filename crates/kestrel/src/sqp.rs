@@ -52,6 +52,10 @@ pub struct SqpSettings {
     /// QP solution for the measured state either way; the speculative solve
     /// moves work out of the feedback, not out of the control step.
     pub speculative_prepare: bool,
+    /// Wall-clock budget of one [`Solver::solve`]: no new iteration starts
+    /// once it is spent (at least one is taken), and the solve returns its
+    /// current iterate with [`SqpStatus::TimeLimit`]. `None`: no budget.
+    pub time_limit: Option<Duration>,
 }
 
 impl Default for SqpSettings {
@@ -69,6 +73,7 @@ impl Default for SqpSettings {
             line_search: false,
             min_step: 1.0 / 64.0,
             speculative_prepare: true,
+            time_limit: None,
         }
     }
 }
@@ -96,6 +101,9 @@ impl SqpSettings {
             if !(tol.is_finite() && tol > 0.0) {
                 return Err(SolverError::Settings(format!("`{name}` must be positive and finite, got {tol}")));
             }
+        }
+        if self.time_limit.is_some_and(|limit| limit.is_zero()) {
+            return Err(SolverError::Settings("`time_limit` must be positive (or None for no budget)".into()));
         }
         if !(self.min_step > 0.0 && self.min_step <= 1.0) {
             return Err(SolverError::Settings(format!("`min_step` must be in (0, 1], got {}", self.min_step)));
@@ -149,6 +157,9 @@ pub enum SqpStatus {
     Converged,
     /// The iteration limit was reached; the iterate is usable.
     MaxIterations,
+    /// The wall-clock budget ([`SqpSettings::time_limit`]) was spent before
+    /// convergence; the iterate is usable.
+    TimeLimit,
     /// One RTI iteration was taken (no convergence test).
     RtiStep,
 }
@@ -740,6 +751,10 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                 break;
             }
             if iteration == self.settings.max_iter {
+                break;
+            }
+            if iteration > 0 && self.settings.time_limit.is_some_and(|limit| start.elapsed() >= limit) {
+                status = SqpStatus::TimeLimit;
                 break;
             }
             let t = Instant::now();
