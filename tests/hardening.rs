@@ -188,3 +188,42 @@ fn a_spent_time_budget_returns_the_iterate_with_its_status() {
     let zero = SqpSettings { time_limit: Some(Duration::ZERO), ..SqpSettings::default() };
     assert!(matches!(zero.validate(), Err(SolverError::Settings(m)) if m.contains("time_limit")));
 }
+
+#[test]
+fn huge_but_finite_data_is_reported_as_badly_scaled_not_infeasible() {
+    use kestrel::qp::MAX_MAGNITUDE;
+    let config = config();
+    let mut x = SVector::<f64, 13>::zeros();
+    x[quadrotor::state::QW] = 1.0;
+    let hover = SVector::from(config.hover_input());
+    let cases: [(&str, fn(&mut quadrotor::Ocp, &mut SVector<f64, 13>)); 3] = [
+        ("weights 1e308", |ocp, _| ocp.set_weight_diag(&[1e308; 17]).unwrap()),
+        ("x0 1e20", |_, x| x[quadrotor::state::PX] = 1e20),
+        ("x0 1e150", |_, x| x[quadrotor::state::PX] = 1e150),
+    ];
+    for (what, apply) in cases {
+        let mut ocp = config.build().unwrap();
+        let mut x0 = x;
+        apply(&mut ocp, &mut x0);
+        let mut solver =
+            quadrotor::Solver::with_riccati(ocp, SqpSettings { max_iter: 5, ..SqpSettings::default() }).unwrap();
+        solver.set_constant_guess(&x, &hover).unwrap();
+        solver.ocp_mut().set_x0(x0.as_slice()).unwrap();
+        match solver.solve() {
+            Err(SolverError::Qp { source: QpError::Infeasible, .. }) => panic!("{what}: reported as infeasible"),
+            Err(e) => println!("{what}: {e}"),
+            Ok(report) => println!("{what}: {:?}", report.status),
+        }
+    }
+    // The engine's own check, on a QP with one entry beyond the limit.
+    let mut qp = small_qp(3);
+    qp.q[1][0] = 10.0 * MAX_MAGNITUDE;
+    let mut engine = RiccatiQp::<2, 1>::new(qp.dims.clone(), RiccatiSettings::default());
+    let mut solution = OcpQpSolution::new(&qp.dims);
+    assert!(matches!(engine.solve(&qp, &mut solution), Err(QpError::BadlyScaled { .. })));
+    qp.q[1][0] = 0.0;
+    qp.ubu[0][0] = 1e300;
+    assert!(matches!(engine.solve(&qp, &mut solution), Err(QpError::BadlyScaled { .. })));
+    qp.ubu[0][0] = f64::INFINITY;
+    engine.solve(&qp, &mut solution).unwrap();
+}

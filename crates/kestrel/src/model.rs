@@ -144,6 +144,24 @@ pub(crate) fn all_finite(values: &[f64]) -> bool {
     lanes.iter().sum::<f64>() == 0.0
 }
 
+/// The largest `|v|`, or NaN if any value is not finite; one vectorised
+/// pass (the QP engines run it over all data on every cold solve).
+pub(crate) fn largest_magnitude(values: &[f64]) -> f64 {
+    let (mut nan, mut max) = ([0.0f64; 4], [0.0f64; 4]);
+    let chunks = values.chunks_exact(4);
+    for v in chunks.remainder() {
+        nan[0] += v * 0.0;
+        max[0] = max[0].max(v.abs());
+    }
+    for c in chunks {
+        for i in 0..4 {
+            nan[i] += c[i] * 0.0;
+            max[i] = max[i].max(c[i].abs());
+        }
+    }
+    if nan.iter().sum::<f64>() == 0.0 { max.iter().fold(0.0f64, |a, b| a.max(*b)) } else { f64::NAN }
+}
+
 fn check_output(function: &CasadiFunction, port: usize, values: &[f64]) -> Result<(), ModelError> {
     if all_finite(values) {
         Ok(())

@@ -23,6 +23,10 @@ pub mod riccati;
 
 use nalgebra::{DMatrix, DVector, SMatrix, SVector};
 
+/// The largest magnitude of any finite QP entry (data and bounds) the
+/// engines accept: the square of it is still far from overflow.
+pub const MAX_MAGNITUDE: f64 = 1e100;
+
 /// Dimensions of an OCP-structured QP that fix its memory.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct QpDims {
@@ -261,6 +265,20 @@ pub enum QpError {
     /// The iteration limit was reached.
     #[error("the QP did not converge within {0} iterations")]
     MaxIterations(usize),
+    /// An entry is so large that the interior-point arithmetic would
+    /// overflow (products of two such entries are not representable):
+    /// rescale the problem; use infinite bounds for "no bound".
+    #[error(
+        "QP data is badly scaled: {what} holds {magnitude:e}, above {limit:e}; rescale the problem (units, weights) or use infinite bounds for no bound"
+    )]
+    BadlyScaled {
+        /// Which data (field and stage).
+        what: String,
+        /// The largest magnitude found.
+        magnitude: f64,
+        /// [`MAX_MAGNITUDE`].
+        limit: f64,
+    },
     /// Non-finite data entered the QP, or a numerical failure occurred.
     #[error("numerical failure in the QP engine: {0}")]
     Numerical(String),

@@ -32,8 +32,8 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use super::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver, QpStats};
-use crate::model::all_finite;
+use super::{MAX_MAGNITUDE, OcpQp, OcpQpSolution, QpDims, QpError, QpSolver, QpStats};
+use crate::model::largest_magnitude;
 
 /// Settings of the Riccati interior-point engine.
 #[derive(Debug, Clone, PartialEq)]
@@ -992,6 +992,14 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         primal <= s.tol_eq && stat <= s.tol_stat * stat_scale && mu <= s.tol_comp && self.strictly_interior()
     }
 
+    /// Whether every inequality row bounds an input (no state bounds, no
+    /// general rows with a finite side).
+    fn only_input_bounds(&self) -> bool {
+        self.rows.iter().all(|rows| {
+            (0..rows.len()).all(|r| matches!(rows.kind[r], Row::Input(_)) || !(rows.has_lb[r] || rows.has_ub[r]))
+        })
+    }
+
     /// Every slack and multiplier of a bounded side is positive (NaN is not).
     fn strictly_interior(&self) -> bool {
         self.rows.iter().all(|rows| {
@@ -1021,6 +1029,13 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             // Multipliers that grow without bound while the primal residual
             // stays put certify infeasibility in practice.
             if self.max_multiplier() > 1e14 && primal > s.tol_eq {
+                // Only input boxes (checked lb <= ub) always admit a point:
+                // there the stall is numerical, not infeasibility.
+                if self.only_input_bounds() {
+                    return Err(QpError::Numerical(format!(
+                        "the interior point stalled at iteration {iteration} on a QP that is feasible by construction (input bounds only); the data is probably badly scaled"
+                    )));
+                }
                 return Err(QpError::Infeasible);
             }
             if let Err(e) = self.factorize(qp) {
@@ -1154,33 +1169,49 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     fn check_data(qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
         let n = qp.horizon();
-        let finite = |parts: &[&[f64]]| parts.iter().all(|p| all_finite(p));
-        for k in 0..n {
-            if !finite(&[qp.A[k].as_slice(), qp.B[k].as_slice(), qp.b[k].as_slice()]) {
-                return Err(QpError::Numerical(format!("non-finite A, B or b at stage {k}")));
+        // Data: finite and within MAX_MAGNITUDE, in one pass per block.
+        let data = |what: &str, k: usize, parts: &[&[f64]]| -> Result<(), QpError> {
+            let magnitude =
+                parts.iter().map(|p| largest_magnitude(p)).fold(0.0f64, |a, m| if m.is_nan() { m } else { a.max(m) });
+            if magnitude.is_nan() {
+                Err(QpError::Numerical(format!("non-finite {what} at stage {k}")))
+            } else if magnitude > MAX_MAGNITUDE {
+                Err(QpError::BadlyScaled { what: format!("{what} at stage {k}"), magnitude, limit: MAX_MAGNITUDE })
+            } else {
+                Ok(())
             }
+        };
+        // Bounds: infinite means none; NaN or a huge finite value is an error.
+        let bounds = |what: &str, k: usize, values: &mut dyn Iterator<Item = &f64>| -> Result<(), QpError> {
+            for &v in values {
+                if v.is_nan() {
+                    return Err(QpError::Numerical(format!("NaN {what} at stage {k}")));
+                }
+                if v.is_finite() && v.abs() > MAX_MAGNITUDE {
+                    return Err(QpError::BadlyScaled {
+                        what: format!("{what} at stage {k}"),
+                        magnitude: v.abs(),
+                        limit: MAX_MAGNITUDE,
+                    });
+                }
+            }
+            Ok(())
+        };
+        for k in 0..n {
+            data("A, B or b", k, &[qp.A[k].as_slice(), qp.B[k].as_slice(), qp.b[k].as_slice()])?;
             let cost =
                 [qp.Q[k].as_slice(), qp.S[k].as_slice(), qp.R[k].as_slice(), qp.q[k].as_slice(), qp.r[k].as_slice()];
-            if !finite(&cost) {
-                return Err(QpError::Numerical(format!("non-finite cost data at stage {k}")));
-            }
-            let nan_bound = qp.lbu[k]
-                .iter()
-                .chain(qp.ubu[k].iter())
-                .chain(qp.lg[k].iter())
-                .chain(qp.ug[k].iter())
-                .any(|v| v.is_nan());
-            if nan_bound {
-                return Err(QpError::Numerical(format!("NaN bound at stage {k}")));
-            }
+            data("cost data", k, &cost)?;
+            bounds(
+                "bound",
+                k,
+                &mut qp.lbu[k].iter().chain(qp.ubu[k].iter()).chain(qp.lg[k].iter()).chain(qp.ug[k].iter()),
+            )?;
         }
-        if !finite(&[qp.Q[n].as_slice(), qp.q[n].as_slice(), qp.x0.as_slice()]) {
-            return Err(QpError::Numerical("non-finite terminal cost or x0".into()));
-        }
+        data("terminal cost or x0", n, &[qp.Q[n].as_slice(), qp.q[n].as_slice(), qp.x0.as_slice()])?;
+        data("general constraint matrices", 0, &[qp.C.as_slice(), qp.D.as_slice()])?;
         for k in 0..=n {
-            if qp.lbx[k].iter().chain(qp.ubx[k].iter()).any(|v| v.is_nan()) {
-                return Err(QpError::Numerical(format!("NaN state bound at stage {k}")));
-            }
+            bounds("state bound", k, &mut qp.lbx[k].iter().chain(qp.ubx[k].iter()))?;
         }
         Ok(())
     }
@@ -1214,8 +1245,12 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
         solution.check_shapes(&self.dims)?;
         // A hot start is for the QP checked last time with a new x0.
         if self.hot && self.warm {
-            if !all_finite(qp.x0.as_slice()) {
+            let magnitude = largest_magnitude(qp.x0.as_slice());
+            if magnitude.is_nan() {
                 return Err(QpError::Numerical("non-finite x0".into()));
+            }
+            if magnitude > MAX_MAGNITUDE {
+                return Err(QpError::BadlyScaled { what: "x0".into(), magnitude, limit: MAX_MAGNITUDE });
             }
         } else {
             Self::check_data(qp)?;
