@@ -59,7 +59,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut step_ms = vec![f64::NAN; steps];
     let (mut failed, mut worst_error) = (0usize, 0.0f64);
     let started = Instant::now();
-    for step in 0..steps {
+    for (step, time_ms) in step_ms.iter_mut().enumerate() {
         // Lap after lap: each one is a new flight from the start, cold-started.
         let t = (step as f64 * CONTROL_PERIOD) % lap;
         if step > 0 && t < 0.5 * CONTROL_PERIOD {
@@ -79,7 +79,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         )?;
         controller.prepare();
         let control = controller.feedback(x.as_slice());
-        step_ms[step] = began.elapsed().as_secs_f64() * 1e3;
+        *time_ms = began.elapsed().as_secs_f64() * 1e3;
         failed += usize::from(control.result.is_err());
         x = plant.rk4(&x, &control.u, &params, CONTROL_PERIOD)?;
         let q = x.fixed_rows::<4>(quadrotor::state::QW).normalize();
