@@ -196,7 +196,8 @@ fn huge_but_finite_data_is_reported_as_badly_scaled_not_infeasible() {
     let mut x = SVector::<f64, 13>::zeros();
     x[quadrotor::state::QW] = 1.0;
     let hover = SVector::from(config.hover_input());
-    let cases: [(&str, fn(&mut quadrotor::Ocp, &mut SVector<f64, 13>)); 3] = [
+    type Scale = fn(&mut quadrotor::Ocp, &mut SVector<f64, 13>);
+    let cases: [(&str, Scale); 3] = [
         ("weights 1e308", |ocp, _| ocp.set_weight_diag(&[1e308; 17]).unwrap()),
         ("x0 1e20", |_, x| x[quadrotor::state::PX] = 1e20),
         ("x0 1e150", |_, x| x[quadrotor::state::PX] = 1e150),
