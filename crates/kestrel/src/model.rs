@@ -144,22 +144,30 @@ pub(crate) fn all_finite(values: &[f64]) -> bool {
     lanes.iter().sum::<f64>() == 0.0
 }
 
-/// The largest `|v|`, or NaN if any value is not finite; one vectorised
-/// pass (the QP engines run it over all data on every cold solve).
-pub(crate) fn largest_magnitude(values: &[f64]) -> f64 {
-    let (mut nan, mut max) = ([0.0f64; 4], [0.0f64; 4]);
+/// Whether every value is finite and `Σ|v| <= limit` (so that each `|v|`
+/// is too): the sum runs in four lanes and vectorises like
+/// [`all_finite`], and NaN or an infinity makes it fail.
+pub(crate) fn within_magnitude(values: &[f64], limit: f64) -> bool {
+    let mut lanes = [0.0f64; 4];
     let chunks = values.chunks_exact(4);
     for v in chunks.remainder() {
-        nan[0] += v * 0.0;
-        max[0] = max[0].max(v.abs());
+        lanes[0] += v.abs();
     }
     for c in chunks {
-        for i in 0..4 {
-            nan[i] += c[i] * 0.0;
-            max[i] = max[i].max(c[i].abs());
+        for (lane, v) in lanes.iter_mut().zip(c) {
+            *lane += v.abs();
         }
     }
-    if nan.iter().sum::<f64>() == 0.0 { max.iter().fold(0.0f64, |a, b| a.max(*b)) } else { f64::NAN }
+    lanes.iter().sum::<f64>() <= limit
+}
+
+/// The largest `|v|`, or NaN if any value is not finite (for messages, after
+/// [`within_magnitude`] failed).
+pub(crate) fn largest_magnitude(values: &[f64]) -> f64 {
+    if values.iter().any(|v| !v.is_finite()) {
+        return f64::NAN;
+    }
+    values.iter().fold(0.0f64, |m, v| m.max(v.abs()))
 }
 
 fn check_output(function: &CasadiFunction, port: usize, values: &[f64]) -> Result<(), ModelError> {

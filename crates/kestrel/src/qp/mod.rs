@@ -23,8 +23,9 @@ pub mod riccati;
 
 use nalgebra::{DMatrix, DVector, SMatrix, SVector};
 
-/// The largest magnitude of any finite QP entry (data and bounds) the
-/// engines accept: the square of it is still far from overflow.
+/// The largest magnitude of QP data the engines accept: every finite
+/// bound, and the sum of `|entry|` over each data block (a stage's
+/// dynamics, its cost, x0), so that products of two stay far from overflow.
 pub const MAX_MAGNITUDE: f64 = 1e100;
 
 /// Dimensions of an OCP-structured QP that fix its memory.

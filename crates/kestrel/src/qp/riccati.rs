@@ -33,7 +33,7 @@
 use nalgebra::{SMatrix, SVector};
 
 use super::{MAX_MAGNITUDE, OcpQp, OcpQpSolution, QpDims, QpError, QpSolver, QpStats};
-use crate::model::largest_magnitude;
+use crate::model::{largest_magnitude, within_magnitude};
 
 /// Settings of the Riccati interior-point engine.
 #[derive(Debug, Clone, PartialEq)]
@@ -1169,16 +1169,22 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     fn check_data(qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
         let n = qp.horizon();
-        // Data: finite and within MAX_MAGNITUDE, in one pass per block.
+        // Data: finite and within MAX_MAGNITUDE, one vectorised pass per
+        // block; the exact culprit is looked for only when that fails.
         let data = |what: &str, k: usize, parts: &[&[f64]]| -> Result<(), QpError> {
-            let magnitude =
-                parts.iter().map(|p| largest_magnitude(p)).fold(0.0f64, |a, m| if m.is_nan() { m } else { a.max(m) });
+            if parts.iter().all(|p| within_magnitude(p, MAX_MAGNITUDE)) {
+                return Ok(());
+            }
+            let magnitude = parts
+                .iter()
+                .map(|p| largest_magnitude(p))
+                .fold(0.0f64, |a, m| if m.is_nan() || a.is_nan() { f64::NAN } else { a.max(m) });
             if magnitude.is_nan() {
                 Err(QpError::Numerical(format!("non-finite {what} at stage {k}")))
-            } else if magnitude > MAX_MAGNITUDE {
-                Err(QpError::BadlyScaled { what: format!("{what} at stage {k}"), magnitude, limit: MAX_MAGNITUDE })
             } else {
-                Ok(())
+                // Every entry may be in range while their sum is not: the
+                // block as a whole is beyond what the arithmetic can carry.
+                Err(QpError::BadlyScaled { what: format!("{what} at stage {k}"), magnitude, limit: MAX_MAGNITUDE })
             }
         };
         // Bounds: infinite means none; NaN or a huge finite value is an error.
@@ -1245,11 +1251,11 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
         solution.check_shapes(&self.dims)?;
         // A hot start is for the QP checked last time with a new x0.
         if self.hot && self.warm {
-            let magnitude = largest_magnitude(qp.x0.as_slice());
-            if magnitude.is_nan() {
-                return Err(QpError::Numerical("non-finite x0".into()));
-            }
-            if magnitude > MAX_MAGNITUDE {
+            if !within_magnitude(qp.x0.as_slice(), MAX_MAGNITUDE) {
+                let magnitude = largest_magnitude(qp.x0.as_slice());
+                if magnitude.is_nan() {
+                    return Err(QpError::Numerical("non-finite x0".into()));
+                }
                 return Err(QpError::BadlyScaled { what: "x0".into(), magnitude, limit: MAX_MAGNITUDE });
             }
         } else {
