@@ -258,6 +258,9 @@ impl<const NX: usize, const NU: usize> Default for Factor<NX, NU> {
 #[derive(Debug, Clone)]
 pub struct RiccatiQp<const NX: usize, const NU: usize> {
     settings: RiccatiSettings,
+    /// [`RiccatiSettings::validate`] of `settings`, once: the settings are
+    /// fixed at construction, and every solve refuses invalid ones.
+    settings_error: Option<String>,
     dims: QpDims,
     rows: Vec<Rows>,
     factors: Vec<Factor<NX, NU>>,
@@ -402,6 +405,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             })
             .collect();
         Self {
+            settings_error: settings.validate().err(),
             settings,
             rows,
             factors: vec![Factor::default(); n + 1],
@@ -1240,7 +1244,9 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
     }
 
     fn solve(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Result<QpStats, QpError> {
-        self.settings.validate().map_err(QpError::Setup)?;
+        if let Some(e) = &self.settings_error {
+            return Err(QpError::Setup(e.clone()));
+        }
         if qp.dims != self.dims {
             return Err(QpError::Setup(format!(
                 "QP dimensions {:?} differ from the engine's {:?}",
