@@ -10,11 +10,11 @@
 use std::time::Instant;
 
 use kestrel::Model;
-use kestrel::control::{Controller, ControllerSettings, References};
+use kestrel::control::{Controller, ControllerSettings};
 use kestrel::nalgebra::SVector;
 use kestrel::qp::riccati::RiccatiSettings;
 use kestrel::sqp::SqpSettings;
-use kestrel_app::benchmark::QuadrotorOcpConfig;
+use kestrel_app::benchmark::{QuadrotorOcpConfig, benchmark_references, reference_signal};
 use kestrel_app::models::quadrotor::{self, Quadrotor};
 use kestrel_app::report::percentile;
 use kestrel_app::spec::BenchmarkSpec;
@@ -40,11 +40,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         quadrotor::Solver::with_riccati_settings(config.build()?, SqpSettings::default(), RiccatiSettings::realtime())?;
     let hover = SVector::from(config.hover_input());
     let mut controller = Controller::new(solver, ControllerSettings::rti(CONTROL_PERIOD, hover))?;
-    let terminal = ["px", "py", "pz", "qw", "qx", "qy", "qz"];
-    let mut references =
-        References::for_model::<Quadrotor, 13, 4, 8>(&terminal, &["px", "py", "pz", "vx", "vy", "vz"])?;
-    references.set_constant("qw", 1.0)?;
-    references.set_constant("fz", hover[quadrotor::input::FZ])?;
+    let mut references = benchmark_references(hover[quadrotor::input::FZ])?;
     let mut x = SVector::<f64, 13>::zeros();
     x.fixed_rows_mut::<3>(0).copy_from(&circle.sample(0.0).r);
     x[quadrotor::state::QW] = 1.0;
@@ -68,15 +64,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         let h = config.step;
         let began = Instant::now();
-        references.fill(
-            controller.begin_step()?,
-            |k| t + k as f64 * h,
-            |t, out| {
-                let p = circle.sample(t);
-                out[..3].copy_from_slice(p.r.as_slice());
-                out[3..].copy_from_slice(p.v.as_slice());
-            },
-        )?;
+        references.fill(controller.begin_step()?, |k| t + k as f64 * h, reference_signal(&circle))?;
         controller.prepare();
         let control = controller.feedback(x.as_slice());
         *time_ms = began.elapsed().as_secs_f64() * 1e3;

@@ -10,18 +10,16 @@
 use std::time::Instant;
 
 use kestrel::Model;
-use kestrel::control::{Controller, ControllerSettings, References};
+use kestrel::control::{Controller, ControllerSettings};
 use kestrel::nalgebra::SVector;
 use kestrel::qp::riccati::RiccatiSettings;
 use kestrel::sqp::SqpSettings;
-use kestrel_app::benchmark::QuadrotorOcpConfig;
+use kestrel_app::benchmark::{QuadrotorOcpConfig, benchmark_references, reference_signal};
 use kestrel_app::models::quadrotor::{self, Quadrotor};
 use kestrel_app::report::percentile;
 use kestrel_app::spec::BenchmarkSpec;
 
 const CONTROL_PERIOD: f64 = 0.01;
-/// The terminal cost output of the benchmark OCP: position and attitude.
-const TERMINAL: [&str; 7] = ["px", "py", "pz", "qw", "qx", "qy", "qz"];
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let engine = std::env::args().nth(1).unwrap_or_else(|| "riccati".into());
@@ -36,12 +34,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let hover = SVector::from(config.hover_input());
     let mut controller = Controller::new(solver, ControllerSettings::rti(CONTROL_PERIOD, hover))?;
 
-    // Stage references on y = [x; u], terminal on [r; q]; the signal gives
-    // position and velocity by state name, the rest stays constant.
-    let mut references =
-        References::for_model::<Quadrotor, 13, 4, 8>(&TERMINAL, &["px", "py", "pz", "vx", "vy", "vz"])?;
-    references.set_constant("qw", 1.0)?;
-    references.set_constant("fz", hover[quadrotor::input::FZ])?;
+    // Stage references on y = [x; u], terminal on [r; q], filled by name
+    // from the trajectory (position, velocity, attitude); the hover thrust
+    // is the input reference.
+    let mut references = benchmark_references(hover[quadrotor::input::FZ])?;
 
     // Start at rest on the reference, level, hovering.
     let mut x = SVector::<f64, { quadrotor::NX }>::zeros();
@@ -56,15 +52,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for step in 0..1200 {
         let t = step as f64 * CONTROL_PERIOD;
         let h = config.step;
-        references.fill(
-            controller.begin_step()?,
-            |k| t + k as f64 * h,
-            |t, out| {
-                let p = circle.sample(t);
-                out[..3].copy_from_slice(p.r.as_slice());
-                out[3..].copy_from_slice(p.v.as_slice());
-            },
-        )?;
+        references.fill(controller.begin_step()?, |k| t + k as f64 * h, reference_signal(&circle))?;
 
         let started = Instant::now();
         prepare_qp_iterations += controller.prepare().map_or(0, |r| r.qp_iterations);

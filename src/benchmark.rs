@@ -7,6 +7,10 @@ use crate::instance::Instance;
 use crate::models::quadrotor::{self, Quadrotor};
 use crate::spec::BenchmarkSpec;
 use kestrel::Model;
+use kestrel::control::{ControlError, References};
+use kestrel::nalgebra::{Vector3, Vector4};
+
+use crate::trajectory::Trajectory;
 use kestrel::ocp::OcpError;
 
 /// Stage cost outputs: all states and inputs.
@@ -164,4 +168,43 @@ pub fn check_attitude(x: &mut [f64]) -> Result<Vec<String>, String> {
         warnings.push("`x0` is upside down (tilt above 90 degrees)".into());
     }
     Ok(warnings)
+}
+
+/// The names of the reference signal: position, velocity and attitude.
+pub const REFERENCE_CHANNELS: [&str; 10] = ["px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz"];
+
+/// The benchmark's references by name: stage `y = [x; u]` with position,
+/// velocity and attitude from the signal ([`reference_signal`]), zero rates
+/// and the hover thrust; terminal `[r; q]` ([`TERMINAL_STATES`]).
+///
+/// # Errors
+/// Only if the model's names changed (a [`ControlError::UnknownName`]).
+pub fn benchmark_references(hover_thrust: f64) -> Result<References, ControlError> {
+    let terminal = TERMINAL_STATES.map(|i| Quadrotor::STATE_NAMES[i]);
+    let mut references = References::for_model::<Quadrotor, { quadrotor::NX }, { quadrotor::NU }, { quadrotor::NP }>(
+        &terminal,
+        &REFERENCE_CHANNELS,
+    )?;
+    references.set_constant("fz", hover_thrust)?;
+    Ok(references)
+}
+
+/// The reference of the benchmark at time `t`: position and velocity from
+/// the trajectory, attitude `(qw, qx, qy, qz)` from its yaw.
+#[must_use]
+pub fn reference_point(traj: &Trajectory, t: f64) -> (Vector3<f64>, Vector3<f64>, Vector4<f64>) {
+    let p = traj.sample(t);
+    let half = 0.5 * traj.yaw();
+    (p.r, p.v, Vector4::new(half.cos(), 0.0, 0.0, half.sin()))
+}
+
+/// [`reference_point`] as the signal of [`References::fill`], in the order
+/// of [`REFERENCE_CHANNELS`].
+pub fn reference_signal(traj: &Trajectory) -> impl Fn(f64, &mut [f64]) + '_ {
+    move |t, out| {
+        let (r, v, q) = reference_point(traj, t);
+        out[0..3].copy_from_slice(r.as_slice());
+        out[3..6].copy_from_slice(v.as_slice());
+        out[6..10].copy_from_slice(q.as_slice());
+    }
 }

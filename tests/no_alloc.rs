@@ -11,10 +11,10 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use kestrel::control::{Controller, ControllerSettings, References};
+use kestrel::control::{Controller, ControllerSettings};
 use kestrel::nalgebra::SVector;
 use kestrel::sqp::SqpSettings;
-use kestrel_app::benchmark::QuadrotorOcpConfig;
+use kestrel_app::benchmark::{QuadrotorOcpConfig, benchmark_references, reference_signal};
 use kestrel_app::models::quadrotor;
 use kestrel_app::spec::BenchmarkSpec;
 
@@ -146,12 +146,7 @@ fn solve_path_allocates_nothing() {
     {
         let solver = quadrotor::Solver::with_riccati(config.build().unwrap(), SqpSettings::default()).unwrap();
         let mut controller = Controller::new(solver, settings).unwrap();
-        let terminal = ["px", "py", "pz", "qw", "qx", "qy", "qz"];
-        let mut references =
-            References::for_model::<quadrotor::Quadrotor, 13, 4, 8>(&terminal, &["px", "py", "pz", "vx", "vy", "vz"])
-                .unwrap();
-        references.set_constant("qw", 1.0).unwrap();
-        references.set_constant("fz", hover[0]).unwrap();
+        let mut references = benchmark_references(hover[0]).unwrap();
         let mut x = SVector::<f64, 13>::zeros();
         x.fixed_rows_mut::<3>(0).copy_from(&trajectory.sample(0.0).r);
         x[quadrotor::state::QW] = 1.0;
@@ -164,17 +159,7 @@ fn solve_path_allocates_nothing() {
         for step in 0..100 {
             let t = step as f64 * 0.01;
             let ocp = controller.begin_step().unwrap();
-            references
-                .fill(
-                    ocp,
-                    |k| t + k as f64 * config.step,
-                    |t, out| {
-                        let p = trajectory.sample(t);
-                        out[..3].copy_from_slice(p.r.as_slice());
-                        out[3..].copy_from_slice(p.v.as_slice());
-                    },
-                )
-                .unwrap();
+            references.fill(ocp, |k| t + k as f64 * config.step, reference_signal(&trajectory)).unwrap();
             controller.prepare();
             let measured = if step == 50 { &nan } else { &x };
             let control = controller.feedback(measured.as_slice());

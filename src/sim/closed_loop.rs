@@ -16,14 +16,13 @@ use std::time::Instant;
 
 use kestrel::nalgebra::{Matrix4, Vector3, Vector4};
 
-use crate::benchmark::QuadrotorOcpConfig;
-use crate::models::quadrotor::{self, Quadrotor};
+use crate::benchmark::{QuadrotorOcpConfig, benchmark_references, reference_point, reference_signal};
+use crate::models::quadrotor;
 use crate::sim::SimError;
 use crate::sim::plant::{Input, Plant, Rk4Plant, State, rest_state, tilt_cosine};
 use crate::sim::scenario::Scenario;
 use crate::spec::BenchmarkSpec;
-use crate::trajectory::Trajectory;
-use kestrel::control::{ControlError, Controller, ControllerSettings, Mode, References};
+use kestrel::control::{ControlError, Controller, ControllerSettings, Mode};
 use kestrel::qp::riccati::RiccatiSettings;
 use kestrel::sqp::{SqpSettings, SqpStatus};
 
@@ -290,27 +289,6 @@ pub struct RunLog {
 /// Most error texts one [`RunLog`] keeps.
 pub const MAX_KEPT_ERRORS: usize = 10_000;
 
-/// The benchmark's references by name: stage `y = [x; u]` with position,
-/// velocity and attitude from the trajectory, zero rates and the hover input;
-/// terminal `[r; q]`.
-fn benchmark_references(hover_thrust: f64) -> Result<References, ControlError> {
-    let terminal = ["px", "py", "pz", "qw", "qx", "qy", "qz"];
-    let channels = ["px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz"];
-    let mut references = References::for_model::<Quadrotor, { quadrotor::NX }, { quadrotor::NU }, { quadrotor::NP }>(
-        &terminal, &channels,
-    )?;
-    references.set_constant("fz", hover_thrust)?;
-    Ok(references)
-}
-
-/// The reference of the benchmark at time `t`: position and velocity from
-/// the trajectory, attitude from its yaw.
-fn reference(traj: &Trajectory, t: f64) -> (Vector3<f64>, Vector3<f64>, Vector4<f64>) {
-    let p = traj.sample(t);
-    let half = 0.5 * traj.yaw();
-    (p.r, p.v, Vector4::new(half.cos(), 0.0, 0.0, half.sin()))
-}
-
 /// Flies `scenario` on the `rk4` plant with the default (Riccati) solver.
 ///
 /// # Errors
@@ -372,7 +350,7 @@ pub fn fly(
     let mut steps = Vec::with_capacity(m);
     let sample_at = |i: usize, x: State| {
         let t = time_at(i, 0);
-        let (r_ref, v_ref, q_ref) = reference(traj, t);
+        let (r_ref, v_ref, q_ref) = reference_point(traj, t);
         Sample { t, x, r_ref, v_ref, q_ref }
     };
     samples.push(sample_at(0, x_start));
@@ -382,18 +360,7 @@ pub fn fly(
     for i in 0..m {
         let x = plant.measurement();
         let ocp = controller.begin_step().map_err(controller_error)?;
-        references
-            .fill(
-                ocp,
-                |k| time_at(i, k),
-                |t, out| {
-                    let (r, v, q) = reference(traj, t);
-                    out[0..3].copy_from_slice(r.as_slice());
-                    out[3..6].copy_from_slice(v.as_slice());
-                    out[6..10].copy_from_slice(q.as_slice());
-                },
-            )
-            .map_err(controller_error)?;
+        references.fill(ocp, |k| time_at(i, k), reference_signal(traj)).map_err(controller_error)?;
 
         let t0 = Instant::now();
         controller.prepare();
