@@ -555,15 +555,27 @@ pub fn write_csv(log: &RunLog, w: impl Write) -> std::io::Result<()> {
     w.flush()
 }
 
-/// Writes the CSV log to `path`.
+/// Writes the CSV log to `path`, whole or not at all.
 ///
 /// # Errors
 /// I/O errors.
 pub fn write_csv_file(log: &RunLog, path: &Path) -> std::io::Result<()> {
-    let file = std::fs::File::create(path)?;
-    let mut w = std::io::BufWriter::new(file);
-    write_csv(log, &mut w)?;
-    w.flush()
+    // Whole or not at all: into a temporary file beside it, then renamed.
+    let mut temporary = path.as_os_str().to_owned();
+    temporary.push(".partial");
+    let temporary = std::path::PathBuf::from(temporary);
+    let written = std::fs::File::create(&temporary).and_then(|file| {
+        let mut w = std::io::BufWriter::new(file);
+        write_csv(log, &mut w)?;
+        w.flush()
+    });
+    match written.and_then(|()| std::fs::rename(&temporary, path)) {
+        Ok(()) => Ok(()),
+        Err(e) => {
+            let _ = std::fs::remove_file(&temporary);
+            Err(e)
+        }
+    }
 }
 
 /// The acados anchor's numbers (`data/benchmark/acados_anchor_rmse.json`,

@@ -335,6 +335,9 @@ pub fn fly(
     let hover = Input::from(config.ocp.hover_input());
     let (lbu, ubu) = (config.ocp.lbu, config.ocp.ubu);
     let x_start = plant.state();
+    // A plant must start in a valid attitude (unit quaternion).
+    crate::benchmark::check_attitude(&mut x_start.as_slice().to_vec())
+        .map_err(|e| SimError::Config(format!("initial plant state: {e}")))?;
     let mode = match config.mode {
         SolverMode::Rti => Mode::Rti,
         SolverMode::Sqp => Mode::Sqp,

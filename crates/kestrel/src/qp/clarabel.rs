@@ -375,27 +375,6 @@ impl<const NX: usize, const NU: usize> ClarabelQp<NX, NU> {
     }
 }
 
-fn finite_data<const NX: usize, const NU: usize>(qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
-    let bad = |what: &str, k: usize| Err(QpError::Numerical(format!("non-finite `{what}` at stage {k}")));
-    let finite = |parts: &[&[f64]]| parts.iter().all(|p| all_finite(p));
-    for k in 0..qp.horizon() {
-        if !finite(&[qp.A[k].as_slice(), qp.B[k].as_slice(), qp.b[k].as_slice()]) {
-            return bad("A, B or b", k);
-        }
-        if !finite(&[qp.Q[k].as_slice(), qp.S[k].as_slice(), qp.R[k].as_slice()]) {
-            return bad("Q, S or R", k);
-        }
-        if !finite(&[qp.q[k].as_slice(), qp.r[k].as_slice()]) {
-            return bad("q or r", k);
-        }
-    }
-    let n = qp.horizon();
-    if !finite(&[qp.Q[n].as_slice(), qp.q[n].as_slice(), qp.x0.as_slice()]) {
-        return bad("Q_N, q_N or x0", n);
-    }
-    Ok(())
-}
-
 impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for ClarabelQp<NX, NU> {
     fn name(&self) -> &'static str {
         "clarabel"
@@ -404,7 +383,7 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for ClarabelQp<NX, NU> {
     fn solve(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Result<QpStats, QpError> {
         qp.check_shapes()?;
         solution.check_shapes(&qp.dims)?;
-        finite_data(qp)?;
+        qp.check_values()?;
         let n_eq = NX + qp.horizon() * NX;
         let pattern_changed = self.solver.is_none() || Self::layout(qp, n_eq).0 != self.rows;
         let rebuilt = pattern_changed || self.settings.rebuild_every_solve;

@@ -1171,61 +1171,6 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         None
     }
 
-    fn check_data(qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
-        let n = qp.horizon();
-        // Data: finite and within MAX_MAGNITUDE, one vectorised pass per
-        // block; the exact culprit is looked for only when that fails.
-        let data = |what: &str, k: usize, parts: &[&[f64]]| -> Result<(), QpError> {
-            if parts.iter().all(|p| within_magnitude(p, MAX_MAGNITUDE)) {
-                return Ok(());
-            }
-            let magnitude = parts
-                .iter()
-                .map(|p| largest_magnitude(p))
-                .fold(0.0f64, |a, m| if m.is_nan() || a.is_nan() { f64::NAN } else { a.max(m) });
-            if magnitude.is_nan() {
-                Err(QpError::Numerical(format!("non-finite {what} at stage {k}")))
-            } else {
-                // Every entry may be in range while their sum is not: the
-                // block as a whole is beyond what the arithmetic can carry.
-                Err(QpError::BadlyScaled { what: format!("{what} at stage {k}"), magnitude, limit: MAX_MAGNITUDE })
-            }
-        };
-        // Bounds: infinite means none; NaN or a huge finite value is an error.
-        let bounds = |what: &str, k: usize, values: &mut dyn Iterator<Item = &f64>| -> Result<(), QpError> {
-            for &v in values {
-                if v.is_nan() {
-                    return Err(QpError::Numerical(format!("NaN {what} at stage {k}")));
-                }
-                if v.is_finite() && v.abs() > MAX_MAGNITUDE {
-                    return Err(QpError::BadlyScaled {
-                        what: format!("{what} at stage {k}"),
-                        magnitude: v.abs(),
-                        limit: MAX_MAGNITUDE,
-                    });
-                }
-            }
-            Ok(())
-        };
-        for k in 0..n {
-            data("A, B or b", k, &[qp.A[k].as_slice(), qp.B[k].as_slice(), qp.b[k].as_slice()])?;
-            let cost =
-                [qp.Q[k].as_slice(), qp.S[k].as_slice(), qp.R[k].as_slice(), qp.q[k].as_slice(), qp.r[k].as_slice()];
-            data("cost data", k, &cost)?;
-            bounds(
-                "bound",
-                k,
-                &mut qp.lbu[k].iter().chain(qp.ubu[k].iter()).chain(qp.lg[k].iter()).chain(qp.ug[k].iter()),
-            )?;
-        }
-        data("terminal cost or x0", n, &[qp.Q[n].as_slice(), qp.q[n].as_slice(), qp.x0.as_slice()])?;
-        data("general constraint matrices", 0, &[qp.C.as_slice(), qp.D.as_slice()])?;
-        for k in 0..=n {
-            bounds("state bound", k, &mut qp.lbx[k].iter().chain(qp.ubx[k].iter()))?;
-        }
-        Ok(())
-    }
-
     fn check_bound_order(&self) -> Result<(), QpError> {
         for rows in &self.rows {
             for r in 0..rows.len() {
@@ -1265,7 +1210,7 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
                 return Err(QpError::BadlyScaled { what: "x0".into(), magnitude, limit: MAX_MAGNITUDE });
             }
         } else {
-            Self::check_data(qp)?;
+            qp.check_values()?;
         }
         self.factorizations = 0;
         self.load_bounds(qp);
