@@ -361,13 +361,7 @@ fn check_output_file(file: &Path) -> Result<(), String> {
 /// temporary file beside it, then renamed over it.
 fn write_text(file: &Path, text: &str) -> Result<(), String> {
     check_output_file(file)?;
-    let mut temporary = file.as_os_str().to_owned();
-    temporary.push(".partial");
-    let temporary = PathBuf::from(temporary);
-    std::fs::write(&temporary, format!("{text}\n")).and_then(|()| std::fs::rename(&temporary, file)).map_err(|e| {
-        let _ = std::fs::remove_file(&temporary);
-        format!("cannot write {}: {e}", file.display())
-    })
+    report::write_whole(file, |w| writeln!(w, "{text}")).map_err(|e| format!("cannot write {}: {e}", file.display()))
 }
 
 /// How `fly_and_write` runs and what it writes.

@@ -560,22 +560,29 @@ pub fn write_csv(log: &RunLog, w: impl Write) -> std::io::Result<()> {
 /// # Errors
 /// I/O errors.
 pub fn write_csv_file(log: &RunLog, path: &Path) -> std::io::Result<()> {
-    // Whole or not at all: into a temporary file beside it, then renamed.
+    write_whole(path, |w| write_csv(log, w))
+}
+
+/// Writes a file whole or not at all: `write` fills a temporary file beside
+/// `path` (`<path>.partial`), which is then renamed over it; on any error
+/// the temporary file is removed and `path` is untouched.
+///
+/// # Errors
+/// I/O errors of `write`, of creating, flushing or renaming the file.
+pub fn write_whole(path: &Path, write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>) -> std::io::Result<()> {
     let mut temporary = path.as_os_str().to_owned();
     temporary.push(".partial");
     let temporary = std::path::PathBuf::from(temporary);
     let written = std::fs::File::create(&temporary).and_then(|file| {
         let mut w = std::io::BufWriter::new(file);
-        write_csv(log, &mut w)?;
+        write(&mut w)?;
         w.flush()
     });
-    match written.and_then(|()| std::fs::rename(&temporary, path)) {
-        Ok(()) => Ok(()),
-        Err(e) => {
-            let _ = std::fs::remove_file(&temporary);
-            Err(e)
-        }
+    let result = written.and_then(|()| std::fs::rename(&temporary, path));
+    if result.is_err() {
+        let _ = std::fs::remove_file(&temporary);
     }
+    result
 }
 
 /// The acados anchor's numbers (`data/benchmark/acados_anchor_rmse.json`,
