@@ -126,26 +126,8 @@ impl<const NX: usize, const NU: usize> OcpQp<NX, NU> {
     /// [`QpError::Numerical`] for non-finite data or a NaN bound,
     /// [`QpError::BadlyScaled`] beyond the limit, naming the block and stage.
     pub fn check_values(&self) -> Result<(), QpError> {
-        let qp = self;
-        let n = qp.horizon();
-        // Data: finite and within MAX_MAGNITUDE, one vectorised pass per
-        // block; the exact culprit is looked for only when that fails.
-        let data = |what: &str, k: usize, parts: &[&[f64]]| -> Result<(), QpError> {
-            if parts.iter().all(|p| within_magnitude(p, MAX_MAGNITUDE)) {
-                return Ok(());
-            }
-            let magnitude = parts
-                .iter()
-                .map(|p| largest_magnitude(p))
-                .fold(0.0f64, |a, m| if m.is_nan() || a.is_nan() { f64::NAN } else { a.max(m) });
-            if magnitude.is_nan() {
-                Err(QpError::Numerical(format!("non-finite {what} at stage {k}")))
-            } else {
-                // Every entry may be in range while their sum is not: the
-                // block as a whole is beyond what the arithmetic can carry.
-                Err(QpError::BadlyScaled { what: format!("{what} at stage {k}"), magnitude, limit: MAX_MAGNITUDE })
-            }
-        };
+        let n = self.horizon();
+        let data = |what: &str, k: usize, parts: &[&[f64]]| check_block(what, Some(k), parts);
         // Bounds: infinite means none; NaN or a huge finite value is an error.
         let bounds = |what: &str, k: usize, values: &mut dyn Iterator<Item = &f64>| -> Result<(), QpError> {
             for &v in values {
@@ -163,20 +145,25 @@ impl<const NX: usize, const NU: usize> OcpQp<NX, NU> {
             Ok(())
         };
         for k in 0..n {
-            data("A, B or b", k, &[qp.A[k].as_slice(), qp.B[k].as_slice(), qp.b[k].as_slice()])?;
-            let cost =
-                [qp.Q[k].as_slice(), qp.S[k].as_slice(), qp.R[k].as_slice(), qp.q[k].as_slice(), qp.r[k].as_slice()];
+            data("A, B or b", k, &[self.A[k].as_slice(), self.B[k].as_slice(), self.b[k].as_slice()])?;
+            let cost = [
+                self.Q[k].as_slice(),
+                self.S[k].as_slice(),
+                self.R[k].as_slice(),
+                self.q[k].as_slice(),
+                self.r[k].as_slice(),
+            ];
             data("cost data", k, &cost)?;
             bounds(
                 "bound",
                 k,
-                &mut qp.lbu[k].iter().chain(qp.ubu[k].iter()).chain(qp.lg[k].iter()).chain(qp.ug[k].iter()),
+                &mut self.lbu[k].iter().chain(self.ubu[k].iter()).chain(self.lg[k].iter()).chain(self.ug[k].iter()),
             )?;
         }
-        data("terminal cost or x0", n, &[qp.Q[n].as_slice(), qp.q[n].as_slice(), qp.x0.as_slice()])?;
-        data("general constraint matrices", 0, &[qp.C.as_slice(), qp.D.as_slice()])?;
+        data("terminal cost or x0", n, &[self.Q[n].as_slice(), self.q[n].as_slice(), self.x0.as_slice()])?;
+        data("general constraint matrices", 0, &[self.C.as_slice(), self.D.as_slice()])?;
         for k in 0..=n {
-            bounds("state bound", k, &mut qp.lbx[k].iter().chain(qp.ubx[k].iter()))?;
+            bounds("state bound", k, &mut self.lbx[k].iter().chain(self.ubx[k].iter()))?;
         }
         Ok(())
     }
@@ -217,6 +204,28 @@ impl<const NX: usize, const NU: usize> OcpQp<NX, NU> {
         check_rows("QP", "ubx", &self.ubx, nbx)?;
         check_rows("QP", "lg", &self.lg, ng)?;
         check_rows("QP", "ug", &self.ug, ng)
+    }
+}
+
+/// One data block (e.g. a stage's cost) must be finite and within
+/// [`MAX_MAGNITUDE`]: one vectorised pass, the exact culprit looked for only
+/// when it fails. Used by [`OcpQp::check_values`] and by the hot start's
+/// check of a new x0.
+pub(crate) fn check_block(what: &str, stage: Option<usize>, parts: &[&[f64]]) -> Result<(), QpError> {
+    if parts.iter().all(|p| within_magnitude(p, MAX_MAGNITUDE)) {
+        return Ok(());
+    }
+    let at = stage.map(|k| format!(" at stage {k}")).unwrap_or_default();
+    let magnitude = parts
+        .iter()
+        .map(|p| largest_magnitude(p))
+        .fold(0.0f64, |a, m| if m.is_nan() || a.is_nan() { f64::NAN } else { a.max(m) });
+    if magnitude.is_nan() {
+        Err(QpError::Numerical(format!("non-finite {what}{at}")))
+    } else {
+        // Every entry may be in range while their sum is not: the block as
+        // a whole is beyond what the arithmetic can carry.
+        Err(QpError::BadlyScaled { what: format!("{what}{at}"), magnitude, limit: MAX_MAGNITUDE })
     }
 }
 

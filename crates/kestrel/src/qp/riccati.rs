@@ -32,8 +32,7 @@
 
 use nalgebra::{SMatrix, SVector};
 
-use super::{MAX_MAGNITUDE, OcpQp, OcpQpSolution, QpDims, QpError, QpSolver, QpStats};
-use crate::model::{largest_magnitude, within_magnitude};
+use super::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver, QpStats, check_block};
 
 /// Settings of the Riccati interior-point engine.
 #[derive(Debug, Clone, PartialEq)]
@@ -991,9 +990,18 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// the cone (a residual test alone passes a point with a zero or
     /// negative slack or multiplier).
     fn converged(&mut self, qp: &OcpQp<NX, NU>) -> bool {
-        let Residuals { primal, stat, mu, stat_scale } = self.residuals(qp);
+        let residuals = self.residuals(qp);
+        self.accepts(&residuals, 1.0)
+    }
+
+    /// The one acceptance test: residuals within `slack` times the
+    /// tolerances, and every bounded slack and multiplier strictly positive.
+    fn accepts(&self, r: &Residuals, slack: f64) -> bool {
         let s = &self.settings;
-        primal <= s.tol_eq && stat <= s.tol_stat * stat_scale && mu <= s.tol_comp && self.strictly_interior()
+        r.primal <= slack * s.tol_eq
+            && r.stat <= slack * s.tol_stat * r.stat_scale
+            && r.mu <= slack * s.tol_comp
+            && self.strictly_interior()
     }
 
     /// Whether every inequality row bounds an input (no state bounds, no
@@ -1018,11 +1026,12 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     fn iterate(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Result<QpStats, QpError> {
         let s = self.settings.clone();
         for iteration in 0..=s.max_iter {
-            let Residuals { primal, stat, mu, stat_scale } = self.residuals(qp);
+            let residuals = self.residuals(qp);
+            let Residuals { primal, stat, mu, .. } = residuals;
             if !(primal.is_finite() && stat.is_finite() && mu.is_finite()) {
                 return Err(QpError::Numerical(format!("non-finite iterate at interior-point iteration {iteration}")));
             }
-            if primal <= s.tol_eq && stat <= s.tol_stat * stat_scale && mu <= s.tol_comp && self.strictly_interior() {
+            if self.accepts(&residuals, 1.0) {
                 self.write_solution(solution);
                 self.warm = true;
                 return Ok(QpStats { iterations: iteration, factorizations: self.factorizations, rebuilt: false });
@@ -1046,9 +1055,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 // Past the point where the barrier conditioning allows more
                 // progress: accept a nearly converged iterate (Clarabel's
                 // "almost solved"), otherwise report the failure.
-                let nearly =
-                    primal <= 1e3 * s.tol_eq && stat <= 1e3 * s.tol_stat * stat_scale && mu <= 1e3 * s.tol_comp;
-                if nearly && self.strictly_interior() {
+                if self.accepts(&residuals, 1e3) {
                     self.write_solution(solution);
                     return Ok(QpStats { iterations: iteration, factorizations: self.factorizations, rebuilt: false });
                 }
@@ -1202,13 +1209,7 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
         solution.check_shapes(&self.dims)?;
         // A hot start is for the QP checked last time with a new x0.
         if self.hot && self.warm {
-            if !within_magnitude(qp.x0.as_slice(), MAX_MAGNITUDE) {
-                let magnitude = largest_magnitude(qp.x0.as_slice());
-                if magnitude.is_nan() {
-                    return Err(QpError::Numerical("non-finite x0".into()));
-                }
-                return Err(QpError::BadlyScaled { what: "x0".into(), magnitude, limit: MAX_MAGNITUDE });
-            }
+            check_block("x0", None, &[qp.x0.as_slice()])?;
         } else {
             qp.check_values()?;
         }
