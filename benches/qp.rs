@@ -52,7 +52,7 @@ fn benchmark_qp(n: usize) -> OcpQp<NX, NU> {
 
     let mut kernels = quadrotor::Kernels::new().unwrap();
     let params = Quadrotor::default_parameters();
-    let mut qp = OcpQp::<NX, NU>::new(QpDims { n, idxbx: Vec::new(), ng: 0 });
+    let mut qp = OcpQp::<NX, NU>::new(QpDims::new(n, Vec::new()));
     let mut sens = StepSensitivities::default();
     let blocks = ocp.cost_blocks().clone();
     for k in 0..n {
@@ -77,7 +77,7 @@ fn benchmark_qp(n: usize) -> OcpQp<NX, NU> {
 }
 
 fn cold_riccati(n: usize) -> RiccatiQp<NX, NU> {
-    RiccatiQp::new(QpDims { n, idxbx: Vec::new(), ng: 0 }, RiccatiSettings { warm_start: false, ..Default::default() })
+    RiccatiQp::new(QpDims::new(n, Vec::new()), RiccatiSettings { warm_start: false, ..Default::default() })
 }
 
 fn time_solves(engine: &mut dyn QpSolver<NX, NU>, qp: &OcpQp<NX, NU>, samples: usize) -> (Vec<Duration>, usize) {

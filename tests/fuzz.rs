@@ -7,7 +7,7 @@
 
 use kestrel::nalgebra::SVector;
 use kestrel::qp::riccati::{RiccatiQp, RiccatiSettings};
-use kestrel::qp::{OcpQp, OcpQpSolution, QpDims, QpSolver};
+use kestrel::qp::{OcpQp, OcpQpSolution, QpDims, QpSolver, SoftRows};
 use kestrel::sqp::SqpSettings;
 use kestrel_app::benchmark::QuadrotorOcpConfig;
 use kestrel_app::instance::Instance;
@@ -212,7 +212,10 @@ fn random_setter_sequences_leave_the_solver_usable() {
 #[test]
 fn extreme_qps_give_an_error_or_a_finite_solution() {
     let mut rng = StdRng::seed_from_u64(0xF0_0005);
-    let dims = QpDims { n: 4, idxbx: vec![1], ng: 1 };
+    // Soft state bounds and a soft general row, so the penalties and
+    // slacks meet extreme data too.
+    let soft = SoftRows { state: vec![0], general: vec![0], ..SoftRows::default() };
+    let dims = QpDims { ng: 1, soft, ..QpDims::new(4, vec![1]) };
     let mut engine =
         RiccatiQp::<2, 1>::new(dims.clone(), RiccatiSettings { max_iter: 50, ..RiccatiSettings::default() });
     let mut solution = OcpQpSolution::new(&dims);
@@ -227,15 +230,18 @@ fn extreme_qps_give_an_error_or_a_finite_solution() {
         qp.Q[dims.n] = kestrel::nalgebra::SMatrix::identity();
         for _ in 0..rng.random_range(1..5) {
             let k = rng.random_range(0..dims.n);
-            match rng.random_range(0..7) {
+            match rng.random_range(0..9) {
                 0 => qp.A[k][(rng.random_range(0..2), rng.random_range(0..2))] = extreme(&mut rng),
                 1 => qp.Q[k][(0, 0)] = extreme(&mut rng),
                 2 => qp.R[k][(0, 0)] = extreme(&mut rng),
                 3 => qp.q[k][0] = extreme(&mut rng),
                 4 => (qp.lbu[k][0], qp.ubu[k][0]) = (extreme(&mut rng), extreme(&mut rng)),
                 5 => qp.x0[rng.random_range(0..2)] = extreme(&mut rng),
+                6 => (qp.lbx[k + 1][0], qp.ubx[k + 1][0]) = (extreme(&mut rng), extreme(&mut rng)),
+                7 => (qp.Zl[k][0], qp.zu[k][0]) = (extreme(&mut rng), extreme(&mut rng)),
                 _ => {
-                    (qp.lg[k][0], qp.ug[k][0], qp.C[(0, 0)]) = (extreme(&mut rng), extreme(&mut rng), extreme(&mut rng))
+                    (qp.lg[k][0], qp.ug[k][0], qp.C[k][(0, 0)]) =
+                        (extreme(&mut rng), extreme(&mut rng), extreme(&mut rng))
                 }
             }
         }

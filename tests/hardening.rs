@@ -4,7 +4,7 @@
 use kestrel::nalgebra::SVector;
 use kestrel::ocp::OcpError;
 use kestrel::qp::riccati::{RiccatiQp, RiccatiSettings};
-use kestrel::qp::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver};
+use kestrel::qp::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver, SoftRows};
 use kestrel::sqp::{SolverError, SqpSettings};
 use kestrel_app::benchmark::{QuadrotorOcpConfig, check_attitude};
 use kestrel_app::models::quadrotor;
@@ -37,7 +37,7 @@ fn riccati_settings_are_validated() {
             other => panic!("{field}: expected a settings error, got {other:?}"),
         }
         // An engine built directly refuses to solve with them.
-        let dims = QpDims { n: 3, idxbx: vec![], ng: 0 };
+        let dims = QpDims::new(3, vec![]);
         let mut engine = RiccatiQp::<13, 4>::new(dims.clone(), settings);
         let qp = OcpQp::<13, 4>::new(dims.clone());
         let mut solution = OcpQpSolution::new(&dims);
@@ -47,7 +47,11 @@ fn riccati_settings_are_validated() {
 
 /// A small well-posed QP: identity Hessians, identity dynamics, input box.
 fn small_qp(n: usize) -> OcpQp<2, 1> {
-    let mut qp = OcpQp::new(QpDims { n, idxbx: vec![0], ng: 1 });
+    let mut qp = OcpQp::new(QpDims {
+        ng: 1,
+        soft: SoftRows { general: vec![0], ..SoftRows::default() },
+        ..QpDims::new(n, vec![0])
+    });
     for k in 0..n {
         qp.A[k] = kestrel::nalgebra::SMatrix::identity();
         qp.B[k][(1, 0)] = 0.1;
@@ -69,7 +73,7 @@ fn qp_vectors_that_disagree_with_their_dimensions_are_errors() {
     let mut solution = OcpQpSolution::new(&good.dims);
     let reference = engine.solve(&good, &mut solution).map(|_| solution.u.clone()).unwrap();
     type Break = fn(&mut OcpQp<2, 1>);
-    let breaks: [(&str, Break); 6] = [
+    let breaks: [(&str, Break); 7] = [
         ("`A`", |qp| {
             qp.A.pop();
         }),
@@ -78,13 +82,31 @@ fn qp_vectors_that_disagree_with_their_dimensions_are_errors() {
         }),
         ("`lbx`", |qp| qp.lbx[2] = kestrel::nalgebra::DVector::zeros(3)),
         ("`ug`", |qp| qp.ug.push(kestrel::nalgebra::DVector::zeros(1))),
-        ("`C rows`", |qp| qp.C = kestrel::nalgebra::DMatrix::zeros(2, 2)),
-        ("`D columns`", |qp| qp.D = kestrel::nalgebra::DMatrix::zeros(1, 3)),
+        ("`C` at stage 1", |qp| qp.C[1] = kestrel::nalgebra::DMatrix::zeros(2, 2)),
+        ("`D` at stage 0", |qp| qp.D[0] = kestrel::nalgebra::DMatrix::zeros(1, 3)),
+        ("`zl` at stage 2", |qp| qp.zl[2] = kestrel::nalgebra::DVector::zeros(4)),
     ];
     for (field, apply) in breaks {
         let mut qp = good.clone();
         apply(&mut qp);
         match engine.solve(&qp, &mut solution) {
+            Err(QpError::Setup(m)) => assert!(m.contains(field), "{field}: {m}"),
+            other => panic!("{field}: expected a setup error, got {other:?}"),
+        }
+    }
+    // Soft-row indices that name no row, or one row twice.
+    type BreakDims = fn(&mut QpDims);
+    let bad_dims: [(&str, BreakDims); 2] = [
+        ("`soft.general`", |d| d.soft.general = vec![3]),
+        ("`soft.input` holds 0 twice", |d| d.soft.input = vec![0, 0]),
+    ];
+    for (field, apply) in bad_dims {
+        let mut dims = good.dims.clone();
+        apply(&mut dims);
+        let mut broken = RiccatiQp::<2, 1>::new(dims.clone(), RiccatiSettings::default());
+        let mut qp = good.clone();
+        qp.dims = dims;
+        match broken.solve(&qp, &mut solution) {
             Err(QpError::Setup(m)) => assert!(m.contains(field), "{field}: {m}"),
             other => panic!("{field}: expected a setup error, got {other:?}"),
         }

@@ -266,11 +266,9 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     ) -> Result<Self, SolverError> {
         settings.validate()?;
         let kernels = Kernels::new().map_err(|source| SolverError::Model { stage: 0, source })?;
-        let dims = QpDims { n: ocp.horizon(), idxbx: ocp.dims().idxbx.clone(), ng: ocp.dims().ng };
+        let dims = qp_dims(&ocp);
         let mut qp = OcpQp::new(dims.clone());
-        let (c, d) = ocp.general_constraints();
-        qp.C.copy_from(c);
-        qp.D.copy_from(d);
+        copy_general_constraints(&mut qp, &ocp);
         let n = ocp.horizon();
         let x0 = *ocp.x0();
         Ok(Self {
@@ -321,7 +319,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         qp: RiccatiSettings,
     ) -> Result<Self, SolverError> {
         qp.validate().map_err(|e| SolverError::Settings(format!("Riccati engine: {e}")))?;
-        let dims = QpDims { n: ocp.horizon(), idxbx: ocp.dims().idxbx.clone(), ng: ocp.dims().ng };
+        let dims = qp_dims(&ocp);
         Self::new(ocp, settings, Box::new(RiccatiQp::<NX, NU>::new(dims, qp)))
     }
 
@@ -553,9 +551,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         }
         // The general rows may have changed through `ocp_mut()` since the
         // last linearisation.
-        let (c, d) = self.ocp.general_constraints();
-        self.qp.C.copy_from(c);
-        self.qp.D.copy_from(d);
+        copy_general_constraints(&mut self.qp, &self.ocp);
         self.qp.Q[n] = self.ocp.cost_blocks().Q_e;
         self.qp.q[n] = self.ocp.terminal_gradient(&self.x[n]);
         self.qp.x0 = self.ocp.x0() - self.x[0];
@@ -589,10 +585,10 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                 for g in 0..qp.dims.ng {
                     let dlam = m.lam_ug[k][g] - m.lam_lg[k][g];
                     for j in 0..NX {
-                        gx[j] += qp.C[(g, j)] * dlam;
+                        gx[j] += qp.C[k][(g, j)] * dlam;
                     }
                     for j in 0..NU {
-                        gu[j] += qp.D[(g, j)] * dlam;
+                        gu[j] += qp.D[k][(g, j)] * dlam;
                     }
                     bound(qp.lg[k][g], qp.ug[k][g], m.lam_lg[k][g], m.lam_ug[k][g], &mut res);
                 }
@@ -635,10 +631,10 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             blend(m.pi[k].as_mut_slice(), s.pi[k].as_slice());
             blend(m.lam_lbu[k].as_mut_slice(), s.lam_lbu[k].as_slice());
             blend(m.lam_ubu[k].as_mut_slice(), s.lam_ubu[k].as_slice());
-            blend(m.lam_lg[k].as_mut_slice(), s.lam_lg[k].as_slice());
-            blend(m.lam_ug[k].as_mut_slice(), s.lam_ug[k].as_slice());
         }
         for k in 0..=n {
+            blend(m.lam_lg[k].as_mut_slice(), s.lam_lg[k].as_slice());
+            blend(m.lam_ug[k].as_mut_slice(), s.lam_ug[k].as_slice());
             blend(m.lam_lbx[k].as_mut_slice(), s.lam_lbx[k].as_slice());
             blend(m.lam_ubx[k].as_mut_slice(), s.lam_ubx[k].as_slice());
         }
@@ -856,6 +852,27 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
 }
 
 /// `C[g,:] x + D[g,:] u`, general constraint row `g` at `(x, u)`.
+/// The QP dimensions of an OCP.
+fn qp_dims<const NX: usize, const NU: usize, const NP: usize>(ocp: &Ocp<NX, NU, NP>) -> QpDims {
+    QpDims { ng: ocp.dims().ng, ..QpDims::new(ocp.horizon(), ocp.dims().idxbx.clone()) }
+}
+
+/// The OCP's general rows `C x + D u` into every stage of the QP.
+fn copy_general_constraints<const NX: usize, const NU: usize, const NP: usize>(
+    qp: &mut OcpQp<NX, NU>,
+    ocp: &Ocp<NX, NU, NP>,
+) {
+    if qp.dims.ng == 0 {
+        return;
+    }
+    let (c, d) = ocp.general_constraints();
+    let n = qp.horizon();
+    for (ck, dk) in qp.C[..n].iter_mut().zip(&mut qp.D) {
+        ck.copy_from(c);
+        dk.copy_from(d);
+    }
+}
+
 fn general_row_value<const NX: usize, const NU: usize>(
     c: &DMatrix<f64>,
     d: &DMatrix<f64>,

@@ -8,12 +8,15 @@
 //! As in acados' Clarabel interface, presolve is off (it would drop rows and
 //! forbid updates). Only finite bounds become rows; when the set of finite
 //! bounds changes, the solver is rebuilt (counted in [`QpSolver::setups`]).
+//! A soft side becomes one more variable `s >= 0` after the stage
+//! variables, in its row (`v - s <= ub`, `-v - s <= -lb`), with its
+//! penalties on the diagonal of `P` and in `c`.
 #![allow(non_snake_case)]
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 
-use super::{OcpQp, OcpQpSolution, QpError, QpSolver, QpStats};
+use super::{OcpQp, OcpQpSolution, QpError, QpSolver, QpStats, SoftRow};
 use crate::model::all_finite;
 
 /// Settings of the Clarabel engine.
@@ -53,6 +56,20 @@ struct StageRows {
     lbx: Vec<Option<usize>>,
     ug: Vec<Option<usize>>,
     lg: Vec<Option<usize>>,
+    soft: Vec<SoftSide>,
+}
+
+/// The slack variable of one finite side of a soft row.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct SoftSide {
+    /// Position in the stage's soft vectors.
+    index: usize,
+    upper: bool,
+    /// The inequality row it relaxes.
+    row: usize,
+    /// Its variable (column) and the row of `s >= 0`.
+    var: usize,
+    nonneg_row: usize,
 }
 
 /// The Clarabel engine; see the module docs.
@@ -115,7 +132,8 @@ impl<const NX: usize, const NU: usize> ClarabelQp<NX, NU> {
         }
     }
 
-    /// Row layout of the inequalities for the finite bounds of `qp`.
+    /// Row layout of the inequalities for the finite bounds of `qp`, then
+    /// the slack variables of the soft sides and their rows `s >= 0`.
     fn layout(qp: &OcpQp<NX, NU>, n_eq: usize) -> (Vec<StageRows>, usize) {
         let n = qp.horizon();
         let mut next = n_eq;
@@ -130,13 +148,34 @@ impl<const NX: usize, const NU: usize> ClarabelQp<NX, NU> {
                 stage.ubx = finite_rows(qp.ubx[k].iter().copied(), &mut next);
                 stage.lbx = finite_rows(qp.lbx[k].iter().copied(), &mut next);
             }
-            if k < n {
-                stage.ug = finite_rows(qp.ug[k].iter().copied(), &mut next);
-                stage.lg = finite_rows(qp.lg[k].iter().copied(), &mut next);
-            }
+            stage.ug = finite_rows(qp.ug[k].iter().copied(), &mut next);
+            stage.lg = finite_rows(qp.lg[k].iter().copied(), &mut next);
             rows.push(stage);
         }
+        let mut var = n * stage_vars::<NX, NU>() + NX;
+        for (k, stage) in rows.iter_mut().enumerate() {
+            for (index, soft) in qp.dims.soft_rows(k).enumerate() {
+                // Indices were checked against the dimensions by `check_shapes`.
+                let (lower, upper) = match soft {
+                    SoftRow::Input(j) => (stage.lbu[j], stage.ubu[j]),
+                    SoftRow::State(b) => (stage.lbx[b], stage.ubx[b]),
+                    SoftRow::General(g) => (stage.lg[g], stage.ug[g]),
+                };
+                for (side, upper) in [(lower, false), (upper, true)] {
+                    if let Some(row) = side {
+                        stage.soft.push(SoftSide { index, upper, row, var, nonneg_row: next });
+                        var += 1;
+                        next += 1;
+                    }
+                }
+            }
+        }
         (rows, next - n_eq)
+    }
+
+    /// Number of slack variables of the current layout.
+    fn slack_count(&self) -> usize {
+        self.rows.iter().map(|stage| stage.soft.len()).sum()
     }
 
     /// Walks the non-zeros of A column by column (rows ascending), calling
@@ -171,16 +210,14 @@ impl<const NX: usize, const NU: usize> ClarabelQp<NX, NU> {
                     }
                 }
                 // ... and the general constraints of stage k.
-                if k < n {
-                    for (g, row) in rows.ug.iter().enumerate() {
-                        if let Some(row) = row {
-                            emit!(*row, qp.C[(g, j)]);
-                        }
+                for (g, row) in rows.ug.iter().enumerate() {
+                    if let Some(row) = row {
+                        emit!(*row, qp.C[k][(g, j)]);
                     }
-                    for (g, row) in rows.lg.iter().enumerate() {
-                        if let Some(row) = row {
-                            emit!(*row, -qp.C[(g, j)]);
-                        }
+                }
+                for (g, row) in rows.lg.iter().enumerate() {
+                    if let Some(row) = row {
+                        emit!(*row, -qp.C[k][(g, j)]);
                     }
                 }
                 visit(None);
@@ -200,16 +237,22 @@ impl<const NX: usize, const NU: usize> ClarabelQp<NX, NU> {
                 }
                 for (g, row) in rows.ug.iter().enumerate() {
                     if let Some(row) = row {
-                        emit!(*row, qp.D[(g, j)]);
+                        emit!(*row, qp.D[k][(g, j)]);
                     }
                 }
                 for (g, row) in rows.lg.iter().enumerate() {
                     if let Some(row) = row {
-                        emit!(*row, -qp.D[(g, j)]);
+                        emit!(*row, -qp.D[k][(g, j)]);
                     }
                 }
                 visit(None);
             }
+        }
+        // Slack columns, in variable order: the relaxed row, then `s >= 0`.
+        for side in self.rows.iter().flat_map(|stage| &stage.soft) {
+            emit!(side.row, -1.0);
+            emit!(side.nonneg_row, -1.0);
+            visit(None);
         }
     }
 
@@ -236,6 +279,12 @@ impl<const NX: usize, const NU: usize> ClarabelQp<NX, NU> {
                 self.p_vals.push(qp.Q[n][(i, j)]);
             }
         }
+        for (k, stage) in self.rows.iter().enumerate() {
+            for side in &stage.soft {
+                let big_z = if side.upper { &qp.Zu } else { &qp.Zl };
+                self.p_vals.push(big_z[k][side.index]);
+            }
+        }
     }
 
     fn p_matrix(&self, n: usize) -> CscMatrix<f64> {
@@ -249,7 +298,13 @@ impl<const NX: usize, const NU: usize> ClarabelQp<NX, NU> {
                 colptr.push(rowval.len());
             }
         }
-        CscMatrix::new(n * nz + NX, n * nz + NX, colptr, rowval, self.p_vals.clone())
+        let first_slack = n * nz + NX;
+        let nvar = first_slack + self.slack_count();
+        for var in first_slack..nvar {
+            rowval.push(var);
+            colptr.push(rowval.len());
+        }
+        CscMatrix::new(nvar, nvar, colptr, rowval, self.p_vals.clone())
     }
 
     fn fill_vectors(&mut self, qp: &OcpQp<NX, NU>) {
@@ -260,6 +315,12 @@ impl<const NX: usize, const NU: usize> ClarabelQp<NX, NU> {
             self.c_vec.extend(qp.r[k].iter());
         }
         self.c_vec.extend(qp.q[n].iter());
+        for (k, stage) in self.rows.iter().enumerate() {
+            for side in &stage.soft {
+                let z = if side.upper { &qp.zu } else { &qp.zl };
+                self.c_vec.push(z[k][side.index]);
+            }
+        }
         self.b_vec.clear();
         self.b_vec.resize(self.n_eq + self.n_ineq, 0.0);
         self.b_vec[..NX].copy_from_slice(qp.x0.as_slice());
@@ -277,9 +338,9 @@ impl<const NX: usize, const NU: usize> ClarabelQp<NX, NU> {
             if k < n {
                 put(&rows.ubu, qp.ubu[k].as_slice(), 1.0);
                 put(&rows.lbu, qp.lbu[k].as_slice(), -1.0);
-                put(&rows.ug, qp.ug[k].as_slice(), 1.0);
-                put(&rows.lg, qp.lg[k].as_slice(), -1.0);
             }
+            put(&rows.ug, qp.ug[k].as_slice(), 1.0);
+            put(&rows.lg, qp.lg[k].as_slice(), -1.0);
             if k > 0 {
                 put(&rows.ubx, qp.ubx[k].as_slice(), 1.0);
                 put(&rows.lbx, qp.lbx[k].as_slice(), -1.0);
@@ -304,7 +365,7 @@ impl<const NX: usize, const NU: usize> ClarabelQp<NX, NU> {
         self.a_vals = vals;
         self.a_colptr = colptr;
         self.fill_vectors(qp);
-        let nvar = n * stage_vars::<NX, NU>() + NX;
+        let nvar = n * stage_vars::<NX, NU>() + NX + self.slack_count();
         let a = CscMatrix::new(
             self.n_eq + self.n_ineq,
             nvar,
@@ -362,10 +423,22 @@ impl<const NX: usize, const NU: usize> ClarabelQp<NX, NU> {
                     sol.lam_ubu[k][j] = dual(&rows.ubu[j]);
                     sol.lam_lbu[k][j] = dual(&rows.lbu[j]);
                 }
-                for g in 0..qp.dims.ng {
-                    sol.lam_ug[k][g] = dual(&rows.ug[g]);
-                    sol.lam_lg[k][g] = dual(&rows.lg[g]);
-                }
+            }
+            for g in 0..qp.dims.general_rows(k) {
+                sol.lam_ug[k][g] = dual(&rows.ug[g]);
+                sol.lam_lg[k][g] = dual(&rows.lg[g]);
+            }
+            for v in [&mut sol.sl[k], &mut sol.su[k], &mut sol.lam_sl[k], &mut sol.lam_su[k]] {
+                v.fill(0.0);
+            }
+            for side in &rows.soft {
+                let (slack, multiplier) = if side.upper {
+                    (&mut sol.su[k], &mut sol.lam_su[k])
+                } else {
+                    (&mut sol.sl[k], &mut sol.lam_sl[k])
+                };
+                slack[side.index] = x[side.var];
+                multiplier[side.index] = z[side.nonneg_row];
             }
             for b in 0..qp.dims.idxbx.len() {
                 sol.lam_ubx[k][b] = if k > 0 { dual(&rows.ubx[b]) } else { 0.0 };
@@ -407,6 +480,7 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for ClarabelQp<NX, NU> {
             return Err(QpError::Numerical("Clarabel returned a non-finite solution".into()));
         }
         self.unpack(qp, solution);
+        solution.set_exact_slacks(qp);
         Ok(QpStats { iterations, factorizations: iterations, rebuilt })
     }
 

@@ -8,13 +8,26 @@
 //!      x_0 = x0
 //!      lbu_k <= u_k <= ubu_k
 //!      lbx_k <= x_k[idxbx] <= ubx_k            (k = 1..N)
-//!      lg_k <= C x_k + D u_k <= ug_k            (k = 0..N-1)
+//!      lg_k <= C_k x_k + D_k u_k <= ug_k        (k = 0..N-1)
+//!      lg_N <= C_N x_N <= ug_N                  (terminal rows)
 //! ```
 //!
 //! Infinite bounds mean "no bound". Multipliers follow the same convention
 //! in every engine: `pi_k` belongs to the dynamics of stage k, the
 //! stationarity in `x_{k+1}` reads `... - pi_k + A_{k+1}' pi_{k+1} = 0`, and
 //! bound multipliers are non-negative, `lam_ub*` pushing down, `lam_lb*` up.
+//!
+//! ## Soft rows
+//!
+//! Rows named in [`QpDims::soft`] are soft, in HPIPM's formulation: each
+//! finite side gets its own slack, `lb - s_l <= row`, `row <= ub + s_u`,
+//! `s_l, s_u >= 0`, and the cost gains `zl' s_l + ½ s_l' diag(Zl) s_l` (and
+//! the same for `s_u`). The penalties of stage k are stacked in the order
+//! of [`QpDims::soft_rows`]: soft inputs (k < N), soft state bounds
+//! (k > 0), soft general rows (the stage's or the terminal ones). An L1
+//! penalty above the largest multiplier the hard problem would need makes
+//! the soft row exact (the slack stays 0 whenever the hard problem is
+//! feasible).
 #![allow(non_snake_case)]
 
 #[cfg(feature = "clarabel")]
@@ -31,7 +44,7 @@ use crate::model::{largest_magnitude, within_magnitude};
 pub const MAX_MAGNITUDE: f64 = 1e100;
 
 /// Dimensions of an OCP-structured QP that fix its memory.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct QpDims {
     /// Horizon N (number of stages with inputs).
     pub n: usize,
@@ -39,6 +52,93 @@ pub struct QpDims {
     pub idxbx: Vec<usize>,
     /// Number of general constraints per stage (stages 0..N-1).
     pub ng: usize,
+    /// Number of terminal general constraints `C_N x_N` (stage N).
+    pub ng_e: usize,
+    /// Which rows are soft (the same at every stage where the row exists).
+    pub soft: SoftRows,
+}
+
+/// The soft rows of a QP; see the module docs for the formulation.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct SoftRows {
+    /// Input components `j` whose bounds are soft (stages 0..N-1).
+    pub input: Vec<usize>,
+    /// Positions `b` in [`QpDims::idxbx`] whose bounds are soft (stages 1..N).
+    pub state: Vec<usize>,
+    /// General rows `g` that are soft (stages 0..N-1).
+    pub general: Vec<usize>,
+    /// Terminal general rows that are soft (stage N).
+    pub general_e: Vec<usize>,
+}
+
+/// Which kind of row a soft row of a stage is, and its index in its kind.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SoftRow {
+    /// The bound of input `j`.
+    Input(usize),
+    /// State bound number `b` (the state `idxbx[b]`).
+    State(usize),
+    /// General row `g` (of the stage, or of the terminal rows at stage N).
+    General(usize),
+}
+
+impl QpDims {
+    /// Dimensions without general or soft rows.
+    #[must_use]
+    pub fn new(n: usize, idxbx: Vec<usize>) -> Self {
+        Self { n, idxbx, ..Self::default() }
+    }
+
+    /// Number of general rows of stage `k` (`ng`, or `ng_e` at `k = N`).
+    #[must_use]
+    pub fn general_rows(&self, k: usize) -> usize {
+        if k < self.n { self.ng } else { self.ng_e }
+    }
+
+    /// The soft rows of stage `k`, in the order of its penalty and slack
+    /// vectors: soft inputs (k < N), soft state bounds (k > 0), soft
+    /// general rows.
+    pub fn soft_rows(&self, k: usize) -> impl Iterator<Item = SoftRow> + '_ {
+        let (path, after_start) = (k < self.n, k > 0);
+        let input = self.soft.input.iter().filter(move |_| path).map(|&j| SoftRow::Input(j));
+        let state = self.soft.state.iter().filter(move |_| after_start).map(|&b| SoftRow::State(b));
+        let general = if path { &self.soft.general } else { &self.soft.general_e };
+        input.chain(state).chain(general.iter().map(|&g| SoftRow::General(g)))
+    }
+
+    /// Number of soft rows of stage `k`.
+    #[must_use]
+    pub fn soft_count(&self, k: usize) -> usize {
+        let (path, after_start) = (k < self.n, k > 0);
+        let general = if path { self.soft.general.len() } else { self.soft.general_e.len() };
+        usize::from(path) * self.soft.input.len() + usize::from(after_start) * self.soft.state.len() + general
+    }
+
+    /// Checks that every index names an existing row, none twice, for
+    /// `nx` states and `nu` inputs.
+    ///
+    /// # Errors
+    /// [`QpError::Setup`] naming the list and the index.
+    pub fn validate(&self, nx: usize, nu: usize) -> Result<(), QpError> {
+        let lists = [
+            ("idxbx", &self.idxbx, nx),
+            ("soft.input", &self.soft.input, nu),
+            ("soft.state", &self.soft.state, self.idxbx.len()),
+            ("soft.general", &self.soft.general, self.ng),
+            ("soft.general_e", &self.soft.general_e, self.ng_e),
+        ];
+        for (name, list, len) in lists {
+            for (i, &r) in list.iter().enumerate() {
+                if r >= len {
+                    return Err(QpError::Setup(format!("QP `{name}` holds {r}, but there are only {len} such rows")));
+                }
+                if list[..i].contains(&r) {
+                    return Err(QpError::Setup(format!("QP `{name}` holds {r} twice")));
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 /// The data of one structured QP; all vectors are allocated at construction.
@@ -72,14 +172,24 @@ pub struct OcpQp<const NX: usize, const NU: usize> {
     pub lbx: Vec<DVector<f64>>,
     /// State upper bounds on `idxbx`.
     pub ubx: Vec<DVector<f64>>,
-    /// General constraint matrix on states (ng × NX), the same for all stages.
-    pub C: DMatrix<f64>,
-    /// General constraint matrix on inputs (ng × NU).
-    pub D: DMatrix<f64>,
-    /// General lower bounds, k = 0..N-1.
+    /// General constraint matrices on states, k = 0..N: `ng × NX`, and
+    /// `ng_e × NX` at k = N.
+    pub C: Vec<DMatrix<f64>>,
+    /// General constraint matrices on inputs (`ng × NU`), k = 0..N-1.
+    pub D: Vec<DMatrix<f64>>,
+    /// General lower bounds, k = 0..N (length `ng`, `ng_e` at k = N).
     pub lg: Vec<DVector<f64>>,
     /// General upper bounds.
     pub ug: Vec<DVector<f64>>,
+    /// L2 penalties of the lower slacks, k = 0..N, in the order of
+    /// [`QpDims::soft_rows`] (length [`QpDims::soft_count`]).
+    pub Zl: Vec<DVector<f64>>,
+    /// L2 penalties of the upper slacks.
+    pub Zu: Vec<DVector<f64>>,
+    /// L1 penalties of the lower slacks.
+    pub zl: Vec<DVector<f64>>,
+    /// L1 penalties of the upper slacks.
+    pub zu: Vec<DVector<f64>>,
 }
 
 impl<const NX: usize, const NU: usize> OcpQp<NX, NU> {
@@ -88,6 +198,11 @@ impl<const NX: usize, const NU: usize> OcpQp<NX, NU> {
     pub fn new(dims: QpDims) -> Self {
         let (n, nbx, ng) = (dims.n, dims.idxbx.len(), dims.ng);
         let inf = f64::INFINITY;
+        let per_stage = |len: &dyn Fn(usize) -> usize, value: f64| -> Vec<DVector<f64>> {
+            (0..=n).map(|k| DVector::from_element(len(k), value)).collect()
+        };
+        let general = |k: usize| dims.general_rows(k);
+        let soft = |k: usize| dims.soft_count(k);
         Self {
             A: vec![SMatrix::zeros(); n],
             B: vec![SMatrix::zeros(); n],
@@ -102,10 +217,14 @@ impl<const NX: usize, const NU: usize> OcpQp<NX, NU> {
             ubu: vec![SVector::repeat(inf); n],
             lbx: vec![DVector::from_element(nbx, -inf); n + 1],
             ubx: vec![DVector::from_element(nbx, inf); n + 1],
-            C: DMatrix::zeros(ng, NX),
-            D: DMatrix::zeros(ng, NU),
-            lg: vec![DVector::from_element(ng, -inf); n],
-            ug: vec![DVector::from_element(ng, inf); n],
+            C: (0..=n).map(|k| DMatrix::zeros(general(k), NX)).collect(),
+            D: vec![DMatrix::zeros(ng, NU); n],
+            lg: per_stage(&general, -inf),
+            ug: per_stage(&general, inf),
+            Zl: per_stage(&soft, 0.0),
+            Zu: per_stage(&soft, 0.0),
+            zl: per_stage(&soft, 0.0),
+            zu: per_stage(&soft, 0.0),
             dims,
         }
     }
@@ -116,15 +235,34 @@ impl<const NX: usize, const NU: usize> OcpQp<NX, NU> {
         self.dims.n
     }
 
+    /// The value of a soft row of stage `k` at `(x, u)` and its bounds
+    /// (`u` is `None` at the terminal stage). Shapes must have been checked.
+    fn soft_row(&self, k: usize, row: SoftRow, x: &SVector<f64, NX>, u: Option<&SVector<f64, NU>>) -> (f64, f64, f64) {
+        match row {
+            SoftRow::Input(j) => (u.map_or(0.0, |u| u[j]), self.lbu[k][j], self.ubu[k][j]),
+            SoftRow::State(b) => (x[self.dims.idxbx[b]], self.lbx[k][b], self.ubx[k][b]),
+            SoftRow::General(g) => {
+                // Plain loops: a transposed row view would allocate.
+                let mut v: f64 = (0..NX).map(|j| self.C[k][(g, j)] * x[j]).sum();
+                if let (Some(d), Some(u)) = (self.D.get(k), u) {
+                    v += (0..NU).map(|j| d[(g, j)] * u[j]).sum::<f64>();
+                }
+                (v, self.lg[k][g], self.ug[k][g])
+            }
+        }
+    }
+
     /// Checks the values an engine needs before it starts: every data block
     /// (a stage's dynamics, its cost, the terminal cost with x0, the general
-    /// constraint matrices) finite and within [`MAX_MAGNITUDE`], every bound
-    /// not NaN and, where finite, within it (infinite means none). Both
-    /// engines run it on each cold solve.
+    /// constraint matrices, the slack penalties) finite and within
+    /// [`MAX_MAGNITUDE`], every bound not NaN and, where finite, within it
+    /// (infinite means none), every slack penalty non-negative. Both engines
+    /// run it on each cold solve.
     ///
     /// # Errors
     /// [`QpError::Numerical`] for non-finite data or a NaN bound,
-    /// [`QpError::BadlyScaled`] beyond the limit, naming the block and stage.
+    /// [`QpError::BadlyScaled`] beyond the limit, naming the block and stage;
+    /// [`QpError::Setup`] for a negative penalty.
     pub fn check_values(&self) -> Result<(), QpError> {
         let n = self.horizon();
         let data = |what: &str, k: usize, parts: &[&[f64]]| check_block(what, Some(k), parts);
@@ -154,16 +292,22 @@ impl<const NX: usize, const NU: usize> OcpQp<NX, NU> {
                 self.r[k].as_slice(),
             ];
             data("cost data", k, &cost)?;
-            bounds(
-                "bound",
-                k,
-                &mut self.lbu[k].iter().chain(self.ubu[k].iter()).chain(self.lg[k].iter()).chain(self.ug[k].iter()),
-            )?;
+            bounds("input bound", k, &mut self.lbu[k].iter().chain(self.ubu[k].iter()))?;
+            data("general constraint matrices", k, &[self.C[k].as_slice(), self.D[k].as_slice()])?;
         }
         data("terminal cost or x0", n, &[self.Q[n].as_slice(), self.q[n].as_slice(), self.x0.as_slice()])?;
-        data("general constraint matrices", 0, &[self.C.as_slice(), self.D.as_slice()])?;
+        data("terminal constraint matrix", n, &[self.C[n].as_slice()])?;
         for k in 0..=n {
             bounds("state bound", k, &mut self.lbx[k].iter().chain(self.ubx[k].iter()))?;
+            bounds("general bound", k, &mut self.lg[k].iter().chain(self.ug[k].iter()))?;
+            let penalties =
+                [self.Zl[k].as_slice(), self.Zu[k].as_slice(), self.zl[k].as_slice(), self.zu[k].as_slice()];
+            data("slack penalties", k, &penalties)?;
+            if penalties.iter().any(|p| p.iter().any(|&v| v < 0.0)) {
+                return Err(QpError::Setup(format!(
+                    "a slack penalty at stage {k} is negative; penalties must be >= 0"
+                )));
+            }
         }
         Ok(())
     }
@@ -175,6 +319,7 @@ impl<const NX: usize, const NU: usize> OcpQp<NX, NU> {
     /// # Errors
     /// [`QpError::Setup`] naming the first field that disagrees.
     pub fn check_shapes(&self) -> Result<(), QpError> {
+        self.dims.validate(NX, NU)?;
         let (n, nbx, ng) = (self.dims.n, self.dims.idxbx.len(), self.dims.ng);
         let counts = [
             ("A", self.A.len(), n),
@@ -189,21 +334,43 @@ impl<const NX: usize, const NU: usize> OcpQp<NX, NU> {
             ("ubu", self.ubu.len(), n),
             ("lbx", self.lbx.len(), n + 1),
             ("ubx", self.ubx.len(), n + 1),
-            ("lg", self.lg.len(), n),
-            ("ug", self.ug.len(), n),
-            ("C rows", self.C.nrows(), ng),
-            ("D rows", self.D.nrows(), ng),
-            ("C columns", self.C.ncols(), NX),
-            ("D columns", self.D.ncols(), NU),
+            ("lg", self.lg.len(), n + 1),
+            ("ug", self.ug.len(), n + 1),
+            ("C", self.C.len(), n + 1),
+            ("D", self.D.len(), n),
+            ("Zl", self.Zl.len(), n + 1),
+            ("Zu", self.Zu.len(), n + 1),
+            ("zl", self.zl.len(), n + 1),
+            ("zu", self.zu.len(), n + 1),
         ];
         check_counts("QP", &counts)?;
-        if let Some(&bad) = self.dims.idxbx.iter().find(|&&i| i >= NX) {
-            return Err(QpError::Setup(format!("QP `idxbx` holds {bad}, but the state has {NX} entries")));
+        let general = |k: usize| self.dims.general_rows(k);
+        let soft = |k: usize| self.dims.soft_count(k);
+        for (k, c) in self.C.iter().enumerate() {
+            if c.shape() != (general(k), NX) {
+                return Err(QpError::Setup(format!(
+                    "QP `C` at stage {k} is {}×{}, its dimensions need {}×{NX}",
+                    c.nrows(),
+                    c.ncols(),
+                    general(k)
+                )));
+            }
         }
-        check_rows("QP", "lbx", &self.lbx, nbx)?;
-        check_rows("QP", "ubx", &self.ubx, nbx)?;
-        check_rows("QP", "lg", &self.lg, ng)?;
-        check_rows("QP", "ug", &self.ug, ng)
+        if let Some(k) = self.D.iter().position(|d| d.shape() != (ng, NU)) {
+            return Err(QpError::Setup(format!(
+                "QP `D` at stage {k} is {}×{}, its dimensions need {ng}×{NU}",
+                self.D[k].nrows(),
+                self.D[k].ncols()
+            )));
+        }
+        check_rows("QP", "lbx", &self.lbx, &|_| nbx)?;
+        check_rows("QP", "ubx", &self.ubx, &|_| nbx)?;
+        check_rows("QP", "lg", &self.lg, &general)?;
+        check_rows("QP", "ug", &self.ug, &general)?;
+        for (field, rows) in [("Zl", &self.Zl), ("Zu", &self.Zu), ("zl", &self.zl), ("zu", &self.zu)] {
+            check_rows("QP", field, rows, &soft)?;
+        }
+        Ok(())
     }
 }
 
@@ -239,13 +406,14 @@ fn check_counts(what: &str, counts: &[(&str, usize, usize)]) -> Result<(), QpErr
     }
 }
 
-/// Every vector in `rows` has length `len`.
-fn check_rows(what: &str, field: &str, rows: &[DVector<f64>], len: usize) -> Result<(), QpError> {
-    match rows.iter().position(|v| v.len() != len) {
+/// Every vector `rows[k]` has length `len(k)`.
+fn check_rows(what: &str, field: &str, rows: &[DVector<f64>], len: &dyn Fn(usize) -> usize) -> Result<(), QpError> {
+    match rows.iter().enumerate().find(|(k, v)| v.len() != len(*k)) {
         None => Ok(()),
-        Some(k) => Err(QpError::Setup(format!(
-            "{what} `{field}` at stage {k} has {} entries, its dimensions need {len}",
-            rows[k].len()
+        Some((k, v)) => Err(QpError::Setup(format!(
+            "{what} `{field}` at stage {k} has {} entries, its dimensions need {}",
+            v.len(),
+            len(k)
         ))),
     }
 }
@@ -267,10 +435,21 @@ pub struct OcpQpSolution<const NX: usize, const NU: usize> {
     pub lam_lbx: Vec<DVector<f64>>,
     /// State upper-bound multipliers.
     pub lam_ubx: Vec<DVector<f64>>,
-    /// General lower multipliers, k = 0..N-1.
+    /// General lower multipliers, k = 0..N.
     pub lam_lg: Vec<DVector<f64>>,
     /// General upper multipliers.
     pub lam_ug: Vec<DVector<f64>>,
+    /// Lower slacks of the soft rows, k = 0..N, in the order of
+    /// [`QpDims::soft_rows`]: the violation `max(0, lb − row)` at the
+    /// solution (for fixed states and inputs the exact minimiser of the
+    /// slack's penalty), 0 where the side has no finite bound.
+    pub sl: Vec<DVector<f64>>,
+    /// Upper slacks.
+    pub su: Vec<DVector<f64>>,
+    /// Multipliers of `sl >= 0`.
+    pub lam_sl: Vec<DVector<f64>>,
+    /// Multipliers of `su >= 0`.
+    pub lam_su: Vec<DVector<f64>>,
 }
 
 impl<const NX: usize, const NU: usize> OcpQpSolution<NX, NU> {
@@ -279,7 +458,7 @@ impl<const NX: usize, const NU: usize> OcpQpSolution<NX, NU> {
     /// # Errors
     /// [`QpError::Setup`] naming the first field that disagrees.
     pub fn check_shapes(&self, dims: &QpDims) -> Result<(), QpError> {
-        let (n, nbx, ng) = (dims.n, dims.idxbx.len(), dims.ng);
+        let (n, nbx) = (dims.n, dims.idxbx.len());
         let counts = [
             ("x", self.x.len(), n + 1),
             ("u", self.u.len(), n),
@@ -288,20 +467,70 @@ impl<const NX: usize, const NU: usize> OcpQpSolution<NX, NU> {
             ("lam_ubu", self.lam_ubu.len(), n),
             ("lam_lbx", self.lam_lbx.len(), n + 1),
             ("lam_ubx", self.lam_ubx.len(), n + 1),
-            ("lam_lg", self.lam_lg.len(), n),
-            ("lam_ug", self.lam_ug.len(), n),
+            ("lam_lg", self.lam_lg.len(), n + 1),
+            ("lam_ug", self.lam_ug.len(), n + 1),
+            ("sl", self.sl.len(), n + 1),
+            ("su", self.su.len(), n + 1),
+            ("lam_sl", self.lam_sl.len(), n + 1),
+            ("lam_su", self.lam_su.len(), n + 1),
         ];
         check_counts("solution", &counts)?;
-        check_rows("solution", "lam_lbx", &self.lam_lbx, nbx)?;
-        check_rows("solution", "lam_ubx", &self.lam_ubx, nbx)?;
-        check_rows("solution", "lam_lg", &self.lam_lg, ng)?;
-        check_rows("solution", "lam_ug", &self.lam_ug, ng)
+        let general = |k: usize| dims.general_rows(k);
+        let soft = |k: usize| dims.soft_count(k);
+        check_rows("solution", "lam_lbx", &self.lam_lbx, &|_| nbx)?;
+        check_rows("solution", "lam_ubx", &self.lam_ubx, &|_| nbx)?;
+        check_rows("solution", "lam_lg", &self.lam_lg, &general)?;
+        check_rows("solution", "lam_ug", &self.lam_ug, &general)?;
+        for (field, rows) in [("sl", &self.sl), ("su", &self.su), ("lam_sl", &self.lam_sl), ("lam_su", &self.lam_su)] {
+            check_rows("solution", field, rows, &soft)?;
+        }
+        Ok(())
+    }
+
+    /// Sets the slacks to the violations of the soft rows at the solution's
+    /// states and inputs. An interior-point method carries a barrier offset
+    /// in its slacks: a degenerate zero slack (an L2-only penalty on an
+    /// inactive row) is only as small as the square root of the final
+    /// complementarity, while the violation is exact.
+    /// Their multipliers follow from the slacks' stationarity,
+    /// `ν = z + Z s − λ` (at least 0).
+    pub(crate) fn set_exact_slacks(&mut self, qp: &OcpQp<NX, NU>) {
+        for k in 0..=qp.horizon() {
+            for (i, row) in qp.dims.soft_rows(k).enumerate() {
+                let (v, lb, ub) = qp.soft_row(k, row, &self.x[k], self.u.get(k));
+                let (lam_l, lam_u) = match row {
+                    SoftRow::Input(j) => (self.lam_lbu[k][j], self.lam_ubu[k][j]),
+                    SoftRow::State(b) => (self.lam_lbx[k][b], self.lam_ubx[k][b]),
+                    SoftRow::General(g) => (self.lam_lg[k][g], self.lam_ug[k][g]),
+                };
+                let (sl, su) = (
+                    if lb.is_finite() { (lb - v).max(0.0) } else { 0.0 },
+                    if ub.is_finite() { (v - ub).max(0.0) } else { 0.0 },
+                );
+                self.sl[k][i] = sl;
+                self.su[k][i] = su;
+                self.lam_sl[k][i] =
+                    if lb.is_finite() { (qp.zl[k][i] + qp.Zl[k][i] * sl - lam_l).max(0.0) } else { 0.0 };
+                self.lam_su[k][i] =
+                    if ub.is_finite() { (qp.zu[k][i] + qp.Zu[k][i] * su - lam_u).max(0.0) } else { 0.0 };
+            }
+        }
+    }
+
+    /// The largest slack of any soft row (0 without soft rows).
+    #[must_use]
+    pub fn max_slack(&self) -> f64 {
+        self.sl.iter().chain(&self.su).flat_map(|v| v.iter()).fold(0.0, |m, &s| m.max(s))
     }
 
     /// A zero solution for QPs of dimensions `dims`.
     #[must_use]
     pub fn new(dims: &QpDims) -> Self {
-        let (n, nbx, ng) = (dims.n, dims.idxbx.len(), dims.ng);
+        let (n, nbx) = (dims.n, dims.idxbx.len());
+        let per_stage =
+            |len: &dyn Fn(usize) -> usize| -> Vec<DVector<f64>> { (0..=n).map(|k| DVector::zeros(len(k))).collect() };
+        let general = |k: usize| dims.general_rows(k);
+        let soft = |k: usize| dims.soft_count(k);
         Self {
             x: vec![SVector::zeros(); n + 1],
             u: vec![SVector::zeros(); n],
@@ -310,8 +539,12 @@ impl<const NX: usize, const NU: usize> OcpQpSolution<NX, NU> {
             lam_ubu: vec![SVector::zeros(); n],
             lam_lbx: vec![DVector::zeros(nbx); n + 1],
             lam_ubx: vec![DVector::zeros(nbx); n + 1],
-            lam_lg: vec![DVector::zeros(ng); n],
-            lam_ug: vec![DVector::zeros(ng); n],
+            lam_lg: per_stage(&general),
+            lam_ug: per_stage(&general),
+            sl: per_stage(&soft),
+            su: per_stage(&soft),
+            lam_sl: per_stage(&soft),
+            lam_su: per_stage(&soft),
         }
     }
 }

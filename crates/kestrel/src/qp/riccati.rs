@@ -7,6 +7,13 @@
 //! Newton system leaves an equality-constrained LQR whose Hessian is the
 //! stage Hessian plus `c diag(λ/t) c'`, solved by one backward Riccati
 //! factorisation and one forward roll-out: O(N (nx + nu)³) per iteration.
+//!
+//! A soft side adds its penalised slack `s ≥ 0` (`t_l = c'z − lb + s_l`,
+//! cost `z s + ½ Z s²`, multiplier `ν` of `s ≥ 0`). Its Newton equations are
+//! scalar, so `s`, `ν` are eliminated row by row as well: the row's barrier
+//! weight `w = λ/t` becomes `w (Z + ν/s) / (Z + ν/s + w)` (the series
+//! connection of the row's barrier and the slack's curvature), and the
+//! Riccati recursion keeps its size.
 //! Mehrotra's predictor-corrector reuses the factorisation for both right-hand
 //! sides. All memory is allocated in [`RiccatiQp::new`]; a solve allocates
 //! nothing.
@@ -30,9 +37,9 @@
 //!   warm start skips the products with the zero step.
 #![allow(non_snake_case)]
 
-use nalgebra::{SMatrix, SVector};
+use nalgebra::{DVector, SMatrix, SVector};
 
-use super::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver, QpStats, check_block};
+use super::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver, QpStats, SoftRow, check_block};
 
 /// Settings of the Riccati interior-point engine.
 #[derive(Debug, Clone, PartialEq)]
@@ -131,10 +138,48 @@ enum Row {
     General(usize),
 }
 
-/// Per-row interior-point state of one stage.
+/// Per-row interior-point state of one stage. Soft fields (`s_*`, `nu_*`
+/// and their directions) stay 0 on hard sides, so the hard formulas need
+/// no branch: `t_l = c'z − lb + s_l`.
 #[derive(Debug, Clone, Default)]
 struct Rows {
     kind: Vec<Row>,
+    /// Position of the row in the stage's soft vectors, if it is soft.
+    soft: Vec<Option<usize>>,
+    /// Whether the lower/upper side is soft (soft row, finite bound).
+    soft_l: Vec<bool>,
+    soft_u: Vec<bool>,
+    /// Penalties: L2 `Z` and L1 `z` of each side.
+    big_z_l: Vec<f64>,
+    big_z_u: Vec<f64>,
+    z_l: Vec<f64>,
+    z_u: Vec<f64>,
+    /// Penalised slacks and the multipliers of `s ≥ 0`.
+    s_l: Vec<f64>,
+    s_u: Vec<f64>,
+    nu_l: Vec<f64>,
+    nu_u: Vec<f64>,
+    ds_l: Vec<f64>,
+    ds_u: Vec<f64>,
+    dnu_l: Vec<f64>,
+    dnu_u: Vec<f64>,
+    /// Slack stationarity `z + Z s − λ − ν`.
+    rs_l: Vec<f64>,
+    rs_u: Vec<f64>,
+    /// Complementarity right-hand sides of `s ν`.
+    rcs_l: Vec<f64>,
+    rcs_u: Vec<f64>,
+    /// As of the last factorisation: `ν/s`, the denominator
+    /// `Z + ν/s + λ/t`, and the row's effective barrier weight.
+    ws_l: Vec<f64>,
+    ws_u: Vec<f64>,
+    den_l: Vec<f64>,
+    den_u: Vec<f64>,
+    hess_l: Vec<f64>,
+    hess_u: Vec<f64>,
+    /// The part of the slack direction that does not depend on `c'dz`.
+    a_l: Vec<f64>,
+    a_u: Vec<f64>,
     lb: Vec<f64>,
     ub: Vec<f64>,
     has_lb: Vec<bool>,
@@ -166,11 +211,38 @@ struct Rows {
 }
 
 impl Rows {
-    fn new(kind: Vec<Row>) -> Self {
+    fn new(kind: Vec<Row>, soft: Vec<Option<usize>>) -> Self {
         let m = kind.len();
         let zeros = || vec![0.0; m];
         Self {
             kind,
+            soft,
+            soft_l: vec![false; m],
+            soft_u: vec![false; m],
+            big_z_l: zeros(),
+            big_z_u: zeros(),
+            z_l: zeros(),
+            z_u: zeros(),
+            s_l: zeros(),
+            s_u: zeros(),
+            nu_l: zeros(),
+            nu_u: zeros(),
+            ds_l: zeros(),
+            ds_u: zeros(),
+            dnu_l: zeros(),
+            dnu_u: zeros(),
+            rs_l: zeros(),
+            rs_u: zeros(),
+            rcs_l: zeros(),
+            rcs_u: zeros(),
+            ws_l: zeros(),
+            ws_u: zeros(),
+            den_l: zeros(),
+            den_u: zeros(),
+            hess_l: zeros(),
+            hess_u: zeros(),
+            a_l: zeros(),
+            a_u: zeros(),
             lb: zeros(),
             ub: zeros(),
             has_lb: vec![false; m],
@@ -196,6 +268,11 @@ impl Rows {
 
     fn len(&self) -> usize {
         self.kind.len()
+    }
+
+    /// Whether any side of the stage is soft.
+    fn any_soft(&self) -> bool {
+        self.soft.iter().any(Option::is_some)
     }
 }
 
@@ -397,10 +474,21 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 if k > 0 {
                     kind.extend(dims.idxbx.iter().enumerate().map(|(b, &i)| Row::State(i, b)));
                 }
-                if k < n {
-                    kind.extend((0..dims.ng).map(Row::General));
+                kind.extend((0..dims.general_rows(k)).map(Row::General));
+                let mut soft = vec![None; kind.len()];
+                for (position, row) in dims.soft_rows(k).enumerate() {
+                    let matches = |kind: &Row| match (row, *kind) {
+                        (SoftRow::Input(a), Row::Input(b)) | (SoftRow::General(a), Row::General(b)) => a == b,
+                        (SoftRow::State(a), Row::State(_, b)) => a == b,
+                        _ => false,
+                    };
+                    // Indices out of range are refused by `check_shapes`
+                    // before any solve; here they simply match no row.
+                    if let Some(r) = kind.iter().position(matches) {
+                        soft[r] = Some(position);
+                    }
                 }
-                Rows::new(kind)
+                Rows::new(kind, soft)
             })
             .collect();
         Self {
@@ -436,37 +524,51 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         &self.settings
     }
 
+    /// Bounds and penalties of every row (shapes checked by the caller).
     fn load_bounds(&mut self, qp: &OcpQp<NX, NU>) {
-        let n = self.dims.n;
         for (k, rows) in self.rows.iter_mut().enumerate() {
             for r in 0..rows.len() {
                 let (lb, ub) = match rows.kind[r] {
                     Row::Input(j) => (qp.lbu[k][j], qp.ubu[k][j]),
                     Row::State(_, b) => (qp.lbx[k][b], qp.ubx[k][b]),
-                    Row::General(g) if k < n => (qp.lg[k][g], qp.ug[k][g]),
-                    Row::General(_) => (f64::NEG_INFINITY, f64::INFINITY),
+                    Row::General(g) => (qp.lg[k][g], qp.ug[k][g]),
                 };
                 rows.lb[r] = lb;
                 rows.ub[r] = ub;
                 rows.has_lb[r] = lb.is_finite();
                 rows.has_ub[r] = ub.is_finite();
+                let soft = rows.soft[r];
+                rows.soft_l[r] = soft.is_some() && rows.has_lb[r];
+                rows.soft_u[r] = soft.is_some() && rows.has_ub[r];
+                let penalty = |v: &[DVector<f64>]| soft.map_or(0.0, |i| v[k][i]);
+                rows.big_z_l[r] = penalty(&qp.Zl);
+                rows.big_z_u[r] = penalty(&qp.Zu);
+                rows.z_l[r] = penalty(&qp.zl);
+                rows.z_u[r] = penalty(&qp.zu);
+                // Hard sides keep zero slack parts, so the common formulas hold.
+                if !rows.soft_l[r] {
+                    (rows.s_l[r], rows.nu_l[r], rows.ds_l[r], rows.dnu_l[r]) = (0.0, 0.0, 0.0, 0.0);
+                }
+                if !rows.soft_u[r] {
+                    (rows.s_u[r], rows.nu_u[r], rows.ds_u[r], rows.dnu_u[r]) = (0.0, 0.0, 0.0, 0.0);
+                }
             }
         }
     }
 
-    /// `c'z` of row `r` of stage `k` at `(x, u)`.
-    fn row_value(qp: &OcpQp<NX, NU>, row: Row, x: &SVector<f64, NX>, u: Option<&SVector<f64, NU>>) -> f64 {
+    /// `c'z` of a row of stage `k` at `(x, u)` (`u` is `None` at k = N).
+    fn row_value(qp: &OcpQp<NX, NU>, k: usize, row: Row, x: &SVector<f64, NX>, u: Option<&SVector<f64, NU>>) -> f64 {
         match row {
             Row::Input(j) => u.map_or(0.0, |u| u[j]),
             Row::State(i, _) => x[i],
             Row::General(g) => {
                 let mut v = 0.0;
                 for j in 0..NX {
-                    v += qp.C[(g, j)] * x[j];
+                    v += qp.C[k][(g, j)] * x[j];
                 }
                 if let Some(u) = u {
                     for j in 0..NU {
-                        v += qp.D[(g, j)] * u[j];
+                        v += qp.D[k][(g, j)] * u[j];
                     }
                 }
                 v
@@ -474,25 +576,26 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         }
     }
 
-    /// Adds `c * w` to the gradients `(gx, gu)` for row `row`.
+    /// Adds `c * w` to the gradients `(gx, gu)` for a row of stage `k`.
     fn add_row_gradient(
         qp: &OcpQp<NX, NU>,
+        k: usize,
         row: Row,
         w: f64,
         gx: &mut SVector<f64, NX>,
         gu: &mut SVector<f64, NU>,
-        has_u: bool,
     ) {
         match row {
             Row::Input(j) => gu[j] += w,
             Row::State(i, _) => gx[i] += w,
             Row::General(g) => {
                 for j in 0..NX {
-                    gx[j] += qp.C[(g, j)] * w;
+                    gx[j] += qp.C[k][(g, j)] * w;
                 }
-                if has_u {
+                // Terminal rows (k = N) have no D.
+                if let Some(d) = qp.D.get(k) {
                     for j in 0..NU {
-                        gu[j] += qp.D[(g, j)] * w;
+                        gu[j] += d[(g, j)] * w;
                     }
                 }
             }
@@ -517,14 +620,14 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             let u = (k < n).then(|| &self.u[k]);
             let rows = &mut self.rows[k];
             for r in 0..rows.len() {
-                let v = Self::row_value(qp, rows.kind[r], &self.x[k], u);
+                let v = Self::row_value(qp, k, rows.kind[r], &self.x[k], u);
                 rows.value[r] = v;
                 if rows.has_lb[r] {
-                    rows.r_l[r] = v - rows.lb[r] - rows.t_l[r];
+                    rows.r_l[r] = v - rows.lb[r] + rows.s_l[r] - rows.t_l[r];
                     worst = max_nan(worst, rows.r_l[r].abs());
                 }
                 if rows.has_ub[r] {
-                    rows.r_u[r] = rows.ub[r] - v - rows.t_u[r];
+                    rows.r_u[r] = rows.ub[r] - v + rows.s_u[r] - rows.t_u[r];
                     worst = max_nan(worst, rows.r_u[r].abs());
                 }
             }
@@ -568,7 +671,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             let rows = &self.rows[k];
             for r in 0..rows.len() {
                 let w = rows.lam_u[r] - rows.lam_l[r];
-                Self::add_row_gradient(qp, rows.kind[r], w, &mut gx, &mut gu, k < n);
+                Self::add_row_gradient(qp, k, rows.kind[r], w, &mut gx, &mut gu);
             }
             // x_0 is fixed: its stationarity is absorbed by the x0 multiplier.
             if k > 0 {
@@ -585,11 +688,30 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         self.complementarity_after(0.0)
     }
 
-    /// The largest multiplier of any row (rows without a bound hold 0).
+    /// Refreshes the stationarity residuals of the penalised slacks,
+    /// `z + Z s − λ − ν`, and returns their largest magnitude.
+    fn slack_stationarity(&mut self) -> f64 {
+        let mut worst = 0.0f64;
+        for rows in self.rows.iter_mut().filter(|rows| rows.any_soft()) {
+            for r in 0..rows.len() {
+                if rows.soft_l[r] {
+                    rows.rs_l[r] = rows.z_l[r] + rows.big_z_l[r] * rows.s_l[r] - rows.lam_l[r] - rows.nu_l[r];
+                    worst = max_nan(worst, rows.rs_l[r].abs());
+                }
+                if rows.soft_u[r] {
+                    rows.rs_u[r] = rows.z_u[r] + rows.big_z_u[r] * rows.s_u[r] - rows.lam_u[r] - rows.nu_u[r];
+                    worst = max_nan(worst, rows.rs_u[r].abs());
+                }
+            }
+        }
+        worst
+    }
+
+    /// The largest multiplier of any row or slack (unbounded sides hold 0).
     fn max_multiplier(&self) -> f64 {
         let mut max = 0.0f64;
         for rows in &self.rows {
-            for (l, u) in rows.lam_l.iter().zip(&rows.lam_u) {
+            for (l, u) in rows.lam_l.iter().zip(&rows.lam_u).chain(rows.nu_l.iter().zip(&rows.nu_u)) {
                 max = max.max(*l).max(*u);
             }
         }
@@ -607,11 +729,31 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 // huge finite one fixes the row just as well.
                 rows.weight_l[r] = if rows.has_lb[r] { (rows.lam_l[r] / rows.t_l[r]).min(1e20) } else { 0.0 };
                 rows.weight_u[r] = if rows.has_ub[r] { (rows.lam_u[r] / rows.t_u[r]).min(1e20) } else { 0.0 };
+                rows.hess_l[r] = rows.weight_l[r];
+                rows.hess_u[r] = rows.weight_u[r];
+            }
+            if rows.any_soft() {
+                for r in 0..rows.len() {
+                    if rows.soft_l[r] {
+                        let ws = (rows.nu_l[r] / rows.s_l[r]).min(1e20);
+                        let (w, curvature) = (rows.weight_l[r], rows.big_z_l[r] + ws);
+                        rows.ws_l[r] = ws;
+                        rows.den_l[r] = curvature + w;
+                        rows.hess_l[r] = if w > 0.0 { w * curvature / (curvature + w) } else { 0.0 };
+                    }
+                    if rows.soft_u[r] {
+                        let ws = (rows.nu_u[r] / rows.s_u[r]).min(1e20);
+                        let (w, curvature) = (rows.weight_u[r], rows.big_z_u[r] + ws);
+                        rows.ws_u[r] = ws;
+                        rows.den_u[r] = curvature + w;
+                        rows.hess_u[r] = if w > 0.0 { w * curvature / (curvature + w) } else { 0.0 };
+                    }
+                }
             }
         }
         let terminal = &mut self.factors[n];
         terminal.P.copy_from(&qp.Q[n]);
-        Self::add_barrier_hessian(qp, &self.rows[n], &mut terminal.P, None, None);
+        Self::add_barrier_hessian(qp, n, &self.rows[n], &mut terminal.P, None, None);
         for k in (0..n).rev() {
             let (head, tail) = self.factors.split_at_mut(k + 1);
             let (f, next) = (&mut head[k], &tail[0]);
@@ -620,7 +762,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             f.P.copy_from(&qp.Q[k]);
             f.Rux.copy_from(&qp.S[k]);
             f.L.copy_from(&qp.R[k]);
-            Self::add_barrier_hessian(qp, &self.rows[k], &mut f.P, Some(&mut f.Rux), Some(&mut f.L));
+            Self::add_barrier_hessian(qp, k, &self.rows[k], &mut f.P, Some(&mut f.Rux), Some(&mut f.L));
             // Products with A or B on the right skip their structural zeros
             // (most of the quadrotor's RK4 sensitivity is zero or identity).
             gemm_sparse_right(&mut self.pa, &next.P, &qp.A[k], false);
@@ -632,12 +774,27 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             gemm_sparse_right(&mut f.P, &self.pa_t, &qp.A[k], true); // Q̃ + A'PA
             let ruu = f.L;
             if !cholesky_in_place(&mut f.L) {
-                f.L = ruu;
+                // Round-off in P (barrier weights near their cap cancel in
+                // Q̃ + A'PA − K'RK) can leave R + B'PB a hair short of
+                // definite: regularise, more each time, up to 1e-4 of its
+                // diagonal. The direction is then inexact, which the
+                // iteration absorbs; the convergence test stays exact.
                 let scale = ruu.diagonal().amax().max(1.0);
-                for i in 0..NU {
-                    f.L[(i, i)] += self.settings.regularization * scale;
-                }
-                if !cholesky_in_place(&mut f.L) {
+                let mut shift = self.settings.regularization;
+                let factored = loop {
+                    f.L = ruu;
+                    for i in 0..NU {
+                        f.L[(i, i)] += shift * scale;
+                    }
+                    if cholesky_in_place(&mut f.L) {
+                        break true;
+                    }
+                    if shift >= 1e-4 {
+                        break false;
+                    }
+                    shift = (shift * 100.0).min(1e-4);
+                };
+                if !factored {
                     return Err(QpError::Numerical(format!(
                         "R + B'PB is not positive definite at stage {k} (is R positive definite?)"
                     )));
@@ -661,16 +818,17 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         Ok(())
     }
 
-    /// Adds `c diag(weight) c'` of a stage's rows to its Hessian blocks.
+    /// Adds `c diag(weight) c'` of the rows of stage `k` to its Hessian blocks.
     fn add_barrier_hessian(
         qp: &OcpQp<NX, NU>,
+        k: usize,
         rows: &Rows,
         Q: &mut SMatrix<f64, NX, NX>,
         mut S: Option<&mut SMatrix<f64, NU, NX>>,
         mut R: Option<&mut SMatrix<f64, NU, NU>>,
     ) {
         for r in 0..rows.len() {
-            let w = rows.weight_l[r] + rows.weight_u[r];
+            let w = rows.hess_l[r] + rows.hess_u[r];
             if w == 0.0 {
                 continue;
             }
@@ -682,18 +840,19 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 }
                 Row::State(i, _) => Q[(i, i)] += w,
                 Row::General(g) => {
+                    let c = &qp.C[k];
                     for a in 0..NX {
                         for b in 0..NX {
-                            Q[(a, b)] += w * qp.C[(g, a)] * qp.C[(g, b)];
+                            Q[(a, b)] += w * c[(g, a)] * c[(g, b)];
                         }
                     }
-                    if let (Some(S), Some(R)) = (S.as_deref_mut(), R.as_deref_mut()) {
+                    if let (Some(S), Some(R), Some(d)) = (S.as_deref_mut(), R.as_deref_mut(), qp.D.get(k)) {
                         for a in 0..NU {
                             for b in 0..NX {
-                                S[(a, b)] += w * qp.D[(g, a)] * qp.C[(g, b)];
+                                S[(a, b)] += w * d[(g, a)] * c[(g, b)];
                             }
                             for b in 0..NU {
-                                R[(a, b)] += w * qp.D[(g, a)] * qp.D[(g, b)];
+                                R[(a, b)] += w * d[(g, a)] * d[(g, b)];
                             }
                         }
                     }
@@ -716,13 +875,24 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             for r in 0..rows.len() {
                 let mut w = rows.lam_u[r] - rows.lam_l[r];
                 if rows.has_ub[r] {
-                    w -= rows.rc_u[r] / rows.t_u[r] + rows.weight_u[r] * rows.r_u[r];
+                    let mut g = rows.rc_u[r] / rows.t_u[r] + rows.weight_u[r] * rows.r_u[r];
+                    if rows.soft_u[r] {
+                        // ds_u = (a_u + w_u c'dz) / den_u; see the module docs.
+                        rows.a_u[r] = -rows.rs_u[r] - rows.rcs_u[r] / rows.s_u[r] - g;
+                        g += rows.weight_u[r] * rows.a_u[r] / rows.den_u[r];
+                    }
+                    w -= g;
                 }
                 if rows.has_lb[r] {
-                    w += rows.rc_l[r] / rows.t_l[r] + rows.weight_l[r] * rows.r_l[r];
+                    let mut g = rows.rc_l[r] / rows.t_l[r] + rows.weight_l[r] * rows.r_l[r];
+                    if rows.soft_l[r] {
+                        rows.a_l[r] = -rows.rs_l[r] - rows.rcs_l[r] / rows.s_l[r] - g;
+                        g += rows.weight_l[r] * rows.a_l[r] / rows.den_l[r];
+                    }
+                    w += g;
                 }
                 rows.grad[r] = w;
-                Self::add_row_gradient(qp, rows.kind[r], w, &mut gx, &mut gu, k < n);
+                Self::add_row_gradient(qp, k, rows.kind[r], w, &mut gx, &mut gu);
             }
             self.factors[k].gx = gx;
             self.factors[k].gu = gu;
@@ -752,13 +922,21 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             let u = (k < n).then(|| &self.du[k]);
             let rows = &mut self.rows[k];
             for r in 0..rows.len() {
-                let dv = Self::row_value(qp, rows.kind[r], &self.dx[k], u);
+                let dv = Self::row_value(qp, k, rows.kind[r], &self.dx[k], u);
+                if rows.soft_l[r] {
+                    rows.ds_l[r] = (rows.a_l[r] - rows.weight_l[r] * dv) / rows.den_l[r];
+                    rows.dnu_l[r] = -rows.rcs_l[r] / rows.s_l[r] - rows.ws_l[r] * rows.ds_l[r];
+                }
+                if rows.soft_u[r] {
+                    rows.ds_u[r] = (rows.a_u[r] + rows.weight_u[r] * dv) / rows.den_u[r];
+                    rows.dnu_u[r] = -rows.rcs_u[r] / rows.s_u[r] - rows.ws_u[r] * rows.ds_u[r];
+                }
                 if rows.has_lb[r] {
-                    rows.dt_l[r] = dv + rows.r_l[r];
+                    rows.dt_l[r] = dv + rows.ds_l[r] + rows.r_l[r];
                     rows.dlam_l[r] = -rows.rc_l[r] / rows.t_l[r] - rows.weight_l[r] * rows.dt_l[r];
                 }
                 if rows.has_ub[r] {
-                    rows.dt_u[r] = -dv + rows.r_u[r];
+                    rows.dt_u[r] = -dv + rows.ds_u[r] + rows.r_u[r];
                     rows.dlam_u[r] = -rows.rc_u[r] / rows.t_u[r] - rows.weight_u[r] * rows.dt_u[r];
                 }
             }
@@ -785,6 +963,14 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                     limit(rows.t_u[r], rows.dt_u[r]);
                     limit(rows.lam_u[r], rows.dlam_u[r]);
                 }
+                if rows.soft_l[r] {
+                    limit(rows.s_l[r], rows.ds_l[r]);
+                    limit(rows.nu_l[r], rows.dnu_l[r]);
+                }
+                if rows.soft_u[r] {
+                    limit(rows.s_u[r], rows.ds_u[r]);
+                    limit(rows.nu_u[r], rows.dnu_u[r]);
+                }
             }
         }
         alpha
@@ -800,6 +986,14 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 }
                 if rows.has_ub[r] {
                     sum += (rows.t_u[r] + alpha * rows.dt_u[r]) * (rows.lam_u[r] + alpha * rows.dlam_u[r]);
+                    m += 1;
+                }
+                if rows.soft_l[r] {
+                    sum += (rows.s_l[r] + alpha * rows.ds_l[r]) * (rows.nu_l[r] + alpha * rows.dnu_l[r]);
+                    m += 1;
+                }
+                if rows.soft_u[r] {
+                    sum += (rows.s_u[r] + alpha * rows.ds_u[r]) * (rows.nu_u[r] + alpha * rows.dnu_u[r]);
                     m += 1;
                 }
             }
@@ -830,15 +1024,24 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             let u = (k < n).then(|| &self.u[k]);
             let rows = &mut self.rows[k];
             for r in 0..rows.len() {
-                let v = Self::row_value(qp, rows.kind[r], &self.x[k], u);
+                let v = Self::row_value(qp, k, rows.kind[r], &self.x[k], u);
                 let width = rows.ub[r] - rows.lb[r];
                 let t_floor = floor * if width.is_finite() { width.min(thr / floor) } else { thr / floor };
+                // Penalised slacks carry over (they are not deltas).
+                if rows.soft_l[r] {
+                    rows.s_l[r] = rows.s_l[r].max(t_floor);
+                    rows.nu_l[r] = rows.nu_l[r].max(floor * lam_scale);
+                }
+                if rows.soft_u[r] {
+                    rows.s_u[r] = rows.s_u[r].max(t_floor);
+                    rows.nu_u[r] = rows.nu_u[r].max(floor * lam_scale);
+                }
                 if rows.has_lb[r] {
-                    rows.t_l[r] = (v - rows.lb[r]).max(t_floor);
+                    rows.t_l[r] = (v - rows.lb[r] + rows.s_l[r]).max(t_floor);
                     rows.lam_l[r] = rows.lam_l[r].max(floor * lam_scale);
                 }
                 if rows.has_ub[r] {
-                    rows.t_u[r] = (rows.ub[r] - v).max(t_floor);
+                    rows.t_u[r] = (rows.ub[r] - v + rows.s_u[r]).max(t_floor);
                     rows.lam_u[r] = rows.lam_u[r].max(floor * lam_scale);
                 }
             }
@@ -862,6 +1065,20 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             rows.r_u.fill(0.0);
             rows.rc_l.fill(0.0);
             rows.rc_u.fill(0.0);
+            // The penalised slacks do not enter the first (LQR) solve: a
+            // zero barrier weight decouples them.
+            rows.rs_l.fill(0.0);
+            rows.rs_u.fill(0.0);
+            rows.rcs_l.fill(0.0);
+            rows.rcs_u.fill(0.0);
+            for r in 0..rows.len() {
+                if rows.soft_l[r] {
+                    (rows.s_l[r], rows.nu_l[r]) = (1.0, 1.0);
+                }
+                if rows.soft_u[r] {
+                    (rows.s_u[r], rows.nu_u[r]) = (1.0, 1.0);
+                }
+            }
         }
         self.primal_residuals(qp);
         self.factorize(qp)?;
@@ -885,19 +1102,25 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         // the central path at μ0 = the mean slack. (Clamping violated
         // slacks at a floor instead left a large primal residual and a
         // badly centred start: 16 iterations on the benchmark QP, 9-10 now.)
+        // Soft sides take up their violation in the penalised slack instead
+        // (an infeasible hard part must not shift every other row).
         let mut worst_raw = f64::INFINITY;
         for k in 0..=n {
             let u = (k < n).then(|| &self.u[k]);
             let rows = &mut self.rows[k];
             for r in 0..rows.len() {
-                let v = Self::row_value(qp, rows.kind[r], &self.x[k], u);
+                let v = Self::row_value(qp, k, rows.kind[r], &self.x[k], u);
                 if rows.has_lb[r] {
                     rows.t_l[r] = v - rows.lb[r];
-                    worst_raw = worst_raw.min(rows.t_l[r]);
+                    if !rows.soft_l[r] {
+                        worst_raw = worst_raw.min(rows.t_l[r]);
+                    }
                 }
                 if rows.has_ub[r] {
                     rows.t_u[r] = rows.ub[r] - v;
-                    worst_raw = worst_raw.min(rows.t_u[r]);
+                    if !rows.soft_u[r] {
+                        worst_raw = worst_raw.min(rows.t_u[r]);
+                    }
                 }
             }
         }
@@ -910,12 +1133,24 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 // zero; narrow boxes (torques of a few mN m) get a narrow one.
                 let width = rows.ub[r] - rows.lb[r];
                 let floor = if width.is_finite() { thr.min(0.25 * width).max(1e-12) } else { thr };
-                if rows.has_lb[r] {
+                if rows.soft_l[r] {
+                    let raw = rows.t_l[r];
+                    rows.s_l[r] = (-raw).max(0.0) + floor.max(shift);
+                    rows.t_l[r] = raw + rows.s_l[r];
+                    sum += rows.s_l[r] + rows.t_l[r];
+                    m += 2;
+                } else if rows.has_lb[r] {
                     rows.t_l[r] = (rows.t_l[r] + shift).max(floor);
                     sum += rows.t_l[r];
                     m += 1;
                 }
-                if rows.has_ub[r] {
+                if rows.soft_u[r] {
+                    let raw = rows.t_u[r];
+                    rows.s_u[r] = (-raw).max(0.0) + floor.max(shift);
+                    rows.t_u[r] = raw + rows.s_u[r];
+                    sum += rows.s_u[r] + rows.t_u[r];
+                    m += 2;
+                } else if rows.has_ub[r] {
                     rows.t_u[r] = (rows.t_u[r] + shift).max(floor);
                     sum += rows.t_u[r];
                     m += 1;
@@ -931,13 +1166,18 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 if rows.has_ub[r] {
                     rows.lam_u[r] = mu0 / rows.t_u[r];
                 }
+                if rows.soft_l[r] {
+                    rows.nu_l[r] = mu0 / rows.s_l[r];
+                }
+                if rows.soft_u[r] {
+                    rows.nu_u[r] = mu0 / rows.s_u[r];
+                }
             }
         }
         Ok(())
     }
 
-    fn write_solution(&self, sol: &mut OcpQpSolution<NX, NU>) {
-        let n = self.dims.n;
+    fn write_solution(&self, qp: &OcpQp<NX, NU>, sol: &mut OcpQpSolution<NX, NU>) {
         sol.x.copy_from_slice(&self.x);
         sol.u.copy_from_slice(&self.u);
         sol.pi.copy_from_slice(&self.pi);
@@ -956,14 +1196,18 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                         sol.lam_lbx[k][b] = l;
                         sol.lam_ubx[k][b] = u;
                     }
-                    Row::General(g) if k < n => {
+                    Row::General(g) => {
                         sol.lam_lg[k][g] = l;
                         sol.lam_ug[k][g] = u;
                     }
-                    Row::General(_) => {}
+                }
+                if let Some(i) = rows.soft[r] {
+                    sol.lam_sl[k][i] = rows.nu_l[r];
+                    sol.lam_su[k][i] = rows.nu_u[r];
                 }
             }
         }
+        sol.set_exact_slacks(qp);
     }
 
     /// Primal, stationarity and complementarity residuals of the iterate
@@ -971,7 +1215,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     fn residuals(&mut self, qp: &OcpQp<NX, NU>) -> Residuals {
         let primal = self.primal_residuals(qp);
         self.cost_gradients(qp);
-        let stat = self.stationarity(qp);
+        let stat = max_nan(self.stationarity(qp), self.slack_stationarity());
         let mu = self.mean_complementarity();
         // Stationarity relative to the size of the gradients and
         // multipliers: unstable dynamics over long horizons make both
@@ -1018,6 +1262,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             (0..rows.len()).all(|r| {
                 (!rows.has_lb[r] || (rows.t_l[r] > 0.0 && rows.lam_l[r] > 0.0))
                     && (!rows.has_ub[r] || (rows.t_u[r] > 0.0 && rows.lam_u[r] > 0.0))
+                    && (!rows.soft_l[r] || (rows.s_l[r] > 0.0 && rows.nu_l[r] > 0.0))
+                    && (!rows.soft_u[r] || (rows.s_u[r] > 0.0 && rows.nu_u[r] > 0.0))
             })
         })
     }
@@ -1032,7 +1278,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 return Err(QpError::Numerical(format!("non-finite iterate at interior-point iteration {iteration}")));
             }
             if self.accepts(&residuals, 1.0) {
-                self.write_solution(solution);
+                self.write_solution(qp, solution);
                 self.warm = true;
                 return Ok(QpStats { iterations: iteration, factorizations: self.factorizations, rebuilt: false });
             }
@@ -1056,7 +1302,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 // progress: accept a nearly converged iterate (Clarabel's
                 // "almost solved"), otherwise report the failure.
                 if self.accepts(&residuals, 1e3) {
-                    self.write_solution(solution);
+                    self.write_solution(qp, solution);
                     return Ok(QpStats { iterations: iteration, factorizations: self.factorizations, rebuilt: false });
                 }
                 return Err(e);
@@ -1066,6 +1312,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 for r in 0..rows.len() {
                     rows.rc_l[r] = rows.t_l[r] * rows.lam_l[r];
                     rows.rc_u[r] = rows.t_u[r] * rows.lam_u[r];
+                    rows.rcs_l[r] = rows.s_l[r] * rows.nu_l[r];
+                    rows.rcs_u[r] = rows.s_u[r] * rows.nu_u[r];
                 }
             }
             self.solve_direction(qp);
@@ -1082,6 +1330,15 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                         rows.t_l[r] * rows.lam_l[r] + second_order * rows.dt_l[r] * rows.dlam_l[r] - sigma * mu;
                     rows.rc_u[r] =
                         rows.t_u[r] * rows.lam_u[r] + second_order * rows.dt_u[r] * rows.dlam_u[r] - sigma * mu;
+                }
+                if rows.any_soft() {
+                    for r in 0..rows.len() {
+                        let centre = |soft: bool| if soft { sigma * mu } else { 0.0 };
+                        rows.rcs_l[r] = rows.s_l[r] * rows.nu_l[r] + second_order * rows.ds_l[r] * rows.dnu_l[r]
+                            - centre(rows.soft_l[r]);
+                        rows.rcs_u[r] = rows.s_u[r] * rows.nu_u[r] + second_order * rows.ds_u[r] * rows.dnu_u[r]
+                            - centre(rows.soft_u[r]);
+                    }
                 }
             }
             self.solve_direction(qp);
@@ -1125,6 +1382,14 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                     rows.t_u[r] += alpha * rows.dt_u[r];
                     rows.lam_u[r] += alpha * rows.dlam_u[r];
                 }
+                if rows.soft_l[r] {
+                    rows.s_l[r] += alpha * rows.ds_l[r];
+                    rows.nu_l[r] += alpha * rows.dnu_l[r];
+                }
+                if rows.soft_u[r] {
+                    rows.s_u[r] += alpha * rows.ds_u[r];
+                    rows.nu_u[r] += alpha * rows.dnu_u[r];
+                }
             }
         }
     }
@@ -1152,14 +1417,28 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             let ddu = (k < n).then(|| self.factors[k].K * ddx);
             let rows = &mut self.rows[k];
             for r in 0..rows.len() {
-                let dv = Self::row_value(qp, rows.kind[r], &ddx, ddu.as_ref());
+                let dv = Self::row_value(qp, k, rows.kind[r], &ddx, ddu.as_ref());
+                // The slacks' share of the response (0 on hard sides).
+                let (mut ds_l, mut ds_u) = (0.0, 0.0);
+                if rows.soft_l[r] {
+                    ds_l = -rows.weight_l[r] * dv / rows.den_l[r];
+                    rows.nu_l[r] = (rows.nu_l[r] - rows.ws_l[r] * ds_l).max(keep * rows.nu_l[r]);
+                    rows.s_l[r] = (rows.s_l[r] + ds_l).max(keep * rows.s_l[r]);
+                }
+                if rows.soft_u[r] {
+                    ds_u = rows.weight_u[r] * dv / rows.den_u[r];
+                    rows.nu_u[r] = (rows.nu_u[r] - rows.ws_u[r] * ds_u).max(keep * rows.nu_u[r]);
+                    rows.s_u[r] = (rows.s_u[r] + ds_u).max(keep * rows.s_u[r]);
+                }
                 if rows.has_lb[r] {
-                    rows.t_l[r] = (rows.t_l[r] + dv).max(keep * rows.t_l[r]);
-                    rows.lam_l[r] = (rows.lam_l[r] - rows.weight_l[r] * dv).max(keep * rows.lam_l[r]);
+                    let dt = dv + ds_l;
+                    rows.t_l[r] = (rows.t_l[r] + dt).max(keep * rows.t_l[r]);
+                    rows.lam_l[r] = (rows.lam_l[r] - rows.weight_l[r] * dt).max(keep * rows.lam_l[r]);
                 }
                 if rows.has_ub[r] {
-                    rows.t_u[r] = (rows.t_u[r] - dv).max(keep * rows.t_u[r]);
-                    rows.lam_u[r] = (rows.lam_u[r] + rows.weight_u[r] * dv).max(keep * rows.lam_u[r]);
+                    let dt = -dv + ds_u;
+                    rows.t_u[r] = (rows.t_u[r] + dt).max(keep * rows.t_u[r]);
+                    rows.lam_u[r] = (rows.lam_u[r] - rows.weight_u[r] * dt).max(keep * rows.lam_u[r]);
                 }
             }
             self.x[k] += ddx;
@@ -1171,7 +1450,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         }
         self.primal_zero = false;
         if self.converged(qp) {
-            self.write_solution(solution);
+            self.write_solution(qp, solution);
             self.warm = true;
             return Some(QpStats { iterations: 1, factorizations: 0, rebuilt: false });
         }
