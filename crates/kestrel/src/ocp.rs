@@ -12,11 +12,19 @@
 //!
 //! The stage term carries the factor `h` exactly as acados applies it, so
 //! the optimum and the cost value agree with acados' `get_cost()`.
+//!
+//! Rows declared soft with [`Ocp::with_soft_rows`] may be violated at a
+//! price: a violation `s ≥ 0` of either side costs `z s + ½ Z s²` per stage
+//! ([`SoftPenalty`]), not multiplied by `h` (acados' convention for its
+//! slack penalties `zl, zu, Zl, Zu`).
 //! Everything that is only numbers can be changed between solves; each
 //! setter validates and names the field and the stage in its error.
 #![allow(non_snake_case)]
 
 use nalgebra::{DMatrix, DVector, SMatrix, SVector};
+
+use crate::qp::QpDims;
+pub use crate::qp::{SoftRow, SoftRows};
 
 /// The longest horizon [`Ocp::new`] accepts: far beyond any real-time use,
 /// and small enough that the buffers of the OCP, the solver and the QP
@@ -149,6 +157,46 @@ pub struct OcpDims {
     pub idxbx: Vec<usize>,
     /// General linear constraints per stage.
     pub ng: usize,
+    /// Rows that may be violated at a price ([`Ocp::with_soft_rows`]).
+    pub soft: SoftRows,
+}
+
+impl OcpDims {
+    /// The QP dimensions of the OCP (one QP row per OCP row).
+    #[must_use]
+    pub fn qp_dims(&self) -> QpDims {
+        QpDims { ng: self.ng, soft: self.soft.clone(), ..QpDims::new(self.horizon, self.idxbx.clone()) }
+    }
+}
+
+/// The price of violating one soft row: L1 (`l1_*`, the `z` of acados) and
+/// L2 (`l2_*`, its `Z`) penalties for each side; the cost of a violation `s`
+/// is `l1 s + ½ l2 s²`. An L1 penalty above the multiplier the hard row
+/// would need keeps the row exact whenever it can be met.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SoftPenalty {
+    /// L1 penalty of the lower side.
+    pub l1_lower: f64,
+    /// L1 penalty of the upper side.
+    pub l1_upper: f64,
+    /// L2 penalty of the lower side.
+    pub l2_lower: f64,
+    /// L2 penalty of the upper side.
+    pub l2_upper: f64,
+}
+
+impl SoftPenalty {
+    /// The same penalties on both sides.
+    #[must_use]
+    pub fn both_sides(l1: f64, l2: f64) -> Self {
+        Self { l1_lower: l1, l1_upper: l1, l2_lower: l2, l2_upper: l2 }
+    }
+
+    fn check(&self, stage: usize) -> Result<(), OcpError> {
+        let values = [self.l1_lower, self.l1_upper, self.l2_lower, self.l2_upper];
+        check_finite("soft penalty", Some(stage), &values)?;
+        check_nonnegative("soft penalty", &values)
+    }
 }
 
 /// An OCP for a model with `NX` states, `NU` inputs and `NP` parameters.
@@ -172,6 +220,8 @@ pub struct Ocp<const NX: usize, const NU: usize, const NP: usize> {
     D: DMatrix<f64>,
     lg: Vec<DVector<f64>>,
     ug: Vec<DVector<f64>>,
+    /// Penalties per stage, in the order of [`QpDims::soft_rows`].
+    penalties: Vec<Vec<SoftPenalty>>,
     // Derived from the weights: Gauss-Newton blocks (exact for LS costs)
     // and the reference gradients, so a linearisation is fixed-size work.
     hess: CostBlocks<NX, NU>,
@@ -243,7 +293,7 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
         vu.view_mut((NX, 0), (NU, NU)).fill_with_identity();
         let inf = f64::INFINITY;
         let mut ocp = Self {
-            dims: OcpDims { horizon, step, ny, ny_e, idxbx, ng },
+            dims: OcpDims { horizon, step, ny, ny_e, idxbx, ng, soft: SoftRows::default() },
             vx,
             vu,
             w: DMatrix::identity(ny, ny),
@@ -261,6 +311,7 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
             D: DMatrix::zeros(ng, NU),
             lg: vec![DVector::from_element(ng, -inf); horizon],
             ug: vec![DVector::from_element(ng, inf); horizon],
+            penalties: vec![Vec::new(); horizon + 1],
             hess: CostBlocks { Q: SMatrix::zeros(), S: SMatrix::zeros(), R: SMatrix::zeros(), Q_e: SMatrix::zeros() },
             grad_ref: vec![(SVector::zeros(), SVector::zeros()); horizon],
             grad_ref_e: SVector::zeros(),
@@ -276,6 +327,106 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
     #[must_use]
     pub fn dims(&self) -> &OcpDims {
         &self.dims
+    }
+
+    /// Declares which rows are soft (the same at every stage where the row
+    /// exists); their penalties start at zero, set them with
+    /// [`Ocp::set_soft_penalty`]. This fixes the structure, so it comes
+    /// before the solver is built.
+    ///
+    /// # Errors
+    /// [`OcpError::Invalid`] for an index that names no row (an input
+    /// beyond NU, a state bound beyond `idxbx`, a general row beyond `ng`)
+    /// or a row named twice.
+    pub fn with_soft_rows(mut self, soft: SoftRows) -> Result<Self, OcpError> {
+        if !soft.general_e.is_empty() {
+            return Err(OcpError::Invalid { field: "soft", reason: "this OCP has no terminal general rows".into() });
+        }
+        let dims = QpDims { soft, ..self.dims.qp_dims() };
+        dims.validate(NX, NU).map_err(|e| OcpError::Invalid { field: "soft", reason: e.to_string() })?;
+        self.penalties = (0..=self.dims.horizon).map(|k| vec![SoftPenalty::default(); dims.soft_count(k)]).collect();
+        self.dims.soft = dims.soft;
+        Ok(self)
+    }
+
+    /// Sets the penalties of soft row `row` at stage `k`.
+    ///
+    /// # Errors
+    /// [`OcpError::Stage`] beyond N, [`OcpError::Invalid`] if the row is
+    /// not soft (or does not exist) at stage `k`, negative or non-finite
+    /// penalties.
+    pub fn set_soft_penalty(&mut self, k: usize, row: SoftRow, penalty: SoftPenalty) -> Result<(), OcpError> {
+        self.check_stage("soft penalty", k, self.dims.horizon)?;
+        penalty.check(k)?;
+        let position = self.dims.qp_dims().soft_rows(k).position(|r| r == row);
+        let Some(i) = position else {
+            return Err(OcpError::Invalid {
+                field: "soft penalty",
+                reason: format!("{row:?} is not a soft row at stage {k}"),
+            });
+        };
+        self.penalties[k][i] = penalty;
+        Ok(())
+    }
+
+    /// Sets the penalties of soft row `row` at every stage where it exists.
+    ///
+    /// # Errors
+    /// As [`Ocp::set_soft_penalty`].
+    pub fn set_all_soft_penalties(&mut self, row: SoftRow, penalty: SoftPenalty) -> Result<(), OcpError> {
+        let dims = self.dims.qp_dims();
+        for k in 0..=self.dims.horizon {
+            if dims.soft_rows(k).any(|r| r == row) {
+                self.set_soft_penalty(k, row, penalty)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The penalties of stage `k`, in the order of [`QpDims::soft_rows`].
+    ///
+    /// # Panics
+    /// If `k` is beyond stage N ([`Ocp::horizon`] is N).
+    #[must_use]
+    pub fn soft_penalties(&self, k: usize) -> &[SoftPenalty] {
+        &self.penalties[k]
+    }
+
+    /// The price of the soft rows' violations at stage `k` for `(x, u)`
+    /// (`u` is `None` at stage N), and the largest violation.
+    ///
+    /// # Panics
+    /// If `k` is beyond stage N.
+    #[must_use]
+    pub fn soft_cost(&self, k: usize, x: &SVector<f64, NX>, u: Option<&SVector<f64, NU>>) -> (f64, f64) {
+        let (mut cost, mut largest) = (0.0, 0.0f64);
+        let soft = &self.dims.soft;
+        let path = k < self.dims.horizon;
+        let rows = soft
+            .input
+            .iter()
+            .filter(|_| path)
+            .map(|&j| SoftRow::Input(j))
+            .chain(soft.state.iter().filter(|_| k > 0).map(|&b| SoftRow::State(b)))
+            .chain(soft.general.iter().filter(|_| path).map(|&g| SoftRow::General(g)));
+        for (row, p) in rows.zip(&self.penalties[k]) {
+            let (v, lb, ub) = match row {
+                SoftRow::Input(j) => (u.map_or(0.0, |u| u[j]), self.lbu[k][j], self.ubu[k][j]),
+                SoftRow::State(b) => (x[self.dims.idxbx[b]], self.lbx[k][b], self.ubx[k][b]),
+                SoftRow::General(g) => {
+                    let mut v: f64 = (0..NX).map(|j| self.C[(g, j)] * x[j]).sum();
+                    if let Some(u) = u {
+                        v += (0..NU).map(|j| self.D[(g, j)] * u[j]).sum::<f64>();
+                    }
+                    (v, self.lg[k][g], self.ug[k][g])
+                }
+            };
+            let (below, above) = ((lb - v).max(0.0), (v - ub).max(0.0));
+            cost += p.l1_lower * below + 0.5 * p.l2_lower * below * below;
+            cost += p.l1_upper * above + 0.5 * p.l2_upper * above * above;
+            largest = largest.max(below).max(above);
+        }
+        (cost, largest)
     }
 
     /// Horizon N.
@@ -595,7 +746,8 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
         self.hess.Q_e * x - self.grad_ref_e
     }
 
-    /// The objective in acados' convention at a trajectory.
+    /// The objective in acados' convention at a trajectory, with the price
+    /// of the soft rows' violations.
     ///
     /// Allocates two small work vectors per call; [`Ocp::cost_with`] reuses
     /// them.
@@ -646,7 +798,9 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
                 y.gemv(1.0, &self.vu, &us[k], 1.0);
             };
             total += 0.5 * self.dims.step * weighted_square(&mut scratch.stage, self.dims.ny, fill, &self.w);
+            total += self.soft_cost(k, &xs[k], Some(&us[k])).0;
         }
+        total += self.soft_cost(self.dims.horizon, &xs[self.dims.horizon], None).0;
         let fill = |y: &mut DVector<f64>| {
             y.copy_from(&self.yref_e);
             y.gemv(1.0, &self.vx_e, &xs[self.dims.horizon], -1.0);

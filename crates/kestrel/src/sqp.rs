@@ -24,7 +24,7 @@ use crate::ocp::{CostScratch, Ocp, OcpError, check_finite};
 #[cfg(feature = "clarabel")]
 use crate::qp::clarabel::{ClarabelQp, ClarabelSettings};
 use crate::qp::riccati::{RiccatiQp, RiccatiSettings};
-use crate::qp::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver, QpStats};
+use crate::qp::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver, QpStats, SoftRow};
 
 /// Settings of the SQP driver.
 #[derive(Debug, Clone, PartialEq)]
@@ -552,6 +552,12 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         // The general rows may have changed through `ocp_mut()` since the
         // last linearisation.
         copy_general_constraints(&mut self.qp, &self.ocp);
+        for k in 0..=n {
+            for (i, p) in self.ocp.soft_penalties(k).iter().enumerate() {
+                (self.qp.zl[k][i], self.qp.zu[k][i]) = (p.l1_lower, p.l1_upper);
+                (self.qp.Zl[k][i], self.qp.Zu[k][i]) = (p.l2_lower, p.l2_upper);
+            }
+        }
         self.qp.Q[n] = self.ocp.cost_blocks().Q_e;
         self.qp.q[n] = self.ocp.terminal_gradient(&self.x[n]);
         self.qp.x0 = self.ocp.x0() - self.x[0];
@@ -563,8 +569,12 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     fn compute_residuals(&self) -> Residuals {
         let (qp, m, n) = (&self.qp, &self.mult, self.ocp.horizon());
         let mut res = Residuals { eq: qp.x0.amax(), ..Residuals::default() };
-        let bound = |lb: f64, ub: f64, lam_lb: f64, lam_ub: f64, res: &mut Residuals| {
+        let soft = &qp.dims.soft;
+        let bound = |lb: f64, ub: f64, lam_lb: f64, lam_ub: f64, soft: bool, res: &mut Residuals| {
             // lb, ub are (bound − value): violated when lb > 0 or ub < 0.
+            // A soft row's violation is its slack, priced in the cost; its
+            // complementarity is with the relaxed row, `max(value − bound, 0)`.
+            let (lb, ub) = if soft { (lb.min(0.0), ub.max(0.0)) } else { (lb, ub) };
             res.ineq = res.ineq.max(lb).max(-ub);
             if lb.is_finite() {
                 res.comp = res.comp.max((lam_lb * lb).abs());
@@ -580,7 +590,8 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                 gx += qp.A[k].transpose() * m.pi[k];
                 let mut gu = qp.r[k] + qp.B[k].transpose() * m.pi[k] + m.lam_ubu[k] - m.lam_lbu[k];
                 for j in 0..NU {
-                    bound(qp.lbu[k][j], qp.ubu[k][j], m.lam_lbu[k][j], m.lam_ubu[k][j], &mut res);
+                    let is_soft = soft.input.contains(&j);
+                    bound(qp.lbu[k][j], qp.ubu[k][j], m.lam_lbu[k][j], m.lam_ubu[k][j], is_soft, &mut res);
                 }
                 for g in 0..qp.dims.ng {
                     let dlam = m.lam_ug[k][g] - m.lam_lg[k][g];
@@ -590,7 +601,8 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                     for j in 0..NU {
                         gu[j] += qp.D[k][(g, j)] * dlam;
                     }
-                    bound(qp.lg[k][g], qp.ug[k][g], m.lam_lg[k][g], m.lam_ug[k][g], &mut res);
+                    let is_soft = soft.general.contains(&g);
+                    bound(qp.lg[k][g], qp.ug[k][g], m.lam_lg[k][g], m.lam_ug[k][g], is_soft, &mut res);
                 }
                 res.stat = res.stat.max(gu.amax());
             }
@@ -598,13 +610,66 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                 gx -= m.pi[k - 1];
                 for (b, &i) in qp.dims.idxbx.iter().enumerate() {
                     gx[i] += m.lam_ubx[k][b] - m.lam_lbx[k][b];
-                    bound(qp.lbx[k][b], qp.ubx[k][b], m.lam_lbx[k][b], m.lam_ubx[k][b], &mut res);
+                    let is_soft = soft.state.contains(&b);
+                    bound(qp.lbx[k][b], qp.ubx[k][b], m.lam_lbx[k][b], m.lam_ubx[k][b], is_soft, &mut res);
                 }
                 // x_0 is fixed by x0 = x̂, whose multiplier absorbs its gradient.
                 res.stat = res.stat.max(gx.amax());
             }
+            // The slacks' stationarity `z + Z s − λ − ν` and `ν s`, at the
+            // slack the iterate needs, `s = max(bound − value, 0)`.
+            if !qp.dims.has_soft_rows() {
+                continue;
+            }
+            for (i, row) in qp.dims.soft_rows(k).enumerate() {
+                let (lb, ub, lam_l, lam_u) = match row {
+                    SoftRow::Input(j) => (qp.lbu[k][j], qp.ubu[k][j], m.lam_lbu[k][j], m.lam_ubu[k][j]),
+                    SoftRow::State(b) => (qp.lbx[k][b], qp.ubx[k][b], m.lam_lbx[k][b], m.lam_ubx[k][b]),
+                    SoftRow::General(g) => (qp.lg[k][g], qp.ug[k][g], m.lam_lg[k][g], m.lam_ug[k][g]),
+                };
+                if lb.is_finite() {
+                    let s = lb.max(0.0);
+                    res.stat = res.stat.max((qp.zl[k][i] + qp.Zl[k][i] * s - lam_l - m.lam_sl[k][i]).abs());
+                    res.comp = res.comp.max((m.lam_sl[k][i] * s).abs());
+                }
+                if ub.is_finite() {
+                    let s = (-ub).max(0.0);
+                    res.stat = res.stat.max((qp.zu[k][i] + qp.Zu[k][i] * s - lam_u - m.lam_su[k][i]).abs());
+                    res.comp = res.comp.max((m.lam_su[k][i] * s).abs());
+                }
+            }
         }
         res
+    }
+
+    /// Directional derivative of the soft rows' price along the QP step,
+    /// bounded from above through the QP's slacks: along the step the
+    /// violation stays below `s + α (s_qp − s)` (the QP's slack covers the
+    /// linearised row), and the price is convex in it.
+    fn soft_slope(&self) -> f64 {
+        let (qp, step) = (&self.qp, &self.step);
+        let mut slope = 0.0;
+        if !qp.dims.has_soft_rows() {
+            return slope;
+        }
+        for k in 0..=qp.horizon() {
+            for (i, row) in qp.dims.soft_rows(k).enumerate() {
+                let (lb, ub) = match row {
+                    SoftRow::Input(j) => (qp.lbu[k][j], qp.ubu[k][j]),
+                    SoftRow::State(b) => (qp.lbx[k][b], qp.ubx[k][b]),
+                    SoftRow::General(g) => (qp.lg[k][g], qp.ug[k][g]),
+                };
+                if lb.is_finite() {
+                    let s = lb.max(0.0);
+                    slope += (qp.zl[k][i] + qp.Zl[k][i] * s) * (step.sl[k][i] - s);
+                }
+                if ub.is_finite() {
+                    let s = (-ub).max(0.0);
+                    slope += (qp.zu[k][i] + qp.Zu[k][i] * s) * (step.su[k][i] - s);
+                }
+            }
+        }
+        slope
     }
 
     fn converged(&self, r: &Residuals) -> bool {
@@ -637,6 +702,8 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             blend(m.lam_ug[k].as_mut_slice(), s.lam_ug[k].as_slice());
             blend(m.lam_lbx[k].as_mut_slice(), s.lam_lbx[k].as_slice());
             blend(m.lam_ubx[k].as_mut_slice(), s.lam_ubx[k].as_slice());
+            blend(m.lam_sl[k].as_mut_slice(), s.lam_sl[k].as_slice());
+            blend(m.lam_su[k].as_mut_slice(), s.lam_su[k].as_slice());
         }
     }
 
@@ -652,15 +719,19 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             self.trial_u[k] = self.u[k] + self.step.u[k] * alpha;
         }
         let (xs, us) = (&self.trial_x, &self.trial_u);
-        let outside = |v: f64, lb: f64, ub: f64| (lb - v).max(0.0) + (v - ub).max(0.0);
+        // Soft rows are priced in the cost; only hard rows count here.
+        let outside = |v: f64, lb: f64, ub: f64, soft: bool| {
+            if soft { 0.0 } else { (lb - v).max(0.0) + (v - ub).max(0.0) }
+        };
         let idxbx = &self.ocp.dims().idxbx;
+        let soft = &self.ocp.dims().soft;
         let (c, d) = self.ocp.general_constraints();
         let mut infeas = (self.ocp.x0() - xs[0]).lp_norm(1);
         for k in 0..=n {
             if k > 0 {
                 let (lbx, ubx) = self.ocp.state_bounds(k);
                 for (b, &i) in idxbx.iter().enumerate() {
-                    infeas += outside(xs[k][i], lbx[b], ubx[b]);
+                    infeas += outside(xs[k][i], lbx[b], ubx[b], soft.state.contains(&b));
                 }
             }
             if k == n {
@@ -673,11 +744,11 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             infeas += (next - xs[k + 1]).lp_norm(1);
             let (lbu, ubu) = self.ocp.input_bounds(k);
             for j in 0..NU {
-                infeas += outside(us[k][j], lbu[j], ubu[j]);
+                infeas += outside(us[k][j], lbu[j], ubu[j], soft.input.contains(&j));
             }
             let (lg, ug) = self.ocp.general_bounds(k);
             for g in 0..c.nrows() {
-                infeas += outside(general_row_value(c, d, g, &xs[k], &us[k]), lg[g], ug[g]);
+                infeas += outside(general_row_value(c, d, g, &xs[k], &us[k]), lg[g], ug[g], soft.general.contains(&g));
             }
         }
         Ok((self.ocp.cost_with(xs, us, &mut self.cost_scratch), infeas))
@@ -704,7 +775,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         for k in 0..n {
             slope += self.qp.q[k].dot(&self.step.x[k]) + self.qp.r[k].dot(&self.step.u[k]);
         }
-        slope += self.qp.q[n].dot(&self.step.x[n]);
+        slope += self.qp.q[n].dot(&self.step.x[n]) + self.soft_slope();
         // Not a descent direction for this penalty, or a predicted decrease
         // below what the merit can resolve (near a solution the defects are
         // round-off and so is mu times their norm): a full step, as without
@@ -854,7 +925,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
 /// `C[g,:] x + D[g,:] u`, general constraint row `g` at `(x, u)`.
 /// The QP dimensions of an OCP.
 fn qp_dims<const NX: usize, const NU: usize, const NP: usize>(ocp: &Ocp<NX, NU, NP>) -> QpDims {
-    QpDims { ng: ocp.dims().ng, ..QpDims::new(ocp.horizon(), ocp.dims().idxbx.clone()) }
+    ocp.dims().qp_dims()
 }
 
 /// The OCP's general rows `C x + D u` into every stage of the QP.

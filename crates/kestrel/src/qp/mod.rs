@@ -106,6 +106,13 @@ impl QpDims {
         input.chain(state).chain(general.iter().map(|&g| SoftRow::General(g)))
     }
 
+    /// Whether any row is soft.
+    #[must_use]
+    pub fn has_soft_rows(&self) -> bool {
+        let s = &self.soft;
+        !(s.input.is_empty() && s.state.is_empty() && s.general.is_empty() && s.general_e.is_empty())
+    }
+
     /// Number of soft rows of stage `k`.
     #[must_use]
     pub fn soft_count(&self, k: usize) -> usize {
@@ -293,13 +300,20 @@ impl<const NX: usize, const NU: usize> OcpQp<NX, NU> {
             ];
             data("cost data", k, &cost)?;
             bounds("input bound", k, &mut self.lbu[k].iter().chain(self.ubu[k].iter()))?;
-            data("general constraint matrices", k, &[self.C[k].as_slice(), self.D[k].as_slice()])?;
+            if self.dims.ng > 0 {
+                data("general constraint matrices", k, &[self.C[k].as_slice(), self.D[k].as_slice()])?;
+            }
         }
         data("terminal cost or x0", n, &[self.Q[n].as_slice(), self.q[n].as_slice(), self.x0.as_slice()])?;
-        data("terminal constraint matrix", n, &[self.C[n].as_slice()])?;
+        if self.dims.ng_e > 0 {
+            data("terminal constraint matrix", n, &[self.C[n].as_slice()])?;
+        }
         for k in 0..=n {
             bounds("state bound", k, &mut self.lbx[k].iter().chain(self.ubx[k].iter()))?;
             bounds("general bound", k, &mut self.lg[k].iter().chain(self.ug[k].iter()))?;
+            if self.Zl[k].is_empty() {
+                continue;
+            }
             let penalties =
                 [self.Zl[k].as_slice(), self.Zu[k].as_slice(), self.zl[k].as_slice(), self.zu[k].as_slice()];
             data("slack penalties", k, &penalties)?;
@@ -367,8 +381,11 @@ impl<const NX: usize, const NU: usize> OcpQp<NX, NU> {
         check_rows("QP", "ubx", &self.ubx, &|_| nbx)?;
         check_rows("QP", "lg", &self.lg, &general)?;
         check_rows("QP", "ug", &self.ug, &general)?;
-        for (field, rows) in [("Zl", &self.Zl), ("Zu", &self.Zu), ("zl", &self.zl), ("zu", &self.zu)] {
-            check_rows("QP", field, rows, &soft)?;
+        // Penalties are read only through the soft rows.
+        if self.dims.has_soft_rows() {
+            for (field, rows) in [("Zl", &self.Zl), ("Zu", &self.Zu), ("zl", &self.zl), ("zu", &self.zu)] {
+                check_rows("QP", field, rows, &soft)?;
+            }
         }
         Ok(())
     }
@@ -407,7 +424,7 @@ fn check_counts(what: &str, counts: &[(&str, usize, usize)]) -> Result<(), QpErr
 }
 
 /// Every vector `rows[k]` has length `len(k)`.
-fn check_rows(what: &str, field: &str, rows: &[DVector<f64>], len: &dyn Fn(usize) -> usize) -> Result<(), QpError> {
+fn check_rows(what: &str, field: &str, rows: &[DVector<f64>], len: &impl Fn(usize) -> usize) -> Result<(), QpError> {
     match rows.iter().enumerate().find(|(k, v)| v.len() != len(*k)) {
         None => Ok(()),
         Some((k, v)) => Err(QpError::Setup(format!(
@@ -481,8 +498,13 @@ impl<const NX: usize, const NU: usize> OcpQpSolution<NX, NU> {
         check_rows("solution", "lam_ubx", &self.lam_ubx, &|_| nbx)?;
         check_rows("solution", "lam_lg", &self.lam_lg, &general)?;
         check_rows("solution", "lam_ug", &self.lam_ug, &general)?;
-        for (field, rows) in [("sl", &self.sl), ("su", &self.su), ("lam_sl", &self.lam_sl), ("lam_su", &self.lam_su)] {
-            check_rows("solution", field, rows, &soft)?;
+        // Slacks are written only through the soft rows.
+        if dims.has_soft_rows() {
+            for (field, rows) in
+                [("sl", &self.sl), ("su", &self.su), ("lam_sl", &self.lam_sl), ("lam_su", &self.lam_su)]
+            {
+                check_rows("solution", field, rows, &soft)?;
+            }
         }
         Ok(())
     }
@@ -495,6 +517,9 @@ impl<const NX: usize, const NU: usize> OcpQpSolution<NX, NU> {
     /// Their multipliers follow from the slacks' stationarity,
     /// `ν = z + Z s − λ` (at least 0).
     pub(crate) fn set_exact_slacks(&mut self, qp: &OcpQp<NX, NU>) {
+        if !qp.dims.has_soft_rows() {
+            return;
+        }
         for k in 0..=qp.horizon() {
             for (i, row) in qp.dims.soft_rows(k).enumerate() {
                 let (v, lb, ub) = qp.soft_row(k, row, &self.x[k], self.u.get(k));

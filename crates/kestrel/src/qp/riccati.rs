@@ -146,6 +146,9 @@ struct Rows {
     kind: Vec<Row>,
     /// Position of the row in the stage's soft vectors, if it is soft.
     soft: Vec<Option<usize>>,
+    /// Whether any row is soft: the soft parts of every loop run only then,
+    /// so hard stages cost what they did before soft rows existed.
+    has_soft: bool,
     /// Whether the lower/upper side is soft (soft row, finite bound).
     soft_l: Vec<bool>,
     soft_u: Vec<bool>,
@@ -216,6 +219,7 @@ impl Rows {
         let zeros = || vec![0.0; m];
         Self {
             kind,
+            has_soft: soft.iter().any(Option::is_some),
             soft,
             soft_l: vec![false; m],
             soft_u: vec![false; m],
@@ -270,9 +274,9 @@ impl Rows {
         self.kind.len()
     }
 
-    /// Whether any side of the stage is soft.
+    /// Whether any row of the stage is soft.
     fn any_soft(&self) -> bool {
-        self.soft.iter().any(Option::is_some)
+        self.has_soft
     }
 }
 
@@ -537,6 +541,11 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 rows.ub[r] = ub;
                 rows.has_lb[r] = lb.is_finite();
                 rows.has_ub[r] = ub.is_finite();
+            }
+            if !rows.has_soft {
+                continue;
+            }
+            for r in 0..rows.len() {
                 let soft = rows.soft[r];
                 rows.soft_l[r] = soft.is_some() && rows.has_lb[r];
                 rows.soft_u[r] = soft.is_some() && rows.has_ub[r];
@@ -622,12 +631,13 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             for r in 0..rows.len() {
                 let v = Self::row_value(qp, k, rows.kind[r], &self.x[k], u);
                 rows.value[r] = v;
+                let (s_l, s_u) = if rows.has_soft { (rows.s_l[r], rows.s_u[r]) } else { (0.0, 0.0) };
                 if rows.has_lb[r] {
-                    rows.r_l[r] = v - rows.lb[r] + rows.s_l[r] - rows.t_l[r];
+                    rows.r_l[r] = v - rows.lb[r] + s_l - rows.t_l[r];
                     worst = max_nan(worst, rows.r_l[r].abs());
                 }
                 if rows.has_ub[r] {
-                    rows.r_u[r] = rows.ub[r] - v + rows.s_u[r] - rows.t_u[r];
+                    rows.r_u[r] = rows.ub[r] - v + s_u - rows.t_u[r];
                     worst = max_nan(worst, rows.r_u[r].abs());
                 }
             }
@@ -729,10 +739,10 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 // huge finite one fixes the row just as well.
                 rows.weight_l[r] = if rows.has_lb[r] { (rows.lam_l[r] / rows.t_l[r]).min(1e20) } else { 0.0 };
                 rows.weight_u[r] = if rows.has_ub[r] { (rows.lam_u[r] / rows.t_u[r]).min(1e20) } else { 0.0 };
-                rows.hess_l[r] = rows.weight_l[r];
-                rows.hess_u[r] = rows.weight_u[r];
             }
             if rows.any_soft() {
+                rows.hess_l.copy_from_slice(&rows.weight_l);
+                rows.hess_u.copy_from_slice(&rows.weight_u);
                 for r in 0..rows.len() {
                     if rows.soft_l[r] {
                         let ws = (rows.nu_l[r] / rows.s_l[r]).min(1e20);
@@ -827,8 +837,11 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         mut S: Option<&mut SMatrix<f64, NU, NX>>,
         mut R: Option<&mut SMatrix<f64, NU, NU>>,
     ) {
+        // Soft rows: the effective weight of each row and its slack.
+        let (weight_l, weight_u) =
+            if rows.has_soft { (&rows.hess_l, &rows.hess_u) } else { (&rows.weight_l, &rows.weight_u) };
         for r in 0..rows.len() {
-            let w = rows.hess_l[r] + rows.hess_u[r];
+            let w = weight_l[r] + weight_u[r];
             if w == 0.0 {
                 continue;
             }
@@ -876,18 +889,25 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 let mut w = rows.lam_u[r] - rows.lam_l[r];
                 if rows.has_ub[r] {
                     let mut g = rows.rc_u[r] / rows.t_u[r] + rows.weight_u[r] * rows.r_u[r];
-                    if rows.soft_u[r] {
-                        // ds_u = (a_u + w_u c'dz) / den_u; see the module docs.
-                        rows.a_u[r] = -rows.rs_u[r] - rows.rcs_u[r] / rows.s_u[r] - g;
-                        g += rows.weight_u[r] * rows.a_u[r] / rows.den_u[r];
+                    if rows.has_soft && rows.soft_u[r] {
+                        // ds_u = (a_u + w_u c'dz) / den_u with a_u = b_u − g;
+                        // g + w_u a_u / den_u is formed as
+                        // (g (Z_u + ν/s) + w_u b_u) / den_u: on an active
+                        // row w_u ≈ den_u, and the direct form cancels.
+                        let b = -rows.rs_u[r] - rows.rcs_u[r] / rows.s_u[r];
+                        rows.a_u[r] = b - g;
+                        let curvature = rows.big_z_u[r] + rows.ws_u[r];
+                        g = (g * curvature + rows.weight_u[r] * b) / rows.den_u[r];
                     }
                     w -= g;
                 }
                 if rows.has_lb[r] {
                     let mut g = rows.rc_l[r] / rows.t_l[r] + rows.weight_l[r] * rows.r_l[r];
-                    if rows.soft_l[r] {
-                        rows.a_l[r] = -rows.rs_l[r] - rows.rcs_l[r] / rows.s_l[r] - g;
-                        g += rows.weight_l[r] * rows.a_l[r] / rows.den_l[r];
+                    if rows.has_soft && rows.soft_l[r] {
+                        let b = -rows.rs_l[r] - rows.rcs_l[r] / rows.s_l[r];
+                        rows.a_l[r] = b - g;
+                        let curvature = rows.big_z_l[r] + rows.ws_l[r];
+                        g = (g * curvature + rows.weight_l[r] * b) / rows.den_l[r];
                     }
                     w += g;
                 }
@@ -923,20 +943,25 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             let rows = &mut self.rows[k];
             for r in 0..rows.len() {
                 let dv = Self::row_value(qp, k, rows.kind[r], &self.dx[k], u);
-                if rows.soft_l[r] {
-                    rows.ds_l[r] = (rows.a_l[r] - rows.weight_l[r] * dv) / rows.den_l[r];
-                    rows.dnu_l[r] = -rows.rcs_l[r] / rows.s_l[r] - rows.ws_l[r] * rows.ds_l[r];
-                }
-                if rows.soft_u[r] {
-                    rows.ds_u[r] = (rows.a_u[r] + rows.weight_u[r] * dv) / rows.den_u[r];
-                    rows.dnu_u[r] = -rows.rcs_u[r] / rows.s_u[r] - rows.ws_u[r] * rows.ds_u[r];
+                let (mut ds_l, mut ds_u) = (0.0, 0.0);
+                if rows.has_soft {
+                    if rows.soft_l[r] {
+                        ds_l = (rows.a_l[r] - rows.weight_l[r] * dv) / rows.den_l[r];
+                        rows.ds_l[r] = ds_l;
+                        rows.dnu_l[r] = -rows.rcs_l[r] / rows.s_l[r] - rows.ws_l[r] * ds_l;
+                    }
+                    if rows.soft_u[r] {
+                        ds_u = (rows.a_u[r] + rows.weight_u[r] * dv) / rows.den_u[r];
+                        rows.ds_u[r] = ds_u;
+                        rows.dnu_u[r] = -rows.rcs_u[r] / rows.s_u[r] - rows.ws_u[r] * ds_u;
+                    }
                 }
                 if rows.has_lb[r] {
-                    rows.dt_l[r] = dv + rows.ds_l[r] + rows.r_l[r];
+                    rows.dt_l[r] = dv + ds_l + rows.r_l[r];
                     rows.dlam_l[r] = -rows.rc_l[r] / rows.t_l[r] - rows.weight_l[r] * rows.dt_l[r];
                 }
                 if rows.has_ub[r] {
-                    rows.dt_u[r] = -dv + rows.ds_u[r] + rows.r_u[r];
+                    rows.dt_u[r] = -dv + ds_u + rows.r_u[r];
                     rows.dlam_u[r] = -rows.rc_u[r] / rows.t_u[r] - rows.weight_u[r] * rows.dt_u[r];
                 }
             }
@@ -963,13 +988,17 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                     limit(rows.t_u[r], rows.dt_u[r]);
                     limit(rows.lam_u[r], rows.dlam_u[r]);
                 }
-                if rows.soft_l[r] {
-                    limit(rows.s_l[r], rows.ds_l[r]);
-                    limit(rows.nu_l[r], rows.dnu_l[r]);
-                }
-                if rows.soft_u[r] {
-                    limit(rows.s_u[r], rows.ds_u[r]);
-                    limit(rows.nu_u[r], rows.dnu_u[r]);
+            }
+            if rows.has_soft {
+                for r in 0..rows.len() {
+                    if rows.soft_l[r] {
+                        limit(rows.s_l[r], rows.ds_l[r]);
+                        limit(rows.nu_l[r], rows.dnu_l[r]);
+                    }
+                    if rows.soft_u[r] {
+                        limit(rows.s_u[r], rows.ds_u[r]);
+                        limit(rows.nu_u[r], rows.dnu_u[r]);
+                    }
                 }
             }
         }
@@ -988,13 +1017,17 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                     sum += (rows.t_u[r] + alpha * rows.dt_u[r]) * (rows.lam_u[r] + alpha * rows.dlam_u[r]);
                     m += 1;
                 }
-                if rows.soft_l[r] {
-                    sum += (rows.s_l[r] + alpha * rows.ds_l[r]) * (rows.nu_l[r] + alpha * rows.dnu_l[r]);
-                    m += 1;
-                }
-                if rows.soft_u[r] {
-                    sum += (rows.s_u[r] + alpha * rows.ds_u[r]) * (rows.nu_u[r] + alpha * rows.dnu_u[r]);
-                    m += 1;
+            }
+            if rows.has_soft {
+                for r in 0..rows.len() {
+                    if rows.soft_l[r] {
+                        sum += (rows.s_l[r] + alpha * rows.ds_l[r]) * (rows.nu_l[r] + alpha * rows.dnu_l[r]);
+                        m += 1;
+                    }
+                    if rows.soft_u[r] {
+                        sum += (rows.s_u[r] + alpha * rows.ds_u[r]) * (rows.nu_u[r] + alpha * rows.dnu_u[r]);
+                        m += 1;
+                    }
                 }
             }
         }
@@ -1028,20 +1061,21 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 let width = rows.ub[r] - rows.lb[r];
                 let t_floor = floor * if width.is_finite() { width.min(thr / floor) } else { thr / floor };
                 // Penalised slacks carry over (they are not deltas).
-                if rows.soft_l[r] {
+                if rows.has_soft && rows.soft_l[r] {
                     rows.s_l[r] = rows.s_l[r].max(t_floor);
                     rows.nu_l[r] = rows.nu_l[r].max(floor * lam_scale);
                 }
-                if rows.soft_u[r] {
+                if rows.has_soft && rows.soft_u[r] {
                     rows.s_u[r] = rows.s_u[r].max(t_floor);
                     rows.nu_u[r] = rows.nu_u[r].max(floor * lam_scale);
                 }
+                let (s_l, s_u) = if rows.has_soft { (rows.s_l[r], rows.s_u[r]) } else { (0.0, 0.0) };
                 if rows.has_lb[r] {
-                    rows.t_l[r] = (v - rows.lb[r] + rows.s_l[r]).max(t_floor);
+                    rows.t_l[r] = (v - rows.lb[r] + s_l).max(t_floor);
                     rows.lam_l[r] = rows.lam_l[r].max(floor * lam_scale);
                 }
                 if rows.has_ub[r] {
-                    rows.t_u[r] = (rows.ub[r] - v + rows.s_u[r]).max(t_floor);
+                    rows.t_u[r] = (rows.ub[r] - v + s_u).max(t_floor);
                     rows.lam_u[r] = rows.lam_u[r].max(floor * lam_scale);
                 }
             }
@@ -1201,13 +1235,19 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                         sol.lam_ug[k][g] = u;
                     }
                 }
-                if let Some(i) = rows.soft[r] {
-                    sol.lam_sl[k][i] = rows.nu_l[r];
-                    sol.lam_su[k][i] = rows.nu_u[r];
-                }
             }
         }
-        sol.set_exact_slacks(qp);
+        if self.dims.has_soft_rows() {
+            for (k, rows) in self.rows.iter().enumerate() {
+                for r in 0..rows.len() {
+                    if let Some(i) = rows.soft[r] {
+                        sol.lam_sl[k][i] = rows.nu_l[r];
+                        sol.lam_su[k][i] = rows.nu_u[r];
+                    }
+                }
+            }
+            sol.set_exact_slacks(qp);
+        }
     }
 
     /// Primal, stationarity and complementarity residuals of the iterate
@@ -1262,8 +1302,9 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             (0..rows.len()).all(|r| {
                 (!rows.has_lb[r] || (rows.t_l[r] > 0.0 && rows.lam_l[r] > 0.0))
                     && (!rows.has_ub[r] || (rows.t_u[r] > 0.0 && rows.lam_u[r] > 0.0))
-                    && (!rows.soft_l[r] || (rows.s_l[r] > 0.0 && rows.nu_l[r] > 0.0))
-                    && (!rows.soft_u[r] || (rows.s_u[r] > 0.0 && rows.nu_u[r] > 0.0))
+                    && (!rows.has_soft
+                        || ((!rows.soft_l[r] || (rows.s_l[r] > 0.0 && rows.nu_l[r] > 0.0))
+                            && (!rows.soft_u[r] || (rows.s_u[r] > 0.0 && rows.nu_u[r] > 0.0))))
             })
         })
     }
@@ -1312,8 +1353,12 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 for r in 0..rows.len() {
                     rows.rc_l[r] = rows.t_l[r] * rows.lam_l[r];
                     rows.rc_u[r] = rows.t_u[r] * rows.lam_u[r];
-                    rows.rcs_l[r] = rows.s_l[r] * rows.nu_l[r];
-                    rows.rcs_u[r] = rows.s_u[r] * rows.nu_u[r];
+                }
+                if rows.has_soft {
+                    for r in 0..rows.len() {
+                        rows.rcs_l[r] = rows.s_l[r] * rows.nu_l[r];
+                        rows.rcs_u[r] = rows.s_u[r] * rows.nu_u[r];
+                    }
                 }
             }
             self.solve_direction(qp);
@@ -1382,13 +1427,17 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                     rows.t_u[r] += alpha * rows.dt_u[r];
                     rows.lam_u[r] += alpha * rows.dlam_u[r];
                 }
-                if rows.soft_l[r] {
-                    rows.s_l[r] += alpha * rows.ds_l[r];
-                    rows.nu_l[r] += alpha * rows.dnu_l[r];
-                }
-                if rows.soft_u[r] {
-                    rows.s_u[r] += alpha * rows.ds_u[r];
-                    rows.nu_u[r] += alpha * rows.dnu_u[r];
+            }
+            if rows.has_soft {
+                for r in 0..rows.len() {
+                    if rows.soft_l[r] {
+                        rows.s_l[r] += alpha * rows.ds_l[r];
+                        rows.nu_l[r] += alpha * rows.dnu_l[r];
+                    }
+                    if rows.soft_u[r] {
+                        rows.s_u[r] += alpha * rows.ds_u[r];
+                        rows.nu_u[r] += alpha * rows.dnu_u[r];
+                    }
                 }
             }
         }
@@ -1420,12 +1469,12 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 let dv = Self::row_value(qp, k, rows.kind[r], &ddx, ddu.as_ref());
                 // The slacks' share of the response (0 on hard sides).
                 let (mut ds_l, mut ds_u) = (0.0, 0.0);
-                if rows.soft_l[r] {
+                if rows.has_soft && rows.soft_l[r] {
                     ds_l = -rows.weight_l[r] * dv / rows.den_l[r];
                     rows.nu_l[r] = (rows.nu_l[r] - rows.ws_l[r] * ds_l).max(keep * rows.nu_l[r]);
                     rows.s_l[r] = (rows.s_l[r] + ds_l).max(keep * rows.s_l[r]);
                 }
-                if rows.soft_u[r] {
+                if rows.has_soft && rows.soft_u[r] {
                     ds_u = rows.weight_u[r] * dv / rows.den_u[r];
                     rows.nu_u[r] = (rows.nu_u[r] - rows.ws_u[r] * ds_u).max(keep * rows.nu_u[r]);
                     rows.s_u[r] = (rows.s_u[r] + ds_u).max(keep * rows.s_u[r]);
