@@ -572,15 +572,29 @@ pub fn write_csv_file(log: &RunLog, path: &Path) -> std::io::Result<()> {
 pub fn write_whole(path: &Path, write: impl FnOnce(&mut dyn Write) -> std::io::Result<()>) -> std::io::Result<()> {
     let mut temporary = path.as_os_str().to_owned();
     temporary.push(".partial");
-    let temporary = std::path::PathBuf::from(temporary);
-    let written = std::fs::File::create(&temporary).and_then(|file| {
-        let mut w = std::io::BufWriter::new(file);
+    replace_whole(path, Path::new(&temporary), |temporary| {
+        let mut w = std::io::BufWriter::new(std::fs::File::create(temporary)?);
         write(&mut w)?;
         w.flush()
-    });
-    let result = written.and_then(|()| std::fs::rename(&temporary, path));
+    })
+}
+
+/// Puts a file at `path` whole or not at all: `fill` creates and writes
+/// `temporary`, which is then renamed to `path`; on any error `temporary`
+/// is removed and `path` is untouched. `temporary` must be in the folder of
+/// `path`, so that the rename is atomic, and `fill` must have closed it.
+///
+/// # Errors
+/// The errors of `fill` and of the rename.
+pub fn replace_whole<E: From<std::io::Error>>(
+    path: &Path,
+    temporary: &Path,
+    fill: impl FnOnce(&Path) -> Result<(), E>,
+) -> Result<(), E> {
+    let result = fill(temporary).and_then(|()| std::fs::rename(temporary, path).map_err(E::from));
     if result.is_err() {
-        let _ = std::fs::remove_file(&temporary);
+        // It may not exist (fill failed before creating it): nothing to report then.
+        let _ = std::fs::remove_file(temporary);
     }
     result
 }

@@ -402,6 +402,31 @@ fn a_run_never_writes_outside_its_folder_nor_mixes_with_an_earlier_one() {
 }
 
 #[test]
+fn a_run_with_plots_leaves_only_its_files() {
+    let scratch = Scratch::new("plots");
+    let scenario = scratch.write("short.toml", "trajectory = \"line\"\nduration = 0.05\n");
+    let out_dir = scratch.path("out");
+    let out = kestrel(&["track", scenario.to_str().unwrap(), "--out", out_dir.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let mut names: Vec<String> =
+        std::fs::read_dir(&out_dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    names.sort();
+    // No temporary file (`.partial`) of the CSV, the JSON or a plot is left.
+    let want = [
+        "attitude.png",
+        "inputs.png",
+        "log.csv",
+        "path.png",
+        "position.png",
+        "rates.png",
+        "solve_time.png",
+        "summary.json",
+        "velocity.png",
+    ];
+    assert_eq!(names, want);
+}
+
+#[test]
 fn degenerate_and_oversized_runs_are_errors() {
     let scratch = Scratch::new("durations");
     for (duration, needle) in [("1e300", "more than the limit"), ("0.001", "shorter than one control period")] {

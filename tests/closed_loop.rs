@@ -367,6 +367,45 @@ fn report_json_csv_and_plots() {
         let bytes = std::fs::read(f).unwrap();
         assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n") && bytes.len() > 10_000, "{} is not a PNG", f.display());
     }
+    // Nothing but the plots: no temporary file is left behind.
+    let mut written = names.clone();
+    written.sort();
+    assert_eq!(entries(&dir), written);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// The names in `dir`, sorted.
+fn entries(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> =
+        std::fs::read_dir(dir).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    names.sort();
+    names
+}
+
+/// A plot that cannot be put in place fails the report with the file
+/// system's error and leaves neither a partial PNG nor a temporary file;
+/// the plots before it are whole.
+#[test]
+fn a_plot_that_cannot_be_written_leaves_nothing_behind() {
+    let spec = BenchmarkSpec::builtin();
+    let mut sc = Scenario::builtin(&spec, "line", None).unwrap().remove(0);
+    sc.duration = 0.05;
+    let log = fly_rk4(&ClosedLoopConfig::from_spec(&spec, SolverMode::Rti), &sc, |_, _| {}).unwrap();
+    let dir = std::env::temp_dir().join(format!("kestrel-closed-loop-blocked-plot-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    // A folder where the second plot goes: drawing succeeds, the rename fails
+    // (also when the tests run as root, unlike a read-only folder).
+    std::fs::create_dir_all(dir.join("velocity.png")).unwrap();
+    let err = report::plot::write_all(&log, &dir).unwrap_err();
+    assert!(!err.is_empty());
+    assert_eq!(entries(&dir), ["position.png", "velocity.png"]);
+    assert!(dir.join("velocity.png").is_dir(), "the folder in the way is untouched");
+    let first = std::fs::read(dir.join("position.png")).unwrap();
+    assert!(first.starts_with(b"\x89PNG\r\n\x1a\n") && first.len() > 10_000);
+    // A folder that cannot be created: nothing at all.
+    let missing = dir.join("position.png").join("below-a-file");
+    assert!(report::plot::write_all(&log, &missing).is_err());
+    assert_eq!(entries(&dir), ["position.png", "velocity.png"]);
     std::fs::remove_dir_all(&dir).ok();
 }
 

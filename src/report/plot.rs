@@ -9,6 +9,7 @@ use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::sync::Once;
 
+use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
@@ -20,6 +21,8 @@ static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
 const FAMILY: &str = "sans-serif";
 
 type PlotResult<T = ()> = Result<T, Box<dyn Error>>;
+/// The whole picture of one PNG.
+type Root<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
 
 fn register_font() -> PlotResult {
     static ONCE: Once = Once::new();
@@ -66,7 +69,7 @@ fn write_all_inner(log: &RunLog, dir: &Path) -> PlotResult<Vec<PathBuf>> {
             ],
         })
         .collect();
-    time_figure(&out("position.png"), &format!("Position: {title}"), &t, &pos)?;
+    png(&out("position.png"), SIZE_TIME, |root| time_figure(root, &format!("Position: {title}"), &t, &pos))?;
 
     let vel: Vec<Panel> = (0..3)
         .map(|a| Panel {
@@ -77,7 +80,7 @@ fn write_all_inner(log: &RunLog, dir: &Path) -> PlotResult<Vec<PathBuf>> {
             ],
         })
         .collect();
-    time_figure(&out("velocity.png"), &format!("Velocity: {title}"), &t, &vel)?;
+    png(&out("velocity.png"), SIZE_TIME, |root| time_figure(root, &format!("Velocity: {title}"), &t, &vel))?;
 
     let euler: Vec<[f64; 3]> = log
         .samples
@@ -96,7 +99,9 @@ fn write_all_inner(log: &RunLog, dir: &Path) -> PlotResult<Vec<PathBuf>> {
             ],
         })
         .collect();
-    time_figure(&out("attitude.png"), &format!("Attitude (ZYX Euler angles): {title}"), &t, &att)?;
+    png(&out("attitude.png"), SIZE_TIME, |root| {
+        time_figure(root, &format!("Attitude (ZYX Euler angles): {title}"), &t, &att)
+    })?;
 
     let rates: Vec<Panel> = (0..3)
         .map(|a| Panel {
@@ -107,7 +112,7 @@ fn write_all_inner(log: &RunLog, dir: &Path) -> PlotResult<Vec<PathBuf>> {
             ],
         })
         .collect();
-    time_figure(&out("rates.png"), &format!("Body rates: {title}"), &t, &rates)?;
+    png(&out("rates.png"), SIZE_TIME, |root| time_figure(root, &format!("Body rates: {title}"), &t, &rates))?;
 
     // Inputs are held over [t_i, t_i+1): plotted at t_i.
     let tu: Vec<f64> = t[..log.steps.len()].to_vec();
@@ -141,11 +146,34 @@ fn write_all_inner(log: &RunLog, dir: &Path) -> PlotResult<Vec<PathBuf>> {
             ("", REFERENCE, vec![0.0; tu.len()]),
         ],
     });
-    time_figure(&out("inputs.png"), &format!("Inputs: {title}"), &tu, &inputs)?;
+    png(&out("inputs.png"), SIZE_TIME, |root| time_figure(root, &format!("Inputs: {title}"), &tu, &inputs))?;
 
-    path_figure(&out("path.png"), &format!("Path: {title}"), log)?;
-    histogram_figure(&out("solve_time.png"), &format!("Solve time per control step: {title}"), log)?;
+    png(&out("path.png"), (1300, 650), |root| path_figure(root, &format!("Path: {title}"), log))?;
+    let timing = histogram_panels(log);
+    let size = (1000, 300 * timing.len() as u32);
+    png(&out("solve_time.png"), size, |root| {
+        histogram_figure(root, &format!("Solve time per control step: {title}"), &timing)
+    })?;
     Ok(files)
+}
+
+/// Draws a `size` PNG with `draw` and puts it at `path` whole or not at all
+/// ([`crate::report::replace_whole`]): a reader never sees half a plot, and
+/// a failed one leaves no file behind.
+fn png(path: &Path, size: (u32, u32), draw: impl FnOnce(&Root<'_>) -> PlotResult) -> PlotResult {
+    // Hidden, this process's own, and still `.png`: the backend picks the
+    // encoder by the extension.
+    let mut name = std::ffi::OsString::from(".");
+    name.push(path.file_name().unwrap_or_default());
+    name.push(format!(".partial-{}.png", std::process::id()));
+    crate::report::replace_whole(path, &path.with_file_name(name), |temporary| {
+        // Dropped before the rename (or the removal): the backend also
+        // saves the picture when dropped.
+        let root = BitMapBackend::new(temporary, size).into_drawing_area();
+        draw(&root)?;
+        root.present()?;
+        Ok(())
+    })
 }
 
 /// One subplot: a y label and named, coloured series over the common time axis.
@@ -165,8 +193,7 @@ fn range_of<'a>(values: impl Iterator<Item = &'a f64>) -> (f64, f64) {
     values.filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| (lo.min(v), hi.max(v)))
 }
 
-fn time_figure(path: &Path, title: &str, t: &[f64], panels: &[Panel]) -> PlotResult {
-    let root = BitMapBackend::new(path, SIZE_TIME).into_drawing_area();
+fn time_figure(root: &Root<'_>, title: &str, t: &[f64], panels: &[Panel]) -> PlotResult {
     root.fill(&WHITE)?;
     let root = root.titled(title, (FAMILY, 22))?;
     let areas = root.split_evenly((panels.len(), 1));
@@ -208,12 +235,10 @@ fn time_figure(path: &Path, title: &str, t: &[f64], panels: &[Panel]) -> PlotRes
             .border_style(BLACK.mix(0.4))
             .draw()?;
     }
-    root.present()?;
     Ok(())
 }
 
-fn path_figure(path: &Path, title: &str, log: &RunLog) -> PlotResult {
-    let root = BitMapBackend::new(path, (1300, 650)).into_drawing_area();
+fn path_figure(root: &Root<'_>, title: &str, log: &RunLog) -> PlotResult {
     root.fill(&WHITE)?;
     let root = root.titled(title, (FAMILY, 22))?;
     let (left, right) = root.split_horizontally(650);
@@ -279,11 +304,11 @@ fn path_figure(path: &Path, title: &str, log: &RunLog) -> PlotResult {
     if let (Some(a), Some(b)) = (plant.first(), plant.last()) {
         top.draw_series([Circle::new((a.0, a.1), 5, EXTRA.filled()), Circle::new((b.0, b.1), 5, BLACK.filled())])?;
     }
-    root.present()?;
     Ok(())
 }
 
-fn histogram_figure(path: &Path, title: &str, log: &RunLog) -> PlotResult {
+/// The histograms of the solve-time figure: label, values, colour.
+fn histogram_panels(log: &RunLog) -> Vec<(String, Vec<f64>, RGBColor)> {
     let mut panels: Vec<(String, Vec<f64>, RGBColor)> =
         vec![("solve time (ms)".into(), log.steps.iter().map(|s| s.solve_ms).collect(), ACTUAL)];
     if log.mode == SolverMode::Rti {
@@ -296,11 +321,14 @@ fn histogram_figure(path: &Path, title: &str, log: &RunLog) -> PlotResult {
             EXTRA,
         ));
     }
-    let root = BitMapBackend::new(path, (1000, 300 * panels.len() as u32)).into_drawing_area();
+    panels
+}
+
+fn histogram_figure(root: &Root<'_>, title: &str, panels: &[(String, Vec<f64>, RGBColor)]) -> PlotResult {
     root.fill(&WHITE)?;
     let root = root.titled(title, (FAMILY, 20))?;
     let areas = root.split_evenly((panels.len(), 1));
-    for (area, (label, values, color)) in areas.iter().zip(&panels) {
+    for (area, (label, values, color)) in areas.iter().zip(panels) {
         let (lo, hi) = range_of(values.iter());
         let integer = label.contains("iterations");
         let (lo, mut hi) = if lo.is_finite() { (lo, hi) } else { (0.0, 1.0) };
@@ -360,7 +388,6 @@ fn histogram_figure(path: &Path, title: &str, log: &RunLog) -> PlotResult {
                 .draw()?;
         }
     }
-    root.present()?;
     Ok(())
 }
 
