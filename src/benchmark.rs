@@ -137,34 +137,81 @@ pub fn default_parameters() -> [f64; quadrotor::NP] {
 /// (with a warning) instead of rejected.
 pub const QUATERNION_TOLERANCE: f64 = 1e-3;
 
-/// Checks the attitude of a quadrotor state `x` (13 entries) as a user gives
-/// it (an instance's `x0`): a quaternion within [`QUATERNION_TOLERANCE`] of
-/// unit length (but farther than round-off) is normalised in place, with a
-/// warning; an upside-down
-/// attitude (`1 − 2 (qx² + qy²) < 0`) is kept, with a warning.
+/// What [`normalise_attitude`] found in a quadrotor state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Attitude {
+    /// `‖q‖` as given.
+    pub norm: f64,
+    /// `q` was farther from unit length than round-off and was rescaled.
+    pub normalised: bool,
+    /// Upside down: `1 − 2 (qx² + qy²) < 0` (tilt above 90 degrees).
+    pub upside_down: bool,
+}
+
+/// Why [`normalise_attitude`] rejected a quadrotor state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum AttitudeError {
+    /// Not [`quadrotor::NX`] entries: the length given.
+    Length(usize),
+    /// `‖q‖` is not finite or farther than [`QUATERNION_TOLERANCE`] from 1
+    /// (zero included): the norm.
+    Norm(f64),
+}
+
+impl AttitudeError {
+    /// The message for the state called `what` (`` `x0` ``, "the measured
+    /// state").
+    #[must_use]
+    pub fn describe(self, what: &str) -> String {
+        match self {
+            Self::Length(n) => format!("{what} has {n} entries, the quadrotor state {}", quadrotor::NX),
+            Self::Norm(norm) => format!(
+                "the quaternion of {what} has norm {norm}; it must be a unit quaternion (within {QUATERNION_TOLERANCE})"
+            ),
+        }
+    }
+}
+
+/// Checks the attitude of a quadrotor state `x` (13 entries) without
+/// allocating, for every control step: a quaternion within
+/// [`QUATERNION_TOLERANCE`] of unit length (but farther than round-off) is
+/// normalised in place; round-off is left as it is (a state read from a
+/// file reproduces bit for bit).
 ///
 /// # Errors
-/// A message for a wrong length, a non-finite entry, or a quaternion
-/// farther from unit length (zero included).
-pub fn check_attitude(x: &mut [f64]) -> Result<Vec<String>, String> {
+/// [`AttitudeError`] for a wrong length or a quaternion farther from unit
+/// length (zero and non-finite entries included); `x` is unchanged then.
+pub fn normalise_attitude(x: &mut [f64]) -> Result<Attitude, AttitudeError> {
     use quadrotor::state::{QW, QX, QY, QZ};
     if x.len() != quadrotor::NX {
-        return Err(format!("`x0` has {} entries, the quadrotor state {}", x.len(), quadrotor::NX));
+        return Err(AttitudeError::Length(x.len()));
     }
     let norm = x[QW..=QZ].iter().map(|v| v * v).sum::<f64>().sqrt();
-    let mut warnings = Vec::new();
     if !norm.is_finite() || (norm - 1.0).abs() > QUATERNION_TOLERANCE {
-        return Err(format!(
-            "the quaternion of `x0` has norm {norm}; it must be a unit quaternion (within {QUATERNION_TOLERANCE})"
-        ));
+        return Err(AttitudeError::Norm(norm));
     }
-    // Round-off away from unit length is left as it is (a state read from a
-    // file reproduces bit for bit).
-    if (norm - 1.0).abs() > 1e-12 {
+    let normalised = (norm - 1.0).abs() > 1e-12;
+    if normalised {
         x[QW..=QZ].iter_mut().for_each(|v| *v /= norm);
-        warnings.push(format!("the quaternion of `x0` had norm {norm:.6}; normalised"));
     }
-    if 1.0 - 2.0 * (x[QX] * x[QX] + x[QY] * x[QY]) < 0.0 {
+    let upside_down = 1.0 - 2.0 * (x[QX] * x[QX] + x[QY] * x[QY]) < 0.0;
+    Ok(Attitude { norm, normalised, upside_down })
+}
+
+/// [`normalise_attitude`] for a state as a user gives it (an instance's
+/// `x0`), with a warning for a normalised quaternion and for an upside-down
+/// attitude (which is kept).
+///
+/// # Errors
+/// A message for a wrong length, or a quaternion farther from unit length
+/// (zero and non-finite entries included).
+pub fn check_attitude(x: &mut [f64]) -> Result<Vec<String>, String> {
+    let attitude = normalise_attitude(x).map_err(|e| e.describe("`x0`"))?;
+    let mut warnings = Vec::new();
+    if attitude.normalised {
+        warnings.push(format!("the quaternion of `x0` had norm {:.6}; normalised", attitude.norm));
+    }
+    if attitude.upside_down {
         warnings.push("`x0` is upside down (tilt above 90 degrees)".into());
     }
     Ok(warnings)

@@ -168,7 +168,7 @@ pub struct Summary {
     pub max_iteration_steps: usize,
     /// Steps whose SQP spent its time budget.
     pub time_limit_steps: usize,
-    /// Steps whose solver call failed.
+    /// Steps that failed: a solver error or a rejected measurement.
     pub failed_steps: usize,
     /// Input saturation.
     pub saturation: Saturation,
@@ -465,7 +465,8 @@ struct CsvRow<'a> {
     ez: f64,
     scenario: &'a str,
     solver: SolverMode,
-    /// Why the step's solver call failed (empty unless it did).
+    /// Why the step failed: the solver's error or why the measurement was
+    /// rejected (empty unless it did).
     solver_error: Option<&'a str>,
 }
 

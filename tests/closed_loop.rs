@@ -29,7 +29,7 @@ use kestrel_app::report::{self, Summary};
 use kestrel_app::sim::physics::{PhysicsPlant, PhysicsSettings};
 use kestrel_app::sim::plant::{Disturbance, Input, Plant, Rk4Plant, State, default_parameters, rest_state};
 use kestrel_app::sim::scenario::{self, PlantKind, Scenario, ScenarioFile};
-use kestrel_app::sim::{ClosedLoopConfig, SolverMode, fly_rk4};
+use kestrel_app::sim::{ClosedLoopConfig, SolverMode, StepStatus, fly_rk4};
 use kestrel_app::spec::BenchmarkSpec;
 
 fn anchor() -> Value {
@@ -201,6 +201,92 @@ fn rti_infeasible_circle_survives_and_recovers() {
     let hover_from = 1.0 + 1.5; // ascent + lap
     let settled = log.samples.iter().filter(|x| x.t > hover_from + 1.5).all(|x| x.position_error().norm() < 0.05);
     assert!(settled, "back within 0.05 m in the last 1.5 s of the hover");
+}
+
+/// The `rk4` plant with a sensor that scales the measured quaternion at
+/// some control steps.
+struct SkewedAttitude {
+    plant: Rk4Plant,
+    /// Control steps so far (one measurement each).
+    step: usize,
+    /// `(step, factor)`: the measured quaternion times `factor` at `step`.
+    skew: Vec<(usize, f64)>,
+}
+
+impl Plant for SkewedAttitude {
+    fn name(&self) -> &'static str {
+        self.plant.name()
+    }
+    fn state(&self) -> State {
+        self.plant.state()
+    }
+    fn measurement(&mut self) -> State {
+        let mut x = self.plant.measurement();
+        if let Some(&(_, factor)) = self.skew.iter().find(|(at, _)| *at == self.step) {
+            x.fixed_rows_mut::<4>(state::QW).scale_mut(factor);
+        }
+        self.step += 1;
+        x
+    }
+    fn time(&self) -> f64 {
+        self.plant.time()
+    }
+    fn plant_step(&self) -> f64 {
+        self.plant.plant_step()
+    }
+    fn step(&mut self, u: &Input, f_ext: &Vector3<f64>) -> Result<(), kestrel_app::sim::SimError> {
+        self.plant.step(u, f_ext)
+    }
+}
+
+/// A measured quaternion within 1e-3 of unit length is normalised and the
+/// step solved; a farther one fails that step (message in the log, the
+/// controller's fallback input applied) and the run goes on.
+#[test]
+fn a_measured_attitude_far_from_unit_length_fails_only_its_step() {
+    let spec = BenchmarkSpec::builtin();
+    let mut sc = Scenario::builtin(&spec, "line", None).unwrap().remove(0);
+    sc.duration = 0.3;
+    for mode in [SolverMode::Rti, SolverMode::Sqp] {
+        let config = ClosedLoopConfig::from_spec(&spec, mode);
+        let fly_with = |skew: Vec<(usize, f64)>| {
+            let plant = Rk4Plant::at_rest(&config.ocp.params, config.plant_step, &sc.trajectory.start()).unwrap();
+            let mut plant = SkewedAttitude { plant, step: 0, skew };
+            kestrel_app::sim::fly(&config, &sc, config.riccati_solver().unwrap(), &mut plant, |_, _| {}).unwrap()
+        };
+        let clean = fly_with(Vec::new());
+        let log = fly_with(vec![(10, 1.0005), (20, 0.5), (21, f64::NAN)]);
+        assert_eq!(log.steps.len(), 30, "{mode}: the run goes on");
+        let failed: Vec<usize> = (0..30).filter(|&i| log.steps[i].status == StepStatus::Failed).collect();
+        assert_eq!(failed, [20, 21], "{mode}");
+        assert_eq!(Summary::of(&log).failed_steps, 2);
+        let (steps, messages): (Vec<usize>, Vec<&str>) = log.errors.iter().map(|(i, e)| (*i, e.as_str())).unzip();
+        assert_eq!(steps, [20, 21], "{mode}: {messages:?}");
+        for (message, norm) in messages.iter().zip(["norm 0.5", "norm NaN"]) {
+            assert!(
+                message.contains("quaternion of the measured state")
+                    && message.contains(norm)
+                    && message.contains("rejected"),
+                "{mode}: {message}"
+            );
+        }
+        // The fallback input: finite, in the box, close to what the clean run flew.
+        for i in [20, 21] {
+            let u = log.steps[i].u;
+            assert!((0..4).all(|j| u[j].is_finite() && (log.lbu[j]..=log.ubu[j]).contains(&u[j])), "{mode}: {u}");
+            assert!((u - clean.steps[i].u).amax() < 0.5, "{mode}: step {i}: {u} vs {}", clean.steps[i].u);
+        }
+        // Two steps on the last plan barely move the vehicle.
+        let final_gap = (log.samples[30].x - clean.samples[30].x).fixed_rows::<3>(0).norm();
+        assert!(!log.diverged && final_gap < 1e-3, "{mode}: {final_gap} m from the clean run");
+    }
+    // A plant that starts in such an attitude is refused before the flight.
+    let config = ClosedLoopConfig::from_spec(&spec, SolverMode::Rti);
+    let mut x0 = rest_state(&sc.trajectory.start());
+    x0[state::QW] = 0.5;
+    let mut plant = Rk4Plant::new(&config.ocp.params, config.plant_step, &x0).unwrap();
+    let err = kestrel_app::sim::fly(&config, &sc, config.riccati_solver().unwrap(), &mut plant, |_, _| {}).unwrap_err();
+    assert!(err.to_string().contains("quaternion of the initial plant state has norm 0.5"), "{err}");
 }
 
 /// Free fall from rest: r = -g t^2 / 2, v = -g t (RK4 is exact for this

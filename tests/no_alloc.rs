@@ -1,7 +1,8 @@
 //! The solve path allocates nothing after construction: SQP iterations, RTI
 //! preparation and feedback, shifting, with the Riccati engine, and a
 //! control step through `kestrel::control` (references, warm start,
-//! clipping, fallback).
+//! clipping, fallback); nor does a step of the benchmark's closed loop
+//! (`kestrel_app::sim::fly`, the measured attitude's check included).
 //!
 //! A counting global allocator wraps the system one and counts the calls
 //! made on the test's own thread (the test harness's threads may allocate
@@ -9,28 +10,28 @@
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use kestrel::control::{Controller, ControllerSettings};
 use kestrel::nalgebra::SVector;
 use kestrel::sqp::SqpSettings;
-use kestrel_app::benchmark::{QuadrotorOcpConfig, benchmark_references, reference_signal};
+use kestrel_app::benchmark::{QuadrotorOcpConfig, benchmark_references, normalise_attitude, reference_signal};
 use kestrel_app::models::quadrotor;
+use kestrel_app::sim::{ClosedLoopConfig, Rk4Plant, Scenario, SolverMode, fly};
 use kestrel_app::spec::BenchmarkSpec;
 
 struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 
 thread_local! {
     /// Whether allocations on this thread count (const-initialised, so
     /// reading it does not allocate).
     static COUNTED: Cell<bool> = const { Cell::new(false) };
+    /// This thread's count: the tests run in parallel threads.
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
 }
 
 fn count() {
     if COUNTED.with(Cell::get) {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        ALLOCATIONS.with(|n| n.set(n.get() + 1));
     }
 }
 
@@ -56,7 +57,7 @@ unsafe impl GlobalAlloc for Counting {
 static GLOBAL: Counting = Counting;
 
 fn allocations() -> usize {
-    ALLOCATIONS.load(Ordering::SeqCst)
+    ALLOCATIONS.with(Cell::get)
 }
 
 #[test]
@@ -183,4 +184,45 @@ fn solve_path_allocates_nothing() {
     let counted = allocations() - before;
     COUNTED.with(|c| c.set(false));
     assert_eq!(counted, 1, "the counting allocator must count");
+}
+
+/// Allocations on this thread while `f` runs.
+fn counting<T>(f: impl FnOnce() -> T) -> (T, usize) {
+    COUNTED.with(|c| c.set(true));
+    let before = allocations();
+    let value = f();
+    let during = allocations() - before;
+    COUNTED.with(|c| c.set(false));
+    (value, during)
+}
+
+/// A closed-loop run allocates as much for 10 control steps as for 100:
+/// its log up front, nothing per step.
+#[test]
+fn a_closed_loop_step_allocates_nothing() {
+    let spec = BenchmarkSpec::builtin();
+    for mode in [SolverMode::Rti, SolverMode::Sqp] {
+        let config = ClosedLoopConfig::from_spec(&spec, mode);
+        let run = |duration: f64| {
+            let mut scenario = Scenario::builtin(&spec, "circle", None).unwrap().remove(0);
+            scenario.duration = duration;
+            let solver = config.riccati_solver().unwrap();
+            let mut plant =
+                Rk4Plant::at_rest(&config.ocp.params, config.plant_step, &scenario.trajectory.start()).unwrap();
+            let (log, during) = counting(|| fly(&config, &scenario, solver, &mut plant, |_, _| {}).unwrap());
+            assert!(log.errors.is_empty(), "{mode}: {:?}", log.errors);
+            (log.steps.len(), during)
+        };
+        let (short, long) = (run(0.1), run(1.0));
+        println!("{mode}: {} steps: {} allocations, {} steps: {} allocations", short.0, short.1, long.0, long.1);
+        assert_eq!((short.0, long.0), (10, 100));
+        assert_eq!(short.1, long.1, "{mode}: a closed-loop step allocated");
+    }
+
+    // The check of each measurement, on a quaternion it normalises.
+    let mut x = [0.0; quadrotor::NX];
+    x[quadrotor::state::QW] = 1.0005;
+    let (checked, during) = counting(|| normalise_attitude(&mut x));
+    assert!(checked.unwrap().normalised);
+    assert_eq!(during, 0, "the attitude check allocated");
 }

@@ -16,7 +16,9 @@ use std::time::Instant;
 
 use kestrel::nalgebra::{Matrix4, Vector3, Vector4};
 
-use crate::benchmark::{QuadrotorOcpConfig, benchmark_references, reference_point, reference_signal};
+use crate::benchmark::{
+    QuadrotorOcpConfig, benchmark_references, normalise_attitude, reference_point, reference_signal,
+};
 use crate::models::quadrotor;
 use crate::sim::SimError;
 use crate::sim::plant::{Input, Plant, Rk4Plant, State, rest_state, tilt_cosine};
@@ -218,7 +220,10 @@ pub enum StepStatus {
     TimeLimit,
     /// One RTI iteration.
     RtiStep,
-    /// The solver returned an error; the shifted guess's `u_0` was applied.
+    /// The solver returned an error, or the measured state was rejected
+    /// (a quaternion far from unit length) and not handed to the solver; the
+    /// controller's fallback was applied (the shifted plan's `u_0`, or hover
+    /// if that is not finite).
     Failed,
 }
 
@@ -281,8 +286,8 @@ pub struct RunLog {
     /// The run was stopped: error above the divergence threshold or a
     /// non-finite state.
     pub diverged: bool,
-    /// `(step, error text)` of each failed solver call, in step order (the
-    /// first [`MAX_KEPT_ERRORS`]; [`StepStatus::Failed`] counts them all).
+    /// `(step, error text)` of each failed step, in step order (the first
+    /// [`MAX_KEPT_ERRORS`]; [`StepStatus::Failed`] counts them all).
     pub errors: Vec<(usize, String)>,
 }
 
@@ -309,10 +314,16 @@ pub fn fly_rk4(
 /// clipping, fallback) with the references filled by name.
 /// `on_step(i, m)` is called after each of the `m` control steps.
 ///
+/// Each measured state's attitude is checked before the controller sees it
+/// ([`normalise_attitude`]): a quaternion within tolerance of unit length is
+/// normalised, a farther one fails the step.
+///
 /// # Errors
-/// [`SimError::Config`] for inconsistent timing or an OCP horizon that does
-/// not match; [`SimError::Plant`] if the plant fails. A failing solver call
-/// does not stop the run (it is recorded as [`StepStatus::Failed`]).
+/// [`SimError::Config`] for inconsistent timing, an OCP horizon that does
+/// not match, or a plant that does not start in a valid attitude;
+/// [`SimError::Plant`] if the plant fails. A failing step (solver error or
+/// rejected measurement) does not stop the run: it is recorded as
+/// [`StepStatus::Failed`], with its message in [`RunLog::errors`].
 pub fn fly(
     config: &ClosedLoopConfig,
     scenario: &Scenario,
@@ -335,9 +346,10 @@ pub fn fly(
     let hover = Input::from(config.ocp.hover_input());
     let (lbu, ubu) = (config.ocp.lbu, config.ocp.ubu);
     let x_start = plant.state();
-    // A plant must start in a valid attitude (unit quaternion).
-    crate::benchmark::check_attitude(&mut x_start.as_slice().to_vec())
-        .map_err(|e| SimError::Config(format!("initial plant state: {e}")))?;
+    // A plant must start in a valid attitude (unit quaternion); the copy is
+    // only checked.
+    let mut checked = x_start;
+    normalise_attitude(checked.as_mut_slice()).map_err(|e| SimError::Config(e.describe("the initial plant state")))?;
     let mode = match config.mode {
         SolverMode::Rti => Mode::Rti,
         SolverMode::Sqp => Mode::Sqp,
@@ -361,7 +373,10 @@ pub fn fly(
     let mut errors = Vec::new();
 
     for i in 0..m {
-        let x = plant.measurement();
+        let mut x = plant.measurement();
+        // Within tolerance (e.g. a sensor's round-off) the quaternion is
+        // normalised; farther, the step fails before the solver sees it.
+        let measured = normalise_attitude(x.as_mut_slice());
         let ocp = controller.begin_step().map_err(controller_error)?;
         references.fill(ocp, |k| time_at(i, k), reference_signal(traj)).map_err(controller_error)?;
 
@@ -369,37 +384,46 @@ pub fn fly(
         controller.prepare();
         let prepare_ms = t0.elapsed().as_secs_f64() * 1e3;
         let t1 = Instant::now();
-        let control = controller.feedback(x.as_slice());
+        let control = measured.map(|_| controller.feedback(x.as_slice()));
         let feedback_ms = t1.elapsed().as_secs_f64() * 1e3;
         let (solve_ms, prepare_ms, feedback_ms) = match config.mode {
             SolverMode::Rti => (prepare_ms + feedback_ms, prepare_ms, feedback_ms),
             SolverMode::Sqp => (prepare_ms + feedback_ms, 0.0, 0.0),
         };
-        // QP iterations of the speculative solve in prepare() count too.
-        let prepare_qp_iterations = control.prepared.map_or(0, |r| r.qp_iterations);
-        let feedback_factorizations = match (&control.result, config.mode) {
-            (Ok(report), SolverMode::Rti) => report.qp_factorizations,
-            _ => 0,
-        };
-        let (status, sqp_iterations, qp_iterations) = match &control.result {
-            Ok(report) => (
-                match report.status {
-                    SqpStatus::Converged => StepStatus::Converged,
-                    SqpStatus::MaxIterations => StepStatus::MaxIterations,
-                    SqpStatus::TimeLimit => StepStatus::TimeLimit,
-                    SqpStatus::RtiStep => StepStatus::RtiStep,
-                },
-                report.sqp_iterations,
-                report.qp_iterations + prepare_qp_iterations,
-            ),
-            Err(e) => {
-                if errors.len() < MAX_KEPT_ERRORS {
-                    errors.push((i, e.to_string()));
-                }
-                (StepStatus::Failed, 0, 0)
+        let (u, saturated, status, sqp_iterations, qp_iterations, feedback_factorizations) = match control {
+            Ok(control) => {
+                // QP iterations of the speculative solve in prepare() count too.
+                let prepare_qp_iterations = control.prepared.map_or(0, |r| r.qp_iterations);
+                let (status, sqp_iterations, qp_iterations, feedback_factorizations) = match &control.result {
+                    Ok(report) => (
+                        match report.status {
+                            SqpStatus::Converged => StepStatus::Converged,
+                            SqpStatus::MaxIterations => StepStatus::MaxIterations,
+                            SqpStatus::TimeLimit => StepStatus::TimeLimit,
+                            SqpStatus::RtiStep => StepStatus::RtiStep,
+                        },
+                        report.sqp_iterations,
+                        report.qp_iterations + prepare_qp_iterations,
+                        if config.mode == SolverMode::Rti { report.qp_factorizations } else { 0 },
+                    ),
+                    Err(e) => {
+                        keep_error(&mut errors, i, || e.to_string());
+                        (StepStatus::Failed, 0, 0, 0)
+                    }
+                };
+                (control.u, control.saturated, status, sqp_iterations, qp_iterations, feedback_factorizations)
+            }
+            Err(rejected) => {
+                keep_error(&mut errors, i, || {
+                    format!(
+                        "{}: the measurement was rejected, the step not solved",
+                        rejected.describe("the measured state")
+                    )
+                });
+                let (u, saturated, _) = controller.fallback();
+                (u, saturated, StepStatus::Failed, 0, 0, 0)
             }
         };
-        let (u, saturated) = (control.u, control.saturated);
         let f_ext = scenario.disturbance.force(plant.time());
         let rotor = config.inverse_mixer * Vector4::from(u);
         steps.push(StepRecord {
@@ -442,6 +466,14 @@ pub fn fly(
         diverged,
         errors,
     })
+}
+
+/// Keeps the error of step `i` in `errors` unless [`MAX_KEPT_ERRORS`] are
+/// kept; the message is made only when kept.
+fn keep_error(errors: &mut Vec<(usize, String)>, i: usize, message: impl FnOnce() -> String) {
+    if errors.len() < MAX_KEPT_ERRORS {
+        errors.push((i, message()));
+    }
 }
 
 impl RunLog {

@@ -393,18 +393,37 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Co
                 (self.solver.ocp_mut().set_x0(x0).map_err(Into::into).and_then(|()| self.solver.solve()), None)
             }
         };
-        let mut u = *self.solver.u0();
-        let source = match (&result, u.iter().all(|v| v.is_finite())) {
-            (Ok(_), _) => InputSource::Solution,
-            (Err(_), true) => InputSource::LastPlan,
-            (Err(_), false) => {
-                u = self.settings.safe_input;
-                InputSource::SafeInput
-            }
+        let (u, saturated, source) = if result.is_ok() {
+            let (u, saturated) = self.clipped(*self.solver.u0());
+            (u, saturated, InputSource::Solution)
+        } else {
+            self.fallback()
         };
+        Control { u, saturated, source, result, prepared }
+    }
+
+    /// The input of a failed step, as [`Controller::feedback`] applies it
+    /// (see the type's docs), without solving: for a step the loop itself
+    /// rejects, e.g. an implausible measurement. Returns the input, which
+    /// entries are at a bound, and where it came from
+    /// ([`InputSource::LastPlan`] or [`InputSource::SafeInput`]).
+    #[must_use]
+    pub fn fallback(&self) -> (SVector<f64, NU>, [bool; NU], InputSource) {
+        let last = *self.solver.u0();
+        let (u, source) = if last.iter().all(|v| v.is_finite()) {
+            (last, InputSource::LastPlan)
+        } else {
+            (self.settings.safe_input, InputSource::SafeInput)
+        };
+        let (u, saturated) = self.clipped(u);
+        (u, saturated, source)
+    }
+
+    /// `u` clipped to the input bounds of stage 0, and which entries are at a bound.
+    fn clipped(&self, mut u: SVector<f64, NU>) -> (SVector<f64, NU>, [bool; NU]) {
         let (lower, upper) = self.solver.ocp().input_bounds(0);
         let saturated = clip_to_bounds(&mut u, lower, upper);
-        Control { u, saturated, source, result, prepared }
+        (u, saturated)
     }
 
     /// The solver.
