@@ -36,10 +36,11 @@ pub struct PortShape {
 }
 
 impl PortShape {
-    /// Number of entries (all ports are dense).
+    /// Number of entries (all ports are dense); `usize::MAX` for a shape
+    /// too large to count, which no slice matches.
     #[must_use]
     pub const fn len(&self) -> usize {
-        self.rows * self.cols
+        self.rows.saturating_mul(self.cols)
     }
 
     /// Whether the port has no entries.
@@ -199,16 +200,21 @@ impl Sparsity {
             usize::try_from(ncol).map_err(|_| bad("negative columns"))?,
         );
         if third == 1 {
-            return Ok(Self { nrow, ncol, nnz: nrow * ncol });
+            let nnz = nrow.checked_mul(ncol).ok_or_else(|| bad("more entries than can be counted"))?;
+            return Ok(Self { nrow, ncol, nnz });
         }
-        let nnz = *encoded.get(2 + ncol).ok_or_else(|| bad("column index shorter than ncol + 1"))?;
+        // The last column index, colind[ncol], is the number of non-zeros.
+        let nnz = ncol
+            .checked_add(2)
+            .and_then(|last| encoded.get(last).copied())
+            .ok_or_else(|| bad("column index shorter than ncol + 1"))?;
         Ok(Self { nrow, ncol, nnz: usize::try_from(nnz).map_err(|_| bad("negative nnz"))? })
     }
 
     /// Whether every entry is structurally present.
     #[must_use]
     pub fn is_dense(&self) -> bool {
-        self.nnz == self.nrow * self.ncol
+        self.nrow.checked_mul(self.ncol) == Some(self.nnz)
     }
 }
 
@@ -229,7 +235,14 @@ fn read_sparsity(def: &FunctionDef, i: usize, input: bool) -> Result<Sparsity, M
     // Compact dense form when the third entry is 1 (colind[0] is always 0
     // otherwise); else the full form has ncol + 1 column indices after the
     // two sizes.
-    let len = if header[2] == 1 { 3 } else { 3 + ncol };
+    let len = if header[2] == 1 {
+        3
+    } else {
+        ncol.checked_add(3).ok_or_else(|| ModelError::Sparsity {
+            function: def.symbol,
+            detail: "more columns than can be counted".into(),
+        })?
+    };
     // SAFETY: CasADi's encoding guarantees `len` entries in either form.
     let encoded = unsafe { core::slice::from_raw_parts(head, len) };
     Sparsity::parse(def.symbol, encoded)
@@ -359,5 +372,15 @@ mod tests {
         assert!(!diag.is_dense());
         assert!(Sparsity::parse("f", &[2]).is_err());
         assert!(Sparsity::parse("f", &[-1, 2, 1]).is_err());
+    }
+
+    /// Sizes from a malformed pattern or shape are errors or mismatches,
+    /// never an arithmetic overflow.
+    #[test]
+    fn huge_sizes_do_not_overflow() {
+        assert!(Sparsity::parse("f", &[CasadiInt::MAX, CasadiInt::MAX, 1]).is_err());
+        assert!(Sparsity::parse("f", &[2, CasadiInt::MAX, 0, 1]).is_err());
+        assert!(!Sparsity { nrow: usize::MAX, ncol: 2, nnz: 0 }.is_dense());
+        assert_eq!(PortShape { name: "x", rows: usize::MAX, cols: 2 }.len(), usize::MAX);
     }
 }

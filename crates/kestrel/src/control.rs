@@ -109,8 +109,8 @@ impl References {
         let channel_names = check_unique("signal channels", channels)?;
         let stage_rows: Vec<_> = channel_names.iter().map(|c| position(&stage_names, c)).collect();
         let terminal_rows: Vec<_> = channel_names.iter().map(|c| position(&terminal_names, c)).collect();
-        for (i, name) in channel_names.iter().enumerate() {
-            if stage_rows[i].is_none() && terminal_rows[i].is_none() {
+        for ((name, stage), terminal) in channel_names.iter().zip(&stage_rows).zip(&terminal_rows) {
+            if stage.is_none() && terminal.is_none() {
                 return Err(ControlError::UnknownName {
                     name: name.clone(),
                     what: "stage or terminal outputs",
@@ -170,6 +170,7 @@ impl References {
                 known: self.stage_names.iter().chain(&self.terminal_names).cloned().collect::<Vec<_>>().join(", "),
             });
         }
+        // Rows are positions in the name lists, which have the values' lengths.
         if let Some(row) = stage {
             self.stage[row] = value;
         }
@@ -207,6 +208,7 @@ impl References {
                 if k < n { (&self.stage_rows, &mut self.stage) } else { (&self.terminal_rows, &mut self.terminal) };
             for (row, value) in rows.iter().zip(&self.channels) {
                 if let Some(row) = row {
+                    // `row` is a position in the names of `values` (References::new).
                     values[*row] = *value;
                 }
             }
@@ -421,6 +423,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Co
 
     /// `u` clipped to the input bounds of stage 0, and which entries are at a bound.
     fn clipped(&self, mut u: SVector<f64, NU>) -> (SVector<f64, NU>, [bool; NU]) {
+        // Stage 0 exists: an OCP's horizon is at least 1 (Ocp::new).
         let (lower, upper) = self.solver.ocp().input_bounds(0);
         let saturated = clip_to_bounds(&mut u, lower, upper);
         (u, saturated)

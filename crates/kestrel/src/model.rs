@@ -171,6 +171,7 @@ pub(crate) fn largest_magnitude(values: &[f64]) -> f64 {
 }
 
 fn check_output(function: &CasadiFunction, port: usize, values: &[f64]) -> Result<(), ModelError> {
+    // `port` is a literal below the output count that `Kernels::new` checked.
     if all_finite(values) {
         Ok(())
     } else {

@@ -392,6 +392,11 @@ fn bad_inputs_are_rejected<M: Model<NX, NU, NP>, const NX: usize, const NU: usiz
     p: &SVector<f64, NP>,
     h: f64,
 ) -> Result<(), String> {
+    // kestrel-build rejects such a model; a hand-made one gets an error, not
+    // a panic at the indices below.
+    if NX == 0 || NU == 0 {
+        return Err(format!("a model needs at least one state and one input, this one has {NX} and {NU}"));
+    }
     let before = kernels.rk4_sensitivities(x, u, p, h).map_err(|e| e.to_string())?;
     for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
         let (mut bx, mut bu, mut bp) = (*x, *u, *p);
