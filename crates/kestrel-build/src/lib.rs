@@ -438,13 +438,12 @@ fn regenerate(sources: &Path, generated: &Path, package: Option<&Path>) -> Resul
         println!("cargo:rerun-if-changed={}", package.display());
     }
     let python = find_python()?;
+    let python_path = package.map(|p| python_path_with(p, env::var_os("PYTHONPATH").as_deref())).transpose()?;
     let command = |args: &[&std::ffi::OsStr]| {
         let mut c = Command::new(&python);
         c.args(args).env("PYTHONDONTWRITEBYTECODE", "1");
-        if let Some(package) = package {
-            let mut path = env::split_paths(&env::var_os("PYTHONPATH").unwrap_or_default()).collect::<Vec<_>>();
-            path.insert(0, package.to_path_buf());
-            c.env("PYTHONPATH", env::join_paths(path).unwrap_or_default());
+        if let Some(path) = &python_path {
+            c.env("PYTHONPATH", path);
         }
         c
     };
@@ -477,9 +476,38 @@ fn regenerate(sources: &Path, generated: &Path, package: Option<&Path>) -> Resul
     }
 }
 
+/// `PYTHONPATH` with `package` first, then the entries of `current`.
+///
+/// # Errors
+/// [`Error::Python`] when a path holds the list separator (`:`, on Windows
+/// `;`): it cannot be put on the list, and codegen would otherwise run the
+/// installed package instead.
+fn python_path_with(package: &Path, current: Option<&std::ffi::OsStr>) -> Result<std::ffi::OsString, Error> {
+    let mut paths = vec![package.to_path_buf()];
+    // An unset or empty variable adds no (empty, i.e. current-folder) entry.
+    paths.extend(current.filter(|c| !c.is_empty()).map(env::split_paths).into_iter().flatten());
+    env::join_paths(paths).map_err(|e| {
+        Error::Python(format!("cannot put {} on PYTHONPATH ({e}); move or rename the folder", package.display()))
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_codegen_package_goes_first_on_pythonpath_or_is_an_error() {
+        let sep = if cfg!(windows) { ";" } else { ":" };
+        let current = format!("/a{sep}/b");
+        let path = python_path_with(Path::new("/src/codegen"), Some(current.as_ref())).unwrap();
+        assert_eq!(path, std::ffi::OsString::from(format!("/src/codegen{sep}/a{sep}/b")));
+        assert_eq!(python_path_with(Path::new("/src/codegen"), None).unwrap(), "/src/codegen");
+        assert_eq!(python_path_with(Path::new("/src/codegen"), Some("".as_ref())).unwrap(), "/src/codegen");
+        // Before, such a folder silently emptied PYTHONPATH.
+        let odd = format!("/src/odd{sep}name");
+        let err = python_path_with(Path::new(&odd), None).unwrap_err().to_string();
+        assert!(err.contains("cannot put") && err.contains(&odd), "{err}");
+    }
 
     #[test]
     fn an_explicit_interpreter_that_does_not_exist_is_an_error_naming_it() {

@@ -178,11 +178,14 @@ impl Manifest {
             return Err(format!("parameter `{}` has the non-finite default {}", p.name, p.default));
         }
         let (nx, nu, np) = (self.nx, self.nu, self.np);
+        let (Some(nx_nx), Some(nx_nu)) = (nx.checked_mul(nx), nx.checked_mul(nu)) else {
+            return Err(format!("{nx} states and {nu} inputs: the Jacobians have more entries than can be counted"));
+        };
         let expected: [(&str, &[usize], &[usize]); 4] = [
             ("ode", &[nx, nu, np], &[nx]),
-            ("ode_jac", &[nx, nu, np], &[nx, nx * nx, nx * nu]),
+            ("ode_jac", &[nx, nu, np], &[nx, nx_nx, nx_nu]),
             ("rk4", &[nx, nu, np, 1], &[nx]),
-            ("rk4_sens", &[nx, nu, np, 1], &[nx, nx * nx, nx * nu]),
+            ("rk4_sens", &[nx, nu, np, 1], &[nx, nx_nx, nx_nu]),
         ];
         for (kind, ins, outs) in expected {
             let mut matching = self.functions.iter().filter(|f| f.kind == kind);
@@ -192,6 +195,13 @@ impl Manifest {
             if f.symbol != format!("{}_{kind}", self.name) {
                 return Err(format!("function `{kind}` has symbol `{}`, expected `{}_{kind}`", f.symbol, self.name));
             }
+            if let Some(p) = f.inputs.iter().chain(&f.outputs).find(|p| p.rows.checked_mul(p.cols).is_none()) {
+                return Err(format!(
+                    "`{}`: port `{}` is {}x{}, more entries than can be counted",
+                    f.symbol, p.name, p.rows, p.cols
+                ));
+            }
+            // No overflow: checked just above.
             let sizes = |ports: &[Port]| ports.iter().map(|p| p.rows * p.cols).collect::<Vec<_>>();
             if sizes(&f.inputs) != ins || sizes(&f.outputs) != outs {
                 return Err(format!(
@@ -250,7 +260,7 @@ mod tests {
     #[test]
     fn inconsistent_manifests_are_rejected() {
         type Edit = fn(&mut Manifest);
-        let cases: [(&str, Edit); 7] = [
+        let cases: [(&str, Edit); 8] = [
             ("schema", |m| m.schema = "kestrel-model/0".into()),
             ("Rust keyword", |m| m.name = "loop".into()),
             ("casadi_int", |m| m.codegen_options.casadi_int = "int".into()),
@@ -258,6 +268,11 @@ mod tests {
             ("listed twice", |m| m.states[1] = m.states[0].clone()),
             ("exactly one `rk4`", |m| m.functions.retain(|f| f.kind != "rk4")),
             ("non-finite", |m| m.parameters[0].default = f64::NAN),
+            // A size beyond usize is an error, not an overflow.
+            ("more entries than can be counted", |m| {
+                m.functions[0].inputs[0].rows = usize::MAX;
+                m.functions[0].inputs[0].cols = 2;
+            }),
         ];
         for (needle, break_it) in cases {
             let mut m = cartpole();
