@@ -109,8 +109,8 @@ impl References {
         let channel_names = check_unique("signal channels", channels)?;
         let stage_rows: Vec<_> = channel_names.iter().map(|c| position(&stage_names, c)).collect();
         let terminal_rows: Vec<_> = channel_names.iter().map(|c| position(&terminal_names, c)).collect();
-        for (i, name) in channel_names.iter().enumerate() {
-            if stage_rows[i].is_none() && terminal_rows[i].is_none() {
+        for ((name, stage), terminal) in channel_names.iter().zip(&stage_rows).zip(&terminal_rows) {
+            if stage.is_none() && terminal.is_none() {
                 return Err(ControlError::UnknownName {
                     name: name.clone(),
                     what: "stage or terminal outputs",
@@ -170,6 +170,7 @@ impl References {
                 known: self.stage_names.iter().chain(&self.terminal_names).cloned().collect::<Vec<_>>().join(", "),
             });
         }
+        // Rows are positions in the name lists, which have the values' lengths.
         if let Some(row) = stage {
             self.stage[row] = value;
         }
@@ -207,6 +208,7 @@ impl References {
                 if k < n { (&self.stage_rows, &mut self.stage) } else { (&self.terminal_rows, &mut self.terminal) };
             for (row, value) in rows.iter().zip(&self.channels) {
                 if let Some(row) = row {
+                    // `row` is a position in the names of `values` (References::new).
                     values[*row] = *value;
                 }
             }
@@ -393,18 +395,38 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Co
                 (self.solver.ocp_mut().set_x0(x0).map_err(Into::into).and_then(|()| self.solver.solve()), None)
             }
         };
-        let mut u = *self.solver.u0();
-        let source = match (&result, u.iter().all(|v| v.is_finite())) {
-            (Ok(_), _) => InputSource::Solution,
-            (Err(_), true) => InputSource::LastPlan,
-            (Err(_), false) => {
-                u = self.settings.safe_input;
-                InputSource::SafeInput
-            }
+        let (u, saturated, source) = if result.is_ok() {
+            let (u, saturated) = self.clipped(*self.solver.u0());
+            (u, saturated, InputSource::Solution)
+        } else {
+            self.fallback()
         };
+        Control { u, saturated, source, result, prepared }
+    }
+
+    /// The input of a failed step, as [`Controller::feedback`] applies it
+    /// (see the type's docs), without solving: for a step the loop itself
+    /// rejects, e.g. an implausible measurement. Returns the input, which
+    /// entries are at a bound, and where it came from
+    /// ([`InputSource::LastPlan`] or [`InputSource::SafeInput`]).
+    #[must_use]
+    pub fn fallback(&self) -> (SVector<f64, NU>, [bool; NU], InputSource) {
+        let last = *self.solver.u0();
+        let (u, source) = if last.iter().all(|v| v.is_finite()) {
+            (last, InputSource::LastPlan)
+        } else {
+            (self.settings.safe_input, InputSource::SafeInput)
+        };
+        let (u, saturated) = self.clipped(u);
+        (u, saturated, source)
+    }
+
+    /// `u` clipped to the input bounds of stage 0, and which entries are at a bound.
+    fn clipped(&self, mut u: SVector<f64, NU>) -> (SVector<f64, NU>, [bool; NU]) {
+        // Stage 0 exists: an OCP's horizon is at least 1 (Ocp::new).
         let (lower, upper) = self.solver.ocp().input_bounds(0);
         let saturated = clip_to_bounds(&mut u, lower, upper);
-        Control { u, saturated, source, result, prepared }
+        (u, saturated)
     }
 
     /// The solver.
