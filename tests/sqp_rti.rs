@@ -8,7 +8,7 @@
 use std::path::PathBuf;
 
 use kestrel::nalgebra::SVector;
-use kestrel::ocp::OcpError;
+use kestrel::ocp::{OcpError, SoftPenalty, SoftRow, SoftRows};
 use kestrel::qp::QpError;
 use kestrel::qp::clarabel::{ClarabelQp, ClarabelSettings};
 use kestrel::sqp::{SolverError, SqpSettings, SqpStatus};
@@ -1020,6 +1020,101 @@ fn rebuild_every_solve_gives_the_same_answer_with_one_setup_per_qp() {
 /// sensitivities and check the sign conditions of the reduced gradient in
 /// `u` against the box. Returns the dynamics defect, the worst violation of
 /// the sign conditions and the active bounds `(k, i, "lower"|"upper")`.
+/// The altitude cap and thrust cap of the test above, hard or soft with
+/// `penalty`, solved by `engine` ("clarabel" or "riccati").
+fn capped_solution(
+    instance: &Instance,
+    cap: f64,
+    penalty: Option<SoftPenalty>,
+    engine: &str,
+    line_search: bool,
+) -> Result<(quadrotor::Solver, kestrel::sqp::SolveReport), SolverError> {
+    let n = instance.horizon();
+    let mut ocp = constrained_ocp(instance, vec![state::PZ], 1);
+    if penalty.is_some() {
+        let soft = SoftRows { state: vec![0], general: vec![0], ..SoftRows::default() };
+        ocp = ocp.with_soft_rows(soft).unwrap();
+    }
+    let mut d = [0.0; NU];
+    d[input::FZ] = 1.0;
+    ocp.set_general_constraints(&[0.0; NX], &d).unwrap();
+    for k in 1..=n {
+        ocp.set_state_bounds(k, &[-INF], &[cap]).unwrap();
+    }
+    for k in 0..n {
+        ocp.set_general_bounds(k, &[-INF], &[0.3]).unwrap();
+    }
+    if let Some(p) = penalty {
+        ocp.set_all_soft_penalties(SoftRow::State(0), p).unwrap();
+        ocp.set_all_soft_penalties(SoftRow::General(0), p).unwrap();
+    }
+    let settings = SqpSettings { line_search, ..tight() };
+    let mut solver = match engine {
+        "riccati" => quadrotor::Solver::with_riccati(ocp, settings)?,
+        _ => quadrotor::Solver::with_clarabel(ocp, settings)?,
+    };
+    cold_start(&mut solver, instance);
+    let report = solver.solve()?;
+    Ok((solver, report))
+}
+
+#[test]
+fn soft_rows_are_exact_with_a_large_l1_penalty_and_priced_with_a_small_one() {
+    let instance = reference(LINE);
+    let star = fresh_solution(&instance);
+    let n = instance.horizon();
+    let cap = star.x[n][state::PZ] - 0.01;
+    let (hard, _) = capped_solution(&instance, cap, None, "clarabel", false).unwrap();
+    for engine in ["clarabel", "riccati"] {
+        for line_search in [false, true] {
+            let what = format!("{engine}, line search {line_search}");
+            // An exact penalty: the hard solution, slack 0.
+            let exact = SoftPenalty::both_sides(1e4, 0.0);
+            let (solver, report) = capped_solution(&instance, cap, Some(exact), engine, line_search).unwrap();
+            assert_eq!(report.status, SqpStatus::Converged, "{what}: {report:?}");
+            let dx = max_diff(solver.states(), hard.states());
+            let du = max_diff(solver.inputs(), hard.inputs());
+            assert!(dx <= 1e-6 && du <= 1e-6, "{what}: exact penalty off the hard solution by {dx:e}, {du:e}");
+            assert!((solver.cost() - hard.cost()).abs() <= 1e-8 * hard.cost(), "{what}: cost");
+            // A soft price: the caps give way, the cost lies between the
+            // free and the hard optimum, and it includes the price.
+            let priced = SoftPenalty::both_sides(0.0, 50.0);
+            let (solver, report) = capped_solution(&instance, cap, Some(priced), engine, line_search).unwrap();
+            assert_eq!(report.status, SqpStatus::Converged, "{what}: {report:?}");
+            assert!(report.residuals.max() <= 1e-10, "{what}: {:?}", report.residuals);
+            let top = solver.states().iter().map(|x| x[state::PZ]).fold(-INF, f64::max);
+            assert!(top > cap + 1e-5, "{what}: the soft altitude cap should give way (max pz {top}, cap {cap})");
+            assert!(star.cost < solver.cost() && solver.cost() < hard.cost(), "{what}: cost {}", solver.cost());
+            let (ocp, xs, us) = (solver.ocp(), solver.states(), solver.inputs());
+            let price: f64 = (0..=n).map(|k| ocp.soft_cost(k, &xs[k], us.get(k)).0).sum();
+            assert!(price > 0.0, "{what}: the violation must be priced");
+        }
+    }
+    // Both engines reach the same priced optimum.
+    let priced = Some(SoftPenalty::both_sides(0.0, 50.0));
+    let (a, _) = capped_solution(&instance, cap, priced, "clarabel", false).unwrap();
+    let (b, _) = capped_solution(&instance, cap, priced, "riccati", false).unwrap();
+    let (dx, du) = (max_diff(a.states(), b.states()), max_diff(a.inputs(), b.inputs()));
+    assert!(dx <= 1e-6 && du <= 1e-6, "engines differ on the soft OCP: {dx:e}, {du:e}");
+}
+
+#[test]
+fn a_soft_row_makes_an_unreachable_bound_a_price_instead_of_an_infeasible_qp() {
+    let instance = reference(LINE);
+    // 10 m below the start at every stage: no input reaches it.
+    let cap = instance.x0[state::PZ] - 10.0;
+    for engine in ["clarabel", "riccati"] {
+        match capped_solution(&instance, cap, None, engine, false) {
+            Err(SolverError::Qp { source: QpError::Infeasible, .. }) => {}
+            other => panic!("{engine}: the hard cap must be infeasible, got {:?}", other.map(|(_, r)| r)),
+        }
+        let penalty = SoftPenalty::both_sides(10.0, 100.0);
+        let (solver, report) = capped_solution(&instance, cap, Some(penalty), engine, true).unwrap();
+        assert_eq!(report.status, SqpStatus::Converged, "{engine}: {report:?}");
+        assert!(solver.states().iter().all(|x| x.iter().all(|v| v.is_finite())));
+    }
+}
+
 fn independent_kkt(solver: &quadrotor::Solver) -> (f64, f64, Vec<(usize, usize, &'static str)>) {
     let (ocp, xs, us) = (solver.ocp(), solver.states(), solver.inputs());
     let (n, h) = (ocp.horizon(), ocp.step());

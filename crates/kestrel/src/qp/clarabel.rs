@@ -459,7 +459,12 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for ClarabelQp<NX, NU> {
         qp.check_values()?;
         let n_eq = NX + qp.horizon() * NX;
         let pattern_changed = self.solver.is_none() || Self::layout(qp, n_eq).0 != self.rows;
-        let rebuilt = pattern_changed || self.settings.rebuild_every_solve;
+        // With slack columns, Clarabel 0.11.1's in-place update keeps the
+        // equilibration of the first QP and then converges to a point 7e-6
+        // away from the optimum (measured on the soft quadrotor OCP, the same
+        // with 1e-16 tolerances; exact with equilibration off or a rebuild).
+        // Clarabel is the reference engine here: correctness over setup time.
+        let rebuilt = pattern_changed || self.settings.rebuild_every_solve || qp.dims.has_soft_rows();
         if rebuilt {
             self.setup(qp)?;
         } else {
