@@ -8,7 +8,9 @@
 //! start), which is what a first SQP iteration pays.
 //!
 //! `cargo bench --bench qp` prints criterion's estimates, then a table of
-//! median and p99 per solve and per stage from its own timing loop.
+//! median and p99 per solve and per stage from its own timing loop, and the
+//! price of soft rows: the same QP with an active floor on the altitude
+//! (hard, soft with L1 10 and L2 100) and with soft input bounds too.
 
 use std::hint::black_box;
 use std::time::{Duration, Instant};
@@ -17,7 +19,7 @@ use criterion::Criterion;
 use kestrel::nalgebra::SVector;
 use kestrel::qp::clarabel::{ClarabelQp, ClarabelSettings};
 use kestrel::qp::riccati::{RiccatiQp, RiccatiSettings};
-use kestrel::qp::{OcpQp, OcpQpSolution, QpDims, QpSolver};
+use kestrel::qp::{OcpQp, OcpQpSolution, QpDims, QpSolver, SoftRows};
 use kestrel::{Model, StepSensitivities};
 use kestrel_app::benchmark::QuadrotorOcpConfig;
 use kestrel_app::models::quadrotor::{self, Quadrotor, state};
@@ -29,6 +31,29 @@ const HORIZONS: [usize; 5] = [10, 20, 40, 80, 160];
 
 /// The benchmark QP with horizon `n`.
 fn benchmark_qp(n: usize) -> OcpQp<NX, NU> {
+    benchmark_qp_with(QpDims::new(n, Vec::new()))
+}
+
+/// The benchmark QP with an altitude floor 0.31 m below the linearisation
+/// point on stages 1..N (x0 is 0.3 m low and falling at 1 m/s: no input
+/// keeps it, so the hard floor is infeasible) and the given soft rows.
+fn floored_qp(n: usize, soft: SoftRows) -> OcpQp<NX, NU> {
+    let mut qp = benchmark_qp_with(QpDims { soft, ..QpDims::new(n, vec![state::PZ]) });
+    for k in 1..=n {
+        qp.lbx[k][0] = -0.31;
+    }
+    for k in 0..=n {
+        qp.zl[k].fill(10.0);
+        qp.zu[k].fill(10.0);
+        qp.Zl[k].fill(100.0);
+        qp.Zu[k].fill(100.0);
+    }
+    qp
+}
+
+/// The benchmark QP for dimensions `dims` (bounds beyond the inputs unset).
+fn benchmark_qp_with(dims: QpDims) -> OcpQp<NX, NU> {
+    let n = dims.n;
     let spec = BenchmarkSpec::builtin();
     let mut config = QuadrotorOcpConfig::from_spec(&spec);
     config.horizon = n;
@@ -52,7 +77,7 @@ fn benchmark_qp(n: usize) -> OcpQp<NX, NU> {
 
     let mut kernels = quadrotor::Kernels::new().unwrap();
     let params = Quadrotor::default_parameters();
-    let mut qp = OcpQp::<NX, NU>::new(QpDims::new(n, Vec::new()));
+    let mut qp = OcpQp::<NX, NU>::new(dims);
     let mut sens = StepSensitivities::default();
     let blocks = ocp.cost_blocks().clone();
     for k in 0..n {
@@ -77,7 +102,11 @@ fn benchmark_qp(n: usize) -> OcpQp<NX, NU> {
 }
 
 fn cold_riccati(n: usize) -> RiccatiQp<NX, NU> {
-    RiccatiQp::new(QpDims::new(n, Vec::new()), RiccatiSettings { warm_start: false, ..Default::default() })
+    cold_riccati_for(QpDims::new(n, Vec::new()))
+}
+
+fn cold_riccati_for(dims: QpDims) -> RiccatiQp<NX, NU> {
+    RiccatiQp::new(dims, RiccatiSettings { warm_start: false, ..Default::default() })
 }
 
 fn time_solves(engine: &mut dyn QpSolver<NX, NU>, qp: &OcpQp<NX, NU>, samples: usize) -> (Vec<Duration>, usize) {
@@ -140,6 +169,33 @@ fn percentile_report() {
             quantile_us(&times, 0.5),
             quantile_us(&times, 0.99),
             quantile_us(&times, 0.5) / n as f64
+        );
+    }
+    let n = 20;
+    let soft_state = SoftRows { state: vec![0], ..SoftRows::default() };
+    let soft_inputs = SoftRows { state: vec![0], input: vec![0, 1, 2, 3], ..SoftRows::default() };
+    let variants = [
+        ("no floor", benchmark_qp(n)),
+        ("hard floor", floored_qp(n, SoftRows::default())),
+        ("soft floor", floored_qp(n, soft_state)),
+        ("soft floor and inputs", floored_qp(n, soft_inputs)),
+    ];
+    println!("\n| QP (N = {n}) | IPM iterations | median us | p99 us | median us per stage | largest slack |");
+    println!("|---|---:|---:|---:|---:|---:|");
+    for (name, qp) in variants {
+        let mut engine = cold_riccati_for(qp.dims.clone());
+        let mut sol = OcpQpSolution::new(&qp.dims);
+        if let Err(e) = engine.solve(&qp, &mut sol) {
+            println!("| {name} | - | - | - | - | {e} |");
+            continue;
+        }
+        let (times, it) = time_solves(&mut engine, &qp, 1000);
+        println!(
+            "| {name} | {it} | {:.1} | {:.1} | {:.2} | {:.3} |",
+            quantile_us(&times, 0.5),
+            quantile_us(&times, 0.99),
+            quantile_us(&times, 0.5) / n as f64,
+            sol.max_slack()
         );
     }
 }
