@@ -52,8 +52,22 @@ fn manifest_matches_bindings<M: Model<NX, NU, NP>, const NX: usize, const NU: us
 
     let defs = M::KERNELS;
     let functions = json["functions"].as_array().expect("functions");
-    assert_eq!(functions.len(), 4);
-    for (kind, def) in [("ode", defs.ode), ("ode_jac", defs.ode_jac), ("rk4", defs.rk4), ("rk4_sens", defs.rk4_sens)] {
+    // The four dynamics kernels, and the path constraints' one when the
+    // model declares rows (their names, bounds and terminal flags as listed).
+    let rows = json["constraints"].as_array().expect("constraints");
+    assert_eq!(rows.len(), M::CONSTRAINTS.len());
+    for (listed, row) in rows.iter().zip(M::CONSTRAINTS) {
+        assert_eq!(listed["name"], row.name);
+        assert_eq!(listed["lower"].as_f64().unwrap_or(f64::NEG_INFINITY).to_bits(), row.lower.to_bits());
+        assert_eq!(listed["upper"].as_f64().unwrap_or(f64::INFINITY).to_bits(), row.upper.to_bits());
+        assert_eq!(listed["terminal"], row.terminal);
+    }
+    let mut kernels =
+        vec![("ode", defs.ode), ("ode_jac", defs.ode_jac), ("rk4", defs.rk4), ("rk4_sens", defs.rk4_sens)];
+    kernels.extend(M::CONSTRAINT_KERNEL.map(|def| ("h_jac", def)));
+    assert_eq!(M::CONSTRAINT_KERNEL.is_some(), !M::CONSTRAINTS.is_empty());
+    assert_eq!(functions.len(), kernels.len());
+    for (kind, def) in kernels {
         let f = functions.iter().find(|f| f["kind"] == kind).unwrap_or_else(|| panic!("no `{kind}` in manifest"));
         assert_eq!(f["symbol"], def.symbol());
         assert_eq!(def.symbol(), format!("{}_{kind}", M::NAME));

@@ -21,14 +21,14 @@ fn files(dir: &Path) -> Vec<PathBuf> {
     out
 }
 
-/// Compares `shared/quadrotor.toml` and `shared/reference/**` with the same
+/// Compares `shared/quadrotor.toml`, `shared/constrained.toml` and `shared/reference/**` with the same
 /// paths under `local`: `None` if `shared` does not exist, otherwise the
 /// number of files compared or the list of differences.
 fn compare(shared: &Path, local: &Path) -> Option<Result<usize, Vec<String>>> {
     if !shared.is_dir() {
         return None;
     }
-    let mut rels = vec![PathBuf::from("quadrotor.toml")];
+    let mut rels = vec![PathBuf::from("quadrotor.toml"), PathBuf::from("constrained.toml")];
     rels.extend(files(&shared.join("reference")).into_iter().map(|r| Path::new("reference").join(r)));
     let mut differ = Vec::new();
     for rel in &rels {
@@ -64,9 +64,10 @@ fn comparison_detects_differences() {
     for dir in [&shared, &local] {
         std::fs::create_dir_all(dir.join("reference/sub")).unwrap();
         std::fs::write(dir.join("quadrotor.toml"), "a = 1\n").unwrap();
+        std::fs::write(dir.join("constrained.toml"), "b = 1\n").unwrap();
         std::fs::write(dir.join("reference/x.json"), "{}").unwrap();
     }
-    assert_eq!(compare(&shared, &local), Some(Ok(2)));
+    assert_eq!(compare(&shared, &local), Some(Ok(3)));
     std::fs::write(shared.join("reference/sub/y.json"), "[]").unwrap();
     std::fs::write(local.join("quadrotor.toml"), "a = 2\n").unwrap();
     let result = compare(&shared, &local);

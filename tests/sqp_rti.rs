@@ -1255,3 +1255,137 @@ fn speculative_prepare_changes_speed_not_answers() {
         }
     }
 }
+
+/// The benchmark OCP with the model's tilt row `1 − 2(qx² + qy²) >= cos_max`
+/// on stages 1..N, hard or soft with `penalty`.
+fn tilted(instance: &Instance, cos_max: f64, penalty: Option<SoftPenalty>) -> quadrotor::Ocp {
+    use kestrel::Model;
+    let rows = <quadrotor::Quadrotor as Model<NX, NU, NP>>::CONSTRAINTS;
+    let mut ocp = config(instance).build().unwrap().with_constraints(rows).unwrap();
+    if let Some(p) = penalty {
+        let soft = SoftRows { general: vec![0], general_e: vec![0], ..SoftRows::default() };
+        ocp = ocp.with_soft_rows(soft).unwrap();
+        ocp.set_all_soft_penalties(SoftRow::General(0), p).unwrap();
+    }
+    let tilt = ocp.constraint_index("tilt").unwrap();
+    for k in 1..=instance.horizon() {
+        ocp.set_constraint_bounds(k, tilt, cos_max, INF).unwrap();
+    }
+    instance.apply(&mut ocp).unwrap();
+    ocp
+}
+
+fn solve_with(
+    ocp: quadrotor::Ocp,
+    instance: &Instance,
+    engine: &str,
+) -> (quadrotor::Solver, kestrel::sqp::SolveReport) {
+    let mut solver = match engine {
+        "riccati" => quadrotor::Solver::with_riccati(ocp, tight()).unwrap(),
+        _ => quadrotor::Solver::with_clarabel(ocp, tight()).unwrap(),
+    };
+    cold_start(&mut solver, instance);
+    let report = solver.solve().unwrap();
+    (solver, report)
+}
+
+/// The smallest `1 − 2(qx² + qy²)` over stages 1..N: the cosine of the
+/// largest tilt.
+fn min_tilt_cosine(solver: &quadrotor::Solver) -> f64 {
+    solver.states()[1..].iter().map(|x| 1.0 - 2.0 * (x[state::QX].powi(2) + x[state::QY].powi(2))).fold(INF, f64::min)
+}
+
+/// The cosine of 90 % of the largest tilt of the free optimum of `instance`.
+/// (At half the angle, full-step Gauss-Newton SQP no longer converges: the
+/// curvature of the tilt row that it leaves out then matters.)
+fn tilt_limit_below_free(instance: &Instance) -> f64 {
+    let mut ocp = config(instance).build().unwrap();
+    instance.apply(&mut ocp).unwrap();
+    let (free, _) = solve_with(ocp, instance, "riccati");
+    (0.9 * min_tilt_cosine(&free).acos()).cos()
+}
+
+#[test]
+fn a_nonlinear_tilt_limit_holds_hard_is_exact_soft_and_priced_soft() {
+    let instance = reference(CIRCLE);
+    let free = fresh_solution(&instance);
+    let cos_max = tilt_limit_below_free(&instance);
+    let mut hard = Vec::new();
+    for engine in ["clarabel", "riccati"] {
+        let (solver, report) = solve_with(tilted(&instance, cos_max, None), &instance, engine);
+        assert_eq!(report.status, SqpStatus::Converged, "{engine}: {report:?}");
+        assert!(report.residuals.max() <= 1e-10, "{engine}: {:?}", report.residuals);
+        let worst = min_tilt_cosine(&solver);
+        assert!(worst >= cos_max - 1e-9, "{engine}: the tilt limit is violated ({worst} < {cos_max})");
+        assert!(worst <= cos_max + 1e-6, "{engine}: the tilt limit should be active");
+        assert!(solver.cost() > free.cost, "{engine}: a limit cannot lower the cost");
+        hard.push(solver);
+    }
+    let (dx, du) = (max_diff(hard[0].states(), hard[1].states()), max_diff(hard[0].inputs(), hard[1].inputs()));
+    assert!(dx <= 1e-6 && du <= 1e-6, "engines differ on the tilt-limited OCP: {dx:e}, {du:e}");
+    for engine in ["clarabel", "riccati"] {
+        // An exact L1 penalty reproduces the hard optimum.
+        let (solver, report) =
+            solve_with(tilted(&instance, cos_max, Some(SoftPenalty::both_sides(1e3, 0.0))), &instance, engine);
+        assert_eq!(report.status, SqpStatus::Converged, "{engine} exact: {report:?}");
+        let (dx, du) = (max_diff(solver.states(), hard[1].states()), max_diff(solver.inputs(), hard[1].inputs()));
+        assert!(dx <= 1e-6 && du <= 1e-6, "{engine}: the exact soft tilt is off the hard one by {dx:e}, {du:e}");
+        assert!((solver.cost() - hard[1].cost()).abs() <= 1e-8 * hard[1].cost(), "{engine}: exact soft cost");
+        // A small L2 price lets the tilt exceed the limit, at a price.
+        let (solver, report) =
+            solve_with(tilted(&instance, cos_max, Some(SoftPenalty::both_sides(0.0, 10.0))), &instance, engine);
+        assert_eq!(report.status, SqpStatus::Converged, "{engine} priced: {report:?}");
+        assert!(
+            min_tilt_cosine(&solver) < cos_max - 1e-9,
+            "{engine}: a small price should let the tilt exceed the limit"
+        );
+        assert!(free.cost < solver.cost() && solver.cost() < hard[1].cost(), "{engine}: priced cost {}", solver.cost());
+    }
+}
+
+#[test]
+fn rti_with_a_tilt_limit_prepares_shifts_and_feeds_back() {
+    let instance = reference(CIRCLE);
+    let cos_max = tilt_limit_below_free(&instance);
+    let ocp = tilted(&instance, cos_max, Some(SoftPenalty::both_sides(100.0, 1000.0)));
+    let mut solver = quadrotor::Solver::with_riccati(ocp, SqpSettings::default()).unwrap();
+    cold_start(&mut solver, &instance);
+    solver.solve().unwrap();
+    let h = solver.ocp().step();
+    for _ in 0..20 {
+        solver.shift_with_prediction(h).unwrap();
+        solver.prepare().unwrap();
+        let x0: Vec<f64> = solver.states()[0].iter().copied().collect();
+        let report = solver.feedback(&x0).unwrap();
+        assert_eq!(report.status, SqpStatus::RtiStep);
+        assert!(solver.inputs().iter().all(|u| u.iter().all(|v| v.is_finite())));
+    }
+    let worst = min_tilt_cosine(&solver);
+    assert!(worst > cos_max - 0.01, "RTI should keep the soft tilt limit nearly: {worst} against {cos_max}");
+}
+
+#[test]
+fn path_constraint_setters_name_the_row_in_their_errors() {
+    let instance = reference(CIRCLE);
+    let mut ocp = tilted(&instance, 0.9, None);
+    match ocp.constraint_index("tilt_x") {
+        Err(OcpError::Invalid { reason, .. }) => {
+            assert!(reason.contains("tilt_x") && reason.contains("tilt"), "{reason}")
+        }
+        other => panic!("an unknown row name must be an error, got {other:?}"),
+    }
+    assert!(matches!(ocp.set_constraint_bounds(3, 0, 1.0, 0.5), Err(OcpError::Bounds { field: "tilt", .. })));
+    assert!(matches!(ocp.set_constraint_bounds(3, 0, f64::NAN, 1.0), Err(OcpError::NonFinite { field: "tilt", .. })));
+    assert!(matches!(ocp.set_constraint_bounds(3, 1, 0.0, 1.0), Err(OcpError::Invalid { .. })));
+    assert!(matches!(ocp.set_constraint_bounds(999, 0, 0.0, 1.0), Err(OcpError::Stage { .. })));
+    // Soft rows declared first, then the constraints: refused, with the reason.
+    let soft_first =
+        config(&instance).build().unwrap().with_soft_rows(SoftRows { input: vec![0], ..SoftRows::default() });
+    use kestrel::Model;
+    let rows = <quadrotor::Quadrotor as Model<NX, NU, NP>>::CONSTRAINTS;
+    assert!(matches!(soft_first.unwrap().with_constraints(rows), Err(OcpError::Invalid { field: "constraints", .. })));
+    // The OCP still solves after the rejected calls.
+    let mut solver = quadrotor::Solver::with_riccati(ocp, tight()).unwrap();
+    cold_start(&mut solver, &instance);
+    assert_eq!(solver.solve().unwrap().status, SqpStatus::Converged);
+}

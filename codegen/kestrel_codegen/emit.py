@@ -7,6 +7,10 @@ Per model, one C file with four CasADi functions, all taking (x, u, p[, h]):
     <m>_rk4       x+ = F(x, u, p, h): one classic RK4 step of length h
     <m>_rk4_sens  x+, dx+/dx, dx+/du by forward AD through the four stages
 
+and, for a model with path constraints, a fifth:
+
+    <m>_h_jac     h, dh/dx, dh/du of the rows declared with `Model.constraint`
+
 Per-stage kernels only: the horizon loop stays in the Rust runtime, so the
 generated code does not grow with N. Jacobians are densified: CasADi's dense
 layout is column-major, as nalgebra's.
@@ -70,7 +74,19 @@ def kernels(model: Model) -> list[ca.Function]:
         ["x_next", "a", "b"],
         FUNCTION_OPTIONS,
     )
-    return [ode, ode_jac, rk4, rk4_sens]
+    functions = [ode, ode_jac, rk4, rk4_sens]
+    if model.constraints:
+        h = ca.vertcat(*(c.expr for c in model.constraints))
+        h_jac = ca.Function(
+            f"{m}_h_jac",
+            [x, u, p],
+            [h, ca.densify(ca.jacobian(h, x)), ca.densify(ca.jacobian(h, u))],
+            ["x", "u", "p"],
+            ["h", "dhdx", "dhdu"],
+            FUNCTION_OPTIONS,
+        )
+        functions.append(h_jac)
+    return functions
 
 
 def _ports(fn: ca.Function, inputs: bool) -> list[dict]:
@@ -131,6 +147,9 @@ def emit(model: Model, out_dir: Path, sources: Sequence[Path] = (), *, model_fil
         "inputs": model.u.names,
         "parameters": [
             {"name": n, "default": v} for n, v in zip(model.p.names, model.parameter_defaults)
+        ],
+        "constraints": [
+            {"name": c.name, "lower": c.lower, "upper": c.upper, "terminal": c.terminal} for c in model.constraints
         ],
         "functions": [
             {

@@ -1,4 +1,4 @@
-"""Model declaration: named symbols and continuous dynamics."""
+"""Model declaration: named symbols, continuous dynamics and path constraints."""
 
 from __future__ import annotations
 
@@ -50,6 +50,17 @@ class Symbols:
         return len(self.names)
 
 
+class Constraint:
+    """One named row of the path constraints (see `Model.constraint`)."""
+
+    def __init__(self, name: str, expr: ca.SX, lower: float | None, upper: float | None, terminal: bool):
+        self.name = name
+        self.expr = expr
+        self.lower = lower
+        self.upper = upper
+        self.terminal = terminal
+
+
 class Model:
     """A continuous-time model ``x' = f(x, u, p)``.
 
@@ -85,6 +96,7 @@ class Model:
         self.p = Symbols("p", [n for n, _ in params])
         self.parameter_defaults = [float(v) for _, v in params]
         self._f: ca.SX | None = None
+        self.constraints: list[Constraint] = []
 
     def dynamics(self, fn: Callable[[Symbols, Symbols, Symbols], object]):
         """Decorator: set ``f(x, u, p)``; it returns a list of SX or an SX column."""
@@ -97,6 +109,35 @@ class Model:
             )
         self._f = expr
         return fn
+
+    def constraint(self, name: str, *, lower: float | None = None, upper: float | None = None, terminal: bool = False):
+        """Decorator: one named path-constraint row ``lower <= h(x, u, p) <= upper``.
+
+        The function returns one SX expression. ``None`` means no bound on
+        that side; the bounds are defaults that the runtime can change per
+        stage. Rows apply at the stages 1..N-1 by default (x0 is fixed);
+        ``terminal=True`` also imposes the row on x_N, which needs ``h`` to be
+        independent of u.
+        """
+        _check_names("constraints", [*(c.name for c in self.constraints), name])
+        for side, value in (("lower", lower), ("upper", upper)):
+            if value is not None and (not isinstance(value, (int, float)) or value != value or abs(value) == float("inf")):
+                raise ValueError(f"constraint {name!r}: {side} bound must be a finite number or None, got {value!r}")
+        if lower is not None and upper is not None and lower > upper:
+            raise ValueError(f"constraint {name!r}: lower bound {lower} > upper bound {upper}")
+
+        def wrap(fn: Callable[[Symbols, Symbols, Symbols], object]):
+            expr = ca.SX(fn(self.x, self.u, self.p))
+            if expr.shape != (1, 1):
+                raise ValueError(f"constraint {name!r}: h returns shape {expr.shape}, expected one row")
+            if terminal and ca.depends_on(expr, self.u.vec):
+                raise ValueError(f"constraint {name!r}: a terminal row cannot depend on the inputs")
+            self.constraints.append(
+                Constraint(name, expr, None if lower is None else float(lower), None if upper is None else float(upper), terminal)
+            )
+            return fn
+
+        return wrap
 
     @property
     def f(self) -> ca.SX:

@@ -11,17 +11,24 @@ OCP does not re-normalise q along the horizon, so the algebraic form matters):
 
 Mass, principal inertia, gravity and a world-frame external force are
 parameters; their defaults are the toml's Crazyflie values (f_ext = 0).
+
+One path constraint, the tilt limit of data/benchmark/constrained.toml: the
+world-z component of the body z axis, 1 - 2 (qx^2 + qy^2) >= cos(tilt_max).
+The nominal OCP does not use it; the constrained one makes it soft.
 """
 
+import math
 import tomllib
 from pathlib import Path
 
 from kestrel_codegen import Model
 
 SPEC = Path(__file__).resolve().parents[2] / "data" / "benchmark" / "quadrotor.toml"
-SOURCES = [SPEC]
+CONSTRAINED = SPEC.with_name("constrained.toml")
+SOURCES = [SPEC, CONSTRAINED]
 
 _vehicle = tomllib.loads(SPEC.read_text())["vehicle"]
+_tilt_max = math.radians(tomllib.loads(CONSTRAINED.read_text())["tilt"]["tilt_max_deg"])
 
 MODEL = Model(
     "quadrotor",
@@ -66,3 +73,8 @@ def _f(x, u, p):
         (u.tz - (wx * p.iyy * wy - wy * p.ixx * wx)) / p.izz,
     ]
     return [x.vx, x.vy, x.vz, *acc, *qdot, *wdot]
+
+
+@MODEL.constraint("tilt", lower=math.cos(_tilt_max), terminal=True)
+def _tilt(x, u, p):
+    return 1 - 2 * (x.qx * x.qx + x.qy * x.qy)

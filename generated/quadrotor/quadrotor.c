@@ -33,12 +33,15 @@ extern "C" {
 #define casadi_f1 CASADI_PREFIX(f1)
 #define casadi_f2 CASADI_PREFIX(f2)
 #define casadi_f3 CASADI_PREFIX(f3)
+#define casadi_f4 CASADI_PREFIX(f4)
 #define casadi_s0 CASADI_PREFIX(s0)
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s2 CASADI_PREFIX(s2)
 #define casadi_s3 CASADI_PREFIX(s3)
 #define casadi_s4 CASADI_PREFIX(s4)
 #define casadi_s5 CASADI_PREFIX(s5)
+#define casadi_s6 CASADI_PREFIX(s6)
+#define casadi_s7 CASADI_PREFIX(s7)
 #define casadi_sq CASADI_PREFIX(sq)
 
 /* Symbol visibility in DLLs */
@@ -73,6 +76,8 @@ static const casadi_int casadi_s2[3] = {8, 1, 1};
 static const casadi_int casadi_s3[3] = {13, 13, 1};
 static const casadi_int casadi_s4[3] = {13, 4, 1};
 static const casadi_int casadi_s5[3] = {1, 1, 1};
+static const casadi_int casadi_s6[3] = {1, 13, 1};
+static const casadi_int casadi_s7[3] = {1, 4, 1};
 
 /* quadrotor_ode:(x[13],u[4],p[8])->(xdot[13]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
@@ -5067,6 +5072,123 @@ CASADI_SYMBOL_EXPORT int quadrotor_rk4_sens_work(casadi_int *sz_arg, casadi_int*
 
 CASADI_SYMBOL_EXPORT int quadrotor_rk4_sens_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 4*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 3*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* quadrotor_h_jac:(x[13],u[4],p[8])->(h,dhdx[1x13],dhdu[1x4]) */
+static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a0, a1, a2, a3, a4;
+  a0=1.;
+  a1=arg[0]? arg[0][7] : 0;
+  a2=casadi_sq(a1);
+  a3=arg[0]? arg[0][8] : 0;
+  a4=casadi_sq(a3);
+  a2=(a2+a4);
+  a2=(2.*a2);
+  a0=(a0-a2);
+  if (res[0]!=0) res[0][0]=a0;
+  a0=0.;
+  if (res[1]!=0) res[1][0]=a0;
+  if (res[1]!=0) res[1][1]=a0;
+  if (res[1]!=0) res[1][2]=a0;
+  if (res[1]!=0) res[1][3]=a0;
+  if (res[1]!=0) res[1][4]=a0;
+  if (res[1]!=0) res[1][5]=a0;
+  if (res[1]!=0) res[1][6]=a0;
+  a2=4.;
+  a1=(a2*a1);
+  a1=(-a1);
+  if (res[1]!=0) res[1][7]=a1;
+  a2=(a2*a3);
+  a2=(-a2);
+  if (res[1]!=0) res[1][8]=a2;
+  if (res[1]!=0) res[1][9]=a0;
+  if (res[1]!=0) res[1][10]=a0;
+  if (res[1]!=0) res[1][11]=a0;
+  if (res[1]!=0) res[1][12]=a0;
+  if (res[2]!=0) res[2][0]=a0;
+  if (res[2]!=0) res[2][1]=a0;
+  if (res[2]!=0) res[2][2]=a0;
+  if (res[2]!=0) res[2][3]=a0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int quadrotor_h_jac(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f4(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int quadrotor_h_jac_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void quadrotor_h_jac_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void quadrotor_h_jac_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void quadrotor_h_jac_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int quadrotor_h_jac_n_in(void) { return 3;}
+
+CASADI_SYMBOL_EXPORT casadi_int quadrotor_h_jac_n_out(void) { return 3;}
+
+CASADI_SYMBOL_EXPORT casadi_real quadrotor_h_jac_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* quadrotor_h_jac_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "x";
+    case 1: return "u";
+    case 2: return "p";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* quadrotor_h_jac_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "h";
+    case 1: return "dhdx";
+    case 2: return "dhdu";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* quadrotor_h_jac_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s1;
+    case 2: return casadi_s2;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* quadrotor_h_jac_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s5;
+    case 1: return casadi_s6;
+    case 2: return casadi_s7;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int quadrotor_h_jac_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 3;
+  if (sz_res) *sz_res = 3;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int quadrotor_h_jac_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 3*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 3*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);

@@ -311,6 +311,14 @@ pub fn bindings_for(m: &Manifest, runtime: &str) -> String {
     index_module(&mut out, "state", "states", &m.states.iter().collect::<Vec<_>>());
     index_module(&mut out, "input", "inputs", &m.inputs.iter().collect::<Vec<_>>());
     index_module(&mut out, "param", "parameters", &m.parameters.iter().map(|p| &p.name).collect::<Vec<_>>());
+    if !m.constraints.is_empty() {
+        index_module(
+            &mut out,
+            "constraint",
+            "path-constraint rows",
+            &m.constraints.iter().map(|c| &c.name).collect::<Vec<_>>(),
+        );
+    }
 
     for f in &m.functions {
         let ports = |ports: &[manifest::Port]| {
@@ -336,6 +344,22 @@ pub fn bindings_for(m: &Manifest, runtime: &str) -> String {
     }
 
     let defaults = m.parameters.iter().map(|p| format!("{:?}", p.default)).collect::<Vec<_>>().join(", ");
+    let bound = |b: Option<f64>, none: &str| b.map_or_else(|| none.to_string(), |v| format!("{v:?}"));
+    let rows = m
+        .constraints
+        .iter()
+        .map(|c| {
+            format!(
+                "{runtime}::model::ConstraintRow {{ name: {:?}, lower: {}, upper: {}, terminal: {} }}",
+                c.name,
+                bound(c.lower, "f64::NEG_INFINITY"),
+                bound(c.upper, "f64::INFINITY"),
+                c.terminal
+            )
+        })
+        .collect::<Vec<_>>()
+        .join(", ");
+    let constraint_kernel = if m.constraints.is_empty() { "None" } else { "Some(H_JAC)" };
     let _ = writeln!(
         out,
         "\n    /// The `{module}` model: implements [`{runtime}::Model`] over its generated kernels.\n    \
@@ -347,7 +371,9 @@ pub fn bindings_for(m: &Manifest, runtime: &str) -> String {
          const DEFAULT_PARAMETERS: [f64; {np}] = [{defaults}];\n        \
          const SOURCE_SHA256: &'static str = {sha:?};\n        \
          const KERNELS: {runtime}::model::KernelDefs =\n            \
-         {runtime}::model::KernelDefs {{ ode: ODE, ode_jac: ODE_JAC, rk4: RK4, rk4_sens: RK4_SENS }};\n    }}\n\n    \
+         {runtime}::model::KernelDefs {{ ode: ODE, ode_jac: ODE_JAC, rk4: RK4, rk4_sens: RK4_SENS }};\n        \
+         const CONSTRAINTS: &'static [{runtime}::model::ConstraintRow] = &[{rows}];\n        \
+         const CONSTRAINT_KERNEL: Option<FunctionDef> = {constraint_kernel};\n    }}\n\n    \
          /// The compiled kernels of `{module}`, ready to evaluate.\n    \
          pub type Kernels = {runtime}::model::Kernels<{ty}, {nx}, {nu}, {np}>;\n    \
          /// An OCP over `{module}`.\n    pub type Ocp = {runtime}::ocp::Ocp<{nx}, {nu}, {np}>;\n    \

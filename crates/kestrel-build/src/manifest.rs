@@ -14,6 +14,8 @@ pub const CASADI_INT: &str = "long long int";
 pub const CASADI_REAL: &str = "double";
 /// The kernels every model provides, in the order of `kestrel::model::KernelDefs`.
 pub const KERNEL_KINDS: [&str; 4] = ["ode", "ode_jac", "rk4", "rk4_sens"];
+/// The kernel of a model with path constraints: `(x, u, p) -> (h, dh/dx, dh/du)`.
+pub const CONSTRAINT_KIND: &str = "h_jac";
 
 /// One `generated/<model>/manifest.json`.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -37,6 +39,9 @@ pub struct Manifest {
     pub inputs: Vec<String>,
     /// Parameters with their defaults, in order.
     pub parameters: Vec<Parameter>,
+    /// Path-constraint rows, in order (none for a model without them).
+    #[serde(default)]
+    pub constraints: Vec<Constraint>,
     /// The CasADi functions in the C file.
     pub functions: Vec<Function>,
     /// CasADi version that generated the C.
@@ -57,6 +62,20 @@ pub struct Parameter {
     pub name: String,
     /// Default value (finite).
     pub default: f64,
+}
+
+/// One named path-constraint row `lower <= h(x, u, p) <= upper`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Constraint {
+    /// Name.
+    pub name: String,
+    /// Default lower bound; `None` for none.
+    pub lower: Option<f64>,
+    /// Default upper bound; `None` for none.
+    pub upper: Option<f64>,
+    /// Whether the row also holds at the terminal state (then independent of u).
+    pub terminal: bool,
 }
 
 /// One generated CasADi function.
@@ -181,12 +200,32 @@ impl Manifest {
         let (Some(nx_nx), Some(nx_nu)) = (nx.checked_mul(nx), nx.checked_mul(nu)) else {
             return Err(format!("{nx} states and {nu} inputs: the Jacobians have more entries than can be counted"));
         };
-        let expected: [(&str, &[usize], &[usize]); 4] = [
-            ("ode", &[nx, nu, np], &[nx]),
-            ("ode_jac", &[nx, nu, np], &[nx, nx_nx, nx_nu]),
-            ("rk4", &[nx, nu, np, 1], &[nx]),
-            ("rk4_sens", &[nx, nu, np, 1], &[nx, nx_nx, nx_nu]),
+        let nh = self.constraints.len();
+        let (Some(nh_nx), Some(nh_nu)) = (nh.checked_mul(nx), nh.checked_mul(nu)) else {
+            return Err(format!("{nh} constraint rows: the Jacobians have more entries than can be counted"));
+        };
+        for (i, c) in self.constraints.iter().enumerate() {
+            if !is_identifier(&c.name) {
+                return Err(format!("constraints: `{}` is not a lower-case identifier", c.name));
+            }
+            if self.constraints[..i].iter().any(|d| d.name == c.name) {
+                return Err(format!("constraints: `{}` is listed twice", c.name));
+            }
+            let (lower, upper) = (c.lower.unwrap_or(f64::NEG_INFINITY), c.upper.unwrap_or(f64::INFINITY));
+            if lower.is_nan() || upper.is_nan() || lower > upper || lower == f64::INFINITY || upper == f64::NEG_INFINITY
+            {
+                return Err(format!("constraint `{}` has the bounds {lower}..{upper}", c.name));
+            }
+        }
+        let mut expected: Vec<(&str, Vec<usize>, Vec<usize>)> = vec![
+            ("ode", vec![nx, nu, np], vec![nx]),
+            ("ode_jac", vec![nx, nu, np], vec![nx, nx_nx, nx_nu]),
+            ("rk4", vec![nx, nu, np, 1], vec![nx]),
+            ("rk4_sens", vec![nx, nu, np, 1], vec![nx, nx_nx, nx_nu]),
         ];
+        if nh > 0 {
+            expected.push((CONSTRAINT_KIND, vec![nx, nu, np], vec![nh, nh_nx, nh_nu]));
+        }
         for (kind, ins, outs) in expected {
             let mut matching = self.functions.iter().filter(|f| f.kind == kind);
             let (Some(f), None) = (matching.next(), matching.next()) else {
@@ -215,8 +254,12 @@ impl Manifest {
                 return Err(format!("`{}`: port name `{}` is not a lower-case identifier", f.symbol, port.name));
             }
         }
-        if let Some(f) = self.functions.iter().find(|f| !KERNEL_KINDS.contains(&f.kind.as_str())) {
-            return Err(format!("unknown function kind `{}`; this kestrel-build knows {KERNEL_KINDS:?}", f.kind));
+        let known = |kind: &str| KERNEL_KINDS.contains(&kind) || (nh > 0 && kind == CONSTRAINT_KIND);
+        if let Some(f) = self.functions.iter().find(|f| !known(&f.kind)) {
+            return Err(format!(
+                "unknown function kind `{}`; this kestrel-build knows {KERNEL_KINDS:?} and `{CONSTRAINT_KIND}` with constraints",
+                f.kind
+            ));
         }
         Ok(())
     }

@@ -52,7 +52,7 @@ pub mod verify;
 pub use nalgebra;
 
 pub use error::ModelError;
-pub use model::{Kernels, Model, StepSensitivities};
+pub use model::{ConstraintRow, Kernels, Model, PathConstraintValues, StepSensitivities};
 
 /// Includes the model modules that `kestrel-build` wrote into `OUT_DIR`.
 ///

@@ -38,11 +38,56 @@ pub trait Model<const NX: usize, const NU: usize, const NP: usize>: 'static + Se
     const SOURCE_SHA256: &'static str;
     /// The C entry points.
     const KERNELS: KernelDefs;
+    /// Path-constraint rows declared with the model (none by default), in
+    /// the order of [`Model::CONSTRAINT_KERNEL`]'s outputs.
+    const CONSTRAINTS: &'static [ConstraintRow] = &[];
+    /// `(x, u, p) -> (h, dh/dx, dh/du)` of [`Model::CONSTRAINTS`], if any.
+    const CONSTRAINT_KERNEL: Option<FunctionDef> = None;
 
     /// [`Model::DEFAULT_PARAMETERS`] as a vector.
     #[must_use]
     fn default_parameters() -> SVector<f64, NP> {
         SVector::from(Self::DEFAULT_PARAMETERS)
+    }
+}
+
+/// One named path-constraint row `lower <= h(x, u, p) <= upper` of a model;
+/// infinite bounds mean none. The bounds are defaults: an OCP sets its own
+/// per stage.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ConstraintRow {
+    /// Name, for setters and error messages.
+    pub name: &'static str,
+    /// Default lower bound.
+    pub lower: f64,
+    /// Default upper bound.
+    pub upper: f64,
+    /// Whether the row also holds at the terminal state (it does not depend
+    /// on the inputs then).
+    pub terminal: bool,
+}
+
+/// Values of a model's path constraints at one point: `h` and its
+/// Jacobians (column-major, `nh × NX` and `nh × NU`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PathConstraintValues {
+    /// `h(x, u, p)`.
+    pub h: nalgebra::DVector<f64>,
+    /// `dh/dx`.
+    pub dhdx: nalgebra::DMatrix<f64>,
+    /// `dh/du`.
+    pub dhdu: nalgebra::DMatrix<f64>,
+}
+
+impl PathConstraintValues {
+    /// Zeros sized for `nh` rows over `nx` states and `nu` inputs.
+    #[must_use]
+    pub fn new(nh: usize, nx: usize, nu: usize) -> Self {
+        Self {
+            h: nalgebra::DVector::zeros(nh),
+            dhdx: nalgebra::DMatrix::zeros(nh, nx),
+            dhdu: nalgebra::DMatrix::zeros(nh, nu),
+        }
     }
 }
 
@@ -110,6 +155,8 @@ pub struct Kernels<M, const NX: usize, const NU: usize, const NP: usize> {
     ode_jac: CasadiFunction,
     rk4: CasadiFunction,
     rk4_sens: CasadiFunction,
+    /// The path constraints' kernel, for a model that declares rows.
+    h_jac: Option<CasadiFunction>,
     model: PhantomData<fn() -> M>,
 }
 
@@ -195,6 +242,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ke
             ode_jac: CasadiFunction::new(&defs.ode_jac)?,
             rk4: CasadiFunction::new(&defs.rk4)?,
             rk4_sens: CasadiFunction::new(&defs.rk4_sens)?,
+            h_jac: M::CONSTRAINT_KERNEL.as_ref().map(CasadiFunction::new).transpose()?,
             model: PhantomData,
         };
         let expect = |f: &CasadiFunction, ins: &[usize], outs: &[usize]| -> Result<(), ModelError> {
@@ -214,6 +262,17 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ke
         expect(&kernels.ode_jac, &[NX, NU, NP], &[NX, NX * NX, NX * NU])?;
         expect(&kernels.rk4, &[NX, NU, NP, 1], &[NX])?;
         expect(&kernels.rk4_sens, &[NX, NU, NP, 1], &[NX, NX * NX, NX * NU])?;
+        let nh = M::CONSTRAINTS.len();
+        match &kernels.h_jac {
+            Some(h_jac) => expect(h_jac, &[NX, NU, NP], &[nh, nh * NX, nh * NU])?,
+            None if nh > 0 => {
+                return Err(ModelError::Manifest {
+                    function: M::NAME,
+                    detail: format!("{nh} constraint rows but no constraint kernel"),
+                });
+            }
+            None => {}
+        }
         Ok(kernels)
     }
 
@@ -298,6 +357,42 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ke
         check_output(&self.rk4_sens, 0, out.x_next.as_slice())?;
         check_output(&self.rk4_sens, 1, out.a.as_slice())?;
         check_output(&self.rk4_sens, 2, out.b.as_slice())
+    }
+
+    /// The path constraints `h(x, u, p)` and their Jacobians into `out`,
+    /// sized by [`PathConstraintValues::new`] for `M`.
+    ///
+    /// # Errors
+    /// [`ModelError::Manifest`] if `M` declares no rows or `out` has other
+    /// sizes; non-finite inputs or outputs, or a CasADi failure.
+    pub fn constraints_into(
+        &mut self,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        p: &SVector<f64, NP>,
+        out: &mut PathConstraintValues,
+    ) -> Result<(), ModelError> {
+        check_inputs(x, u, p)?;
+        let nh = M::CONSTRAINTS.len();
+        let Some(h_jac) = self.h_jac.as_mut() else {
+            return Err(ModelError::Manifest {
+                function: M::NAME,
+                detail: "the model declares no path constraints".into(),
+            });
+        };
+        if out.h.len() != nh || out.dhdx.shape() != (nh, NX) || out.dhdu.shape() != (nh, NU) {
+            return Err(ModelError::Manifest {
+                function: h_jac.symbol(),
+                detail: format!("output buffers sized for {} rows, the model has {nh}", out.h.len()),
+            });
+        }
+        h_jac.eval(
+            &[x.as_slice(), u.as_slice(), p.as_slice()],
+            &mut [out.h.as_mut_slice(), out.dhdx.as_mut_slice(), out.dhdu.as_mut_slice()],
+        )?;
+        check_output(h_jac, 0, out.h.as_slice())?;
+        check_output(h_jac, 1, out.dhdx.as_slice())?;
+        check_output(h_jac, 2, out.dhdu.as_slice())
     }
 
     /// One RK4 step with its sensitivities.

@@ -23,6 +23,7 @@
 
 use nalgebra::{DMatrix, DVector, SMatrix, SVector};
 
+use crate::model::ConstraintRow;
 use crate::qp::QpDims;
 pub use crate::qp::{SoftRow, SoftRows};
 
@@ -157,6 +158,9 @@ pub struct OcpDims {
     pub idxbx: Vec<usize>,
     /// General linear constraints per stage.
     pub ng: usize,
+    /// The model's path-constraint rows the OCP uses ([`Ocp::with_constraints`]);
+    /// in the QP they follow the `ng` linear rows, and they are its terminal rows.
+    pub nh: usize,
     /// Rows that may be violated at a price ([`Ocp::with_soft_rows`]).
     pub soft: SoftRows,
 }
@@ -165,7 +169,12 @@ impl OcpDims {
     /// The QP dimensions of the OCP (one QP row per OCP row).
     #[must_use]
     pub fn qp_dims(&self) -> QpDims {
-        QpDims { ng: self.ng, soft: self.soft.clone(), ..QpDims::new(self.horizon, self.idxbx.clone()) }
+        QpDims {
+            ng: self.ng + self.nh,
+            ng_e: self.nh,
+            soft: self.soft.clone(),
+            ..QpDims::new(self.horizon, self.idxbx.clone())
+        }
     }
 }
 
@@ -222,6 +231,10 @@ pub struct Ocp<const NX: usize, const NU: usize, const NP: usize> {
     ug: Vec<DVector<f64>>,
     /// Penalties per stage, in the order of [`QpDims::soft_rows`].
     penalties: Vec<Vec<SoftPenalty>>,
+    /// The path-constraint rows and their bounds per stage, k = 0..N.
+    constraint_rows: &'static [ConstraintRow],
+    lh: Vec<DVector<f64>>,
+    uh: Vec<DVector<f64>>,
     // Derived from the weights: Gauss-Newton blocks (exact for LS costs)
     // and the reference gradients, so a linearisation is fixed-size work.
     hess: CostBlocks<NX, NU>,
@@ -293,7 +306,7 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
         vu.view_mut((NX, 0), (NU, NU)).fill_with_identity();
         let inf = f64::INFINITY;
         let mut ocp = Self {
-            dims: OcpDims { horizon, step, ny, ny_e, idxbx, ng, soft: SoftRows::default() },
+            dims: OcpDims { horizon, step, ny, ny_e, idxbx, ng, nh: 0, soft: SoftRows::default() },
             vx,
             vu,
             w: DMatrix::identity(ny, ny),
@@ -312,6 +325,9 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
             lg: vec![DVector::from_element(ng, -inf); horizon],
             ug: vec![DVector::from_element(ng, inf); horizon],
             penalties: vec![Vec::new(); horizon + 1],
+            constraint_rows: &[],
+            lh: vec![DVector::zeros(0); horizon + 1],
+            uh: vec![DVector::zeros(0); horizon + 1],
             hess: CostBlocks { Q: SMatrix::zeros(), S: SMatrix::zeros(), R: SMatrix::zeros(), Q_e: SMatrix::zeros() },
             grad_ref: vec![(SVector::zeros(), SVector::zeros()); horizon],
             grad_ref_e: SVector::zeros(),
@@ -329,6 +345,102 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
         &self.dims
     }
 
+    /// Uses the model's path-constraint rows (`M::CONSTRAINTS`), with their
+    /// default bounds on stages 1..N-1 and, for rows marked terminal, at
+    /// stage N; stage 0 gets none (x0 is fixed). In the QP and in
+    /// [`SoftRows::general`] they are the general rows `ng..ng + nh`, and
+    /// the terminal rows `0..nh` ([`SoftRows::general_e`]). Structural: call
+    /// it before building the solver.
+    ///
+    /// # Errors
+    /// [`OcpError::Invalid`] for a model without rows or if soft rows are
+    /// already declared (declare them after this).
+    pub fn with_constraints(mut self, rows: &'static [ConstraintRow]) -> Result<Self, OcpError> {
+        if rows.is_empty() {
+            return Err(OcpError::Invalid {
+                field: "constraints",
+                reason: "the model declares no path constraints".into(),
+            });
+        }
+        if self.dims.soft != SoftRows::default() {
+            return Err(OcpError::Invalid {
+                field: "constraints",
+                reason: "declare the soft rows after the path constraints".into(),
+            });
+        }
+        let n = self.dims.horizon;
+        let inf = f64::INFINITY;
+        let bounds = |side: fn(&ConstraintRow) -> f64, none: f64| -> Vec<DVector<f64>> {
+            (0..=n)
+                .map(|k| {
+                    DVector::from_iterator(
+                        rows.len(),
+                        rows.iter().map(|r| if active(k, n, r) { side(r) } else { none }),
+                    )
+                })
+                .collect()
+        };
+        self.lh = bounds(|r| r.lower, -inf);
+        self.uh = bounds(|r| r.upper, inf);
+        self.constraint_rows = rows;
+        self.dims.nh = rows.len();
+        Ok(self)
+    }
+
+    /// The path-constraint rows in use (empty without [`Ocp::with_constraints`]).
+    #[must_use]
+    pub fn constraint_rows(&self) -> &'static [ConstraintRow] {
+        self.constraint_rows
+    }
+
+    /// The index of the path-constraint row called `name`.
+    ///
+    /// # Errors
+    /// [`OcpError::Invalid`] naming the rows that exist.
+    pub fn constraint_index(&self, name: &str) -> Result<usize, OcpError> {
+        self.constraint_rows.iter().position(|r| r.name == name).ok_or_else(|| OcpError::Invalid {
+            field: "constraint",
+            reason: format!(
+                "no path constraint named `{name}`; the OCP has {:?}",
+                self.constraint_rows.iter().map(|r| r.name).collect::<Vec<_>>()
+            ),
+        })
+    }
+
+    /// Sets the bounds of path-constraint row `row` at stage `k` (0..=N;
+    /// infinite means none).
+    ///
+    /// # Errors
+    /// Stage or row out of range, NaN or `lower > upper`, naming the row.
+    pub fn set_constraint_bounds(&mut self, k: usize, row: usize, lower: f64, upper: f64) -> Result<(), OcpError> {
+        self.check_stage("constraint bounds", k, self.dims.horizon)?;
+        let Some(r) = self.constraint_rows.get(row) else {
+            return Err(OcpError::Invalid {
+                field: "constraint",
+                reason: format!("row {row} is beyond the {} path constraints", self.dims.nh),
+            });
+        };
+        check_bounds(r.name, Some(k), &[lower], &[upper])?;
+        if k == self.dims.horizon && !r.terminal && (lower.is_finite() || upper.is_finite()) {
+            return Err(OcpError::Invalid {
+                field: "constraint",
+                reason: format!("`{}` is not a terminal row (it may depend on the inputs)", r.name),
+            });
+        }
+        self.lh[k][row] = lower;
+        self.uh[k][row] = upper;
+        Ok(())
+    }
+
+    /// Bounds of the path constraints at stage `k`.
+    ///
+    /// # Panics
+    /// If `k` is beyond stage N.
+    #[must_use]
+    pub fn constraint_bounds(&self, k: usize) -> (&DVector<f64>, &DVector<f64>) {
+        (&self.lh[k], &self.uh[k])
+    }
+
     /// Declares which rows are soft (the same at every stage where the row
     /// exists); their penalties start at zero, set them with
     /// [`Ocp::set_soft_penalty`]. This fixes the structure, so it comes
@@ -339,9 +451,6 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
     /// beyond NU, a state bound beyond `idxbx`, a general row beyond `ng`)
     /// or a row named twice.
     pub fn with_soft_rows(mut self, soft: SoftRows) -> Result<Self, OcpError> {
-        if !soft.general_e.is_empty() {
-            return Err(OcpError::Invalid { field: "soft", reason: "this OCP has no terminal general rows".into() });
-        }
         let dims = QpDims { soft, ..self.dims.qp_dims() };
         dims.validate(NX, NU).map_err(|e| OcpError::Invalid { field: "soft", reason: e.to_string() })?;
         self.penalties = (0..=self.dims.horizon).map(|k| vec![SoftPenalty::default(); dims.soft_count(k)]).collect();
@@ -400,16 +509,13 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
     #[must_use]
     pub fn soft_cost(&self, k: usize, x: &SVector<f64, NX>, u: Option<&SVector<f64, NU>>) -> (f64, f64) {
         let (mut cost, mut largest) = (0.0, 0.0f64);
-        let soft = &self.dims.soft;
-        let path = k < self.dims.horizon;
-        let rows = soft
-            .input
-            .iter()
-            .filter(|_| path)
-            .map(|&j| SoftRow::Input(j))
-            .chain(soft.state.iter().filter(|_| k > 0).map(|&b| SoftRow::State(b)))
-            .chain(soft.general.iter().filter(|_| path).map(|&g| SoftRow::General(g)));
+        let rows = self.dims.soft.at_stage(k, self.dims.horizon);
         for (row, p) in rows.zip(&self.penalties[k]) {
+            // Path-constraint rows (and all terminal general rows) are priced
+            // by the solver, which evaluates them.
+            if matches!(row, SoftRow::General(g) if g >= self.dims.ng || k == self.dims.horizon) {
+                continue;
+            }
             let (v, lb, ub) = match row {
                 SoftRow::Input(j) => (u.map_or(0.0, |u| u[j]), self.lbu[k][j], self.ubu[k][j]),
                 SoftRow::State(b) => (x[self.dims.idxbx[b]], self.lbx[k][b], self.ubx[k][b]),
@@ -854,6 +960,11 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
         }
         g
     }
+}
+
+/// Whether a path-constraint row is imposed by default at stage `k` of `n`.
+fn active(k: usize, n: usize, row: &ConstraintRow) -> bool {
+    k > 0 && (k < n || row.terminal)
 }
 
 fn check_nonnegative(field: &'static str, values: &[f64]) -> Result<(), OcpError> {

@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 use nalgebra::{DMatrix, DVector, SVector};
 
 use crate::error::ModelError;
-use crate::model::{Kernels, Model, StepSensitivities};
+use crate::model::{Kernels, Model, PathConstraintValues, StepSensitivities};
 use crate::ocp::{CostScratch, Ocp, OcpError, check_finite};
 #[cfg(feature = "clarabel")]
 use crate::qp::clarabel::{ClarabelQp, ClarabelSettings};
@@ -239,6 +239,10 @@ pub struct Solver<M, const NX: usize, const NU: usize, const NP: usize> {
     trial_x: Vec<SVector<f64, NX>>,
     trial_u: Vec<SVector<f64, NU>>,
     cost_scratch: CostScratch,
+    /// The path constraints at one point, and the price of the soft ones at
+    /// the last linearisation point.
+    constraint_values: PathConstraintValues,
+    constraint_price: f64,
     prepared: bool,
     last_residuals: Residuals,
 }
@@ -266,6 +270,13 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     ) -> Result<Self, SolverError> {
         settings.validate()?;
         let kernels = Kernels::new().map_err(|source| SolverError::Model { stage: 0, source })?;
+        let nh = ocp.dims().nh;
+        if nh > 0 && ocp.constraint_rows() != M::CONSTRAINTS {
+            return Err(SolverError::Settings(format!(
+                "the OCP uses {nh} path-constraint rows that are not those of model `{}`",
+                M::NAME
+            )));
+        }
         let dims = qp_dims(&ocp);
         let mut qp = OcpQp::new(dims.clone());
         copy_general_constraints(&mut qp, &ocp);
@@ -284,6 +295,8 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             trial_x: vec![SVector::zeros(); n + 1],
             trial_u: vec![SVector::zeros(); n],
             cost_scratch: ocp.cost_scratch(),
+            constraint_values: PathConstraintValues::new(ocp.dims().nh, NX, NU),
+            constraint_price: 0.0,
             prepared: false,
             last_residuals: Residuals::default(),
             ocp,
@@ -392,7 +405,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     /// The objective (acados' convention) at the current iterate.
     #[must_use]
     pub fn cost(&self) -> f64 {
-        self.ocp.cost(&self.x, &self.u)
+        self.ocp.cost(&self.x, &self.u) + self.constraint_price
     }
 
     /// Sets the initial guess; the multipliers are reset to zero.
@@ -455,8 +468,13 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         shift_nodes(&mut self.mult.pi, theta);
         shift_nodes(&mut self.mult.lam_lbu, theta);
         shift_nodes(&mut self.mult.lam_ubu, theta);
-        for nodes in [&mut self.mult.lam_lbx, &mut self.mult.lam_ubx, &mut self.mult.lam_lg, &mut self.mult.lam_ug] {
+        let n = self.ocp.horizon();
+        for nodes in [&mut self.mult.lam_lbx, &mut self.mult.lam_ubx] {
             shift_dynamic_nodes(nodes, theta);
+        }
+        // The general rows of stages 0..N-1; the terminal rows differ.
+        for nodes in [&mut self.mult.lam_lg, &mut self.mult.lam_ug] {
+            shift_dynamic_nodes(&mut nodes[..n], theta);
         }
         self.invalidate_prepared();
         Ok(())
@@ -519,7 +537,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         let (lbu, ubu) = self.ocp.input_bounds(k);
         qp.lbu[k] = lbu - u;
         qp.ubu[k] = ubu - u;
-        let ng = qp.dims.ng;
+        let ng = self.ocp.dims().ng;
         if ng > 0 {
             let (c, d) = self.ocp.general_constraints();
             let (lg, ug) = self.ocp.general_bounds(k);
@@ -529,6 +547,41 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                 qp.ug[k][g] = ug[g] - value;
             }
         }
+        if self.ocp.dims().nh > 0 {
+            self.linearize_constraints(k, &x, &u, &p)?;
+        }
+        Ok(())
+    }
+
+    /// The path constraints of stage `k` (k = N: the terminal rows, with
+    /// u = 0, on which they do not depend) into the QP's rows after the
+    /// linear ones, and their soft price at the iterate.
+    fn linearize_constraints(
+        &mut self,
+        k: usize,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        p: &SVector<f64, NP>,
+    ) -> Result<(), SolverError> {
+        let cv = &mut self.constraint_values;
+        self.kernels.constraints_into(x, u, p, cv).map_err(|source| SolverError::Model { stage: k, source })?;
+        let (qp, n) = (&mut self.qp, self.ocp.horizon());
+        let first = if k < n { self.ocp.dims().ng } else { 0 };
+        let (lh, uh) = self.ocp.constraint_bounds(k);
+        for i in 0..cv.h.len() {
+            let row = first + i;
+            for j in 0..NX {
+                qp.C[k][(row, j)] = cv.dhdx[(i, j)];
+            }
+            if k < n {
+                for j in 0..NU {
+                    qp.D[k][(row, j)] = cv.dhdu[(i, j)];
+                }
+            }
+            qp.lg[k][row] = lh[i] - cv.h[i];
+            qp.ug[k][row] = uh[i] - cv.h[i];
+        }
+        self.constraint_price += constraint_price(&self.ocp, k, first, &cv.h);
         Ok(())
     }
 
@@ -543,15 +596,20 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     /// Builds the whole QP at the current iterate (everything but x̂).
     fn linearize(&mut self) -> Result<(), SolverError> {
         let n = self.ocp.horizon();
+        self.constraint_price = 0.0;
+        // The general rows may have changed through `ocp_mut()` since the
+        // last linearisation (the path-constraint rows follow them).
+        copy_general_constraints(&mut self.qp, &self.ocp);
+        if self.ocp.dims().nh > 0 {
+            let (x, p) = (self.x[n], *self.ocp.parameters(n - 1));
+            self.linearize_constraints(n, &x, &SVector::zeros(), &p)?;
+        }
         for k in 0..n {
             self.linearize_stage(k)?;
         }
         for k in 1..=n {
             self.linearize_state_bounds(k);
         }
-        // The general rows may have changed through `ocp_mut()` since the
-        // last linearisation.
-        copy_general_constraints(&mut self.qp, &self.ocp);
         for k in 0..=n {
             for (i, p) in self.ocp.soft_penalties(k).iter().enumerate() {
                 (self.qp.zl[k][i], self.qp.zu[k][i]) = (p.l1_lower, p.l1_upper);
@@ -605,6 +663,17 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                     bound(qp.lg[k][g], qp.ug[k][g], m.lam_lg[k][g], m.lam_ug[k][g], is_soft, &mut res);
                 }
                 res.stat = res.stat.max(gu.amax());
+            }
+            if k == n {
+                // The terminal rows.
+                for g in 0..qp.dims.ng_e {
+                    let dlam = m.lam_ug[k][g] - m.lam_lg[k][g];
+                    for j in 0..NX {
+                        gx[j] += qp.C[k][(g, j)] * dlam;
+                    }
+                    let is_soft = soft.general_e.contains(&g);
+                    bound(qp.lg[k][g], qp.ug[k][g], m.lam_lg[k][g], m.lam_ug[k][g], is_soft, &mut res);
+                }
             }
             if k > 0 {
                 gx -= m.pi[k - 1];
@@ -751,7 +820,27 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                 infeas += outside(general_row_value(c, d, g, &xs[k], &us[k]), lg[g], ug[g], soft.general.contains(&g));
             }
         }
-        Ok((self.ocp.cost_with(xs, us, &mut self.cost_scratch), infeas))
+        let mut price = 0.0;
+        if self.ocp.dims().nh > 0 {
+            let (ng, cv) = (self.ocp.dims().ng, &mut self.constraint_values);
+            for k in 0..=n {
+                let (u, p, first) = if k < n {
+                    (us[k], *self.ocp.parameters(k), ng)
+                } else {
+                    (SVector::zeros(), *self.ocp.parameters(n - 1), 0)
+                };
+                self.kernels
+                    .constraints_into(&xs[k], &u, &p, cv)
+                    .map_err(|source| SolverError::Model { stage: k, source })?;
+                let (lh, uh) = self.ocp.constraint_bounds(k);
+                let general = if k < n { &soft.general } else { &soft.general_e };
+                for (i, &h) in cv.h.iter().enumerate() {
+                    infeas += outside(h, lh[i], uh[i], general.contains(&(first + i)));
+                }
+                price += constraint_price(&self.ocp, k, first, &cv.h);
+            }
+        }
+        Ok((self.ocp.cost_with(xs, us, &mut self.cost_scratch) + price, infeas))
     }
 
     fn line_search(&mut self) -> Result<f64, SolverError> {
@@ -923,6 +1012,30 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
 }
 
 /// `C[g,:] x + D[g,:] u`, general constraint row `g` at `(x, u)`.
+/// The price of the soft path-constraint rows of stage `k` at the values `h`
+/// (rows `first..` of the stage's general rows).
+fn constraint_price<const NX: usize, const NU: usize, const NP: usize>(
+    ocp: &Ocp<NX, NU, NP>,
+    k: usize,
+    first: usize,
+    h: &DVector<f64>,
+) -> f64 {
+    let dims = ocp.dims();
+    if dims.soft.general.is_empty() && dims.soft.general_e.is_empty() {
+        return 0.0;
+    }
+    let (lh, uh) = ocp.constraint_bounds(k);
+    let mut price = 0.0;
+    for (row, penalty) in dims.soft.at_stage(k, dims.horizon).zip(ocp.soft_penalties(k)) {
+        let SoftRow::General(g) = row else { continue };
+        let Some(i) = g.checked_sub(first).filter(|&i| i < h.len()) else { continue };
+        let (below, above) = ((lh[i] - h[i]).max(0.0), (h[i] - uh[i]).max(0.0));
+        price += penalty.l1_lower * below + 0.5 * penalty.l2_lower * below * below;
+        price += penalty.l1_upper * above + 0.5 * penalty.l2_upper * above * above;
+    }
+    price
+}
+
 /// The QP dimensions of an OCP.
 fn qp_dims<const NX: usize, const NU: usize, const NP: usize>(ocp: &Ocp<NX, NU, NP>) -> QpDims {
     ocp.dims().qp_dims()
@@ -933,14 +1046,15 @@ fn copy_general_constraints<const NX: usize, const NU: usize, const NP: usize>(
     qp: &mut OcpQp<NX, NU>,
     ocp: &Ocp<NX, NU, NP>,
 ) {
-    if qp.dims.ng == 0 {
+    let (c, d) = ocp.general_constraints();
+    let (n, ng) = (qp.horizon(), ocp.dims().ng);
+    if ng == 0 {
         return;
     }
-    let (c, d) = ocp.general_constraints();
-    let n = qp.horizon();
+    // The first `ng` rows; the path constraints follow them.
     for (ck, dk) in qp.C[..n].iter_mut().zip(&mut qp.D) {
-        ck.copy_from(c);
-        dk.copy_from(d);
+        ck.view_mut((0, 0), (ng, NX)).copy_from(c);
+        dk.view_mut((0, 0), (ng, NU)).copy_from(d);
     }
 }
 

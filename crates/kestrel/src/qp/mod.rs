@@ -71,6 +71,19 @@ pub struct SoftRows {
     pub general_e: Vec<usize>,
 }
 
+impl SoftRows {
+    /// The soft rows of stage `k` of a horizon `n`, in the order of the
+    /// stage's penalty and slack vectors: soft inputs (k < N), soft state
+    /// bounds (k > 0), soft general rows (the terminal ones at k = N).
+    pub fn at_stage(&self, k: usize, n: usize) -> impl Iterator<Item = SoftRow> + '_ {
+        let (path, after_start) = (k < n, k > 0);
+        let input = self.input.iter().filter(move |_| path).map(|&j| SoftRow::Input(j));
+        let state = self.state.iter().filter(move |_| after_start).map(|&b| SoftRow::State(b));
+        let general = if path { &self.general } else { &self.general_e };
+        input.chain(state).chain(general.iter().map(|&g| SoftRow::General(g)))
+    }
+}
+
 /// Which kind of row a soft row of a stage is, and its index in its kind.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SoftRow {
@@ -99,11 +112,7 @@ impl QpDims {
     /// vectors: soft inputs (k < N), soft state bounds (k > 0), soft
     /// general rows.
     pub fn soft_rows(&self, k: usize) -> impl Iterator<Item = SoftRow> + '_ {
-        let (path, after_start) = (k < self.n, k > 0);
-        let input = self.soft.input.iter().filter(move |_| path).map(|&j| SoftRow::Input(j));
-        let state = self.soft.state.iter().filter(move |_| after_start).map(|&b| SoftRow::State(b));
-        let general = if path { &self.soft.general } else { &self.soft.general_e };
-        input.chain(state).chain(general.iter().map(|&g| SoftRow::General(g)))
+        self.soft.at_stage(k, self.n)
     }
 
     /// Whether any row is soft.

@@ -280,6 +280,12 @@ impl Rows {
     }
 }
 
+/// The largest barrier weight `λ/t` in the Newton matrix: a slack that
+/// reached zero would give an infinite weight; a huge finite one fixes the
+/// row just as well. (Capping it far lower, at 1e12, leaves the Newton
+/// directions too inexact to reach the default tolerances.)
+const MAX_WEIGHT: f64 = 1e20;
+
 /// The largest step fraction: `1 − μ` rounds to 1 for μ < 1e-16, and a
 /// step all the way to the boundary leaves a zero slack (0/0 next).
 const MAX_STEP_FRACTION: f64 = 1.0 - 1e-10;
@@ -737,22 +743,22 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             for r in 0..rows.len() {
                 // A slack that reached zero would give an infinite weight; a
                 // huge finite one fixes the row just as well.
-                rows.weight_l[r] = if rows.has_lb[r] { (rows.lam_l[r] / rows.t_l[r]).min(1e20) } else { 0.0 };
-                rows.weight_u[r] = if rows.has_ub[r] { (rows.lam_u[r] / rows.t_u[r]).min(1e20) } else { 0.0 };
+                rows.weight_l[r] = if rows.has_lb[r] { (rows.lam_l[r] / rows.t_l[r]).min(MAX_WEIGHT) } else { 0.0 };
+                rows.weight_u[r] = if rows.has_ub[r] { (rows.lam_u[r] / rows.t_u[r]).min(MAX_WEIGHT) } else { 0.0 };
             }
             if rows.any_soft() {
                 rows.hess_l.copy_from_slice(&rows.weight_l);
                 rows.hess_u.copy_from_slice(&rows.weight_u);
                 for r in 0..rows.len() {
                     if rows.soft_l[r] {
-                        let ws = (rows.nu_l[r] / rows.s_l[r]).min(1e20);
+                        let ws = (rows.nu_l[r] / rows.s_l[r]).min(MAX_WEIGHT);
                         let (w, curvature) = (rows.weight_l[r], rows.big_z_l[r] + ws);
                         rows.ws_l[r] = ws;
                         rows.den_l[r] = curvature + w;
                         rows.hess_l[r] = if w > 0.0 { w * curvature / (curvature + w) } else { 0.0 };
                     }
                     if rows.soft_u[r] {
-                        let ws = (rows.nu_u[r] / rows.s_u[r]).min(1e20);
+                        let ws = (rows.nu_u[r] / rows.s_u[r]).min(MAX_WEIGHT);
                         let (w, curvature) = (rows.weight_u[r], rows.big_z_u[r] + ws);
                         rows.ws_u[r] = ws;
                         rows.den_u[r] = curvature + w;
