@@ -226,3 +226,46 @@ fn a_closed_loop_step_allocates_nothing() {
     assert!(checked.unwrap().normalised);
     assert_eq!(during, 0, "the attitude check allocated");
 }
+
+/// Soft rows and a path constraint (the soft tilt row, soft thrust bounds)
+/// through SQP with the line search, RTI and shifting: no allocation either.
+#[test]
+fn soft_rows_and_path_constraints_allocate_nothing() {
+    use kestrel::Model;
+    use kestrel::ocp::{SoftPenalty, SoftRow, SoftRows};
+    let spec = BenchmarkSpec::builtin();
+    let config = QuadrotorOcpConfig::from_spec(&spec);
+    let rows = <quadrotor::Quadrotor as Model<13, 4, { quadrotor::NP }>>::CONSTRAINTS;
+    let soft =
+        SoftRows { input: vec![quadrotor::input::FZ], general: vec![0], general_e: vec![0], ..SoftRows::default() };
+    let mut ocp = config.build().unwrap().with_constraints(rows).unwrap().with_soft_rows(soft).unwrap();
+    ocp.set_all_soft_penalties(SoftRow::General(0), SoftPenalty::both_sides(100.0, 1000.0)).unwrap();
+    ocp.set_all_soft_penalties(SoftRow::Input(quadrotor::input::FZ), SoftPenalty::both_sides(10.0, 100.0)).unwrap();
+    let settings = SqpSettings { line_search: true, ..SqpSettings::default() };
+    let mut solver = quadrotor::Solver::with_riccati(ocp, settings).unwrap();
+    let mut x0 = SVector::<f64, 13>::zeros();
+    x0[quadrotor::state::QW] = 1.0;
+    solver.set_constant_guess(&x0, &SVector::from(config.hover_input())).unwrap();
+    COUNTED.with(|c| c.set(true));
+    let before = allocations();
+    let mut iterations = 0;
+    for step in 0..40 {
+        // Tilted starts, so the tilt row is near its limit.
+        x0[quadrotor::state::QW] = (0.5f64).cos();
+        x0[quadrotor::state::QX] = (0.5f64).sin() * (step as f64).cos();
+        x0[quadrotor::state::QY] = (0.5f64).sin() * (step as f64).sin();
+        if step % 2 == 0 {
+            solver.ocp_mut().set_x0(x0.as_slice()).unwrap();
+            iterations += solver.solve().unwrap().sqp_iterations;
+        } else {
+            solver.prepare().unwrap();
+            solver.feedback(x0.as_slice()).unwrap();
+        }
+        solver.shift(0.01).unwrap();
+    }
+    let during = allocations() - before;
+    COUNTED.with(|c| c.set(false));
+    println!("{iterations} SQP iterations with soft rows and the tilt row: {during} allocations");
+    assert!(iterations >= 20);
+    assert_eq!(during, 0, "soft rows or path constraints allocated");
+}
