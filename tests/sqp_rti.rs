@@ -823,18 +823,7 @@ fn active_state_and_general_constraints_hold_at_the_solution() {
     // Full steps and the line search (whose merit counts the state and
     // general rows too) reach the same constrained optimum.
     for line_search in [false, true] {
-        let mut ocp = constrained_ocp(&instance, vec![state::PZ], 1);
-        let mut d = [0.0; NU];
-        d[input::FZ] = 1.0;
-        ocp.set_general_constraints(&[0.0; NX], &d).unwrap();
-        for k in 1..=n {
-            ocp.set_state_bounds(k, &[-INF], &[cap]).unwrap();
-        }
-        for k in 0..n {
-            ocp.set_general_bounds(k, &[-INF], &[0.3]).unwrap();
-        }
-        let mut solver = constrained_solver(ocp, &instance, SqpSettings { line_search, ..tight() });
-        let report = solver.solve().unwrap();
+        let (solver, report) = capped_solution(&instance, cap, None, "clarabel", line_search).unwrap();
         assert_eq!(report.status, SqpStatus::Converged, "line search {line_search}: {report:?}");
         assert!(report.residuals.max() <= 1e-10);
         let top = solver.states().iter().map(|x| x[state::PZ]).fold(-INF, f64::max);
