@@ -76,7 +76,18 @@ impl QuadrotorOcpConfig {
     /// # Errors
     /// Any [`OcpError`] from the numbers.
     pub fn build(&self) -> Result<quadrotor::Ocp, OcpError> {
-        let mut ocp = quadrotor::Ocp::new(self.horizon, self.step, &self.params, Vec::new(), 0)?;
+        let ocp = quadrotor::Ocp::new(self.horizon, self.step, &self.params, Vec::new(), 0)?;
+        let mut ocp = self.with_cost(ocp)?;
+        ocp.set_all_input_bounds(&self.lbu, &self.ubu)?;
+        Ok(ocp)
+    }
+
+    /// `ocp` with this problem's cost: the terminal selection and weights
+    /// and the stage weights.
+    ///
+    /// # Errors
+    /// An [`OcpError`] for invalid weights.
+    pub fn with_cost(&self, mut ocp: quadrotor::Ocp) -> Result<quadrotor::Ocp, OcpError> {
         let mut vx_e = [0.0; NY_E * quadrotor::NX];
         for (row, &state) in TERMINAL_STATES.iter().enumerate() {
             vx_e[state * NY_E + row] = 1.0; // column-major
@@ -87,7 +98,6 @@ impl QuadrotorOcpConfig {
         }
         ocp.set_terminal_cost(NY_E, &vx_e, &w_e)?;
         ocp.set_weight_diag(&self.w_diag)?;
-        ocp.set_all_input_bounds(&self.lbu, &self.ubu)?;
         Ok(ocp)
     }
 
@@ -253,5 +263,129 @@ pub fn reference_signal(traj: &Trajectory) -> impl Fn(f64, &mut [f64]) + '_ {
         out[0..3].copy_from_slice(r.as_slice());
         out[3..6].copy_from_slice(v.as_slice());
         out[6..10].copy_from_slice(q.as_slice());
+    }
+}
+
+/// `data/benchmark/constrained.toml`, the constrained variant of the OCP.
+const CONSTRAINED_TOML: &str = include_str!("../data/benchmark/constrained.toml");
+
+/// The sections of `constrained.toml` (unknown keys are errors).
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ConstrainedSpec {
+    inputs: ConstrainedInputs,
+    tilt: SoftLimit,
+    floor: SoftLimit,
+    /// The objective's conventions, stated in comments; no keys are read.
+    #[serde(default, rename = "objective")]
+    _objective: toml::Table,
+}
+
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ConstrainedInputs {
+    per_rotor_thrust: String,
+}
+
+/// A soft lower limit: the tilt (`tilt_max_deg`) or the floor (`z_min`).
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SoftLimit {
+    tilt_max_deg: Option<f64>,
+    z_min: Option<f64>,
+    soft_l1: f64,
+    soft_l2: f64,
+}
+
+/// The constrained variant of the benchmark OCP: the nominal problem with
+/// the exact rotor limits `0 <= (M^-1 u)_i <= F_max` as hard linear rows
+/// instead of the rotor box, a soft tilt limit (the model's `tilt` row) and
+/// a soft floor `z >= z_min`, both on stages 1..N with lower-side penalties
+/// that are not scaled by the step.
+#[derive(Debug, Clone)]
+pub struct ConstrainedOcpConfig {
+    /// The nominal problem (its input box is not used).
+    pub base: QuadrotorOcpConfig,
+    /// `u = [fz, tx, ty, tz]` to rotor thrusts.
+    pub inverse_mixer: kestrel::nalgebra::Matrix4<f64>,
+    /// Largest thrust of one rotor (N).
+    pub f_max: f64,
+    /// `cos(tilt_max)`: the tilt row's lower bound.
+    pub tilt_cos: f64,
+    /// The tilt row's penalties (lower side).
+    pub tilt_penalty: kestrel::ocp::SoftPenalty,
+    /// The floor (m).
+    pub z_min: f64,
+    /// The floor's penalties (lower side).
+    pub floor_penalty: kestrel::ocp::SoftPenalty,
+}
+
+impl ConstrainedOcpConfig {
+    /// The variant of `spec` described by the built-in `constrained.toml`.
+    ///
+    /// # Errors
+    /// A message if the file does not parse or holds what this code does
+    /// not implement (per-rotor limits other than hard).
+    pub fn from_spec(spec: &BenchmarkSpec) -> Result<Self, String> {
+        Self::from_toml(spec, CONSTRAINED_TOML)
+    }
+
+    /// The variant of `spec` described by `text` (a `constrained.toml`).
+    ///
+    /// # Errors
+    /// As [`ConstrainedOcpConfig::from_spec`].
+    pub fn from_toml(spec: &BenchmarkSpec, text: &str) -> Result<Self, String> {
+        let parsed: ConstrainedSpec = toml::from_str(text).map_err(|e| format!("constrained.toml: {e}"))?;
+        if parsed.inputs.per_rotor_thrust != "hard" {
+            return Err(format!(
+                "constrained.toml: per_rotor_thrust = {:?}; only \"hard\" is implemented",
+                parsed.inputs.per_rotor_thrust
+            ));
+        }
+        let tilt_max = parsed.tilt.tilt_max_deg.ok_or("constrained.toml: [tilt] needs tilt_max_deg")?;
+        let z_min = parsed.floor.z_min.ok_or("constrained.toml: [floor] needs z_min")?;
+        let lower = |limit: &SoftLimit| kestrel::ocp::SoftPenalty {
+            l1_lower: limit.soft_l1,
+            l2_lower: limit.soft_l2,
+            ..kestrel::ocp::SoftPenalty::default()
+        };
+        Ok(Self {
+            base: QuadrotorOcpConfig::from_spec(spec),
+            inverse_mixer: spec.vehicle.inverse_mixer(),
+            f_max: spec.vehicle.f_max(),
+            tilt_cos: tilt_max.to_radians().cos(),
+            tilt_penalty: lower(&parsed.tilt),
+            z_min,
+            floor_penalty: lower(&parsed.floor),
+        })
+    }
+
+    /// The constrained OCP: the nominal cost, no input box, the four rotor
+    /// rows (general rows 0..4, hard), the floor (state bound on `pz`,
+    /// soft) and the tilt row (general row 4 and terminal row 0, soft).
+    ///
+    /// # Errors
+    /// An [`OcpError`] if the numbers are invalid.
+    pub fn build(&self) -> Result<quadrotor::Ocp, OcpError> {
+        use kestrel::ocp::{SoftRow, SoftRows};
+        let base = &self.base;
+        let (n, nx) = (base.horizon, quadrotor::NX);
+        let ocp = quadrotor::Ocp::new(n, base.step, &base.params, vec![quadrotor::state::PZ], 4)?;
+        let soft = SoftRows { state: vec![0], general: vec![4], general_e: vec![0], ..SoftRows::default() };
+        let mut ocp = base.with_cost(ocp)?.with_constraints(Quadrotor::CONSTRAINTS)?.with_soft_rows(soft)?;
+        let d: Vec<f64> = self.inverse_mixer.as_slice().to_vec();
+        ocp.set_general_constraints(&vec![0.0; 4 * nx], &d)?;
+        for k in 0..n {
+            ocp.set_general_bounds(k, &[0.0; 4], &[self.f_max; 4])?;
+        }
+        let tilt = ocp.constraint_index("tilt")?;
+        for k in 1..=n {
+            ocp.set_state_bounds(k, &[self.z_min], &[f64::INFINITY])?;
+            ocp.set_constraint_bounds(k, tilt, self.tilt_cos, f64::INFINITY)?;
+        }
+        ocp.set_all_soft_penalties(SoftRow::State(0), self.floor_penalty)?;
+        ocp.set_all_soft_penalties(SoftRow::General(4), self.tilt_penalty)?;
+        ocp.set_all_soft_penalties(SoftRow::General(0), self.tilt_penalty)?;
+        Ok(ocp)
     }
 }
