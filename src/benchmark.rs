@@ -388,4 +388,15 @@ impl ConstrainedOcpConfig {
         ocp.set_all_soft_penalties(SoftRow::General(0), self.tilt_penalty)?;
         Ok(ocp)
     }
+
+    /// The largest violation of the soft limits (floor in m, tilt row in
+    /// its own unit, `cos(tilt_max) − (1 − 2(qx² + qy²))`) over stages 1..N.
+    #[must_use]
+    pub fn largest_violation(&self, xs: &[kestrel::nalgebra::SVector<f64, { quadrotor::NX }>]) -> f64 {
+        use quadrotor::state::{PZ, QX, QY};
+        xs.iter().skip(1).fold(0.0f64, |worst, x| {
+            let tilt = 1.0 - 2.0 * (x[QX] * x[QX] + x[QY] * x[QY]);
+            worst.max(self.z_min - x[PZ]).max(self.tilt_cos - tilt)
+        })
+    }
 }

@@ -143,6 +143,12 @@ pub struct Instance {
     /// Descriptive (`qp_engine`), not used.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub qp_engine: Option<serde_json::Value>,
+    /// Descriptive (`ocp`), not used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ocp: Option<serde_json::Value>,
+    /// Descriptive (`largest_soft_violation`), not used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub largest_soft_violation: Option<serde_json::Value>,
 }
 
 impl Instance {

@@ -11,7 +11,7 @@ use serde::Serialize;
 use indicatif::{ProgressBar, ProgressStyle};
 use kestrel::qp::riccati::RiccatiSettings;
 use kestrel::sqp::{SqpSettings, SqpStatus};
-use kestrel_app::benchmark::QuadrotorOcpConfig;
+use kestrel_app::benchmark::{ConstrainedOcpConfig, QuadrotorOcpConfig};
 use kestrel_app::instance::Instance;
 use kestrel_app::models::quadrotor;
 use kestrel_app::report::{self, Summary};
@@ -50,6 +50,10 @@ enum Command {
         /// Write the result here instead of standard output.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Which OCP: the benchmark's, or its constrained variant (exact
+        /// rotor limits, soft tilt limit, soft floor; data/benchmark/constrained.toml).
+        #[arg(long, value_enum, default_value_t = OcpKind::Nominal)]
+        ocp: OcpKind,
     },
     /// Fly one scenario in closed loop: prints the summary table, writes a
     /// CSV log, plots and (with --json) the run summary.
@@ -157,6 +161,14 @@ impl SolverKind {
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum OcpKind {
+    /// The benchmark OCP (rotor-box input bounds, nothing else).
+    Nominal,
+    /// Its constrained variant.
+    Constrained,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum QpKind {
     /// Clarabel (sparse interior point; the reference engine of the tests).
     Clarabel,
@@ -196,6 +208,8 @@ struct SolveOutput {
     qp_iterations: usize,
     solve_ms: f64,
     qp_engine: &'static str,
+    ocp: &'static str,
+    largest_soft_violation: f64,
 }
 
 fn main() -> ExitCode {
@@ -215,8 +229,8 @@ fn run(cli: Cli) -> Result<(), String> {
         None => BenchmarkSpec::builtin(),
     };
     match cli.command {
-        Command::Solve { instance, solver, qp, tol, max_iter, out } => {
-            solve(&spec, &instance, solver, qp, tol, max_iter, out.as_deref())
+        Command::Solve { instance, solver, qp, tol, max_iter, out, ocp } => {
+            solve(&spec, &instance, SolveOptions { kind: solver, qp, tol, max_iter, ocp }, out.as_deref())
         }
         Command::Track { scenario, solver, plant, out, json, force, wind_fraction, no_plots, qp, sqp_budget_ms } => {
             let sqp_budget = match sqp_budget_ms {
@@ -501,15 +515,17 @@ fn bench(
     Ok(())
 }
 
-fn solve(
-    spec: &BenchmarkSpec,
-    path: &Path,
+/// What `kestrel solve` solves with.
+struct SolveOptions {
     kind: SolverKind,
     qp: QpKind,
     tol: f64,
     max_iter: usize,
-    out: Option<&Path>,
-) -> Result<(), String> {
+    ocp: OcpKind,
+}
+
+fn solve(spec: &BenchmarkSpec, path: &Path, options: SolveOptions, out: Option<&Path>) -> Result<(), String> {
+    let SolveOptions { kind, qp, tol, max_iter, ocp: ocp_kind } = options;
     if let Some(file) = out {
         check_output_file(file)?;
     }
@@ -519,7 +535,17 @@ fn solve(
         eprintln!("kestrel solve: warning: {}: {warning}", path.display());
     }
     let config = QuadrotorOcpConfig::from_spec(spec).with_instance(&instance).map_err(|e| at(e.to_string()))?;
-    let mut ocp = config.build().map_err(|e| at(e.to_string()))?;
+    let constrained = match ocp_kind {
+        OcpKind::Nominal => None,
+        OcpKind::Constrained => {
+            Some(ConstrainedOcpConfig { base: config.clone(), ..ConstrainedOcpConfig::from_spec(spec)? })
+        }
+    };
+    let mut ocp = match &constrained {
+        None => config.build(),
+        Some(c) => c.build(),
+    }
+    .map_err(|e| at(e.to_string()))?;
     instance.apply(&mut ocp).map_err(|e| at(e.to_string()))?;
     let settings = SqpSettings { max_iter, ..SqpSettings::default() }.with_tolerance(tol);
     let mut solver = qp.solver(ocp, settings, false)?;
@@ -550,6 +576,11 @@ fn solve(
         qp_iterations: report.qp_iterations,
         solve_ms: report.timings.total.as_secs_f64() * 1e3,
         qp_engine: solver.engine_name(),
+        ocp: match ocp_kind {
+            OcpKind::Nominal => "nominal",
+            OcpKind::Constrained => "constrained",
+        },
+        largest_soft_violation: constrained.as_ref().map_or(0.0, |c| c.largest_violation(solver.states())),
     };
     let json = serde_json::to_string_pretty(&output).map_err(|e| e.to_string())?;
     match out {
@@ -561,8 +592,15 @@ fn solve(
         }
     }
     eprintln!(
-        "kestrel solve: {} after {} SQP iterations ({} QP iterations), KKT residual {:.2e}, cost {:.10e}, {:.2} ms",
-        output.status, output.sqp_iterations, output.qp_iterations, output.kkt_residual, output.cost, output.solve_ms
+        "kestrel solve: {} ({} OCP) after {} SQP iterations ({} QP iterations), KKT residual {:.2e}, cost {:.10e}, largest soft violation {:.2e}, {:.2} ms",
+        output.status,
+        output.ocp,
+        output.sqp_iterations,
+        output.qp_iterations,
+        output.kkt_residual,
+        output.cost,
+        output.largest_soft_violation,
+        output.solve_ms
     );
     Ok(())
 }

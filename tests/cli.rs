@@ -456,3 +456,23 @@ fn the_default_output_folder_never_refuses_and_never_mixes() {
     assert!(scratch.path("out/line-rti-rk4/log.csv").is_file());
     assert!(scratch.path("out/line-rti-rk4-2/log.csv").is_file(), "the second run gets the next free folder");
 }
+
+#[test]
+fn solve_the_constrained_variant() {
+    let scratch = Scratch::new("solve-constrained");
+    let name = "circle_t0.50_saturated.json";
+    let (_, nominal) = solve_to_file(&scratch, name, &[]);
+    let (output, constrained) = solve_to_file(&scratch, name, &["--ocp", "constrained"]);
+    assert_eq!(constrained["status"], "converged", "{}", stderr(&output));
+    assert_eq!((nominal["ocp"].as_str(), constrained["ocp"].as_str()), (Some("nominal"), Some("constrained")));
+    assert!(stderr(&output).contains("constrained OCP"), "{}", stderr(&output));
+    // The exact rotor limits are tighter than the rotor box: the cost rises.
+    let (c, n) = (constrained["cost"].as_f64().unwrap(), nominal["cost"].as_f64().unwrap());
+    assert!(c > n, "constrained cost {c} <= nominal {n}");
+    assert!(constrained["largest_soft_violation"].as_f64().unwrap() >= 0.0);
+    // A solve output reads back as an instance.
+    let again = scratch.path("again.json");
+    std::fs::write(&again, serde_json::to_string(&constrained).unwrap()).unwrap();
+    let output = kestrel(&["solve", again.to_str().unwrap(), "--ocp", "constrained"]);
+    assert!(output.status.success(), "{}", stderr(&output));
+}
