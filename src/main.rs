@@ -96,6 +96,10 @@ enum Command {
         /// flies the best iterate so far and is counted (default: none).
         #[arg(long)]
         sqp_budget_ms: Option<f64>,
+        /// Which OCP the controller solves (the constrained variant's runs
+        /// go to out/<scenario>-constrained-<solver>-<plant>/).
+        #[arg(long, value_enum, default_value_t = OcpKind::Nominal)]
+        ocp: OcpKind,
     },
     /// Fly every built-in scenario with both solvers and print one summary
     /// table (Markdown).
@@ -232,13 +236,25 @@ fn run(cli: Cli) -> Result<(), String> {
         Command::Solve { instance, solver, qp, tol, max_iter, out, ocp } => {
             solve(&spec, &instance, SolveOptions { kind: solver, qp, tol, max_iter, ocp }, out.as_deref())
         }
-        Command::Track { scenario, solver, plant, out, json, force, wind_fraction, no_plots, qp, sqp_budget_ms } => {
+        Command::Track {
+            scenario,
+            solver,
+            plant,
+            out,
+            json,
+            force,
+            wind_fraction,
+            no_plots,
+            qp,
+            sqp_budget_ms,
+            ocp,
+        } => {
             let sqp_budget = match sqp_budget_ms {
                 Some(ms) if ms.is_finite() && ms > 0.0 && ms < 1e9 => Some(Duration::from_secs_f64(ms * 1e-3)),
                 Some(ms) => return Err(format!("--sqp-budget-ms must be a positive number of milliseconds, got {ms}")),
                 None => None,
             };
-            let options = RunOptions { qp, plots: !no_plots, announce: true, sqp_budget };
+            let options = RunOptions { qp, plots: !no_plots, announce: true, sqp_budget, ocp };
             let (spec, scenarios, file_solver) =
                 scenario::resolve(&spec, &scenario, wind_fraction).map_err(|e| e.to_string())?;
             let mode = solver.map(SolverKind::mode).or(file_solver).unwrap_or(SolverMode::Rti);
@@ -254,12 +270,12 @@ fn run(cli: Cli) -> Result<(), String> {
                     sc.plant = p;
                 }
                 let dir = match &out {
-                    Some(d) if several => d.join(run_dir_name(&sc, mode)),
+                    Some(d) if several => d.join(run_dir_name(&sc, mode, ocp)),
                     Some(d) => d.clone(),
                     // The default place never refuses: an earlier run's
                     // folder is kept and this run gets the next free name.
-                    None if force => Path::new("out").join(run_dir_name(&sc, mode)),
-                    None => fresh_dir(&Path::new("out").join(run_dir_name(&sc, mode))),
+                    None if force => Path::new("out").join(run_dir_name(&sc, mode, ocp)),
+                    None => fresh_dir(&Path::new("out").join(run_dir_name(&sc, mode, ocp))),
                 };
                 // A run that cannot be flown fails here, before any folder is made.
                 ClosedLoopConfig::from_spec(&spec, mode)
@@ -302,14 +318,18 @@ fn run(cli: Cli) -> Result<(), String> {
 /// `<scenario>-<solver>-<plant>` as one file name: a scenario name from a
 /// file may hold anything (`../../x`, `/etc`), so every character but
 /// letters, digits, `.`, `_` and `-` becomes `_`, and a leading `.` too.
-fn run_dir_name(sc: &Scenario, mode: SolverMode) -> String {
+fn run_dir_name(sc: &Scenario, mode: SolverMode, ocp: OcpKind) -> String {
     let name: String = sc
         .name
         .chars()
         .enumerate()
         .map(|(i, c)| if c.is_ascii_alphanumeric() || c == '_' || c == '-' || (c == '.' && i > 0) { c } else { '_' })
         .collect();
-    format!("{name}-{mode}-{}", sc.plant.name())
+    let variant = match ocp {
+        OcpKind::Nominal => "",
+        OcpKind::Constrained => "-constrained",
+    };
+    format!("{name}{variant}-{mode}-{}", sc.plant.name())
 }
 
 /// `base` if it does not exist or is empty, else the first free
@@ -388,6 +408,8 @@ struct RunOptions {
     announce: bool,
     /// Wall-clock budget of each SQP solve.
     sqp_budget: Option<Duration>,
+    /// Which OCP the controller solves.
+    ocp: OcpKind,
 }
 
 /// Flies one scenario (progress bar on stderr), writes the CSV log and the
@@ -399,9 +421,15 @@ fn fly_and_write(
     options: &RunOptions,
     dir: Option<&Path>,
 ) -> Result<Summary, String> {
-    let RunOptions { qp, plots, announce, sqp_budget } = *options;
+    let RunOptions { qp, plots, announce, sqp_budget, ocp: ocp_kind } = *options;
     let config = ClosedLoopConfig { sqp_time_limit: sqp_budget, ..ClosedLoopConfig::from_spec(spec, mode) };
-    let ocp = config.ocp.build().map_err(|e| e.to_string())?;
+    let ocp = match ocp_kind {
+        OcpKind::Nominal => config.ocp.build(),
+        OcpKind::Constrained => {
+            ConstrainedOcpConfig { base: config.ocp.clone(), ..ConstrainedOcpConfig::from_spec(spec)? }.build()
+        }
+    }
+    .map_err(|e| e.to_string())?;
     let solver = qp.solver(ocp, config.sqp_settings(), true)?;
     let bar = ProgressBar::new((sc.duration / config.control_period).round() as u64);
     bar.set_style(
@@ -489,7 +517,7 @@ fn bench(
             for &mode in &modes {
                 for sc in &scenarios {
                     let sc = Scenario { plant, ..sc.clone() };
-                    let dir = out.map(|(d, _)| d.join(run_dir_name(&sc, mode)));
+                    let dir = out.map(|(d, _)| d.join(run_dir_name(&sc, mode, OcpKind::Nominal)));
                     if let (Some(dir), Some((_, force))) = (&dir, out) {
                         prepare_output_dir(dir, force)?;
                     }
@@ -500,7 +528,7 @@ fn bench(
     }
     let mut summaries = Vec::new();
     for (sc, mode, dir) in &runs {
-        let options = RunOptions { qp, plots, announce: false, sqp_budget: None };
+        let options = RunOptions { qp, plots, announce: false, sqp_budget: None, ocp: OcpKind::Nominal };
         summaries.push(fly_and_write(spec, sc, *mode, &options, dir.as_deref())?);
     }
     print_tables(&summaries);

@@ -476,3 +476,19 @@ fn solve_the_constrained_variant() {
     let output = kestrel(&["solve", again.to_str().unwrap(), "--ocp", "constrained"]);
     assert!(output.status.success(), "{}", stderr(&output));
 }
+
+#[test]
+fn track_flies_the_constrained_variant() {
+    let scratch = Scratch::new("track-constrained");
+    let scenario = scratch.write("short.toml", "trajectory = \"line\"\nduration = 0.5\n");
+    let (out_dir, json) = (scratch.path("out"), scratch.path("run.json"));
+    let args =
+        ["track", scenario.to_str().unwrap(), "--ocp", "constrained", "--no-plots", "--out", out_dir.to_str().unwrap()];
+    let output = kestrel(&[&args[..], &["--json", json.to_str().unwrap()]].concat());
+    assert!(output.status.success(), "{}", stderr(&output));
+    let summary = read_json(&json);
+    let run = if summary.is_array() { summary[0].clone() } else { summary };
+    assert_eq!(run["status"], "completed", "{run}");
+    assert_eq!(run["failed_steps"], 0, "{run}");
+    assert!(out_dir.join("log.csv").is_file());
+}
