@@ -691,11 +691,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                 continue;
             }
             for (i, row) in qp.dims.soft_rows(k).enumerate() {
-                let (lb, ub, lam_l, lam_u) = match row {
-                    SoftRow::Input(j) => (qp.lbu[k][j], qp.ubu[k][j], m.lam_lbu[k][j], m.lam_ubu[k][j]),
-                    SoftRow::State(b) => (qp.lbx[k][b], qp.ubx[k][b], m.lam_lbx[k][b], m.lam_ubx[k][b]),
-                    SoftRow::General(g) => (qp.lg[k][g], qp.ug[k][g], m.lam_lg[k][g], m.lam_ug[k][g]),
-                };
+                let ((lb, ub), (lam_l, lam_u)) = (qp.soft_bounds(k, row), m.row_multipliers(k, row));
                 if lb.is_finite() {
                     let s = lb.max(0.0);
                     res.stat = res.stat.max((qp.zl[k][i] + qp.Zl[k][i] * s - lam_l - m.lam_sl[k][i]).abs());
@@ -723,11 +719,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         }
         for k in 0..=qp.horizon() {
             for (i, row) in qp.dims.soft_rows(k).enumerate() {
-                let (lb, ub) = match row {
-                    SoftRow::Input(j) => (qp.lbu[k][j], qp.ubu[k][j]),
-                    SoftRow::State(b) => (qp.lbx[k][b], qp.ubx[k][b]),
-                    SoftRow::General(g) => (qp.lg[k][g], qp.ug[k][g]),
-                };
+                let (lb, ub) = qp.soft_bounds(k, row);
                 if lb.is_finite() {
                     let s = lb.max(0.0);
                     slope += (qp.zl[k][i] + qp.Zl[k][i] * s) * (step.sl[k][i] - s);

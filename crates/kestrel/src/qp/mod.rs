@@ -254,17 +254,28 @@ impl<const NX: usize, const NU: usize> OcpQp<NX, NU> {
     /// The value of a soft row of stage `k` at `(x, u)` and its bounds
     /// (`u` is `None` at the terminal stage). Shapes must have been checked.
     fn soft_row(&self, k: usize, row: SoftRow, x: &SVector<f64, NX>, u: Option<&SVector<f64, NU>>) -> (f64, f64, f64) {
-        match row {
-            SoftRow::Input(j) => (u.map_or(0.0, |u| u[j]), self.lbu[k][j], self.ubu[k][j]),
-            SoftRow::State(b) => (x[self.dims.idxbx[b]], self.lbx[k][b], self.ubx[k][b]),
+        let value = match row {
+            SoftRow::Input(j) => u.map_or(0.0, |u| u[j]),
+            SoftRow::State(b) => x[self.dims.idxbx[b]],
             SoftRow::General(g) => {
                 // Plain loops: a transposed row view would allocate.
                 let mut v: f64 = (0..NX).map(|j| self.C[k][(g, j)] * x[j]).sum();
                 if let (Some(d), Some(u)) = (self.D.get(k), u) {
                     v += (0..NU).map(|j| d[(g, j)] * u[j]).sum::<f64>();
                 }
-                (v, self.lg[k][g], self.ug[k][g])
+                v
             }
+        };
+        let (lb, ub) = self.soft_bounds(k, row);
+        (value, lb, ub)
+    }
+
+    /// The bounds of a soft row of stage `k`. Shapes must have been checked.
+    pub(crate) fn soft_bounds(&self, k: usize, row: SoftRow) -> (f64, f64) {
+        match row {
+            SoftRow::Input(j) => (self.lbu[k][j], self.ubu[k][j]),
+            SoftRow::State(b) => (self.lbx[k][b], self.ubx[k][b]),
+            SoftRow::General(g) => (self.lg[k][g], self.ug[k][g]),
         }
     }
 
@@ -532,11 +543,7 @@ impl<const NX: usize, const NU: usize> OcpQpSolution<NX, NU> {
         for k in 0..=qp.horizon() {
             for (i, row) in qp.dims.soft_rows(k).enumerate() {
                 let (v, lb, ub) = qp.soft_row(k, row, &self.x[k], self.u.get(k));
-                let (lam_l, lam_u) = match row {
-                    SoftRow::Input(j) => (self.lam_lbu[k][j], self.lam_ubu[k][j]),
-                    SoftRow::State(b) => (self.lam_lbx[k][b], self.lam_ubx[k][b]),
-                    SoftRow::General(g) => (self.lam_lg[k][g], self.lam_ug[k][g]),
-                };
+                let (lam_l, lam_u) = self.row_multipliers(k, row);
                 let (sl, su) = (
                     if lb.is_finite() { (lb - v).max(0.0) } else { 0.0 },
                     if ub.is_finite() { (v - ub).max(0.0) } else { 0.0 },
@@ -548,6 +555,15 @@ impl<const NX: usize, const NU: usize> OcpQpSolution<NX, NU> {
                 self.lam_su[k][i] =
                     if ub.is_finite() { (qp.zu[k][i] + qp.Zu[k][i] * su - lam_u).max(0.0) } else { 0.0 };
             }
+        }
+    }
+
+    /// The lower and upper multipliers of a soft row of stage `k`.
+    pub(crate) fn row_multipliers(&self, k: usize, row: SoftRow) -> (f64, f64) {
+        match row {
+            SoftRow::Input(j) => (self.lam_lbu[k][j], self.lam_ubu[k][j]),
+            SoftRow::State(b) => (self.lam_lbx[k][b], self.lam_ubx[k][b]),
+            SoftRow::General(g) => (self.lam_lg[k][g], self.lam_ug[k][g]),
         }
     }
 
