@@ -24,7 +24,7 @@ use crate::ocp::{CostScratch, Ocp, OcpError, check_finite};
 #[cfg(feature = "clarabel")]
 use crate::qp::clarabel::{ClarabelQp, ClarabelSettings};
 use crate::qp::riccati::{RiccatiQp, RiccatiSettings};
-use crate::qp::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver, QpStats, SoftRow};
+use crate::qp::{OcpQp, OcpQpSolution, QpError, QpSolver, QpStats, SoftRow};
 
 /// Settings of the SQP driver.
 #[derive(Debug, Clone, PartialEq)]
@@ -277,7 +277,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                 M::NAME
             )));
         }
-        let dims = qp_dims(&ocp);
+        let dims = ocp.dims().qp_dims();
         let mut qp = OcpQp::new(dims.clone());
         copy_general_constraints(&mut qp, &ocp);
         let n = ocp.horizon();
@@ -332,7 +332,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         qp: RiccatiSettings,
     ) -> Result<Self, SolverError> {
         qp.validate().map_err(|e| SolverError::Settings(format!("Riccati engine: {e}")))?;
-        let dims = qp_dims(&ocp);
+        let dims = ocp.dims().qp_dims();
         Self::new(ocp, settings, Box::new(RiccatiQp::<NX, NU>::new(dims, qp)))
     }
 
@@ -548,7 +548,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             }
         }
         if self.ocp.dims().nh > 0 {
-            self.linearize_constraints(k, &x, &u, &p)?;
+            self.linearize_constraints(k)?;
         }
         Ok(())
     }
@@ -556,17 +556,10 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     /// The path constraints of stage `k` (k = N: the terminal rows, with
     /// u = 0, on which they do not depend) into the QP's rows after the
     /// linear ones, and their soft price at the iterate.
-    fn linearize_constraints(
-        &mut self,
-        k: usize,
-        x: &SVector<f64, NX>,
-        u: &SVector<f64, NU>,
-        p: &SVector<f64, NP>,
-    ) -> Result<(), SolverError> {
-        let cv = &mut self.constraint_values;
-        self.kernels.constraints_into(x, u, p, cv).map_err(|source| SolverError::Model { stage: k, source })?;
-        let (qp, n) = (&mut self.qp, self.ocp.horizon());
-        let first = if k < n { self.ocp.dims().ng } else { 0 };
+    fn linearize_constraints(&mut self, k: usize) -> Result<(), SolverError> {
+        let (x, u) = (self.x[k], self.u.get(k).copied());
+        let first = self.evaluate_constraints(k, &x, u.as_ref())?;
+        let (qp, n, cv) = (&mut self.qp, self.ocp.horizon(), &self.constraint_values);
         let (lh, uh) = self.ocp.constraint_bounds(k);
         for i in 0..cv.h.len() {
             let row = first + i;
@@ -585,6 +578,27 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         Ok(())
     }
 
+    /// The path constraints at stage `k` into `constraint_values`: at
+    /// `(x, u, p_k)` for k < N, at the terminal state with u = 0 (terminal
+    /// rows do not depend on it) and the last stage's parameters. Returns
+    /// the QP row of the first one (after the `ng` linear rows, or 0 at N).
+    fn evaluate_constraints(
+        &mut self,
+        k: usize,
+        x: &SVector<f64, NX>,
+        u: Option<&SVector<f64, NU>>,
+    ) -> Result<usize, SolverError> {
+        let n = self.ocp.horizon();
+        let (u, p, first) = match u {
+            Some(u) if k < n => (*u, *self.ocp.parameters(k), self.ocp.dims().ng),
+            _ => (SVector::zeros(), *self.ocp.parameters(n - 1), 0),
+        };
+        self.kernels
+            .constraints_into(x, &u, &p, &mut self.constraint_values)
+            .map_err(|source| SolverError::Model { stage: k, source })?;
+        Ok(first)
+    }
+
     fn linearize_state_bounds(&mut self, k: usize) {
         let (lbx, ubx) = self.ocp.state_bounds(k);
         for (b, &i) in self.qp.dims.idxbx.iter().enumerate() {
@@ -601,8 +615,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         // last linearisation (the path-constraint rows follow them).
         copy_general_constraints(&mut self.qp, &self.ocp);
         if self.ocp.dims().nh > 0 {
-            let (x, p) = (self.x[n], *self.ocp.parameters(n - 1));
-            self.linearize_constraints(n, &x, &SVector::zeros(), &p)?;
+            self.linearize_constraints(n)?;
         }
         for k in 0..n {
             self.linearize_stage(k)?;
@@ -653,27 +666,22 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                 }
                 for g in 0..qp.dims.ng {
                     let dlam = m.lam_ug[k][g] - m.lam_lg[k][g];
-                    for j in 0..NX {
-                        gx[j] += qp.C[k][(g, j)] * dlam;
-                    }
                     for j in 0..NU {
                         gu[j] += qp.D[k][(g, j)] * dlam;
                     }
-                    let is_soft = soft.general.contains(&g);
-                    bound(qp.lg[k][g], qp.ug[k][g], m.lam_lg[k][g], m.lam_ug[k][g], is_soft, &mut res);
                 }
                 res.stat = res.stat.max(gu.amax());
             }
-            if k == n {
-                // The terminal rows.
-                for g in 0..qp.dims.ng_e {
-                    let dlam = m.lam_ug[k][g] - m.lam_lg[k][g];
-                    for j in 0..NX {
-                        gx[j] += qp.C[k][(g, j)] * dlam;
-                    }
-                    let is_soft = soft.general_e.contains(&g);
-                    bound(qp.lg[k][g], qp.ug[k][g], m.lam_lg[k][g], m.lam_ug[k][g], is_soft, &mut res);
+            // The general rows' state part and bounds: the stage's rows, or
+            // the terminal ones at k = N.
+            let soft_general = if k < n { &soft.general } else { &soft.general_e };
+            for g in 0..qp.dims.general_rows(k) {
+                let dlam = m.lam_ug[k][g] - m.lam_lg[k][g];
+                for j in 0..NX {
+                    gx[j] += qp.C[k][(g, j)] * dlam;
                 }
+                let is_soft = soft_general.contains(&g);
+                bound(qp.lg[k][g], qp.ug[k][g], m.lam_lg[k][g], m.lam_ug[k][g], is_soft, &mut res);
             }
             if k > 0 {
                 gx -= m.pi[k - 1];
@@ -814,16 +822,10 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         }
         let mut price = 0.0;
         if self.ocp.dims().nh > 0 {
-            let (ng, cv) = (self.ocp.dims().ng, &mut self.constraint_values);
             for k in 0..=n {
-                let (u, p, first) = if k < n {
-                    (us[k], *self.ocp.parameters(k), ng)
-                } else {
-                    (SVector::zeros(), *self.ocp.parameters(n - 1), 0)
-                };
-                self.kernels
-                    .constraints_into(&xs[k], &u, &p, cv)
-                    .map_err(|source| SolverError::Model { stage: k, source })?;
+                let (x, u) = (self.trial_x[k], self.trial_u.get(k).copied());
+                let first = self.evaluate_constraints(k, &x, u.as_ref())?;
+                let (soft, cv) = (&self.ocp.dims().soft, &self.constraint_values);
                 let (lh, uh) = self.ocp.constraint_bounds(k);
                 let general = if k < n { &soft.general } else { &soft.general_e };
                 for (i, &h) in cv.h.iter().enumerate() {
@@ -832,7 +834,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                 price += constraint_price(&self.ocp, k, first, &cv.h);
             }
         }
-        Ok((self.ocp.cost_with(xs, us, &mut self.cost_scratch) + price, infeas))
+        Ok((self.ocp.cost_with(&self.trial_x, &self.trial_u, &mut self.cost_scratch) + price, infeas))
     }
 
     fn line_search(&mut self) -> Result<f64, SolverError> {
@@ -1003,7 +1005,6 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     }
 }
 
-/// `C[g,:] x + D[g,:] u`, general constraint row `g` at `(x, u)`.
 /// The price of the soft path-constraint rows of stage `k` at the values `h`
 /// (rows `first..` of the stage's general rows).
 fn constraint_price<const NX: usize, const NU: usize, const NP: usize>(
@@ -1028,11 +1029,6 @@ fn constraint_price<const NX: usize, const NU: usize, const NP: usize>(
     price
 }
 
-/// The QP dimensions of an OCP.
-fn qp_dims<const NX: usize, const NU: usize, const NP: usize>(ocp: &Ocp<NX, NU, NP>) -> QpDims {
-    ocp.dims().qp_dims()
-}
-
 /// The OCP's general rows `C x + D u` into every stage of the QP.
 fn copy_general_constraints<const NX: usize, const NU: usize, const NP: usize>(
     qp: &mut OcpQp<NX, NU>,
@@ -1050,6 +1046,7 @@ fn copy_general_constraints<const NX: usize, const NU: usize, const NP: usize>(
     }
 }
 
+/// `C[g,:] x + D[g,:] u`, general constraint row `g` at `(x, u)`.
 fn general_row_value<const NX: usize, const NU: usize>(
     c: &DMatrix<f64>,
     d: &DMatrix<f64>,
