@@ -62,10 +62,40 @@ fn manifest_matches_bindings<M: Model<NX, NU, NP>, const NX: usize, const NU: us
         assert_eq!(listed["upper"].as_f64().unwrap_or(f64::INFINITY).to_bits(), row.upper.to_bits());
         assert_eq!(listed["terminal"], row.terminal);
     }
-    let mut kernels =
-        vec![("ode", defs.ode), ("ode_jac", defs.ode_jac), ("rk4", defs.rk4), ("rk4_sens", defs.rk4_sens)];
-    kernels.extend(M::CONSTRAINT_KERNEL.map(|def| ("h_jac", def)));
+    let mut kernels: Vec<(String, kestrel::casadi::FunctionDef)> =
+        [("ode", defs.ode), ("ode_jac", defs.ode_jac), ("rk4", defs.rk4), ("rk4_sens", defs.rk4_sens)]
+            .map(|(kind, def)| (kind.to_string(), def))
+            .into();
+    kernels.extend(M::CONSTRAINT_KERNEL.map(|def| ("h_jac".to_string(), def)));
+    kernels.extend(M::DYNAMICS_HESSIAN.map(|def| ("rk4_hess".to_string(), def)));
+    kernels.extend(M::CONSTRAINT_HESSIAN.map(|def| ("h_hess".to_string(), def)));
     assert_eq!(M::CONSTRAINT_KERNEL.is_some(), !M::CONSTRAINTS.is_empty());
+    assert_eq!(M::CONSTRAINT_HESSIAN.is_some(), !M::CONSTRAINTS.is_empty());
+    // The declared costs, as listed, with the kernels of their nonlinear terms.
+    let costs = json["costs"].as_array().expect("costs");
+    assert_eq!(costs.len(), M::COSTS.len());
+    for (listed, cost) in costs.iter().zip(M::COSTS) {
+        assert_eq!(listed["name"], cost.name);
+        assert_eq!(listed["ny"].as_u64().unwrap() as usize, cost.ny);
+        assert_eq!(listed["ny_e"].as_u64().unwrap() as usize, cost.ny_e);
+        assert_eq!(listed["vx"].is_null(), cost.vx.is_none());
+        assert_eq!(listed["vx_e"].is_null(), cost.vx_e.is_none());
+        let matrix = |m: Option<&[f64]>| m.map(<[f64]>::to_vec).unwrap_or_default();
+        let listed_matrix =
+            |key: &str| listed[key].as_array().map(|a| a.iter().map(|v| v.as_f64().unwrap()).collect::<Vec<_>>());
+        assert_eq!(listed_matrix("vx").unwrap_or_default(), matrix(cost.vx));
+        assert_eq!(listed_matrix("vu").unwrap_or_default(), matrix(cost.vu));
+        assert_eq!(listed_matrix("vx_e").unwrap_or_default(), matrix(cost.vx_e));
+        let stem = format!("cost_{}", cost.name);
+        let (stage, terminal) = match cost.kind {
+            kestrel::CostKind::General => ("l", "l_e"),
+            kestrel::CostKind::LeastSquares => ("y_jac", "y_e_jac"),
+        };
+        kernels.extend(cost.stage.map(|def| (format!("{stem}_{stage}"), def)));
+        kernels.extend(cost.terminal_kernel.map(|def| (format!("{stem}_{terminal}"), def)));
+        kernels.extend(cost.stage_hessian.map(|def| (format!("{stem}_y_hess"), def)));
+        kernels.extend(cost.terminal_hessian.map(|def| (format!("{stem}_y_e_hess"), def)));
+    }
     assert_eq!(functions.len(), kernels.len());
     for (kind, def) in kernels {
         let f = functions.iter().find(|f| f["kind"] == kind).unwrap_or_else(|| panic!("no `{kind}` in manifest"));

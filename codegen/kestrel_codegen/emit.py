@@ -1,15 +1,31 @@
 """Emit the C kernels and the manifest of one model.
 
-Per model, one C file with four CasADi functions, all taking (x, u, p[, h]):
+Per model, one C file with five CasADi functions, all taking (x, u, p[, h]):
 
     <m>_ode       x' = f(x, u, p)
     <m>_ode_jac   f, df/dx, df/du
     <m>_rk4       x+ = F(x, u, p, h): one classic RK4 step of length h
     <m>_rk4_sens  x+, dx+/dx, dx+/du by forward AD through the four stages
 
-and, for a model with path constraints, a fifth:
+    <m>_rk4_hess  the Hessian of lamᵀ F(x, u, p, h) in w = (x, u), by AD
+                  through the four stages (input lam after h), for the exact
+                  Hessian of the SQP
+
+for a model with path constraints, two more:
 
     <m>_h_jac     h, dh/dx, dh/du of the rows declared with `Model.constraint`
+    <m>_h_hess    the Hessian of muᵀ h in w (input mu after p)
+
+and per declared cost `c` (see `Model.least_squares`, `Model.general_cost`):
+
+    <m>_cost_c_y_jac, <m>_cost_c_y_hess      a nonlinear residual: y, dy/dx,
+                                             dy/du; the Hessian of vᵀ y in w
+    <m>_cost_c_y_e_jac, <m>_cost_c_y_e_hess  the same of the terminal y_e(x, p)
+    <m>_cost_c_l, <m>_cost_c_l_e             a general cost: l, its gradient and
+                                             Hessian (in w; in x at the end)
+
+A residual linear in (x, u) has no kernels: the manifest carries its
+constant matrices Vx, Vu (Vx_e), column-major.
 
 Per-stage kernels only: the horizon loop stays in the Rust runtime, so the
 generated code does not grow with N. Jacobians are densified: CasADi's dense
@@ -74,7 +90,17 @@ def kernels(model: Model) -> list[ca.Function]:
         ["x_next", "a", "b"],
         FUNCTION_OPTIONS,
     )
-    functions = [ode, ode_jac, rk4, rk4_sens]
+    w = ca.vertcat(x, u)
+    lam = ca.SX.sym("lam", x.shape[0])
+    rk4_hess = ca.Function(
+        f"{m}_rk4_hess",
+        [x, u, p, h, lam],
+        [_hessian(ca.dot(lam, x_next), w)],
+        ["x", "u", "p", "h", "lam"],
+        ["hess"],
+        FUNCTION_OPTIONS,
+    )
+    functions = [ode, ode_jac, rk4, rk4_sens, rk4_hess]
     if model.constraints:
         h = ca.vertcat(*(c.expr for c in model.constraints))
         h_jac = ca.Function(
@@ -85,8 +111,112 @@ def kernels(model: Model) -> list[ca.Function]:
             ["h", "dhdx", "dhdu"],
             FUNCTION_OPTIONS,
         )
-        functions.append(h_jac)
+        mu = ca.SX.sym("mu", h.shape[0])
+        h_hess = ca.Function(
+            f"{m}_h_hess", [x, u, p, mu], [_hessian(ca.dot(mu, h), w)], ["x", "u", "p", "mu"], ["hess"], FUNCTION_OPTIONS
+        )
+        functions += [h_jac, h_hess]
+    for cost in model.costs:
+        functions += _cost_kernels(model, cost)
     return functions
+
+
+def _hessian(scalar: ca.SX, w: ca.SX) -> ca.SX:
+    return ca.densify(ca.hessian(scalar, w)[0])
+
+
+def linear_map(y: ca.SX, w: ca.SX, everything: ca.SX):
+    """The constant Jacobian of `y` in `w` if ``y = J w`` exactly, else None."""
+    jac = ca.jacobian(y, w)
+    if ca.depends_on(jac, everything):
+        return None
+    at_origin = ca.substitute(y, w, ca.SX.zeros(w.shape[0]))
+    if ca.depends_on(at_origin, everything) or ca.norm_inf(ca.evalf(at_origin)) != 0:
+        return None
+    return ca.DM(ca.evalf(ca.densify(jac)))
+
+
+def _cost_kernels(model: Model, cost) -> list[ca.Function]:
+    x, u, p = model.x.vec, model.u.vec, model.p.vec
+    w, everything = ca.vertcat(x, u), ca.vertcat(x, u, p)
+    prefix = f"{model.name}_cost_{cost.name}"
+    out = []
+    if cost.kind == "general":
+        l = cost.stage
+        out.append(
+            ca.Function(
+                f"{prefix}_l",
+                [x, u, p],
+                [l, ca.densify(ca.gradient(l, x)), ca.densify(ca.gradient(l, u)), _hessian(l, w)],
+                ["x", "u", "p"],
+                ["l", "dldx", "dldu", "hess"],
+                FUNCTION_OPTIONS,
+            )
+        )
+        if cost.terminal is not None:
+            l_e = cost.terminal
+            out.append(
+                ca.Function(
+                    f"{prefix}_l_e",
+                    [x, p],
+                    [l_e, ca.densify(ca.gradient(l_e, x)), _hessian(l_e, x)],
+                    ["x", "p"],
+                    ["l", "dldx", "hess"],
+                    FUNCTION_OPTIONS,
+                )
+            )
+        return out
+    y, y_e = cost.stage, cost.terminal
+    if linear_map(y, w, everything) is None:
+        v = ca.SX.sym("v", y.shape[0])
+        out.append(
+            ca.Function(
+                f"{prefix}_y_jac",
+                [x, u, p],
+                [y, ca.densify(ca.jacobian(y, x)), ca.densify(ca.jacobian(y, u))],
+                ["x", "u", "p"],
+                ["y", "dydx", "dydu"],
+                FUNCTION_OPTIONS,
+            )
+        )
+        out.append(
+            ca.Function(
+                f"{prefix}_y_hess", [x, u, p, v], [_hessian(ca.dot(v, y), w)], ["x", "u", "p", "v"], ["hess"], FUNCTION_OPTIONS
+            )
+        )
+    if y_e is not None and linear_map(y_e, x, ca.vertcat(x, p)) is None:
+        v = ca.SX.sym("v", y_e.shape[0])
+        out.append(
+            ca.Function(
+                f"{prefix}_y_e_jac", [x, p], [y_e, ca.densify(ca.jacobian(y_e, x))], ["x", "p"], ["y", "dydx"], FUNCTION_OPTIONS
+            )
+        )
+        out.append(
+            ca.Function(
+                f"{prefix}_y_e_hess", [x, p, v], [_hessian(ca.dot(v, y_e), x)], ["x", "p", "v"], ["hess"], FUNCTION_OPTIONS
+            )
+        )
+    return out
+
+
+def _cost_entry(model: Model, cost) -> dict:
+    """The manifest entry of one cost; matrices column-major."""
+    x, u, p = model.x.vec, model.u.vec, model.p.vec
+    nx = x.shape[0]
+    entry = {"name": cost.name, "kind": cost.kind, "terminal": cost.terminal is not None}
+    if cost.kind == "general":
+        return {**entry, "ny": 0, "ny_e": 0, "vx": None, "vu": None, "vx_e": None}
+    jac = linear_map(cost.stage, ca.vertcat(x, u), ca.vertcat(x, u, p))
+    jac_e = None if cost.terminal is None else linear_map(cost.terminal, x, ca.vertcat(x, p))
+    columns = lambda m: [float(v) for v in m.T.full().ravel()]  # noqa: E731
+    return {
+        **entry,
+        "ny": cost.stage.shape[0],
+        "ny_e": 0 if cost.terminal is None else cost.terminal.shape[0],
+        "vx": None if jac is None else columns(jac[:, :nx]),
+        "vu": None if jac is None else columns(jac[:, nx:]),
+        "vx_e": None if jac_e is None else columns(jac_e),
+    }
 
 
 def _ports(fn: ca.Function, inputs: bool) -> list[dict]:
@@ -151,6 +281,7 @@ def emit(model: Model, out_dir: Path, sources: Sequence[Path] = (), *, model_fil
         "constraints": [
             {"name": c.name, "lower": c.lower, "upper": c.upper, "terminal": c.terminal} for c in model.constraints
         ],
+        "costs": [_cost_entry(model, c) for c in model.costs],
         "functions": [
             {
                 "kind": fn.name()[len(model.name) + 1 :],

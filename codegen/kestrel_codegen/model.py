@@ -1,4 +1,4 @@
-"""Model declaration: named symbols, continuous dynamics and path constraints."""
+"""Model declaration: named symbols, continuous dynamics, path constraints and costs."""
 
 from __future__ import annotations
 
@@ -61,6 +61,25 @@ class Constraint:
         self.terminal = terminal
 
 
+class Cost:
+    """One named cost of a model (see `Model.least_squares` and `Model.general_cost`).
+
+    ``kind`` is ``"least_squares"`` (residuals ``y(x, u, p)``, ``y_e(x, p)``,
+    weighted at run time) or ``"general"`` (``l(x, u, p)``, ``l_e(x, p)``).
+    ``terminal`` is None when the cost has no terminal term.
+    """
+
+    def __init__(self, name: str, kind: str, stage: ca.SX, terminal: ca.SX | None):
+        self.name = name
+        self.kind = kind
+        self.stage = stage
+        self.terminal = terminal
+
+
+def _column(value: object) -> ca.SX:
+    return ca.vertcat(*value) if isinstance(value, (list, tuple)) else ca.SX(value)
+
+
 class Model:
     """A continuous-time model ``x' = f(x, u, p)``.
 
@@ -97,6 +116,7 @@ class Model:
         self.parameter_defaults = [float(v) for _, v in params]
         self._f: ca.SX | None = None
         self.constraints: list[Constraint] = []
+        self.costs: list[Cost] = []
 
     def dynamics(self, fn: Callable[[Symbols, Symbols, Symbols], object]):
         """Decorator: set ``f(x, u, p)``; it returns a list of SX or an SX column."""
@@ -138,6 +158,56 @@ class Model:
             return fn
 
         return wrap
+
+    def least_squares(
+        self,
+        name: str,
+        stage: Callable[[Symbols, Symbols, Symbols], object],
+        terminal: Callable[[Symbols, Symbols], object] | None = None,
+    ) -> Cost:
+        """A least-squares cost ``sum_k h ½‖y(x_k, u_k, p_k) − yref_k‖²_W + ½‖y_e(x_N, p) − yref_e‖²_We``.
+
+        `stage` returns the residual ``y`` (a list of SX or a column),
+        `terminal` the terminal residual ``y_e`` of ``(x, p)`` or None for no
+        terminal term. Weights and references are set at run time. A residual
+        that is linear in ``(x, u)`` (constant Jacobian, zero at the origin)
+        is emitted as the constant matrices ``Vx``, ``Vu`` (``Vx_e``) and
+        needs no kernel; any other gets its residual, Jacobian and the
+        Hessian of ``vᵀy`` for the exact Hessian.
+        """
+        y = _column(stage(self.x, self.u, self.p))
+        y_e = None if terminal is None else _column(terminal(self.x, self.p))
+        for what, expr in (("stage", y), ("terminal", y_e)):
+            if expr is not None and (expr.shape[1] != 1 or expr.shape[0] == 0):
+                raise ValueError(f"cost {name!r}: the {what} residual has shape {expr.shape}, expected a column")
+        return self._add_cost(Cost(name, "least_squares", y, y_e))
+
+    def general_cost(
+        self,
+        name: str,
+        stage: Callable[[Symbols, Symbols, Symbols], object],
+        terminal: Callable[[Symbols, Symbols], object] | None = None,
+    ) -> Cost:
+        """A general cost ``sum_k h l(x_k, u_k, p_k) + l_e(x_N, p)`` (acados' EXTERNAL).
+
+        `stage` and `terminal` return one SX expression each; the terminal
+        term may be None. Emitted with gradient and Hessian, so it is solved
+        with the exact Hessian of the cost (and, if chosen at run time, of
+        the whole Lagrangian).
+        """
+        l = ca.SX(stage(self.x, self.u, self.p))
+        l_e = None if terminal is None else ca.SX(terminal(self.x, self.p))
+        for what, expr in (("stage", l), ("terminal", l_e)):
+            if expr is not None and expr.shape != (1, 1):
+                raise ValueError(f"cost {name!r}: the {what} cost has shape {expr.shape}, expected a scalar")
+        return self._add_cost(Cost(name, "general", l, l_e))
+
+    def _add_cost(self, cost: Cost) -> Cost:
+        _check_names("costs", [*(c.name for c in self.costs), cost.name])
+        if cost.terminal is not None and ca.depends_on(cost.terminal, self.u.vec):
+            raise ValueError(f"cost {cost.name!r}: the terminal term cannot depend on the inputs")
+        self.costs.append(cost)
+        return cost
 
     @property
     def f(self) -> ca.SX:

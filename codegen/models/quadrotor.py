@@ -78,3 +78,12 @@ def _f(x, u, p):
 @MODEL.constraint("tilt", lower=math.cos(_tilt_max), terminal=True)
 def _tilt(x, u, p):
     return 1 - 2 * (x.qx * x.qx + x.qy * x.qy)
+
+
+# The benchmark's cost: y = [x; u] at every stage, y_e = [r; q] at the end
+# (data/benchmark/quadrotor.toml). Linear, so it is emitted as Vx, Vu, Vx_e.
+MODEL.least_squares(
+    "tracking",
+    stage=lambda x, u, p: [*(x[n] for n in x.names), *(u[n] for n in u.names)],
+    terminal=lambda x, p: [x.px, x.py, x.pz, x.qw, x.qx, x.qy, x.qz],
+)

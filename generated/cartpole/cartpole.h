@@ -89,6 +89,132 @@ int cartpole_rk4_sens_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_
 #define cartpole_rk4_sens_SZ_RES 3
 #define cartpole_rk4_sens_SZ_IW 0
 #define cartpole_rk4_sens_SZ_W 0
+int cartpole_rk4_hess(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int cartpole_rk4_hess_checkout(void);
+void cartpole_rk4_hess_release(int mem);
+void cartpole_rk4_hess_incref(void);
+void cartpole_rk4_hess_decref(void);
+casadi_int cartpole_rk4_hess_n_in(void);
+casadi_int cartpole_rk4_hess_n_out(void);
+casadi_real cartpole_rk4_hess_default_in(casadi_int i);
+const char* cartpole_rk4_hess_name_in(casadi_int i);
+const char* cartpole_rk4_hess_name_out(casadi_int i);
+const casadi_int* cartpole_rk4_hess_sparsity_in(casadi_int i);
+const casadi_int* cartpole_rk4_hess_sparsity_out(casadi_int i);
+int cartpole_rk4_hess_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int cartpole_rk4_hess_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define cartpole_rk4_hess_SZ_ARG 5
+#define cartpole_rk4_hess_SZ_RES 1
+#define cartpole_rk4_hess_SZ_IW 0
+#define cartpole_rk4_hess_SZ_W 0
+int cartpole_cost_upright_y_jac(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int cartpole_cost_upright_y_jac_checkout(void);
+void cartpole_cost_upright_y_jac_release(int mem);
+void cartpole_cost_upright_y_jac_incref(void);
+void cartpole_cost_upright_y_jac_decref(void);
+casadi_int cartpole_cost_upright_y_jac_n_in(void);
+casadi_int cartpole_cost_upright_y_jac_n_out(void);
+casadi_real cartpole_cost_upright_y_jac_default_in(casadi_int i);
+const char* cartpole_cost_upright_y_jac_name_in(casadi_int i);
+const char* cartpole_cost_upright_y_jac_name_out(casadi_int i);
+const casadi_int* cartpole_cost_upright_y_jac_sparsity_in(casadi_int i);
+const casadi_int* cartpole_cost_upright_y_jac_sparsity_out(casadi_int i);
+int cartpole_cost_upright_y_jac_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int cartpole_cost_upright_y_jac_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define cartpole_cost_upright_y_jac_SZ_ARG 3
+#define cartpole_cost_upright_y_jac_SZ_RES 3
+#define cartpole_cost_upright_y_jac_SZ_IW 0
+#define cartpole_cost_upright_y_jac_SZ_W 0
+int cartpole_cost_upright_y_hess(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int cartpole_cost_upright_y_hess_checkout(void);
+void cartpole_cost_upright_y_hess_release(int mem);
+void cartpole_cost_upright_y_hess_incref(void);
+void cartpole_cost_upright_y_hess_decref(void);
+casadi_int cartpole_cost_upright_y_hess_n_in(void);
+casadi_int cartpole_cost_upright_y_hess_n_out(void);
+casadi_real cartpole_cost_upright_y_hess_default_in(casadi_int i);
+const char* cartpole_cost_upright_y_hess_name_in(casadi_int i);
+const char* cartpole_cost_upright_y_hess_name_out(casadi_int i);
+const casadi_int* cartpole_cost_upright_y_hess_sparsity_in(casadi_int i);
+const casadi_int* cartpole_cost_upright_y_hess_sparsity_out(casadi_int i);
+int cartpole_cost_upright_y_hess_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int cartpole_cost_upright_y_hess_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define cartpole_cost_upright_y_hess_SZ_ARG 4
+#define cartpole_cost_upright_y_hess_SZ_RES 1
+#define cartpole_cost_upright_y_hess_SZ_IW 0
+#define cartpole_cost_upright_y_hess_SZ_W 0
+int cartpole_cost_upright_y_e_jac(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int cartpole_cost_upright_y_e_jac_checkout(void);
+void cartpole_cost_upright_y_e_jac_release(int mem);
+void cartpole_cost_upright_y_e_jac_incref(void);
+void cartpole_cost_upright_y_e_jac_decref(void);
+casadi_int cartpole_cost_upright_y_e_jac_n_in(void);
+casadi_int cartpole_cost_upright_y_e_jac_n_out(void);
+casadi_real cartpole_cost_upright_y_e_jac_default_in(casadi_int i);
+const char* cartpole_cost_upright_y_e_jac_name_in(casadi_int i);
+const char* cartpole_cost_upright_y_e_jac_name_out(casadi_int i);
+const casadi_int* cartpole_cost_upright_y_e_jac_sparsity_in(casadi_int i);
+const casadi_int* cartpole_cost_upright_y_e_jac_sparsity_out(casadi_int i);
+int cartpole_cost_upright_y_e_jac_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int cartpole_cost_upright_y_e_jac_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define cartpole_cost_upright_y_e_jac_SZ_ARG 2
+#define cartpole_cost_upright_y_e_jac_SZ_RES 2
+#define cartpole_cost_upright_y_e_jac_SZ_IW 0
+#define cartpole_cost_upright_y_e_jac_SZ_W 0
+int cartpole_cost_upright_y_e_hess(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int cartpole_cost_upright_y_e_hess_checkout(void);
+void cartpole_cost_upright_y_e_hess_release(int mem);
+void cartpole_cost_upright_y_e_hess_incref(void);
+void cartpole_cost_upright_y_e_hess_decref(void);
+casadi_int cartpole_cost_upright_y_e_hess_n_in(void);
+casadi_int cartpole_cost_upright_y_e_hess_n_out(void);
+casadi_real cartpole_cost_upright_y_e_hess_default_in(casadi_int i);
+const char* cartpole_cost_upright_y_e_hess_name_in(casadi_int i);
+const char* cartpole_cost_upright_y_e_hess_name_out(casadi_int i);
+const casadi_int* cartpole_cost_upright_y_e_hess_sparsity_in(casadi_int i);
+const casadi_int* cartpole_cost_upright_y_e_hess_sparsity_out(casadi_int i);
+int cartpole_cost_upright_y_e_hess_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int cartpole_cost_upright_y_e_hess_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define cartpole_cost_upright_y_e_hess_SZ_ARG 3
+#define cartpole_cost_upright_y_e_hess_SZ_RES 1
+#define cartpole_cost_upright_y_e_hess_SZ_IW 0
+#define cartpole_cost_upright_y_e_hess_SZ_W 0
+int cartpole_cost_calm_l(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int cartpole_cost_calm_l_checkout(void);
+void cartpole_cost_calm_l_release(int mem);
+void cartpole_cost_calm_l_incref(void);
+void cartpole_cost_calm_l_decref(void);
+casadi_int cartpole_cost_calm_l_n_in(void);
+casadi_int cartpole_cost_calm_l_n_out(void);
+casadi_real cartpole_cost_calm_l_default_in(casadi_int i);
+const char* cartpole_cost_calm_l_name_in(casadi_int i);
+const char* cartpole_cost_calm_l_name_out(casadi_int i);
+const casadi_int* cartpole_cost_calm_l_sparsity_in(casadi_int i);
+const casadi_int* cartpole_cost_calm_l_sparsity_out(casadi_int i);
+int cartpole_cost_calm_l_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int cartpole_cost_calm_l_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define cartpole_cost_calm_l_SZ_ARG 3
+#define cartpole_cost_calm_l_SZ_RES 4
+#define cartpole_cost_calm_l_SZ_IW 0
+#define cartpole_cost_calm_l_SZ_W 0
+int cartpole_cost_calm_l_e(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int cartpole_cost_calm_l_e_checkout(void);
+void cartpole_cost_calm_l_e_release(int mem);
+void cartpole_cost_calm_l_e_incref(void);
+void cartpole_cost_calm_l_e_decref(void);
+casadi_int cartpole_cost_calm_l_e_n_in(void);
+casadi_int cartpole_cost_calm_l_e_n_out(void);
+casadi_real cartpole_cost_calm_l_e_default_in(casadi_int i);
+const char* cartpole_cost_calm_l_e_name_in(casadi_int i);
+const char* cartpole_cost_calm_l_e_name_out(casadi_int i);
+const casadi_int* cartpole_cost_calm_l_e_sparsity_in(casadi_int i);
+const casadi_int* cartpole_cost_calm_l_e_sparsity_out(casadi_int i);
+int cartpole_cost_calm_l_e_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int cartpole_cost_calm_l_e_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define cartpole_cost_calm_l_e_SZ_ARG 2
+#define cartpole_cost_calm_l_e_SZ_RES 3
+#define cartpole_cost_calm_l_e_SZ_IW 0
+#define cartpole_cost_calm_l_e_SZ_W 0
 void cartpole_casadi_version(int* major, int* minor, int* patch);
 int cartpole_casadi_int_size(void);
 int cartpole_casadi_real_size(void);

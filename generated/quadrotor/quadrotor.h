@@ -89,6 +89,24 @@ int quadrotor_rk4_sens_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi
 #define quadrotor_rk4_sens_SZ_RES 3
 #define quadrotor_rk4_sens_SZ_IW 0
 #define quadrotor_rk4_sens_SZ_W 0
+int quadrotor_rk4_hess(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int quadrotor_rk4_hess_checkout(void);
+void quadrotor_rk4_hess_release(int mem);
+void quadrotor_rk4_hess_incref(void);
+void quadrotor_rk4_hess_decref(void);
+casadi_int quadrotor_rk4_hess_n_in(void);
+casadi_int quadrotor_rk4_hess_n_out(void);
+casadi_real quadrotor_rk4_hess_default_in(casadi_int i);
+const char* quadrotor_rk4_hess_name_in(casadi_int i);
+const char* quadrotor_rk4_hess_name_out(casadi_int i);
+const casadi_int* quadrotor_rk4_hess_sparsity_in(casadi_int i);
+const casadi_int* quadrotor_rk4_hess_sparsity_out(casadi_int i);
+int quadrotor_rk4_hess_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int quadrotor_rk4_hess_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define quadrotor_rk4_hess_SZ_ARG 5
+#define quadrotor_rk4_hess_SZ_RES 1
+#define quadrotor_rk4_hess_SZ_IW 0
+#define quadrotor_rk4_hess_SZ_W 0
 int quadrotor_h_jac(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int quadrotor_h_jac_checkout(void);
 void quadrotor_h_jac_release(int mem);
@@ -107,6 +125,24 @@ int quadrotor_h_jac_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_in
 #define quadrotor_h_jac_SZ_RES 3
 #define quadrotor_h_jac_SZ_IW 0
 #define quadrotor_h_jac_SZ_W 0
+int quadrotor_h_hess(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int quadrotor_h_hess_checkout(void);
+void quadrotor_h_hess_release(int mem);
+void quadrotor_h_hess_incref(void);
+void quadrotor_h_hess_decref(void);
+casadi_int quadrotor_h_hess_n_in(void);
+casadi_int quadrotor_h_hess_n_out(void);
+casadi_real quadrotor_h_hess_default_in(casadi_int i);
+const char* quadrotor_h_hess_name_in(casadi_int i);
+const char* quadrotor_h_hess_name_out(casadi_int i);
+const casadi_int* quadrotor_h_hess_sparsity_in(casadi_int i);
+const casadi_int* quadrotor_h_hess_sparsity_out(casadi_int i);
+int quadrotor_h_hess_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int quadrotor_h_hess_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define quadrotor_h_hess_SZ_ARG 4
+#define quadrotor_h_hess_SZ_RES 1
+#define quadrotor_h_hess_SZ_IW 0
+#define quadrotor_h_hess_SZ_W 0
 void quadrotor_casadi_version(int* major, int* minor, int* patch);
 int quadrotor_casadi_int_size(void);
 int quadrotor_casadi_real_size(void);

@@ -320,6 +320,10 @@ pub fn bindings_for(m: &Manifest, runtime: &str) -> String {
         );
     }
 
+    if !m.costs.is_empty() {
+        index_module(&mut out, "cost", "declared costs", &m.costs.iter().map(|c| &c.name).collect::<Vec<_>>());
+    }
+
     for f in &m.functions {
         let ports = |ports: &[manifest::Port]| {
             ports
@@ -360,6 +364,8 @@ pub fn bindings_for(m: &Manifest, runtime: &str) -> String {
         .collect::<Vec<_>>()
         .join(", ");
     let constraint_kernel = if m.constraints.is_empty() { "None" } else { "Some(H_JAC)" };
+    let constraint_hessian = if m.constraints.is_empty() { "None" } else { "Some(H_HESS)" };
+    let costs = m.costs.iter().map(|c| cost_def(m, c, runtime)).collect::<Vec<_>>().join(",\n            ");
     let _ = writeln!(
         out,
         "\n    /// The `{module}` model: implements [`{runtime}::Model`] over its generated kernels.\n    \
@@ -373,7 +379,10 @@ pub fn bindings_for(m: &Manifest, runtime: &str) -> String {
          const KERNELS: {runtime}::model::KernelDefs =\n            \
          {runtime}::model::KernelDefs {{ ode: ODE, ode_jac: ODE_JAC, rk4: RK4, rk4_sens: RK4_SENS }};\n        \
          const CONSTRAINTS: &'static [{runtime}::model::ConstraintRow] = &[{rows}];\n        \
-         const CONSTRAINT_KERNEL: Option<FunctionDef> = {constraint_kernel};\n    }}\n\n    \
+         const CONSTRAINT_KERNEL: Option<FunctionDef> = {constraint_kernel};\n        \
+         const DYNAMICS_HESSIAN: Option<FunctionDef> = Some(RK4_HESS);\n        \
+         const CONSTRAINT_HESSIAN: Option<FunctionDef> = {constraint_hessian};\n        \
+         const COSTS: &'static [{runtime}::model::CostDef] = &[\n            {costs}\n        ];\n    }}\n\n    \
          /// The compiled kernels of `{module}`, ready to evaluate.\n    \
          pub type Kernels = {runtime}::model::Kernels<{ty}, {nx}, {nu}, {np}>;\n    \
          /// An OCP over `{module}`.\n    pub type Ocp = {runtime}::ocp::Ocp<{nx}, {nu}, {np}>;\n    \
@@ -384,6 +393,43 @@ pub fn bindings_for(m: &Manifest, runtime: &str) -> String {
         sha = m.source_sha256,
     );
     out
+}
+
+/// The `CostDef` literal of cost `c` of model `m`; its kernels are the
+/// `FunctionDef` constants named after their kinds.
+fn cost_def(m: &Manifest, c: &manifest::Cost, runtime: &str) -> String {
+    let stem = c.kind_prefix().to_ascii_uppercase();
+    let has = |suffix: &str| {
+        let kind = format!("{}_{suffix}", c.kind_prefix());
+        if m.functions.iter().any(|f| f.kind == kind) {
+            format!("Some({stem}_{})", suffix.to_ascii_uppercase())
+        } else {
+            "None".into()
+        }
+    };
+    let matrix = |v: &Option<Vec<f64>>| {
+        v.as_ref().map_or_else(
+            || "None".to_string(),
+            |v| format!("Some(&[{}])", v.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(", ")),
+        )
+    };
+    let (kind, stage, stage_hessian, terminal, terminal_hessian) = if c.kind == "general" {
+        ("General", has("l"), "None".to_string(), has("l_e"), "None".to_string())
+    } else {
+        ("LeastSquares", has("y_jac"), has("y_hess"), has("y_e_jac"), has("y_e_hess"))
+    };
+    format!(
+        "{runtime}::model::CostDef {{ name: {name:?}, kind: {runtime}::model::CostKind::{kind}, terminal: {t}, ny: {ny}, ny_e: {ny_e}, \
+         vx: {vx}, vu: {vu}, vx_e: {vx_e}, stage: {stage}, stage_hessian: {stage_hessian}, terminal_kernel: {terminal}, \
+         terminal_hessian: {terminal_hessian} }}",
+        name = c.name,
+        t = c.terminal,
+        ny = c.ny,
+        ny_e = c.ny_e,
+        vx = matrix(&c.vx),
+        vu = matrix(&c.vu),
+        vx_e = matrix(&c.vx_e),
+    )
 }
 
 /// The Python interpreter for code generation, in pyo3-build-config's

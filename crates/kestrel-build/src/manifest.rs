@@ -16,6 +16,10 @@ pub const CASADI_REAL: &str = "double";
 pub const KERNEL_KINDS: [&str; 4] = ["ode", "ode_jac", "rk4", "rk4_sens"];
 /// The kernel of a model with path constraints: `(x, u, p) -> (h, dh/dx, dh/du)`.
 pub const CONSTRAINT_KIND: &str = "h_jac";
+/// The Hessian of `lamᵀ F` of the RK4 step in `(x, u)`: `(x, u, p, h, lam) -> hess`.
+pub const DYNAMICS_HESSIAN_KIND: &str = "rk4_hess";
+/// The Hessian of `muᵀ h` in `(x, u)`: `(x, u, p, mu) -> hess`.
+pub const CONSTRAINT_HESSIAN_KIND: &str = "h_hess";
 
 /// One `generated/<model>/manifest.json`.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -42,6 +46,9 @@ pub struct Manifest {
     /// Path-constraint rows, in order (none for a model without them).
     #[serde(default)]
     pub constraints: Vec<Constraint>,
+    /// Declared costs, in order (none for a model without them).
+    #[serde(default)]
+    pub costs: Vec<Cost>,
     /// The CasADi functions in the C file.
     pub functions: Vec<Function>,
     /// CasADi version that generated the C.
@@ -76,6 +83,42 @@ pub struct Constraint {
     pub upper: Option<f64>,
     /// Whether the row also holds at the terminal state (then independent of u).
     pub terminal: bool,
+}
+
+/// One declared cost: a least-squares residual or a general cost.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Cost {
+    /// Name.
+    pub name: String,
+    /// `least_squares` or `general`.
+    pub kind: String,
+    /// Whether it has a terminal term.
+    pub terminal: bool,
+    /// Stage residual size (0 for a general cost).
+    pub ny: usize,
+    /// Terminal residual size (0 without a terminal residual).
+    pub ny_e: usize,
+    /// `Vx` (`ny × nx`, column-major) of a residual linear in `(x, u)`.
+    pub vx: Option<Vec<f64>>,
+    /// `Vu` (`ny × nu`, column-major) of a residual linear in `(x, u)`.
+    pub vu: Option<Vec<f64>>,
+    /// `Vx_e` (`ny_e × nx`, column-major) of a linear terminal residual.
+    pub vx_e: Option<Vec<f64>>,
+}
+
+impl Cost {
+    /// Whether the stage residual is linear (emitted as `Vx`, `Vu`).
+    #[must_use]
+    pub fn is_linear(&self) -> bool {
+        self.vx.is_some()
+    }
+
+    /// The C-symbol stem of this cost's kernels, after the model name.
+    #[must_use]
+    pub fn kind_prefix(&self) -> String {
+        format!("cost_{}", self.name)
+    }
 }
 
 /// One generated CasADi function.
@@ -217,16 +260,26 @@ impl Manifest {
                 return Err(format!("constraint `{}` has the bounds {lower}..{upper}", c.name));
             }
         }
-        let mut expected: Vec<(&str, Vec<usize>, Vec<usize>)> = vec![
-            ("ode", vec![nx, nu, np], vec![nx]),
-            ("ode_jac", vec![nx, nu, np], vec![nx, nx_nx, nx_nu]),
-            ("rk4", vec![nx, nu, np, 1], vec![nx]),
-            ("rk4_sens", vec![nx, nu, np, 1], vec![nx, nx_nx, nx_nu]),
+        let mut expected: Vec<(String, Vec<usize>, Vec<usize>)> = vec![
+            ("ode".into(), vec![nx, nu, np], vec![nx]),
+            ("ode_jac".into(), vec![nx, nu, np], vec![nx, nx_nx, nx_nu]),
+            ("rk4".into(), vec![nx, nu, np, 1], vec![nx]),
+            ("rk4_sens".into(), vec![nx, nu, np, 1], vec![nx, nx_nx, nx_nu]),
         ];
+        let nw = nx + nu;
+        let Some(nw_nw) = nw.checked_mul(nw) else {
+            return Err(format!("{nx} states and {nu} inputs: the Hessians have more entries than can be counted"));
+        };
+        expected.push((DYNAMICS_HESSIAN_KIND.into(), vec![nx, nu, np, 1, nx], vec![nw_nw]));
         if nh > 0 {
-            expected.push((CONSTRAINT_KIND, vec![nx, nu, np], vec![nh, nh_nx, nh_nu]));
+            expected.push((CONSTRAINT_KIND.into(), vec![nx, nu, np], vec![nh, nh_nx, nh_nu]));
+            expected.push((CONSTRAINT_HESSIAN_KIND.into(), vec![nx, nu, np, nh], vec![nw_nw]));
         }
-        for (kind, ins, outs) in expected {
+        for (i, c) in self.costs.iter().enumerate() {
+            expected.extend(self.cost_kernels(i, c, nw_nw)?);
+        }
+        for (kind, ins, outs) in &expected {
+            let (kind, ins, outs) = (kind.as_str(), ins.clone(), outs.clone());
             let mut matching = self.functions.iter().filter(|f| f.kind == kind);
             let (Some(f), None) = (matching.next(), matching.next()) else {
                 return Err(format!("needs exactly one `{kind}` function"));
@@ -254,14 +307,80 @@ impl Manifest {
                 return Err(format!("`{}`: port name `{}` is not a lower-case identifier", f.symbol, port.name));
             }
         }
-        let known = |kind: &str| KERNEL_KINDS.contains(&kind) || (nh > 0 && kind == CONSTRAINT_KIND);
-        if let Some(f) = self.functions.iter().find(|f| !known(&f.kind)) {
-            return Err(format!(
-                "unknown function kind `{}`; this kestrel-build knows {KERNEL_KINDS:?} and `{CONSTRAINT_KIND}` with constraints",
-                f.kind
-            ));
+        if let Some(f) = self.functions.iter().find(|f| !expected.iter().any(|(kind, ..)| *kind == f.kind)) {
+            let known: Vec<&str> = expected.iter().map(|(kind, ..)| kind.as_str()).collect();
+            return Err(format!("unknown function kind `{}`; this model's declaration needs {known:?}", f.kind));
         }
         Ok(())
+    }
+
+    /// Checks cost `c` (number `i`) and returns the kernels it needs, with
+    /// their port sizes: none for a linear residual, the residual's Jacobian
+    /// and Hessian kernels otherwise, the value-gradient-Hessian kernels of
+    /// a general cost.
+    #[allow(clippy::type_complexity)]
+    fn cost_kernels(&self, i: usize, c: &Cost, nw_nw: usize) -> Result<Vec<(String, Vec<usize>, Vec<usize>)>, String> {
+        let (nx, nu, np) = (self.nx, self.nu, self.np);
+        let name = &c.name;
+        if !is_identifier(name) {
+            return Err(format!("costs: `{name}` is not a lower-case identifier"));
+        }
+        if self.costs[..i].iter().any(|d| d.name == *name) {
+            return Err(format!("costs: `{name}` is listed twice"));
+        }
+        let stem = c.kind_prefix();
+        let mut kernels = Vec::new();
+        match c.kind.as_str() {
+            "general" => {
+                if c.ny != 0 || c.ny_e != 0 || c.vx.is_some() || c.vu.is_some() || c.vx_e.is_some() {
+                    return Err(format!("cost `{name}`: a general cost has no residual sizes or matrices"));
+                }
+                kernels.push((format!("{stem}_l"), vec![nx, nu, np], vec![1, nx, nu, nw_nw]));
+                if c.terminal {
+                    kernels.push((format!("{stem}_l_e"), vec![nx, np], vec![1, nx, nx * nx]));
+                }
+            }
+            "least_squares" => {
+                if c.ny == 0 || c.terminal != (c.ny_e > 0) {
+                    return Err(format!(
+                        "cost `{name}`: residual sizes {} and {} do not fit a least-squares cost (terminal: {})",
+                        c.ny, c.ny_e, c.terminal
+                    ));
+                }
+                let (Some(ny_nx), Some(ny_nu), Some(nye_nx)) =
+                    (c.ny.checked_mul(nx), c.ny.checked_mul(nu), c.ny_e.checked_mul(nx))
+                else {
+                    return Err(format!("cost `{name}`: more residual entries than can be counted"));
+                };
+                match (&c.vx, &c.vu) {
+                    (Some(vx), Some(vu)) if vx.len() == ny_nx && vu.len() == ny_nu => {}
+                    (None, None) => {
+                        kernels.push((format!("{stem}_y_jac"), vec![nx, nu, np], vec![c.ny, ny_nx, ny_nu]));
+                        kernels.push((format!("{stem}_y_hess"), vec![nx, nu, np, c.ny], vec![nw_nw]));
+                    }
+                    _ => {
+                        return Err(format!(
+                            "cost `{name}`: `vx` and `vu` must both be {ny_nx} and {ny_nu} entries or absent"
+                        ));
+                    }
+                }
+                match &c.vx_e {
+                    Some(vx_e) if vx_e.len() == nye_nx && c.terminal => {}
+                    Some(_) => return Err(format!("cost `{name}`: `vx_e` must have {nye_nx} entries")),
+                    None if c.terminal => {
+                        kernels.push((format!("{stem}_y_e_jac"), vec![nx, np], vec![c.ny_e, nye_nx]));
+                        kernels.push((format!("{stem}_y_e_hess"), vec![nx, np, c.ny_e], vec![nx * nx]));
+                    }
+                    None => {}
+                }
+                let matrices = [&c.vx, &c.vu, &c.vx_e];
+                if matrices.iter().any(|m| m.as_ref().is_some_and(|m| m.iter().any(|v| !v.is_finite()))) {
+                    return Err(format!("cost `{name}`: a residual matrix has a non-finite entry"));
+                }
+            }
+            other => return Err(format!("cost `{name}`: unknown kind `{other}` (least_squares or general)")),
+        }
+        Ok(kernels)
     }
 
     /// The Rust type name: `kinematic_car` becomes `KinematicCar`.

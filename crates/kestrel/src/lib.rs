@@ -28,7 +28,9 @@
 //! - [`ocp`]: the optimal control problem (horizon, cost, bounds, references);
 //! - [`qp`]: the OCP-structured QP and its engines (a Riccati interior point
 //!   method; Clarabel with the `clarabel` feature);
-//! - [`sqp`]: Gauss-Newton SQP and the real-time iteration (prepare/feedback);
+//! - [`cost`]: the kernels of costs declared in the model source;
+//! - [`hessian`]: keeping the exact Hessian's stage blocks convex;
+//! - [`sqp`]: SQP (Gauss-Newton or exact Hessian) and the real-time iteration (prepare/feedback);
 //! - [`control`]: what a control loop needs around the solver (references by
 //!   name, warm start, input clipping, fallback on a failed step);
 //! - [`verify`]: finite-difference, integration-order and bad-input checks
@@ -42,7 +44,9 @@
 
 pub mod casadi;
 pub mod control;
+pub mod cost;
 pub mod error;
+pub mod hessian;
 pub mod model;
 pub mod ocp;
 pub mod qp;
@@ -52,7 +56,7 @@ pub mod verify;
 pub use nalgebra;
 
 pub use error::ModelError;
-pub use model::{ConstraintRow, Kernels, Model, PathConstraintValues, StepSensitivities};
+pub use model::{ConstraintRow, CostDef, CostKind, Kernels, Model, PathConstraintValues, StepSensitivities};
 
 /// Includes the model modules that `kestrel-build` wrote into `OUT_DIR`.
 ///

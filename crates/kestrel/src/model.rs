@@ -43,6 +43,13 @@ pub trait Model<const NX: usize, const NU: usize, const NP: usize>: 'static + Se
     const CONSTRAINTS: &'static [ConstraintRow] = &[];
     /// `(x, u, p) -> (h, dh/dx, dh/du)` of [`Model::CONSTRAINTS`], if any.
     const CONSTRAINT_KERNEL: Option<FunctionDef> = None;
+    /// `(x, u, p, h, lam) -> ∇²_(x,u) lamᵀ F(x, u, p, h)`, the RK4 step's
+    /// curvature for the exact Hessian (none: only Gauss-Newton is available).
+    const DYNAMICS_HESSIAN: Option<FunctionDef> = None;
+    /// `(x, u, p, mu) -> ∇²_(x,u) muᵀ h(x, u, p)` of [`Model::CONSTRAINTS`].
+    const CONSTRAINT_HESSIAN: Option<FunctionDef> = None;
+    /// Costs declared with the model, for [`crate::ocp::Ocp::with_cost`].
+    const COSTS: &'static [CostDef] = &[];
 
     /// [`Model::DEFAULT_PARAMETERS`] as a vector.
     #[must_use]
@@ -65,6 +72,64 @@ pub struct ConstraintRow {
     /// Whether the row also holds at the terminal state (it does not depend
     /// on the inputs then).
     pub terminal: bool,
+}
+
+/// What a declared cost is made of.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CostKind {
+    /// `½‖y(x, u, p) − yref‖²_W` per stage (times the step) and
+    /// `½‖y_e(x, p) − yref_e‖²_We` at the end.
+    LeastSquares,
+    /// `l(x, u, p)` per stage (times the step) and `l_e(x, p)` at the end.
+    General,
+}
+
+/// A cost declared in the model source (`Model.least_squares` or
+/// `Model.general_cost` of kestrel-codegen), as the generated bindings
+/// describe it. A residual linear in `(x, u)` comes as constant matrices
+/// (column-major) instead of kernels.
+#[derive(Debug, Clone, Copy)]
+pub struct CostDef {
+    /// Declared name.
+    pub name: &'static str,
+    /// Least squares or general.
+    pub kind: CostKind,
+    /// Whether there is a terminal term.
+    pub terminal: bool,
+    /// Stage residual size (0 for a general cost).
+    pub ny: usize,
+    /// Terminal residual size (0 without one).
+    pub ny_e: usize,
+    /// `Vx` of a linear stage residual.
+    pub vx: Option<&'static [f64]>,
+    /// `Vu` of a linear stage residual.
+    pub vu: Option<&'static [f64]>,
+    /// `Vx_e` of a linear terminal residual.
+    pub vx_e: Option<&'static [f64]>,
+    /// Nonlinear residual `(x, u, p) -> (y, dy/dx, dy/du)`, or the general
+    /// cost `(x, u, p) -> (l, dl/dx, dl/du, ∇²l)`.
+    pub stage: Option<FunctionDef>,
+    /// `(x, u, p, v) -> ∇²_(x,u) vᵀ y` of a nonlinear residual.
+    pub stage_hessian: Option<FunctionDef>,
+    /// Terminal residual `(x, p) -> (y_e, dy_e/dx)`, or the general
+    /// terminal cost `(x, p) -> (l_e, dl_e/dx, ∇²l_e)`.
+    pub terminal_kernel: Option<FunctionDef>,
+    /// `(x, p, v) -> ∇²_x vᵀ y_e` of a nonlinear terminal residual.
+    pub terminal_hessian: Option<FunctionDef>,
+}
+
+impl CostDef {
+    /// Whether the stage term is a linear least-squares residual (no kernel).
+    #[must_use]
+    pub fn stage_is_linear(&self) -> bool {
+        self.kind == CostKind::LeastSquares && self.vx.is_some()
+    }
+
+    /// Whether the terminal term is absent or a linear least-squares residual.
+    #[must_use]
+    pub fn terminal_is_linear(&self) -> bool {
+        !self.terminal || (self.kind == CostKind::LeastSquares && self.vx_e.is_some())
+    }
 }
 
 /// Values of a model's path constraints at one point: `h` and its
@@ -157,10 +222,13 @@ pub struct Kernels<M, const NX: usize, const NU: usize, const NP: usize> {
     rk4_sens: CasadiFunction,
     /// The path constraints' kernel, for a model that declares rows.
     h_jac: Option<CasadiFunction>,
+    /// Second-order kernels for the exact Hessian, if generated.
+    rk4_hess: Option<CasadiFunction>,
+    h_hess: Option<CasadiFunction>,
     model: PhantomData<fn() -> M>,
 }
 
-fn check_inputs<const NX: usize, const NU: usize, const NP: usize>(
+pub(crate) fn check_inputs<const NX: usize, const NU: usize, const NP: usize>(
     x: &SVector<f64, NX>,
     u: &SVector<f64, NU>,
     p: &SVector<f64, NP>,
@@ -217,7 +285,7 @@ pub(crate) fn largest_magnitude(values: &[f64]) -> f64 {
     values.iter().fold(0.0f64, |m, v| m.max(v.abs()))
 }
 
-fn check_output(function: &CasadiFunction, port: usize, values: &[f64]) -> Result<(), ModelError> {
+pub(crate) fn check_output(function: &CasadiFunction, port: usize, values: &[f64]) -> Result<(), ModelError> {
     // `port` is a literal below the output count that `Kernels::new` checked.
     if all_finite(values) {
         Ok(())
@@ -243,6 +311,8 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ke
             rk4: CasadiFunction::new(&defs.rk4)?,
             rk4_sens: CasadiFunction::new(&defs.rk4_sens)?,
             h_jac: M::CONSTRAINT_KERNEL.as_ref().map(CasadiFunction::new).transpose()?,
+            rk4_hess: M::DYNAMICS_HESSIAN.as_ref().map(CasadiFunction::new).transpose()?,
+            h_hess: M::CONSTRAINT_HESSIAN.as_ref().map(CasadiFunction::new).transpose()?,
             model: PhantomData,
         };
         let expect = |f: &CasadiFunction, ins: &[usize], outs: &[usize]| -> Result<(), ModelError> {
@@ -263,6 +333,13 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ke
         expect(&kernels.rk4, &[NX, NU, NP, 1], &[NX])?;
         expect(&kernels.rk4_sens, &[NX, NU, NP, 1], &[NX, NX * NX, NX * NU])?;
         let nh = M::CONSTRAINTS.len();
+        let nw = NX + NU;
+        if let Some(f) = &kernels.rk4_hess {
+            expect(f, &[NX, NU, NP, 1, NX], &[nw * nw])?;
+        }
+        if let Some(f) = &kernels.h_hess {
+            expect(f, &[NX, NU, NP, nh], &[nw * nw])?;
+        }
         match &kernels.h_jac {
             Some(h_jac) => expect(h_jac, &[NX, NU, NP], &[nh, nh * NX, nh * NU])?,
             None if nh > 0 => {
@@ -395,6 +472,61 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ke
         check_output(h_jac, 2, out.dhdu.as_slice())
     }
 
+    /// Whether the model has the kernels of the exact Hessian (the RK4
+    /// step's, and the path constraints' if it declares any).
+    #[must_use]
+    pub fn has_exact_hessian(&self) -> bool {
+        self.rk4_hess.is_some() && (self.h_jac.is_none() || self.h_hess.is_some())
+    }
+
+    /// `∇²_(x,u) lamᵀ F(x, u, p, h)` into `out` (`(NX+NU)²`, column-major,
+    /// states first): the curvature of the RK4 step weighted by the
+    /// multipliers of its defect.
+    ///
+    /// # Errors
+    /// [`ModelError::Manifest`] if the model has no such kernel or `out`
+    /// has another size; non-finite inputs or outputs, `h <= 0`, a CasADi failure.
+    pub fn dynamics_hessian_into(
+        &mut self,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        p: &SVector<f64, NP>,
+        h: f64,
+        lam: &SVector<f64, NX>,
+        out: &mut nalgebra::DMatrix<f64>,
+    ) -> Result<(), ModelError> {
+        check_inputs(x, u, p)?;
+        check_step(h)?;
+        ensure_finite("lam", lam.as_slice())?;
+        let kernel = second_order(self.rk4_hess.as_mut(), M::NAME, out, NX + NU)?;
+        kernel.eval(&[x.as_slice(), u.as_slice(), p.as_slice(), &[h], lam.as_slice()], &mut [out.as_mut_slice()])?;
+        check_output(kernel, 0, out.as_slice())
+    }
+
+    /// `∇²_(x,u) muᵀ h(x, u, p)` of the path constraints into `out`
+    /// (`(NX+NU)²`), `mu` one weight per row.
+    ///
+    /// # Errors
+    /// As [`Kernels::dynamics_hessian_into`], and a `mu` of the wrong length.
+    pub fn constraint_hessian_into(
+        &mut self,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        p: &SVector<f64, NP>,
+        mu: &[f64],
+        out: &mut nalgebra::DMatrix<f64>,
+    ) -> Result<(), ModelError> {
+        check_inputs(x, u, p)?;
+        let nh = M::CONSTRAINTS.len();
+        if mu.len() != nh {
+            return Err(ModelError::Dimension { what: "mu", expected: nh, got: mu.len() });
+        }
+        ensure_finite("mu", mu)?;
+        let kernel = second_order(self.h_hess.as_mut(), M::NAME, out, NX + NU)?;
+        kernel.eval(&[x.as_slice(), u.as_slice(), p.as_slice(), mu], &mut [out.as_mut_slice()])?;
+        check_output(kernel, 0, out.as_slice())
+    }
+
     /// One RK4 step with its sensitivities.
     ///
     /// # Errors
@@ -431,6 +563,25 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ke
             Kernel::Rk4Sens => self.rk4_sens.eval(inputs, outputs),
         }
     }
+}
+
+/// The second-order kernel if the model has it and `out` is `n × n`.
+fn second_order<'a>(
+    kernel: Option<&'a mut CasadiFunction>,
+    model: &'static str,
+    out: &nalgebra::DMatrix<f64>,
+    n: usize,
+) -> Result<&'a mut CasadiFunction, ModelError> {
+    let Some(kernel) = kernel else {
+        return Err(ModelError::Manifest { function: model, detail: "the model has no exact-Hessian kernels".into() });
+    };
+    if out.shape() != (n, n) {
+        return Err(ModelError::Manifest {
+            function: kernel.symbol(),
+            detail: format!("output buffer is {:?}, the Hessian is {n}x{n}", out.shape()),
+        });
+    }
+    Ok(kernel)
 }
 
 /// Copies a slice into a fixed-size vector, checking its length.

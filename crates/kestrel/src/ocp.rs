@@ -23,7 +23,7 @@
 
 use nalgebra::{DMatrix, DVector, SMatrix, SVector};
 
-use crate::model::ConstraintRow;
+use crate::model::{ConstraintRow, CostDef, CostKind};
 use crate::qp::QpDims;
 pub use crate::qp::{SoftRow, SoftRows};
 
@@ -235,6 +235,8 @@ pub struct Ocp<const NX: usize, const NU: usize, const NP: usize> {
     constraint_rows: &'static [ConstraintRow],
     lh: Vec<DVector<f64>>,
     uh: Vec<DVector<f64>>,
+    /// The declared cost, if the OCP uses one ([`Ocp::with_cost`]).
+    cost_def: Option<&'static CostDef>,
     // Derived from the weights: Gauss-Newton blocks (exact for LS costs)
     // and the reference gradients, so a linearisation is fixed-size work.
     hess: CostBlocks<NX, NU>,
@@ -328,6 +330,7 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
             constraint_rows: &[],
             lh: vec![DVector::zeros(0); horizon + 1],
             uh: vec![DVector::zeros(0); horizon + 1],
+            cost_def: None,
             hess: CostBlocks { Q: SMatrix::zeros(), S: SMatrix::zeros(), R: SMatrix::zeros(), Q_e: SMatrix::zeros() },
             grad_ref: vec![(SVector::zeros(), SVector::zeros()); horizon],
             grad_ref_e: SVector::zeros(),
@@ -551,13 +554,93 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
         if stage > last { Err(OcpError::Stage { field, stage, last }) } else { Ok(()) }
     }
 
+    /// Uses a cost declared in the model source (one of the model's
+    /// [`crate::Model::COSTS`]): a least-squares residual with unit weights
+    /// and zero references (set them with [`Ocp::set_weight_diag`],
+    /// [`Ocp::set_yref`], ...), or a general cost. Linear residuals become
+    /// this OCP's `Vx`, `Vu`, `Vx_e`; the solver evaluates the other terms
+    /// with the model's kernels.
+    ///
+    /// # Errors
+    /// [`OcpError::Invalid`] for matrices that do not match the sizes.
+    pub fn with_cost(mut self, def: &'static CostDef) -> Result<Self, OcpError> {
+        let (ny, ny_e) = (def.ny, def.ny_e);
+        let matrix = |m: Option<&[f64]>, rows: usize, cols: usize, field: &'static str| match m {
+            None => Ok(DMatrix::zeros(rows, cols)),
+            Some(m) if m.len() == rows * cols => {
+                check_finite(field, None, m)?;
+                Ok(DMatrix::from_column_slice(rows, cols, m))
+            }
+            Some(m) => Err(OcpError::Invalid {
+                field,
+                reason: format!("cost `{}`: {} entries, expected {rows} x {cols}", def.name, m.len()),
+            }),
+        };
+        self.vx = matrix(def.vx, ny, NX, "Vx")?;
+        self.vu = matrix(def.vu, ny, NU, "Vu")?;
+        self.vx_e = matrix(def.vx_e, ny_e, NX, "Vx_e")?;
+        self.w = DMatrix::identity(ny, ny);
+        self.w_e = DMatrix::identity(ny_e, ny_e);
+        self.yref = vec![DVector::zeros(ny); self.dims.horizon];
+        self.yref_e = DVector::zeros(ny_e);
+        (self.dims.ny, self.dims.ny_e) = (ny, ny_e);
+        self.ref_map_x = DMatrix::zeros(NX, ny);
+        self.ref_map_u = DMatrix::zeros(NU, ny);
+        self.ref_map_e = DMatrix::zeros(NX, ny_e);
+        self.cost_def = Some(def);
+        self.refresh_cost();
+        Ok(self)
+    }
+
+    /// The declared cost the OCP uses, if any.
+    #[must_use]
+    pub fn declared_cost(&self) -> Option<&'static CostDef> {
+        self.cost_def
+    }
+
+    /// Whether every cost term is linear least squares (evaluated here,
+    /// without the model's kernels).
+    #[must_use]
+    pub fn cost_is_linear(&self) -> bool {
+        self.cost_def.is_none_or(|d| d.stage_is_linear() && d.terminal_is_linear())
+    }
+
+    /// The stage weight `W`.
+    #[must_use]
+    pub fn weight(&self) -> &DMatrix<f64> {
+        &self.w
+    }
+
+    /// The terminal weight `W_e`.
+    #[must_use]
+    pub fn terminal_weight(&self) -> &DMatrix<f64> {
+        &self.w_e
+    }
+
+    /// An error if the OCP's stage (`terminal`: terminal) term is a
+    /// declared nonlinear one, which has no matrices to set.
+    fn check_linear_term(&self, field: &'static str, terminal: bool) -> Result<(), OcpError> {
+        match self.cost_def {
+            Some(d) if !(if terminal { d.terminal_is_linear() } else { d.stage_is_linear() }) => {
+                let what = if d.kind == CostKind::General { "general" } else { "nonlinear least-squares" };
+                Err(OcpError::Invalid {
+                    field,
+                    reason: format!("the cost is the declared {what} cost `{}`, which has no matrices to set", d.name),
+                })
+            }
+            _ => Ok(()),
+        }
+    }
+
     /// Sets the stage cost `y = Vx x + Vu u` (ny × NX, ny × NU, column-major
     /// slices) and its weight `W` (ny × ny, symmetric positive semidefinite).
     /// Changing `ny` resets the stage references to zero.
     ///
     /// # Errors
-    /// Shape, finiteness or symmetry errors naming the field.
+    /// Shape, finiteness or symmetry errors naming the field, or a declared
+    /// nonlinear stage cost.
     pub fn set_stage_cost(&mut self, ny: usize, vx: &[f64], vu: &[f64], w: &[f64]) -> Result<(), OcpError> {
+        self.check_linear_term("Vx", false)?;
         check_output_count("ny", ny, NX, NU, vx.len())?;
         check_len("Vx", None, ny * NX, vx)?;
         check_len("Vu", None, ny * NU, vu)?;
@@ -583,6 +666,7 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
     /// # Errors
     /// As [`Ocp::set_stage_cost`].
     pub fn set_terminal_cost(&mut self, ny_e: usize, vx_e: &[f64], w_e: &[f64]) -> Result<(), OcpError> {
+        self.check_linear_term("Vx_e", true)?;
         check_output_count("ny_e", ny_e, NX, NU, vx_e.len())?;
         check_len("Vx_e", None, ny_e * NX, vx_e)?;
         check_len("W_e", None, ny_e * ny_e, w_e)?;
@@ -853,7 +937,8 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
     }
 
     /// The objective in acados' convention at a trajectory, with the price
-    /// of the soft rows' violations.
+    /// of the soft rows' violations. A declared nonlinear cost needs the
+    /// model's kernels: its value is NaN here, see [`crate::sqp::Solver::cost`].
     ///
     /// Allocates two small work vectors per call; [`Ocp::cost_with`] reuses
     /// them.
@@ -881,6 +966,20 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
     /// As [`Ocp::cost`].
     #[must_use]
     pub fn cost_with(&self, xs: &[SVector<f64, NX>], us: &[SVector<f64, NU>], scratch: &mut CostScratch) -> f64 {
+        if !self.cost_is_linear() {
+            return f64::NAN;
+        }
+        self.linear_cost_with(xs, us, scratch)
+    }
+
+    /// The linear least-squares terms and the soft price (everything but a
+    /// declared cost's nonlinear terms, which are zero here).
+    pub(crate) fn linear_cost_with(
+        &self,
+        xs: &[SVector<f64, NX>],
+        us: &[SVector<f64, NU>],
+        scratch: &mut CostScratch,
+    ) -> f64 {
         // y = vx x + vu u − yref, then y'W y.
         fn weighted_square(
             (y, wy): &mut (DVector<f64>, DVector<f64>),
@@ -896,17 +995,24 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
             wy.gemv(1.0, w, y, 0.0);
             y.dot(wy)
         }
+        let stage_linear = self.cost_def.is_none_or(|d| d.stage_is_linear());
+        let terminal_linear = self.cost_def.is_none_or(|d| d.terminal_is_linear());
         let mut total = 0.0;
         for k in 0..self.dims.horizon {
-            let fill = |y: &mut DVector<f64>| {
-                y.copy_from(&self.yref[k]);
-                y.gemv(1.0, &self.vx, &xs[k], -1.0);
-                y.gemv(1.0, &self.vu, &us[k], 1.0);
-            };
-            total += 0.5 * self.dims.step * weighted_square(&mut scratch.stage, self.dims.ny, fill, &self.w);
+            if stage_linear {
+                let fill = |y: &mut DVector<f64>| {
+                    y.copy_from(&self.yref[k]);
+                    y.gemv(1.0, &self.vx, &xs[k], -1.0);
+                    y.gemv(1.0, &self.vu, &us[k], 1.0);
+                };
+                total += 0.5 * self.dims.step * weighted_square(&mut scratch.stage, self.dims.ny, fill, &self.w);
+            }
             total += self.soft_cost(k, &xs[k], Some(&us[k])).0;
         }
         total += self.soft_cost(self.dims.horizon, &xs[self.dims.horizon], None).0;
+        if !terminal_linear {
+            return total;
+        }
         let fill = |y: &mut DVector<f64>| {
             y.copy_from(&self.yref_e);
             y.gemv(1.0, &self.vx_e, &xs[self.dims.horizon], -1.0);

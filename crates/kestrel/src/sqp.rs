@@ -16,15 +16,32 @@
 
 use std::time::{Duration, Instant};
 
-use nalgebra::{DMatrix, DVector, SVector};
+use nalgebra::{DMatrix, DVector, SMatrix, SVector};
 
+use crate::cost::{CostKernels, CostValues, ResidualValues};
 use crate::error::ModelError;
-use crate::model::{Kernels, Model, PathConstraintValues, StepSensitivities};
+use crate::hessian::Convexifier;
+use crate::model::{CostKind, Kernels, Model, PathConstraintValues, StepSensitivities};
 use crate::ocp::{CostScratch, Ocp, OcpError, check_finite};
 #[cfg(feature = "clarabel")]
 use crate::qp::clarabel::{ClarabelQp, ClarabelSettings};
 use crate::qp::riccati::{RiccatiQp, RiccatiSettings};
 use crate::qp::{OcpQp, OcpQpSolution, QpError, QpSolver, QpStats, SoftRow};
+
+/// Which Hessian of the Lagrangian the QP subproblems use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum HessianApproximation {
+    /// The cost's curvature only: `Jᵀ W J` for least squares (exact for a
+    /// linear residual), the cost's own Hessian for a general cost. Always
+    /// convex for least squares; converges linearly when multipliers are large.
+    #[default]
+    GaussNewton,
+    /// The cost's Hessian plus the curvature of the dynamics and of the path
+    /// constraints weighted by their multipliers (second-order kernels of the
+    /// model), each stage block mirrored into a convex one where it is not
+    /// (see [`crate::hessian`]).
+    Exact,
+}
 
 /// Settings of the SQP driver.
 #[derive(Debug, Clone, PartialEq)]
@@ -56,6 +73,11 @@ pub struct SqpSettings {
     /// once it is spent (at least one is taken), and the solve returns its
     /// current iterate with [`SqpStatus::TimeLimit`]. `None`: no budget.
     pub time_limit: Option<Duration>,
+    /// The Hessian of the QP subproblems.
+    pub hessian: HessianApproximation,
+    /// The smallest curvature a convexified stage block keeps in any
+    /// direction (its eigenvalues become `max(|λ|, min_curvature)`).
+    pub min_curvature: f64,
 }
 
 impl Default for SqpSettings {
@@ -74,6 +96,8 @@ impl Default for SqpSettings {
             min_step: 1.0 / 64.0,
             speculative_prepare: true,
             time_limit: None,
+            hessian: HessianApproximation::GaussNewton,
+            min_curvature: 1e-6,
         }
     }
 }
@@ -104,6 +128,12 @@ impl SqpSettings {
         }
         if self.time_limit.is_some_and(|limit| limit.is_zero()) {
             return Err(SolverError::Settings("`time_limit` must be positive (or None for no budget)".into()));
+        }
+        if !(self.min_curvature.is_finite() && self.min_curvature > 0.0) {
+            return Err(SolverError::Settings(format!(
+                "`min_curvature` must be positive and finite, got {}",
+                self.min_curvature
+            )));
         }
         if !(self.min_step > 0.0 && self.min_step <= 1.0) {
             return Err(SolverError::Settings(format!("`min_step` must be in (0, 1], got {}", self.min_step)));
@@ -243,6 +273,12 @@ pub struct Solver<M, const NX: usize, const NU: usize, const NP: usize> {
     /// the last linearisation point.
     constraint_values: PathConstraintValues,
     constraint_price: f64,
+    /// A declared cost's kernels and the work buffers of its terms and of
+    /// the exact Hessian; the value of its nonlinear terms at the last
+    /// linearisation point.
+    cost_kernels: Option<CostKernels<NX, NU, NP>>,
+    curvature: Curvature<NX, NU>,
+    nonlinear_cost: f64,
     prepared: bool,
     last_residuals: Residuals,
 }
@@ -277,6 +313,18 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                 M::NAME
             )));
         }
+        let cost_kernels = match ocp.declared_cost() {
+            Some(def) if !M::COSTS.iter().any(|c| c.name == def.name && c.kind == def.kind) => {
+                return Err(SolverError::Settings(format!(
+                    "the OCP's cost `{}` is not one declared with model `{}`",
+                    def.name,
+                    M::NAME
+                )));
+            }
+            Some(def) => Some(CostKernels::new(def).map_err(|source| SolverError::Model { stage: 0, source })?),
+            None => None,
+        };
+        check_hessian_kernels(&settings, &kernels)?;
         let dims = ocp.dims().qp_dims();
         let mut qp = OcpQp::new(dims.clone());
         copy_general_constraints(&mut qp, &ocp);
@@ -297,6 +345,9 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             cost_scratch: ocp.cost_scratch(),
             constraint_values: PathConstraintValues::new(ocp.dims().nh, NX, NU),
             constraint_price: 0.0,
+            curvature: Curvature::new(ocp.dims()),
+            cost_kernels,
+            nonlinear_cost: 0.0,
             prepared: false,
             last_residuals: Residuals::default(),
             ocp,
@@ -362,6 +413,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     /// [`SolverError::Settings`]; the old settings are kept.
     pub fn set_settings(&mut self, settings: SqpSettings) -> Result<(), SolverError> {
         settings.validate()?;
+        check_hessian_kernels(&settings, &self.kernels)?;
         self.settings = settings;
         Ok(())
     }
@@ -402,10 +454,14 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         self.last_residuals
     }
 
-    /// The objective (acados' convention) at the current iterate.
+    /// The objective (acados' convention) at the current iterate. The soft
+    /// path constraints' price and a declared cost's nonlinear terms are
+    /// those of the last linearisation, which is the iterate itself after
+    /// [`Solver::solve`].
     #[must_use]
     pub fn cost(&self) -> f64 {
-        self.ocp.cost(&self.x, &self.u) + self.constraint_price
+        let linear = self.ocp.linear_cost_with(&self.x, &self.u, &mut CostScratch::default());
+        linear + self.nonlinear_cost + self.constraint_price
     }
 
     /// Sets the initial guess; the multipliers are reset to zero.
@@ -550,6 +606,136 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         if self.ocp.dims().nh > 0 {
             self.linearize_constraints(k)?;
         }
+        self.add_stage_curvature(k, &x, &u, &p)
+    }
+
+    /// Whether stage blocks get more than the constant Gauss-Newton blocks
+    /// of a linear least-squares cost.
+    fn has_curvature_terms(&self) -> bool {
+        self.settings.hessian == HessianApproximation::Exact || !self.ocp.cost_is_linear()
+    }
+
+    /// A declared cost's nonlinear stage term (value into `nonlinear_cost`,
+    /// gradient and Hessian into the QP) and, with the exact Hessian, the
+    /// curvature of the dynamics and of the path constraints at stage `k`.
+    fn add_stage_curvature(
+        &mut self,
+        k: usize,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        p: &SVector<f64, NP>,
+    ) -> Result<(), SolverError> {
+        if !self.has_curvature_terms() {
+            return Ok(());
+        }
+        let exact = self.settings.hessian == HessianApproximation::Exact;
+        let h = self.ocp.step();
+        let model = |source| SolverError::Model { stage: k, source };
+        let (qp, cv) = (&mut self.qp, &mut self.curvature);
+        cv.load_stage(&qp.Q[k], &qp.S[k], &qp.R[k]);
+        let mut convexify = exact;
+        if let Some(ck) = self.cost_kernels.as_mut().filter(|ck| !ck.def().stage_is_linear()) {
+            match ck.def().kind {
+                CostKind::LeastSquares => {
+                    ck.residual_into(x, u, p, &mut cv.residual).map_err(model)?;
+                    // v = h W (y − yref): the gradient is Jᵀv, the cost ½ h rᵀWr.
+                    let r = &mut cv.residual.y;
+                    *r -= self.ocp.yref(k);
+                    cv.weighted.gemv(h, self.ocp.weight(), r, 0.0);
+                    self.nonlinear_cost += 0.5 * r.dot(&cv.weighted);
+                    let (dydx, dydu) = (&cv.residual.dydx, &cv.residual.dydu);
+                    qp.q[k].gemv_tr(1.0, dydx, &cv.weighted, 1.0);
+                    qp.r[k].gemv_tr(1.0, dydu, &cv.weighted, 1.0);
+                    cv.add_gauss_newton(self.ocp.weight(), h);
+                    if exact {
+                        ck.residual_hessian_into(x, u, p, &cv.weighted, &mut cv.term).map_err(model)?;
+                        cv.block += &cv.term;
+                    }
+                }
+                CostKind::General => {
+                    ck.general_into(x, u, p, &mut cv.general).map_err(model)?;
+                    self.nonlinear_cost += h * cv.general.value;
+                    qp.q[k].axpy(h, &cv.general.dldx, 1.0);
+                    qp.r[k].axpy(h, &cv.general.dldu, 1.0);
+                    cv.block.zip_apply(&cv.general.hess, |a, b| *a += h * b);
+                    convexify = true;
+                }
+            }
+        }
+        if exact {
+            self.kernels.dynamics_hessian_into(x, u, p, h, &self.mult.pi[k], &mut cv.term).map_err(model)?;
+            cv.block += &cv.term;
+            let (first, nh) = (self.ocp.dims().ng, self.ocp.dims().nh);
+            if nh > 0 {
+                for i in 0..nh {
+                    cv.mu[i] = self.mult.lam_ug[k][first + i] - self.mult.lam_lg[k][first + i];
+                }
+                if cv.mu.iter().any(|&m| m != 0.0) {
+                    self.kernels.constraint_hessian_into(x, u, p, cv.mu.as_slice(), &mut cv.term).map_err(model)?;
+                    cv.block += &cv.term;
+                }
+            }
+        }
+        if convexify {
+            cv.convexifier.convexify(&mut cv.block, self.settings.min_curvature);
+        }
+        cv.store_stage(&mut qp.Q[k], &mut qp.S[k], &mut qp.R[k]);
+        Ok(())
+    }
+
+    /// The terminal counterpart of [`Solver::add_stage_curvature`], at x_N
+    /// with the last stage's parameters.
+    fn add_terminal_curvature(&mut self) -> Result<(), SolverError> {
+        if !self.has_curvature_terms() {
+            return Ok(());
+        }
+        let n = self.ocp.horizon();
+        let exact = self.settings.hessian == HessianApproximation::Exact;
+        let (x, p) = (self.x[n], *self.ocp.parameters(n - 1));
+        let model = |source| SolverError::Model { stage: n, source };
+        let (qp, cv) = (&mut self.qp, &mut self.curvature);
+        cv.block_e.copy_from(&qp.Q[n]);
+        let mut convexify = exact;
+        if let Some(ck) = self.cost_kernels.as_mut().filter(|ck| !ck.def().terminal_is_linear()) {
+            match ck.def().kind {
+                CostKind::LeastSquares => {
+                    ck.terminal_residual_into(&x, &p, &mut cv.residual_e).map_err(model)?;
+                    let r = &mut cv.residual_e.y;
+                    *r -= self.ocp.yref_e();
+                    cv.weighted_e.gemv(1.0, self.ocp.terminal_weight(), r, 0.0);
+                    self.nonlinear_cost += 0.5 * r.dot(&cv.weighted_e);
+                    qp.q[n].gemv_tr(1.0, &cv.residual_e.dydx, &cv.weighted_e, 1.0);
+                    cv.wjx_e.gemm(1.0, self.ocp.terminal_weight(), &cv.residual_e.dydx, 0.0);
+                    cv.block_e.gemm_tr(1.0, &cv.residual_e.dydx, &cv.wjx_e, 1.0);
+                    if exact {
+                        ck.terminal_residual_hessian_into(&x, &p, &cv.weighted_e, &mut cv.term_e).map_err(model)?;
+                        cv.block_e += &cv.term_e;
+                    }
+                }
+                CostKind::General => {
+                    ck.general_terminal_into(&x, &p, &mut cv.general_e).map_err(model)?;
+                    self.nonlinear_cost += cv.general_e.value;
+                    qp.q[n] += cv.general_e.dldx;
+                    cv.block_e += &cv.general_e.hess;
+                    convexify = true;
+                }
+            }
+        }
+        let nh = self.ocp.dims().nh;
+        if exact && nh > 0 {
+            for i in 0..nh {
+                cv.mu[i] = self.mult.lam_ug[n][i] - self.mult.lam_lg[n][i];
+            }
+            if cv.mu.iter().any(|&m| m != 0.0) {
+                let u = SVector::zeros();
+                self.kernels.constraint_hessian_into(&x, &u, &p, cv.mu.as_slice(), &mut cv.term).map_err(model)?;
+                cv.block_e += cv.term.view((0, 0), (NX, NX));
+            }
+        }
+        if convexify {
+            cv.convexifier_e.convexify(&mut cv.block_e, self.settings.min_curvature);
+        }
+        qp.Q[n].copy_from(&cv.block_e);
         Ok(())
     }
 
@@ -611,6 +797,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     fn linearize(&mut self) -> Result<(), SolverError> {
         let n = self.ocp.horizon();
         self.constraint_price = 0.0;
+        self.nonlinear_cost = 0.0;
         // The general rows may have changed through `ocp_mut()` since the
         // last linearisation (the path-constraint rows follow them).
         copy_general_constraints(&mut self.qp, &self.ocp);
@@ -631,6 +818,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         }
         self.qp.Q[n] = self.ocp.cost_blocks().Q_e;
         self.qp.q[n] = self.ocp.terminal_gradient(&self.x[n]);
+        self.add_terminal_curvature()?;
         self.qp.x0 = self.ocp.x0() - self.x[0];
         Ok(())
     }
@@ -834,7 +1022,50 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                 price += constraint_price(&self.ocp, k, first, &cv.h);
             }
         }
-        Ok((self.ocp.cost_with(&self.trial_x, &self.trial_u, &mut self.cost_scratch) + price, infeas))
+        let linear = self.ocp.linear_cost_with(&self.trial_x, &self.trial_u, &mut self.cost_scratch);
+        Ok((linear + self.nonlinear_cost_at_trial()? + price, infeas))
+    }
+
+    /// A declared cost's nonlinear terms at the trial point.
+    fn nonlinear_cost_at_trial(&mut self) -> Result<f64, SolverError> {
+        let Some(ck) = self.cost_kernels.as_mut() else { return Ok(0.0) };
+        let (n, h, cv) = (self.ocp.horizon(), self.ocp.step(), &mut self.curvature);
+        let mut total = 0.0;
+        if !ck.def().stage_is_linear() {
+            for k in 0..n {
+                let (x, u, p) = (&self.trial_x[k], &self.trial_u[k], self.ocp.parameters(k));
+                let model = |source| SolverError::Model { stage: k, source };
+                total += match ck.def().kind {
+                    CostKind::LeastSquares => {
+                        ck.residual_into(x, u, p, &mut cv.residual).map_err(model)?;
+                        cv.residual.y -= self.ocp.yref(k);
+                        cv.weighted.gemv(1.0, self.ocp.weight(), &cv.residual.y, 0.0);
+                        0.5 * h * cv.residual.y.dot(&cv.weighted)
+                    }
+                    CostKind::General => {
+                        ck.general_into(x, u, p, &mut cv.general).map_err(model)?;
+                        h * cv.general.value
+                    }
+                };
+            }
+        }
+        if !ck.def().terminal_is_linear() {
+            let (x, p) = (&self.trial_x[n], self.ocp.parameters(n - 1));
+            let model = |source| SolverError::Model { stage: n, source };
+            total += match ck.def().kind {
+                CostKind::LeastSquares => {
+                    ck.terminal_residual_into(x, p, &mut cv.residual_e).map_err(model)?;
+                    cv.residual_e.y -= self.ocp.yref_e();
+                    cv.weighted_e.gemv(1.0, self.ocp.terminal_weight(), &cv.residual_e.y, 0.0);
+                    0.5 * cv.residual_e.y.dot(&cv.weighted_e)
+                }
+                CostKind::General => {
+                    ck.general_terminal_into(x, p, &mut cv.general_e).map_err(model)?;
+                    cv.general_e.value
+                }
+            };
+        }
+        Ok(total)
     }
 
     fn line_search(&mut self) -> Result<f64, SolverError> {
@@ -1002,6 +1233,105 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             residuals: self.last_residuals,
             timings,
         })
+    }
+}
+
+/// The exact Hessian needs the model's second-order kernels.
+fn check_hessian_kernels<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize>(
+    settings: &SqpSettings,
+    kernels: &Kernels<M, NX, NU, NP>,
+) -> Result<(), SolverError> {
+    if settings.hessian == HessianApproximation::Exact && !kernels.has_exact_hessian() {
+        return Err(SolverError::Settings(format!(
+            "the exact Hessian needs second-order kernels, which model `{}` was generated without",
+            M::NAME
+        )));
+    }
+    Ok(())
+}
+
+/// Work buffers for the stage blocks of the QP's Hessian beyond the
+/// constant Gauss-Newton ones: a declared cost's nonlinear terms and the
+/// exact Hessian's curvature (allocated once, sized by the OCP).
+#[derive(Debug)]
+struct Curvature<const NX: usize, const NU: usize> {
+    /// The stage block `[Q S'; S R]` being assembled, and one kernel's term.
+    block: DMatrix<f64>,
+    term: DMatrix<f64>,
+    /// The terminal block and one term of it.
+    block_e: DMatrix<f64>,
+    term_e: DMatrix<f64>,
+    residual: ResidualValues,
+    residual_e: ResidualValues,
+    /// `h W r` (stage) and `W_e r` (terminal).
+    weighted: DVector<f64>,
+    weighted_e: DVector<f64>,
+    /// `W dy/dx`, `W dy/du`, `W_e dy_e/dx`.
+    wjx: DMatrix<f64>,
+    wju: DMatrix<f64>,
+    wjx_e: DMatrix<f64>,
+    general: CostValues<NX, NU>,
+    general_e: CostValues<NX, NU>,
+    /// Multipliers of the path-constraint rows.
+    mu: DVector<f64>,
+    convexifier: Convexifier,
+    convexifier_e: Convexifier,
+}
+
+impl<const NX: usize, const NU: usize> Curvature<NX, NU> {
+    fn new(dims: &crate::ocp::OcpDims) -> Self {
+        let (nw, ny, ny_e) = (NX + NU, dims.ny, dims.ny_e);
+        let values = |n: usize| CostValues {
+            value: 0.0,
+            dldx: SVector::zeros(),
+            dldu: SVector::zeros(),
+            hess: DMatrix::zeros(n, n),
+        };
+        Self {
+            block: DMatrix::zeros(nw, nw),
+            term: DMatrix::zeros(nw, nw),
+            block_e: DMatrix::zeros(NX, NX),
+            term_e: DMatrix::zeros(NX, NX),
+            residual: ResidualValues::new(ny, NX, NU),
+            residual_e: ResidualValues::new(ny_e, NX, 0),
+            weighted: DVector::zeros(ny),
+            weighted_e: DVector::zeros(ny_e),
+            wjx: DMatrix::zeros(ny, NX),
+            wju: DMatrix::zeros(ny, NU),
+            wjx_e: DMatrix::zeros(ny_e, NX),
+            general: values(nw),
+            general_e: values(NX),
+            mu: DVector::zeros(dims.nh),
+            convexifier: Convexifier::new(nw),
+            convexifier_e: Convexifier::new(NX),
+        }
+    }
+
+    fn load_stage(&mut self, q: &SMatrix<f64, NX, NX>, s: &SMatrix<f64, NU, NX>, r: &SMatrix<f64, NU, NU>) {
+        let b = &mut self.block;
+        b.view_mut((0, 0), (NX, NX)).copy_from(q);
+        b.view_mut((NX, 0), (NU, NX)).copy_from(s);
+        b.view_mut((0, NX), (NX, NU)).copy_from(&s.transpose());
+        b.view_mut((NX, NX), (NU, NU)).copy_from(r);
+    }
+
+    fn store_stage(&self, q: &mut SMatrix<f64, NX, NX>, s: &mut SMatrix<f64, NU, NX>, r: &mut SMatrix<f64, NU, NU>) {
+        let b = &self.block;
+        q.copy_from(&b.view((0, 0), (NX, NX)));
+        s.copy_from(&b.view((NX, 0), (NU, NX)));
+        r.copy_from(&b.view((NX, NX), (NU, NU)));
+    }
+
+    /// `h Jᵀ W J` of the stage residual into the block, `J = [dy/dx dy/du]`.
+    fn add_gauss_newton(&mut self, w: &DMatrix<f64>, h: f64) {
+        let (dydx, dydu) = (&self.residual.dydx, &self.residual.dydu);
+        self.wjx.gemm(1.0, w, dydx, 0.0);
+        self.wju.gemm(1.0, w, dydu, 0.0);
+        let b = &mut self.block;
+        b.view_mut((0, 0), (NX, NX)).gemm_tr(h, dydx, &self.wjx, 1.0);
+        b.view_mut((NX, 0), (NU, NX)).gemm_tr(h, dydu, &self.wjx, 1.0);
+        b.view_mut((0, NX), (NX, NU)).gemm_tr(h, dydx, &self.wju, 1.0);
+        b.view_mut((NX, NX), (NU, NU)).gemm_tr(h, dydu, &self.wju, 1.0);
     }
 }
 
