@@ -142,3 +142,41 @@ fn line_search_backtracks_far_away_and_reaches_the_same_solution() {
     let du = full.inputs().iter().zip(searched.inputs()).map(|(a, b)| (a - b).amax()).fold(0.0, f64::max);
     assert!(dx <= 1e-8 && du <= 1e-8, "different solutions: {dx:e}, {du:e}");
 }
+
+/// The exact Hessian (dynamics curvature weighted by the multipliers) on
+/// every vector: the same optimum, and on the saturated one, where
+/// Gauss-Newton converges only linearly (89 iterations to 1e-10, as acados),
+/// in at most 20 iterations.
+#[test]
+fn exact_hessian_reaches_the_acados_optimum_in_few_iterations() {
+    use kestrel::sqp::HessianApproximation;
+    for path in reference_files() {
+        let instance = Instance::load(&path).unwrap();
+        let tight = SqpSettings { max_iter: 200, ..SqpSettings::default() }.with_tolerance(1e-10);
+        let mut gauss_newton = solver_for(&instance, tight.clone(), Engine::Riccati);
+        let gn = gauss_newton.solve().unwrap();
+        let exact_settings = SqpSettings { hessian: HessianApproximation::Exact, ..tight };
+        let mut exact = solver_for(&instance, exact_settings, Engine::Riccati);
+        let report = exact.solve().unwrap();
+        let name = path.file_name().unwrap().to_string_lossy().into_owned();
+        assert_eq!(report.status, SqpStatus::Converged, "{name}: {report:?}");
+        let (xs, us) = (instance.x.as_ref().unwrap(), instance.u.as_ref().unwrap());
+        let deviation = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        let dx = xs.iter().zip(exact.states()).map(|(r, x)| deviation(r, x.as_slice())).fold(0.0, f64::max);
+        let du = us.iter().zip(exact.inputs()).map(|(r, u)| deviation(r, u.as_slice())).fold(0.0, f64::max);
+        let dcost = (exact.cost() - instance.cost.unwrap()).abs() / instance.cost.unwrap().abs();
+        println!(
+            "{name}: exact Hessian {} SQP iterations (Gauss-Newton {}); |dX| {dx:.1e}, |dU| {du:.1e}, cost rel {dcost:.1e}",
+            report.sqp_iterations, gn.sqp_iterations
+        );
+        assert!(dx <= 1e-6 && du <= 1e-6 && dcost <= 1e-8, "{name}: |dX| {dx:e}, |dU| {du:e}, cost {dcost:e}");
+        // Against Gauss-Newton's own optimum (both to 1e-10): the same point.
+        let dx_gn = gauss_newton.states().iter().zip(exact.states()).map(|(a, b)| (a - b).amax()).fold(0.0, f64::max);
+        assert!(dx_gn <= 1e-8, "{name}: exact vs Gauss-Newton optimum {dx_gn:e}");
+        assert!(report.sqp_iterations <= gn.sqp_iterations, "{name}: {report:?} vs {gn:?}");
+        if name.contains("saturated") {
+            assert!(gn.sqp_iterations > 50, "the saturated vector is the slow case for Gauss-Newton: {gn:?}");
+            assert!(report.sqp_iterations <= 20, "{name}: {report:?}");
+        }
+    }
+}

@@ -676,7 +676,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                 }
             }
         }
-        if convexify {
+        if convexify && self.engine.needs_convex_stages() {
             cv.convexifier.convexify(&mut cv.block, self.settings.min_curvature);
         }
         cv.store_stage(&mut qp.Q[k], &mut qp.S[k], &mut qp.R[k]);
@@ -732,7 +732,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                 cv.block_e += cv.term.view((0, 0), (NX, NX));
             }
         }
-        if convexify {
+        if convexify && self.engine.needs_convex_stages() {
             cv.convexifier_e.convexify(&mut cv.block_e, self.settings.min_curvature);
         }
         qp.Q[n].copy_from(&cv.block_e);
@@ -935,7 +935,31 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     }
 
     fn solve_qp(&mut self, iteration: usize) -> Result<QpStats, SolverError> {
-        self.engine.solve(&self.qp, &mut self.step).map_err(|source| SolverError::Qp { iteration, source })
+        match self.engine.solve(&self.qp, &mut self.step) {
+            // Stage blocks left as they are, and not convex where the engine
+            // checks: mirror them and solve once more.
+            Err(QpError::Numerical(_)) if self.has_curvature_terms() && !self.engine.needs_convex_stages() => {
+                self.convexify_stages();
+                self.engine.cancel_hot_start();
+                self.engine.solve(&self.qp, &mut self.step)
+            }
+            other => other,
+        }
+        .map_err(|source| SolverError::Qp { iteration, source })
+    }
+
+    /// Mirrors every stage block of the QP into a convex one (see
+    /// [`crate::hessian`]).
+    fn convexify_stages(&mut self) {
+        let (qp, cv, n) = (&mut self.qp, &mut self.curvature, self.ocp.horizon());
+        for k in 0..n {
+            cv.load_stage(&qp.Q[k], &qp.S[k], &qp.R[k]);
+            cv.convexifier.convexify(&mut cv.block, self.settings.min_curvature);
+            cv.store_stage(&mut qp.Q[k], &mut qp.S[k], &mut qp.R[k]);
+        }
+        cv.block_e.copy_from(&qp.Q[n]);
+        cv.convexifier_e.convexify(&mut cv.block_e, self.settings.min_curvature);
+        qp.Q[n].copy_from(&cv.block_e);
     }
 
     /// Applies the QP step with length `alpha`; multipliers move to the QP's.

@@ -662,6 +662,16 @@ pub trait QpSolver<const NX: usize, const NU: usize>: Send {
     /// How many times the engine built its internal solver from scratch.
     fn setups(&self) -> usize;
 
+    /// Whether every stage block `[Q S'; S R]` must be positive
+    /// semidefinite. An engine that returns `false` checks convexity itself
+    /// where it matters, on the Hessian reduced to the dynamics (a Riccati
+    /// recursion does, in `R + B'PB`), and fails with
+    /// [`QpError::Numerical`] when it is not convex; the SQP then
+    /// convexifies the blocks and solves again.
+    fn needs_convex_stages(&self) -> bool {
+        true
+    }
+
     /// Whether the engine can restart from its last primal-dual point
     /// ([`QpSolver::hot_start_next`]).
     fn supports_hot_start(&self) -> bool {

@@ -1590,6 +1590,12 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
         self.settings.warm_start
     }
 
+    fn needs_convex_stages(&self) -> bool {
+        // The factorisation of R + B'PB at every stage is the test that the
+        // Hessian reduced to the dynamics is positive definite.
+        false
+    }
+
     fn hot_start_next(&mut self) {
         self.hot = self.settings.warm_start && self.warm;
     }
