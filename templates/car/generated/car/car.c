@@ -33,11 +33,13 @@ extern "C" {
 #define casadi_f1 CASADI_PREFIX(f1)
 #define casadi_f2 CASADI_PREFIX(f2)
 #define casadi_f3 CASADI_PREFIX(f3)
+#define casadi_f4 CASADI_PREFIX(f4)
 #define casadi_s0 CASADI_PREFIX(s0)
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s2 CASADI_PREFIX(s2)
 #define casadi_s3 CASADI_PREFIX(s3)
 #define casadi_s4 CASADI_PREFIX(s4)
+#define casadi_s5 CASADI_PREFIX(s5)
 #define casadi_sq CASADI_PREFIX(sq)
 
 /* Symbol visibility in DLLs */
@@ -71,6 +73,7 @@ static const casadi_int casadi_s1[3] = {2, 1, 1};
 static const casadi_int casadi_s2[3] = {1, 1, 1};
 static const casadi_int casadi_s3[3] = {4, 4, 1};
 static const casadi_int casadi_s4[3] = {4, 2, 1};
+static const casadi_int casadi_s5[3] = {6, 6, 1};
 
 /* car_ode:(x[4],u[2],p)->(xdot[4]) */
 static int casadi_f0(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
@@ -772,6 +775,412 @@ CASADI_SYMBOL_EXPORT int car_rk4_sens_work(casadi_int *sz_arg, casadi_int* sz_re
 CASADI_SYMBOL_EXPORT int car_rk4_sens_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 4*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 3*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* car_rk4_hess:(x[4],u[2],p,h,lam[4])->(hess[6x6]) */
+static int casadi_f4(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
+  casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
+  casadi_real a36, a37, a38, a39, a40, a41, a42, a43, a44, a45, a46, a47;
+  casadi_real a48, a49, a50, a51, a52, a53, a54;
+  a00=0.;
+  if (res[0]!=0) res[0][0]=a00;
+  if (res[0]!=0) res[0][1]=a00;
+  if (res[0]!=0) res[0][2]=a00;
+  if (res[0]!=0) res[0][3]=a00;
+  if (res[0]!=0) res[0][4]=a00;
+  if (res[0]!=0) res[0][5]=a00;
+  if (res[0]!=0) res[0][6]=a00;
+  if (res[0]!=0) res[0][7]=a00;
+  if (res[0]!=0) res[0][8]=a00;
+  if (res[0]!=0) res[0][9]=a00;
+  if (res[0]!=0) res[0][10]=a00;
+  if (res[0]!=0) res[0][11]=a00;
+  if (res[0]!=0) res[0][12]=a00;
+  if (res[0]!=0) res[0][13]=a00;
+  a01=arg[0]? arg[0][3] : 0;
+  a02=arg[3]? arg[3][0] : 0;
+  a03=6.;
+  a03=(a02/a03);
+  a04=arg[4]? arg[4][1] : 0;
+  a04=(a03*a04);
+  a05=(a01*a04);
+  a06=arg[0]? arg[0][2] : 0;
+  a07=sin(a06);
+  a05=(a05*a07);
+  a08=arg[1]? arg[1][0] : 0;
+  a09=(a02*a08);
+  a09=(a01+a09);
+  a10=(a09*a04);
+  a11=2.;
+  a11=(a02/a11);
+  a08=(a11*a08);
+  a08=(a01+a08);
+  a12=arg[1]? arg[1][1] : 0;
+  a13=tan(a12);
+  a14=(a08*a13);
+  a15=arg[2]? arg[2][0] : 0;
+  a14=(a14/a15);
+  a16=(a02*a14);
+  a16=(a06+a16);
+  a17=sin(a16);
+  a18=(a10*a17);
+  a19=arg[4]? arg[4][0] : 0;
+  a19=(a03*a19);
+  a20=(a09*a19);
+  a16=cos(a16);
+  a21=(a20*a16);
+  a18=(a18+a21);
+  a05=(a05+a18);
+  a18=(2.*a04);
+  a21=(a08*a18);
+  a14=(a11*a14);
+  a14=(a06+a14);
+  a22=sin(a14);
+  a23=(a21*a22);
+  a24=(2.*a19);
+  a25=(a08*a24);
+  a14=cos(a14);
+  a26=(a25*a14);
+  a23=(a23+a26);
+  a05=(a05+a23);
+  a23=(a01*a13);
+  a23=(a23/a15);
+  a23=(a11*a23);
+  a23=(a06+a23);
+  a26=sin(a23);
+  a27=(a21*a26);
+  a23=cos(a23);
+  a28=(a25*a23);
+  a27=(a27+a28);
+  a05=(a05+a27);
+  a27=(a01*a19);
+  a06=cos(a06);
+  a27=(a27*a06);
+  a05=(a05+a27);
+  a05=(-a05);
+  if (res[0]!=0) res[0][14]=a05;
+  a06=(a06*a04);
+  a05=(a16*a04);
+  a27=(a13/a15);
+  a28=(a02*a27);
+  a29=(a17*a28);
+  a30=(a10*a29);
+  a05=(a05-a30);
+  a28=(a16*a28);
+  a30=(a20*a28);
+  a31=(a17*a19);
+  a30=(a30+a31);
+  a05=(a05-a30);
+  a06=(a06+a05);
+  a30=(a14*a18);
+  a27=(a11*a27);
+  a31=(a22*a27);
+  a32=(a21*a31);
+  a30=(a30-a32);
+  a32=(a14*a27);
+  a33=(a25*a32);
+  a34=(a22*a24);
+  a33=(a33+a34);
+  a30=(a30-a33);
+  a06=(a06+a30);
+  a33=(a23*a18);
+  a34=(a26*a27);
+  a35=(a21*a34);
+  a33=(a33-a35);
+  a27=(a23*a27);
+  a35=(a25*a27);
+  a36=(a26*a24);
+  a35=(a35+a36);
+  a33=(a33-a35);
+  a06=(a06+a33);
+  a07=(a07*a19);
+  a06=(a06-a07);
+  if (res[0]!=0) res[0][15]=a06;
+  a07=(a04*a02);
+  a07=(a16*a07);
+  a35=(a13*a11);
+  a35=(a35/a15);
+  a36=(a02*a35);
+  a37=(a17*a36);
+  a38=(a10*a37);
+  a07=(a07-a38);
+  a36=(a16*a36);
+  a38=(a20*a36);
+  a39=(a19*a02);
+  a39=(a17*a39);
+  a38=(a38+a39);
+  a07=(a07-a38);
+  a38=(a18*a11);
+  a39=(a14*a38);
+  a35=(a11*a35);
+  a40=(a22*a35);
+  a41=(a21*a40);
+  a39=(a39-a41);
+  a35=(a14*a35);
+  a41=(a25*a35);
+  a42=(a24*a11);
+  a43=(a22*a42);
+  a41=(a41+a43);
+  a39=(a39-a41);
+  a41=(a07+a39);
+  a38=(a23*a38);
+  a42=(a26*a42);
+  a38=(a38-a42);
+  a41=(a41+a38);
+  if (res[0]!=0) res[0][16]=a41;
+  a42=cos(a12);
+  a43=casadi_sq(a42);
+  a44=(a08/a43);
+  a44=(a44/a15);
+  a45=(a02*a44);
+  a46=(a17*a45);
+  a47=(a10*a46);
+  a45=(a16*a45);
+  a48=(a20*a45);
+  a47=(a47+a48);
+  a44=(a11*a44);
+  a48=(a22*a44);
+  a49=(a21*a48);
+  a44=(a14*a44);
+  a50=(a25*a44);
+  a49=(a49+a50);
+  a50=(a47+a49);
+  a51=(a01/a43);
+  a51=(a51/a15);
+  a51=(a11*a51);
+  a52=(a26*a51);
+  a53=(a21*a52);
+  a51=(a23*a51);
+  a54=(a25*a51);
+  a53=(a53+a54);
+  a50=(a50+a53);
+  a50=(-a50);
+  if (res[0]!=0) res[0][17]=a50;
+  if (res[0]!=0) res[0][18]=a00;
+  if (res[0]!=0) res[0][19]=a00;
+  if (res[0]!=0) res[0][20]=a06;
+  a28=(a04*a28);
+  a29=(a19*a29);
+  a28=(a28-a29);
+  a32=(a18*a32);
+  a05=(a02*a05);
+  a05=(a05/a15);
+  a05=(a13*a05);
+  a32=(a32+a05);
+  a31=(a24*a31);
+  a32=(a32-a31);
+  a28=(a28+a32);
+  a33=(a11*a33);
+  a33=(a33/a15);
+  a33=(a13*a33);
+  a28=(a28+a33);
+  a27=(a18*a27);
+  a30=(a11*a30);
+  a30=(a30/a15);
+  a30=(a13*a30);
+  a27=(a27+a30);
+  a34=(a24*a34);
+  a27=(a27-a34);
+  a28=(a28+a27);
+  if (res[0]!=0) res[0][21]=a28;
+  a36=(a04*a36);
+  a37=(a19*a37);
+  a36=(a36-a37);
+  a35=(a18*a35);
+  a07=(a02*a07);
+  a07=(a07/a15);
+  a07=(a13*a07);
+  a35=(a35+a07);
+  a40=(a24*a40);
+  a35=(a35-a40);
+  a40=(a36+a35);
+  a38=(a11*a38);
+  a38=(a38/a15);
+  a38=(a13*a38);
+  a40=(a40+a38);
+  a39=(a11*a39);
+  a39=(a39/a15);
+  a39=(a13*a39);
+  a40=(a40+a39);
+  if (res[0]!=0) res[0][22]=a40;
+  a38=arg[4]? arg[4][2] : 0;
+  a03=(a03*a38);
+  a38=(a03/a15);
+  a07=(a38/a43);
+  a04=(a04*a45);
+  a07=(a07+a04);
+  a19=(a19*a46);
+  a07=(a07-a19);
+  a44=(a18*a44);
+  a19=(2.*a03);
+  a16=(a16*a10);
+  a17=(a17*a20);
+  a16=(a16-a17);
+  a16=(a02*a16);
+  a16=(a19+a16);
+  a16=(a16/a15);
+  a17=(a16/a43);
+  a47=(a02*a47);
+  a47=(a47/a15);
+  a20=(a13*a47);
+  a17=(a17-a20);
+  a44=(a44+a17);
+  a48=(a24*a48);
+  a44=(a44-a48);
+  a48=(a07+a44);
+  a23=(a23*a21);
+  a26=(a26*a25);
+  a23=(a23-a26);
+  a23=(a11*a23);
+  a03=(a03+a23);
+  a03=(a03/a15);
+  a23=(a03/a43);
+  a53=(a11*a53);
+  a53=(a53/a15);
+  a26=(a13*a53);
+  a23=(a23-a26);
+  a48=(a48+a23);
+  a18=(a18*a51);
+  a14=(a14*a21);
+  a22=(a22*a25);
+  a14=(a14-a22);
+  a14=(a11*a14);
+  a19=(a19+a14);
+  a19=(a19/a15);
+  a14=(a19/a43);
+  a49=(a11*a49);
+  a49=(a49/a15);
+  a13=(a13*a49);
+  a14=(a14-a13);
+  a18=(a18+a14);
+  a24=(a24*a52);
+  a18=(a18-a24);
+  a48=(a48+a18);
+  if (res[0]!=0) res[0][23]=a48;
+  if (res[0]!=0) res[0][24]=a00;
+  if (res[0]!=0) res[0][25]=a00;
+  if (res[0]!=0) res[0][26]=a41;
+  if (res[0]!=0) res[0][27]=a40;
+  a36=(a02*a36);
+  a35=(a11*a35);
+  a36=(a36+a35);
+  a39=(a11*a39);
+  a36=(a36+a39);
+  if (res[0]!=0) res[0][28]=a36;
+  a02=(a02*a07);
+  a44=(a11*a44);
+  a02=(a02+a44);
+  a11=(a11*a18);
+  a02=(a02+a11);
+  if (res[0]!=0) res[0][29]=a02;
+  if (res[0]!=0) res[0][30]=a00;
+  if (res[0]!=0) res[0][31]=a00;
+  if (res[0]!=0) res[0][32]=a50;
+  if (res[0]!=0) res[0][33]=a48;
+  if (res[0]!=0) res[0][34]=a02;
+  a09=(a09*a38);
+  a16=(a08*a16);
+  a09=(a09+a16);
+  a19=(a08*a19);
+  a09=(a09+a19);
+  a03=(a01*a03);
+  a09=(a09+a03);
+  a09=(a09/a43);
+  a09=(a09/a43);
+  a42=(2.*a42);
+  a12=sin(a12);
+  a42=(a42*a12);
+  a09=(a09*a42);
+  a47=(a08*a47);
+  a08=(a08*a49);
+  a47=(a47+a08);
+  a01=(a01*a53);
+  a47=(a47+a01);
+  a47=(a47/a43);
+  a09=(a09-a47);
+  if (res[0]!=0) res[0][35]=a09;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int car_rk4_hess(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f4(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int car_rk4_hess_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void car_rk4_hess_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void car_rk4_hess_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void car_rk4_hess_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int car_rk4_hess_n_in(void) { return 5;}
+
+CASADI_SYMBOL_EXPORT casadi_int car_rk4_hess_n_out(void) { return 1;}
+
+CASADI_SYMBOL_EXPORT casadi_real car_rk4_hess_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* car_rk4_hess_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "x";
+    case 1: return "u";
+    case 2: return "p";
+    case 3: return "h";
+    case 4: return "lam";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* car_rk4_hess_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "hess";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* car_rk4_hess_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s1;
+    case 2: return casadi_s2;
+    case 3: return casadi_s2;
+    case 4: return casadi_s0;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* car_rk4_hess_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s5;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int car_rk4_hess_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 5;
+  if (sz_res) *sz_res = 1;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int car_rk4_hess_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 5*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 1*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;

@@ -89,6 +89,24 @@ int car_rk4_sens_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *
 #define car_rk4_sens_SZ_RES 3
 #define car_rk4_sens_SZ_IW 0
 #define car_rk4_sens_SZ_W 0
+int car_rk4_hess(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int car_rk4_hess_checkout(void);
+void car_rk4_hess_release(int mem);
+void car_rk4_hess_incref(void);
+void car_rk4_hess_decref(void);
+casadi_int car_rk4_hess_n_in(void);
+casadi_int car_rk4_hess_n_out(void);
+casadi_real car_rk4_hess_default_in(casadi_int i);
+const char* car_rk4_hess_name_in(casadi_int i);
+const char* car_rk4_hess_name_out(casadi_int i);
+const casadi_int* car_rk4_hess_sparsity_in(casadi_int i);
+const casadi_int* car_rk4_hess_sparsity_out(casadi_int i);
+int car_rk4_hess_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int car_rk4_hess_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define car_rk4_hess_SZ_ARG 5
+#define car_rk4_hess_SZ_RES 1
+#define car_rk4_hess_SZ_IW 0
+#define car_rk4_hess_SZ_W 0
 void car_casadi_version(int* major, int* minor, int* patch);
 int car_casadi_int_size(void);
 int car_casadi_real_size(void);
