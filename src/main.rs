@@ -10,7 +10,7 @@ use serde::Serialize;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use kestrel::qp::riccati::RiccatiSettings;
-use kestrel::sqp::{SqpSettings, SqpStatus};
+use kestrel::sqp::{HessianApproximation, SqpSettings, SqpStatus};
 use kestrel_app::benchmark::{ConstrainedOcpConfig, QuadrotorOcpConfig};
 use kestrel_app::instance::Instance;
 use kestrel_app::models::quadrotor;
@@ -54,6 +54,11 @@ enum Command {
         /// rotor limits, soft tilt limit, soft floor; data/benchmark/constrained.toml).
         #[arg(long, value_enum, default_value_t = OcpKind::Nominal)]
         ocp: OcpKind,
+        /// Hessian of the SQP's QPs: Gauss-Newton, or exact (with the
+        /// dynamics' and the constraints' curvature; fewer iterations when
+        /// many bounds are active).
+        #[arg(long, value_enum, default_value_t = HessianKind::GaussNewton)]
+        hessian: HessianKind,
     },
     /// Fly one scenario in closed loop: prints the summary table, writes a
     /// CSV log, plots and (with --json) the run summary.
@@ -100,6 +105,9 @@ enum Command {
         /// go to out/<scenario>-constrained-<solver>-<plant>/).
         #[arg(long, value_enum, default_value_t = OcpKind::Nominal)]
         ocp: OcpKind,
+        /// Hessian of the controller's QPs (as for `solve`).
+        #[arg(long, value_enum, default_value_t = HessianKind::GaussNewton)]
+        hessian: HessianKind,
     },
     /// Fly every built-in scenario with both solvers and print one summary
     /// table (Markdown).
@@ -173,6 +181,30 @@ enum OcpKind {
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum HessianKind {
+    /// Gauss-Newton: the cost's curvature only.
+    GaussNewton,
+    /// The exact Hessian of the Lagrangian.
+    Exact,
+}
+
+impl HessianKind {
+    fn approximation(self) -> HessianApproximation {
+        match self {
+            Self::GaussNewton => HessianApproximation::GaussNewton,
+            Self::Exact => HessianApproximation::Exact,
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Self::GaussNewton => "gauss-newton",
+            Self::Exact => "exact",
+        }
+    }
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum QpKind {
     /// Clarabel (sparse interior point; the reference engine of the tests).
     Clarabel,
@@ -213,6 +245,7 @@ struct SolveOutput {
     solve_ms: f64,
     qp_engine: &'static str,
     ocp: &'static str,
+    hessian: &'static str,
     largest_soft_violation: f64,
 }
 
@@ -233,8 +266,8 @@ fn run(cli: Cli) -> Result<(), String> {
         None => BenchmarkSpec::builtin(),
     };
     match cli.command {
-        Command::Solve { instance, solver, qp, tol, max_iter, out, ocp } => {
-            solve(&spec, &instance, SolveOptions { kind: solver, qp, tol, max_iter, ocp }, out.as_deref())
+        Command::Solve { instance, solver, qp, tol, max_iter, out, ocp, hessian } => {
+            solve(&spec, &instance, SolveOptions { kind: solver, qp, tol, max_iter, ocp, hessian }, out.as_deref())
         }
         Command::Track {
             scenario,
@@ -248,13 +281,14 @@ fn run(cli: Cli) -> Result<(), String> {
             qp,
             sqp_budget_ms,
             ocp,
+            hessian,
         } => {
             let sqp_budget = match sqp_budget_ms {
                 Some(ms) if ms.is_finite() && ms > 0.0 && ms < 1e9 => Some(Duration::from_secs_f64(ms * 1e-3)),
                 Some(ms) => return Err(format!("--sqp-budget-ms must be a positive number of milliseconds, got {ms}")),
                 None => None,
             };
-            let options = RunOptions { qp, plots: !no_plots, announce: true, sqp_budget, ocp };
+            let options = RunOptions { qp, plots: !no_plots, announce: true, sqp_budget, ocp, hessian };
             let (spec, scenarios, file_solver) =
                 scenario::resolve(&spec, &scenario, wind_fraction).map_err(|e| e.to_string())?;
             let mode = solver.map(SolverKind::mode).or(file_solver).unwrap_or(SolverMode::Rti);
@@ -410,6 +444,8 @@ struct RunOptions {
     sqp_budget: Option<Duration>,
     /// Which OCP the controller solves.
     ocp: OcpKind,
+    /// The Hessian of its QPs.
+    hessian: HessianKind,
 }
 
 /// Flies one scenario (progress bar on stderr), writes the CSV log and the
@@ -421,7 +457,7 @@ fn fly_and_write(
     options: &RunOptions,
     dir: Option<&Path>,
 ) -> Result<Summary, String> {
-    let RunOptions { qp, plots, announce, sqp_budget, ocp: ocp_kind } = *options;
+    let RunOptions { qp, plots, announce, sqp_budget, ocp: ocp_kind, hessian } = *options;
     let config = ClosedLoopConfig { sqp_time_limit: sqp_budget, ..ClosedLoopConfig::from_spec(spec, mode) };
     let ocp = match ocp_kind {
         OcpKind::Nominal => config.ocp.build(),
@@ -430,7 +466,8 @@ fn fly_and_write(
         }
     }
     .map_err(|e| e.to_string())?;
-    let solver = qp.solver(ocp, config.sqp_settings(), true)?;
+    let settings = SqpSettings { hessian: hessian.approximation(), ..config.sqp_settings() };
+    let solver = qp.solver(ocp, settings, true)?;
     let bar = ProgressBar::new((sc.duration / config.control_period).round() as u64);
     bar.set_style(
         ProgressStyle::with_template("{prefix:>24} [{bar:30}] {pos}/{len} steps {elapsed_precise} eta {eta}")
@@ -528,7 +565,14 @@ fn bench(
     }
     let mut summaries = Vec::new();
     for (sc, mode, dir) in &runs {
-        let options = RunOptions { qp, plots, announce: false, sqp_budget: None, ocp: OcpKind::Nominal };
+        let options = RunOptions {
+            qp,
+            plots,
+            announce: false,
+            sqp_budget: None,
+            ocp: OcpKind::Nominal,
+            hessian: HessianKind::GaussNewton,
+        };
         summaries.push(fly_and_write(spec, sc, *mode, &options, dir.as_deref())?);
     }
     print_tables(&summaries);
@@ -550,10 +594,11 @@ struct SolveOptions {
     tol: f64,
     max_iter: usize,
     ocp: OcpKind,
+    hessian: HessianKind,
 }
 
 fn solve(spec: &BenchmarkSpec, path: &Path, options: SolveOptions, out: Option<&Path>) -> Result<(), String> {
-    let SolveOptions { kind, qp, tol, max_iter, ocp: ocp_kind } = options;
+    let SolveOptions { kind, qp, tol, max_iter, ocp: ocp_kind, hessian } = options;
     if let Some(file) = out {
         check_output_file(file)?;
     }
@@ -575,7 +620,8 @@ fn solve(spec: &BenchmarkSpec, path: &Path, options: SolveOptions, out: Option<&
     }
     .map_err(|e| at(e.to_string()))?;
     instance.apply(&mut ocp).map_err(|e| at(e.to_string()))?;
-    let settings = SqpSettings { max_iter, ..SqpSettings::default() }.with_tolerance(tol);
+    let settings =
+        SqpSettings { max_iter, hessian: hessian.approximation(), ..SqpSettings::default() }.with_tolerance(tol);
     let mut solver = qp.solver(ocp, settings, false)?;
     let mut hover = SVector::<f64, { quadrotor::NX }>::zeros();
     hover.fixed_rows_mut::<3>(0).copy_from_slice(&instance.x0[..3]);
@@ -608,6 +654,7 @@ fn solve(spec: &BenchmarkSpec, path: &Path, options: SolveOptions, out: Option<&
             OcpKind::Nominal => "nominal",
             OcpKind::Constrained => "constrained",
         },
+        hessian: hessian.name(),
         largest_soft_violation: constrained.as_ref().map_or(0.0, |c| c.largest_violation(solver.states())),
     };
     let json = serde_json::to_string_pretty(&output).map_err(|e| e.to_string())?;

@@ -15,7 +15,7 @@ use kestrel::control::{Controller, ControllerSettings};
 use kestrel::nalgebra::SVector;
 use kestrel::sqp::SqpSettings;
 use kestrel_app::benchmark::{QuadrotorOcpConfig, benchmark_references, normalise_attitude, reference_signal};
-use kestrel_app::models::quadrotor;
+use kestrel_app::models::{cartpole, quadrotor};
 use kestrel_app::sim::{ClosedLoopConfig, Rk4Plant, Scenario, SolverMode, fly};
 use kestrel_app::spec::BenchmarkSpec;
 
@@ -268,4 +268,70 @@ fn soft_rows_and_path_constraints_allocate_nothing() {
     println!("{iterations} SQP iterations with soft rows and the tilt row: {during} allocations");
     assert!(iterations >= 20);
     assert_eq!(during, 0, "soft rows or path constraints allocated");
+}
+
+/// The exact Hessian (dynamics and tilt-row curvature, blocks mirrored after
+/// a failed factorisation) and a declared nonlinear cost (the cart-pole's
+/// general and least-squares ones) through SQP with the line search and RTI:
+/// no allocation either.
+#[test]
+fn the_exact_hessian_and_declared_costs_allocate_nothing() {
+    use kestrel::Model;
+    use kestrel::sqp::HessianApproximation;
+    let exact = SqpSettings { hessian: HessianApproximation::Exact, line_search: true, ..SqpSettings::default() };
+
+    let spec = BenchmarkSpec::builtin();
+    let config = QuadrotorOcpConfig::from_spec(&spec);
+    let rows = <quadrotor::Quadrotor as Model<13, 4, { quadrotor::NP }>>::CONSTRAINTS;
+    let ocp = config.build().unwrap().with_constraints(rows).unwrap();
+    let mut solver = quadrotor::Solver::with_riccati(ocp, exact.clone()).unwrap();
+    let mut x0 = SVector::<f64, 13>::zeros();
+    x0[quadrotor::state::QW] = 1.0;
+    solver.set_constant_guess(&x0, &SVector::from(config.hover_input())).unwrap();
+    solver.solve().unwrap();
+    let (iterations, during) = counting(|| {
+        let mut iterations = 0;
+        for step in 0..20 {
+            x0[quadrotor::state::PX] = 0.3 * (step as f64).cos();
+            x0[quadrotor::state::QW] = (0.4f64).cos();
+            x0[quadrotor::state::QX] = (0.4f64).sin();
+            if step % 2 == 0 {
+                solver.ocp_mut().set_x0(x0.as_slice()).unwrap();
+                iterations += solver.solve().unwrap().sqp_iterations;
+            } else {
+                solver.prepare().unwrap();
+                solver.feedback(x0.as_slice()).unwrap();
+            }
+            solver.shift(0.01).unwrap();
+        }
+        iterations
+    });
+    println!("quadrotor, exact Hessian: {iterations} SQP iterations, {during} allocations");
+    assert!(iterations >= 10);
+    assert_eq!(during, 0, "the exact Hessian allocated");
+
+    let costs = <cartpole::Cartpole as Model<4, 1, 4>>::COSTS;
+    for cost in costs {
+        let mut ocp = cartpole::Ocp::new(30, 0.05, &cartpole::Cartpole::DEFAULT_PARAMETERS, vec![], 0)
+            .unwrap()
+            .with_cost(cost)
+            .unwrap();
+        ocp.set_all_input_bounds(&[-8.0], &[8.0]).unwrap();
+        let mut solver = cartpole::Solver::with_riccati(ocp, exact.clone()).unwrap();
+        let (iterations, during) = counting(|| {
+            let mut iterations = 0;
+            for step in 0..10 {
+                let x0 = [0.2, 1.0 + 0.1 * step as f64, 0.0, 0.0];
+                solver.ocp_mut().set_x0(&x0).unwrap();
+                iterations += solver.solve().unwrap().sqp_iterations;
+                solver.prepare().unwrap();
+                solver.feedback(&x0).unwrap();
+                solver.shift(0.01).unwrap();
+            }
+            iterations
+        });
+        println!("cart-pole, cost `{}`: {iterations} SQP iterations, {during} allocations", cost.name);
+        assert!(iterations >= 10);
+        assert_eq!(during, 0, "cost `{}` allocated", cost.name);
+    }
 }

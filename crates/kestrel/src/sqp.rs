@@ -938,7 +938,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         match self.engine.solve(&self.qp, &mut self.step) {
             // Stage blocks left as they are, and not convex where the engine
             // checks: mirror them and solve once more.
-            Err(QpError::Numerical(_)) if self.has_curvature_terms() && !self.engine.needs_convex_stages() => {
+            Err(QpError::NotConvex { .. }) if self.has_curvature_terms() && !self.engine.needs_convex_stages() => {
                 self.convexify_stages();
                 self.engine.cancel_hot_start();
                 self.engine.solve(&self.qp, &mut self.step)

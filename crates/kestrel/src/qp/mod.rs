@@ -639,6 +639,14 @@ pub enum QpError {
         /// [`MAX_MAGNITUDE`].
         limit: f64,
     },
+    /// The Hessian reduced to the dynamics is not positive definite: the
+    /// factorisation of `R + B'PB` failed at a stage (an indefinite exact
+    /// Hessian, or an `R` that is not positive definite).
+    #[error("the QP is not convex: R + B'PB is not positive definite at stage {stage} (is R positive definite?)")]
+    NotConvex {
+        /// The stage whose factorisation failed.
+        stage: usize,
+    },
     /// Non-finite data entered the QP, or a numerical failure occurred.
     #[error("numerical failure in the QP engine: {0}")]
     Numerical(String),
@@ -666,7 +674,7 @@ pub trait QpSolver<const NX: usize, const NU: usize>: Send {
     /// semidefinite. An engine that returns `false` checks convexity itself
     /// where it matters, on the Hessian reduced to the dynamics (a Riccati
     /// recursion does, in `R + B'PB`), and fails with
-    /// [`QpError::Numerical`] when it is not convex; the SQP then
+    /// [`QpError::NotConvex`] when it is not convex; the SQP then
     /// convexifies the blocks and solves again.
     fn needs_convex_stages(&self) -> bool {
         true

@@ -811,9 +811,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                     shift = (shift * 100.0).min(1e-4);
                 };
                 if !factored {
-                    return Err(QpError::Numerical(format!(
-                        "R + B'PB is not positive definite at stage {k} (is R positive definite?)"
-                    )));
+                    return Err(QpError::NotConvex { stage: k });
                 }
             }
             // V = L^-1 Rux; P = Q̃ + A'PA − V'V; K = −L^-T V.
