@@ -492,3 +492,22 @@ fn track_flies_the_constrained_variant() {
     assert_eq!(run["failed_steps"], 0, "{run}");
     assert!(out_dir.join("log.csv").is_file());
 }
+
+#[test]
+fn solve_with_the_exact_hessian_needs_fewer_iterations_for_the_same_solution() {
+    let scratch = Scratch::new("exact");
+    let name = "circle_t0.50_saturated.json";
+    let tight = ["--tol", "1e-10", "--max-iter", "200"];
+    let (_, gauss_newton) = solve_to_file(&scratch, name, &tight);
+    let (_, exact) = solve_to_file(&scratch, name, &[&tight[..], &["--hessian", "exact"]].concat());
+    assert_eq!((&gauss_newton["hessian"], &exact["hessian"]), (&Value::from("gauss-newton"), &Value::from("exact")));
+    assert_eq!(exact["status"], "converged");
+    let iterations = |v: &Value| v["sqp_iterations"].as_u64().unwrap();
+    assert!(iterations(&exact) * 4 <= iterations(&gauss_newton), "{} vs {}", iterations(&exact), iterations(&gauss_newton));
+    let dx = matrix(&exact, "X")
+        .iter()
+        .zip(matrix(&gauss_newton, "X"))
+        .flat_map(|(a, b)| a.iter().zip(b).map(|(a, b)| (a - b).abs()).collect::<Vec<_>>())
+        .fold(0.0, f64::max);
+    assert!(dx <= 1e-8, "exact vs Gauss-Newton: |dX| = {dx:e}");
+}
