@@ -503,7 +503,12 @@ fn solve_with_the_exact_hessian_needs_fewer_iterations_for_the_same_solution() {
     assert_eq!((&gauss_newton["hessian"], &exact["hessian"]), (&Value::from("gauss-newton"), &Value::from("exact")));
     assert_eq!(exact["status"], "converged");
     let iterations = |v: &Value| v["sqp_iterations"].as_u64().unwrap();
-    assert!(iterations(&exact) * 4 <= iterations(&gauss_newton), "{} vs {}", iterations(&exact), iterations(&gauss_newton));
+    assert!(
+        iterations(&exact) * 4 <= iterations(&gauss_newton),
+        "{} vs {}",
+        iterations(&exact),
+        iterations(&gauss_newton)
+    );
     let dx = matrix(&exact, "X")
         .iter()
         .zip(matrix(&gauss_newton, "X"))
