@@ -149,6 +149,9 @@ pub struct Instance {
     /// Descriptive (`largest_soft_violation`), not used.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub largest_soft_violation: Option<serde_json::Value>,
+    /// Descriptive (`hessian`, the Hessian a solve output used), not used.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hessian: Option<serde_json::Value>,
 }
 
 impl Instance {
