@@ -103,7 +103,13 @@ def variants(spec: S.Spec) -> list[Variant]:
 # ---------------------------------------------------------------------------
 # building a solver
 # ---------------------------------------------------------------------------
-def _ocp(spec: S.Spec, mode: str, variant: Variant, name: str, where: Path) -> AcadosOcp:
+BIG = 1e3   # upper sides of the one-sided rows of the constrained variant (never reached)
+
+
+def _ocp(spec: S.Spec, mode: str, variant: Variant, name: str, where: Path,
+         cons: S.Constrained | None = None, options: dict | None = None) -> AcadosOcp:
+    """The benchmark OCP; with `cons` its constrained variant (see constrain());
+    `options` override solver_options (e.g. tolerances)."""
     x, u = ca.SX.sym("x", S.NX), ca.SX.sym("u", S.NU)
     model = AcadosModel()
     model.name = name
@@ -144,8 +150,56 @@ def _ocp(spec: S.Spec, mode: str, variant: Variant, name: str, where: Path) -> A
     o.nlp_solver_max_iter = spec.sqp_max_iter
     o.tol = spec.sqp_tol
     o.print_level = 0
+    for key, value in (options or {}).items():
+        setattr(o, key, value)
+    if cons is not None:
+        constrain(ocp, spec, cons)
     ocp.code_export_directory = str(where)
     return ocp
+
+
+def constrain(ocp: AcadosOcp, spec: S.Spec, cons: S.Constrained) -> None:
+    """constrained.toml in acados' terms (its objective exactly, see
+    data/benchmark/constrained-reference/README.md):
+
+    * rotor limits: no box on u; four general rows lg <= C x + D u <= ug with
+      C = 0, D = M^-1, lg = 0, ug = F_max, hard (stages 0..N-1);
+    * tilt: BGH row con_h_expr = con_h_expr_e = 1 - 2 (qx^2 + qy^2) >=
+      cos(tilt_max), soft (idxsh, idxsh_e). This acados version has no
+      separate stage-0 expression, so the row also exists at stage 0; the
+      spec has it on stages 1..N only, and x0 is fixed there anyway:
+      disable_stage0_tilt() opens its bounds after the solver is built;
+    * floor: soft state bound on pz (idxbx, idxsbx at stages 1..N-1; *_e at
+      N; stage 0 only carries x0);
+    * slack penalties: acados 0.2.2 multiplies the slack penalties of
+      stages 0..N-1 by the step (like the LINEAR_LS stage terms) and does not
+      scale the terminal ones; the spec scales none, so the stage penalties
+      go in divided by the step and the terminal ones as they are. Slack
+      order: [soft state bounds, soft h rows] = [floor, tilt]. The upper
+      sides are at BIG (never active) with the same penalties."""
+    c = ocp.constraints
+    c.idxbu, c.lbu, c.ubu = np.array([], dtype=int), np.array([]), np.array([])
+    c.C, c.D = np.zeros((4, S.NX)), cons.inverse_mixer.copy()
+    c.lg, c.ug = np.zeros(4), np.full(4, cons.f_max)
+    x = ocp.model.x
+    row = 1.0 - 2.0 * (x[7] * x[7] + x[8] * x[8])
+    ocp.model.con_h_expr, ocp.model.con_h_expr_e = row, row
+    c.lh, c.uh = np.array([cons.tilt_cos]), np.array([BIG])
+    c.lh_e, c.uh_e = np.array([cons.tilt_cos]), np.array([BIG])
+    c.idxsh, c.idxsh_e = np.array([0]), np.array([0])
+    c.idxbx, c.lbx, c.ubx, c.idxsbx = np.array([2]), np.array([cons.z_min]), np.array([BIG]), np.array([0])
+    c.idxbx_e, c.lbx_e, c.ubx_e, c.idxsbx_e = np.array([2]), np.array([cons.z_min]), np.array([BIG]), np.array([0])
+    z = np.array([cons.floor_l1, cons.tilt_l1])
+    Z = np.array([cons.floor_l2, cons.tilt_l2])
+    k = ocp.cost
+    k.zl, k.zu, k.Zl, k.Zu = z / spec.step, z / spec.step, Z / spec.step, Z / spec.step
+    k.zl_e, k.zu_e, k.Zl_e, k.Zu_e = z.copy(), z.copy(), Z.copy(), Z.copy()
+
+
+def disable_stage0_tilt(solver: AcadosOcpSolver) -> None:
+    """The tilt row at stage 0 (which this acados version cannot leave out)
+    gets bounds it can never violate: the spec has no tilt row at stage 0."""
+    solver.constraints_set(0, "lh", np.array([-BIG]))
 
 
 def _digest(folder: Path) -> str:
@@ -184,9 +238,13 @@ def _quiet(log: Path):
 class Solver:
     """One compiled acados solver plus direct ctypes access to its data."""
 
-    def __init__(self, spec: S.Spec, mode: str, variant: Variant, build_root: Path):
-        self.spec, self.mode, self.variant = spec, mode, variant
-        self.name = f"kbench_{mode}_{variant.slug}"
+    def __init__(self, spec: S.Spec, mode: str, variant: Variant, build_root: Path,
+                 cons: S.Constrained | None = None, options: dict | None = None, tag: str = ""):
+        """cons: the constrained variant instead of the nominal OCP; options:
+        solver_options overrides; tag: part of the solver name (a C
+        identifier), so that solvers with other options get their own build."""
+        self.spec, self.mode, self.variant, self.cons = spec, mode, variant, cons
+        self.name = f"kbench_{'c_' if cons is not None else ''}{tag}{mode}_{variant.slug}"
         where = (build_root / self.name).resolve()
         where.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
@@ -194,7 +252,7 @@ class Solver:
         log = build_root / "build.log"
         try:
             with _quiet(log):
-                ocp = _ocp(spec, mode, variant, self.name, where)
+                ocp = _ocp(spec, mode, variant, self.name, where, cons, options)
                 json_file = str(where / "acados_ocp.json")
                 AcadosOcpSolver.generate(ocp, json_file=json_file)
                 stamp = where / ".built"
@@ -207,6 +265,8 @@ class Solver:
                         raise RuntimeError(f"acados build of {self.name} failed; see {log}")
                     stamp.write_text(digest)
                 self.s = AcadosOcpSolver(ocp, json_file=json_file, build=False, generate=False, verbose=False)
+                if cons is not None:
+                    disable_stage0_tilt(self.s)
         finally:
             os.chdir(cwd)
         self.build_s = time.perf_counter() - t0

@@ -212,3 +212,54 @@ class Trajectory:
     @property
     def q_ref(self) -> np.ndarray:
         return np.array([math.cos(0.5 * self.yaw), 0.0, 0.0, math.sin(0.5 * self.yaw)])
+
+
+# ---------------------------------------------------------------------------
+# the constrained variant (data/benchmark/constrained.toml)
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Constrained:
+    """The numbers of constrained.toml on top of a Spec: the four hard rotor
+    rows 0 <= M^-1 u <= F_max, the soft tilt row 1 - 2 (qx^2 + qy^2) >=
+    cos(tilt_max) and the soft floor z >= z_min (both on stages 1..N, lower
+    side only, penalties z s + 0.5 Z s^2 per stage NOT scaled by the step)."""
+    path: Path
+    sha256: str
+    f_max: float
+    mixer: np.ndarray          # u = M F
+    inverse_mixer: np.ndarray  # F = M^-1 u, the D of the rotor rows
+    tilt_cos: float
+    tilt_l1: float
+    tilt_l2: float
+    z_min: float
+    floor_l1: float
+    floor_l2: float
+
+
+def mixer(spec: Spec) -> np.ndarray:
+    """M of quadrotor.toml's [vehicle] comment: [fz, tx, ty, tz] = M [F1..F4]."""
+    v = spec.raw["vehicle"]
+    arm, k = float(v["arm"]), float(v["km"]) / float(v["kf"])
+    return np.array([[1.0, 1.0, 1.0, 1.0], [0.0, arm, 0.0, -arm], [-arm, 0.0, arm, 0.0], [k, -k, k, -k]])
+
+
+def load_constrained(path: Path, spec: Spec) -> Constrained:
+    data = Path(path).read_bytes()
+    raw = tomllib.loads(data.decode())
+    if raw["inputs"]["per_rotor_thrust"] != "hard":
+        raise ValueError("the harness implements per_rotor_thrust = 'hard' only")
+    v = spec.raw["vehicle"]
+    M = mixer(spec)
+    tilt, floor = raw["tilt"], raw["floor"]
+    return Constrained(path=Path(path).resolve(), sha256=hashlib.sha256(data).hexdigest(),
+                       f_max=float(v["thrust_to_weight"]) * spec.mass * spec.gravity / 4.0,
+                       mixer=M, inverse_mixer=np.linalg.inv(M),
+                       tilt_cos=math.cos(math.radians(float(tilt["tilt_max_deg"]))),
+                       tilt_l1=float(tilt["soft_l1"]), tilt_l2=float(tilt["soft_l2"]),
+                       z_min=float(floor["z_min"]),
+                       floor_l1=float(floor["soft_l1"]), floor_l2=float(floor["soft_l2"]))
+
+
+def tilt(x) -> float:
+    """World-z component of the body z axis, 1 - 2 (qx^2 + qy^2) (the tilt row)."""
+    return 1.0 - 2.0 * (x[7] * x[7] + x[8] * x[8])
