@@ -1,8 +1,10 @@
 """kestrel vs acados on the benchmark closed loops, side by side (run via ./run).
 
+For the nominal OCP (quadrotor.toml) and/or its constrained variant
+(constrained.toml: rotor polytope, soft tilt limit, soft floor), `--ocp`:
 1. builds acados solvers (SQP_RTI and/or SQP) for every QP variant;
 2. screening: flies every variant on the chosen scenarios and keeps, per
-   mode, the fastest variant (geometric mean over scenarios of the median
+   OCP and mode, the fastest variant (geometric mean over scenarios of the median
    p50 of acados time_tot) whose closed-loop RMSE equals the default
    variant's within 1 % on every scenario;
 3. timed runs: per repeat, scenario and mode, one `kestrel track` run and
@@ -95,12 +97,12 @@ class Kestrel:
         self.binary, self.spec_path, self.qp, self.tmp = binary, spec_path, qp, tmp
         self.count = 0
 
-    def fly(self, scenario: str, mode: str) -> dict:
+    def fly(self, scenario: str, mode: str, ocp: str = "nominal") -> dict:
         self.count += 1
         out = self.tmp / f"k{self.count}"
         js = self.tmp / f"k{self.count}.json"
         cmd = [str(self.binary), "--spec", str(self.spec_path), "track", scenario, "--solver", mode,
-               "--plant", "rk4", "--qp", self.qp, "--json", str(js), "--no-plots", "--out", str(out)]
+               "--plant", "rk4", "--qp", self.qp, "--ocp", ocp, "--json", str(js), "--no-plots", "--out", str(out)]
         p = subprocess.run(cmd, capture_output=True, text=True)
         if p.returncode != 0 or not js.exists():
             raise SystemExit(f"kestrel failed ({p.returncode}): {' '.join(cmd)}\n{p.stderr.strip()}")
@@ -198,11 +200,11 @@ def fmt3(d: dict) -> str:
 
 
 def table(rows: dict) -> str:
-    L = ["| scenario | mode | kestrel ms p50 / p99 / mean | acados ms p50 / p99 / mean | ratio p50 | "
+    L = ["| OCP | scenario | mode | kestrel ms p50 / p99 / mean | acados ms p50 / p99 / mean | ratio p50 | "
          "feedback p50 kestrel / acados (ratio) | prepare p50 kestrel / acados | QP it kestrel / acados | "
          "SQP it kestrel / acados | RMSE mm kestrel / acados | acados QP variant |",
-         "|---|---|---|---|---:|---|---|---|---|---|---|"]
-    for (sc, mode), r in rows.items():
+         "|---|---|---|---|---|---:|---|---|---|---|---|---|"]
+    for (ocp, sc, mode), r in rows.items():
         warn = []
         if r["acados_nonzero_status_steps"]:
             warn.append(f"acados status != 0 in {r['acados_nonzero_status_steps']} steps")
@@ -210,14 +212,14 @@ def table(rows: dict) -> str:
             warn.append(f"kestrel: {r['kestrel_failed_steps']} failed, {r['kestrel_max_iteration_steps']} "
                         "max-iteration steps")
         if warn:
-            log(f"warning: {sc} {mode}: " + "; ".join(warn))
+            log(f"warning: {ocp} {sc} {mode}: " + "; ".join(warn))
         if mode == "rti":
             fb = (f"{r['kestrel_feedback_ms']['p50']:.3f} / {r['acados_feedback_ms']['p50']:.3f} "
                   f"({r['ratio_feedback_p50']:.2f})")
             pr = f"{r['kestrel_prepare_ms']['p50']:.3f} / {r['acados_prepare_ms']['p50']:.3f}"
         else:
             fb = pr = "-"
-        L.append(f"| {sc} | {mode} | {fmt3(r['kestrel_ms'])} | {fmt3(r['acados_ms'])} | {r['ratio_p50']:.2f} | "
+        L.append(f"| {ocp} | {sc} | {mode} | {fmt3(r['kestrel_ms'])} | {fmt3(r['acados_ms'])} | {r['ratio_p50']:.2f} | "
                  f"{fb} | {pr} | {r['kestrel_qp_iterations']:.2f} / {r['acados_qp_iterations']:.2f} | "
                  f"{r['kestrel_sqp_iterations']:.2f} / {r['acados_sqp_iterations']:.2f} | "
                  f"{r['kestrel_rmse_norm_m'] * 1e3:.3f} / {r['acados_rmse_norm_m'] * 1e3:.3f} | "
@@ -226,11 +228,12 @@ def table(rows: dict) -> str:
 
 
 def screening_table(screen: dict) -> str:
-    L = ["| mode | acados QP variant | time_tot p50 (ms, geo-mean over scenarios) | RMSE within 1 % of default | chosen |",
-         "|---|---|---:|---|---|"]
-    for mode, d in screen.items():
+    L = ["| OCP | mode | acados QP variant | time_tot p50 (ms, geo-mean over scenarios) | "
+         "RMSE within 1 % of default | chosen |",
+         "|---|---|---|---:|---|---|"]
+    for (ocp, mode), d in screen.items():
         for v in d["variants"]:
-            L.append(f"| {mode} | {v['variant']} | {v['score_p50_ms']:.3f} | {'yes' if v['same_rmse'] else 'no'} | "
+            L.append(f"| {ocp} | {mode} | {v['variant']} | {v['score_p50_ms']:.3f} | {'yes' if v['same_rmse'] else 'no'} | "
                      f"{'**yes**' if v['variant'] == d['chosen'] else ''} |")
     return "\n".join(L)
 
@@ -255,8 +258,12 @@ def main(argv=None) -> int:
     ap.add_argument("--screen-rounds", type=int, default=2,
                     help="flights of every acados QP variant per scenario in the screening (default 2)")
     ap.add_argument("--qp", choices=["riccati", "clarabel"], default="riccati", help="kestrel QP engine (default riccati)")
+    ap.add_argument("--ocp", choices=["nominal", "constrained", "both"], default="both",
+                    help="the nominal OCP, its constrained variant, or both (default both)")
     ap.add_argument("--quick", action="store_true", help="smoke test: circle, rti, 1 repeat, 1 screening round")
     ap.add_argument("--spec", type=Path, required=True, help="benchmark toml (run passes data/benchmark/quadrotor.toml)")
+    ap.add_argument("--constrained", type=Path, required=True,
+                    help="the constrained variant's toml (run passes data/benchmark/constrained.toml)")
     ap.add_argument("--kestrel", type=Path, required=True, help="the kestrel binary")
     ap.add_argument("--work", type=Path, required=True, help="work folder (builds, logs)")
     args = ap.parse_args(argv)
@@ -268,46 +275,50 @@ def main(argv=None) -> int:
         raise SystemExit("--repeats and --screen-rounds must be >= 1")
     scenarios = parse_list(args.only, S.NOMINAL_SCENARIOS, "only")
     modes = parse_list(args.modes, ["rti", "sqp"], "modes")
+    ocps = ["nominal", "constrained"] if args.ocp == "both" else [args.ocp]
     repo = HERE.parents[1]
     t_start = time.time()
     spec = S.load(args.spec)
+    cons = S.load_constrained(args.constrained, spec)
     work = args.work.resolve()
     build_root = work / "build"
     build_root.mkdir(parents=True, exist_ok=True)
     (build_root / "build.log").write_text("")
     info = system_info(repo)
     log(f"CPU {info['cpu_model']} ({info['cpus']} CPUs), load {info['loadavg_start']}; "
-        f"scenarios {','.join(scenarios)}; modes {','.join(modes)}; repeats {args.repeats}; kestrel --qp {args.qp}")
+        f"OCP {','.join(ocps)}; scenarios {','.join(scenarios)}; modes {','.join(modes)}; repeats {args.repeats}; kestrel --qp {args.qp}")
 
-    # 1. acados solvers
-    solvers: dict[str, list[A.Solver]] = {}
+    # 1. acados solvers, per OCP and mode
+    groups = [(ocp, mode) for ocp in ocps for mode in modes]
+    solvers: dict[tuple, list[A.Solver]] = {}
     build_s = {}
-    for mode in modes:
-        solvers[mode] = []
+    for ocp, mode in groups:
+        solvers[(ocp, mode)] = []
         for v in A.variants(spec):
-            s = A.Solver(spec, mode, v, build_root)
-            solvers[mode].append(s)
+            s = A.Solver(spec, mode, v, build_root, cons if ocp == "constrained" else None)
+            solvers[(ocp, mode)].append(s)
             build_s[s.name] = round(s.build_s, 2)
-            log(f"acados {mode} {v.label}: {'built' if s.rebuilt else 'cached build'} in {s.build_s:.1f} s")
+            log(f"acados {ocp} {mode} {v.label}: {'built' if s.rebuilt else 'cached build'} in {s.build_s:.1f} s")
     loop = A.ClosedLoop(spec)
 
-    # 2. screening
+    # 2. screening, per OCP and mode (the constrained variant gets its own pick)
     screen = {}
-    chosen: dict[str, A.Solver] = {}
-    for mode in modes:
-        per = {s.variant.label: {sc: [] for sc in scenarios} for s in solvers[mode]}
-        rmse = {s.variant.label: {} for s in solvers[mode]}
+    chosen: dict[tuple, A.Solver] = {}
+    for group in groups:
+        ocp, mode = group
+        per = {s.variant.label: {sc: [] for sc in scenarios} for s in solvers[group]}
+        rmse = {s.variant.label: {} for s in solvers[group]}
         for rnd in range(args.screen_rounds):
             for sc in scenarios:
-                for s in solvers[mode]:
+                for s in solvers[group]:
                     r = loop.fly(s, sc)
                     per[s.variant.label][sc].append(float(np.percentile(r.time_tot_ms, 50)))
                     rmse[s.variant.label][sc] = r.rmse_norm_m
-            log(f"screening {mode} round {rnd + 1}: " + ", ".join(
+            log(f"screening {ocp} {mode} round {rnd + 1}: " + ", ".join(
                 f"{lab} {np.median([x[-1] for x in per[lab].values()]):.3f}" for lab in per))
-        default = solvers[mode][0].variant.label
+        default = solvers[group][0].variant.label
         rows = []
-        for s in solvers[mode]:
+        for s in solvers[group]:
             lab = s.variant.label
             score = math.exp(np.mean([math.log(np.median(per[lab][sc])) for sc in scenarios]))
             same = all(abs(rmse[lab][sc] - rmse[default][sc]) <= RMSE_REL_TOL * rmse[default][sc] + RMSE_ABS_TOL
@@ -315,41 +326,45 @@ def main(argv=None) -> int:
             rows.append({"variant": lab, "options": s.options(), "score_p50_ms": score, "same_rmse": same,
                          "p50_ms": per[lab], "rmse_norm_m": rmse[lab]})
         best = min((r for r in rows if r["same_rmse"]), key=lambda r: r["score_p50_ms"])
-        chosen[mode] = next(s for s in solvers[mode] if s.variant.label == best["variant"])
-        screen[mode] = {"default": default, "chosen": best["variant"], "variants": rows,
-                        "rounds": args.screen_rounds}
-        log(f"acados {mode}: chosen {best['variant']} ({best['score_p50_ms']:.3f} ms vs default "
+        chosen[group] = next(s for s in solvers[group] if s.variant.label == best["variant"])
+        screen[group] = {"default": default, "chosen": best["variant"], "variants": rows,
+                         "rounds": args.screen_rounds}
+        log(f"acados {ocp} {mode}: chosen {best['variant']} ({best['score_p50_ms']:.3f} ms vs default "
             f"{rows[0]['score_p50_ms']:.3f} ms)")
 
     # 3. timed, alternating runs
     kes = Kestrel(args.kestrel.resolve(), spec.path, args.qp, Path(tempfile.mkdtemp(prefix="kbench-", dir=work)))
-    runs = {(sc, m): {"kestrel": [], "acados": []} for sc in scenarios for m in modes}
+    runs = {(ocp, sc, m): {"kestrel": [], "acados": []} for ocp in ocps for sc in scenarios for m in modes}
     for rep in range(args.repeats):
-        for sc in scenarios:
-            for mode in modes:
-                def kestrel_turn():
-                    runs[(sc, mode)]["kestrel"].append(kestrel_record(kes.fly(sc, mode)))
+        for ocp in ocps:
+            for sc in scenarios:
+                for mode in modes:
+                    key = (ocp, sc, mode)
 
-                def acados_turn():
-                    s = chosen[mode]
-                    r = loop.fly(s, sc)
-                    split = loop.fly(s, sc, split=True) if mode == "rti" else None
-                    runs[(sc, mode)]["acados"].append(acados_record(r, split))
-                turns = (kestrel_turn, acados_turn) if rep % 2 == 0 else (acados_turn, kestrel_turn)
-                for t in turns:
-                    t()
-                k, a = runs[(sc, mode)]["kestrel"][-1], runs[(sc, mode)]["acados"][-1]
-                log(f"repeat {rep + 1}/{args.repeats} {sc} {mode}: kestrel p50 {k['solve_ms']['p50']:.3f} ms, "
-                    f"acados p50 {a['solve_ms']['p50']:.3f} ms")
+                    def kestrel_turn():
+                        runs[key]["kestrel"].append(kestrel_record(kes.fly(sc, mode, ocp)))
+
+                    def acados_turn():
+                        s = chosen[(ocp, mode)]
+                        r = loop.fly(s, sc)
+                        split = loop.fly(s, sc, split=True) if mode == "rti" else None
+                        runs[key]["acados"].append(acados_record(r, split))
+                    turns = (kestrel_turn, acados_turn) if rep % 2 == 0 else (acados_turn, kestrel_turn)
+                    for t in turns:
+                        t()
+                    k, a = runs[key]["kestrel"][-1], runs[key]["acados"][-1]
+                    log(f"repeat {rep + 1}/{args.repeats} {ocp} {sc} {mode}: kestrel p50 "
+                        f"{k['solve_ms']['p50']:.3f} ms, acados p50 {a['solve_ms']['p50']:.3f} ms, RMSE "
+                        f"{k['rmse_norm_m'] * 1e3:.3f} / {a['rmse_norm_m'] * 1e3:.3f} mm")
     shutil.rmtree(kes.tmp, ignore_errors=True)
 
     # 4. output
-    rows = {key: aggregate(v["kestrel"], v["acados"], key[1]) for key, v in runs.items()}
+    rows = {key: aggregate(v["kestrel"], v["acados"], key[2]) for key, v in runs.items()}
     info["loadavg_end"] = list(os.getloadavg())
     elapsed = time.time() - t_start
     engine = next(iter(rows.values()))["kestrel_qp_engine"]
     head = (f"kestrel (--qp {args.qp}, engine {engine}) vs acados (comma-deps-acados {info['comma_deps_acados']}, "
-            f"best QP variant per mode). Times in ms per control step (kestrel: wall clock around its solver calls; "
+            f"best QP variant per OCP and mode). Times in ms per control step (kestrel: wall clock around its solver calls; "
             f"acados: its time_tot), median over {args.repeats} alternating run(s) of each run's p50 / p99, mean of "
             f"the means. RTI: acados is the faster of one solve() per step and the split run's prepare + feedback "
             f"(marked '(split)'); feedback / prepare = acados rti_phase 2 / 1 of the split run. "
@@ -360,16 +375,18 @@ def main(argv=None) -> int:
     log(f"done in {elapsed:.0f} s")
     if args.json:
         res = {"schema": SCHEMA, "system": info,
-               "config": {"spec": str(spec.path), "spec_sha256": spec.sha256, "scenarios": scenarios,
+               "config": {"spec": str(spec.path), "spec_sha256": spec.sha256, "ocps": ocps,
+                          "constrained": str(cons.path), "constrained_sha256": cons.sha256, "scenarios": scenarios,
                           "modes": modes, "repeats": args.repeats, "screen_rounds": args.screen_rounds,
                           "kestrel_qp": args.qp, "kestrel_binary": str(args.kestrel),
                           "rmse_tolerance": {"relative": RMSE_REL_TOL, "absolute_m": RMSE_ABS_TOL},
                           "horizon": spec.horizon, "step_s": spec.step,
                           "control_period_s": spec.control_period, "plant_step_s": spec.plant_step},
                "cpu_model": info["cpu_model"], "kestrel_qp_engine": engine,
-               "results": [{"scenario": sc, "mode": m, **r} for (sc, m), r in rows.items()],
-               "acados_screening": screen, "acados_build_s": build_s,
-               "runs": [{"scenario": sc, "mode": m, **v} for (sc, m), v in runs.items()],
+               "results": [{"ocp": o, "scenario": sc, "mode": m, **r} for (o, sc, m), r in rows.items()],
+               "acados_screening": [{"ocp": o, "mode": m, **d} for (o, m), d in screen.items()],
+               "acados_build_s": build_s,
+               "runs": [{"ocp": o, "scenario": sc, "mode": m, **v} for (o, sc, m), v in runs.items()],
                "table_markdown": table(rows), "elapsed_s": elapsed}
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(res, indent=1) + "\n")
