@@ -14,7 +14,7 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
 use kestrel::nalgebra::{SVector, Vector4};
-use kestrel::sqp::{SqpSettings, SqpStatus};
+use kestrel::sqp::{HessianApproximation, SqpSettings, SqpStatus};
 use kestrel_app::benchmark::{ConstrainedOcpConfig, QuadrotorOcpConfig};
 use kestrel_app::instance::Instance;
 use kestrel_app::models::quadrotor::{self, state};
@@ -97,6 +97,9 @@ enum Start {
     /// The cold start the files were made from: every node hover at x0's
     /// position, level, hover thrust.
     Hover,
+    /// The same cold start with the exact Hessian (the tilt row's and the
+    /// dynamics' curvature weighted by their multipliers).
+    HoverExactHessian,
     /// acados' solution (multipliers zero), to a tolerance of 1e-7: see
     /// [`riccati_lemniscate_t3_00_rolled`].
     Reference,
@@ -112,7 +115,9 @@ fn solve(
     let mut ocp = config.build().unwrap();
     instance.apply(&mut ocp).unwrap();
     let tol = if start == Start::Reference { 1e-7 } else { 1e-10 };
-    let settings = SqpSettings { max_iter: 500, ..SqpSettings::default() }.with_tolerance(tol);
+    let hessian =
+        if start == Start::HoverExactHessian { HessianApproximation::Exact } else { HessianApproximation::GaussNewton };
+    let settings = SqpSettings { max_iter: 500, hessian, ..SqpSettings::default() }.with_tolerance(tol);
     let mut solver = match engine {
         Engine::Riccati => quadrotor::Solver::with_riccati(ocp, settings),
         Engine::Clarabel => quadrotor::Solver::with_clarabel(ocp, settings),
@@ -299,6 +304,13 @@ fn riccati_lemniscate_t3_00_rolled() {
 #[ignore = "full-step Gauss-Newton SQP does not converge on this instance from the cold start, kestrel's and acados' alike (see riccati_lemniscate_t3_00_rolled)"]
 fn riccati_lemniscate_t3_00_rolled_cold_start() {
     matches_acados("lemniscate_t3.00_rolled", Engine::Riccati, Start::Hover);
+}
+
+/// With the exact Hessian the term Gauss-Newton leaves out is there, and
+/// the cold start converges to acados' solution.
+#[test]
+fn riccati_lemniscate_t3_00_rolled_exact_hessian_cold_start() {
+    matches_acados("lemniscate_t3.00_rolled", Engine::Riccati, Start::HoverExactHessian);
 }
 
 #[test]
