@@ -54,10 +54,10 @@ enum Command {
         /// rotor limits, soft tilt limit, soft floor; data/benchmark/constrained.toml).
         #[arg(long, value_enum, default_value_t = OcpKind::Nominal)]
         ocp: OcpKind,
-        /// Hessian of the SQP's QPs: Gauss-Newton, or exact (with the
-        /// dynamics' and the constraints' curvature; fewer iterations when
-        /// many bounds are active).
-        #[arg(long, value_enum, default_value_t = HessianKind::GaussNewton)]
+        /// Hessian of the SQP's QPs: Gauss-Newton, exact (with the dynamics'
+        /// and the constraints' curvature; fewer iterations when many bounds
+        /// are active), or adaptive (Gauss-Newton until it stalls, then exact).
+        #[arg(long, value_enum, default_value_t = HessianKind::Adaptive)]
         hessian: HessianKind,
     },
     /// Fly one scenario in closed loop: prints the summary table, writes a
@@ -105,8 +105,9 @@ enum Command {
         /// go to out/<scenario>-constrained-<solver>-<plant>/).
         #[arg(long, value_enum, default_value_t = OcpKind::Nominal)]
         ocp: OcpKind,
-        /// Hessian of the controller's QPs (as for `solve`).
-        #[arg(long, value_enum, default_value_t = HessianKind::GaussNewton)]
+        /// Hessian of the controller's QPs (as for `solve`; RTI steps use
+        /// Gauss-Newton unless it is `exact`).
+        #[arg(long, value_enum, default_value_t = HessianKind::Adaptive)]
         hessian: HessianKind,
     },
     /// Fly every built-in scenario with both solvers and print one summary
@@ -186,6 +187,8 @@ enum HessianKind {
     GaussNewton,
     /// The exact Hessian of the Lagrangian.
     Exact,
+    /// Gauss-Newton until the SQP stalls, then exact.
+    Adaptive,
 }
 
 impl HessianKind {
@@ -193,6 +196,7 @@ impl HessianKind {
         match self {
             Self::GaussNewton => HessianApproximation::GaussNewton,
             Self::Exact => HessianApproximation::Exact,
+            Self::Adaptive => HessianApproximation::Adaptive,
         }
     }
 
@@ -200,6 +204,7 @@ impl HessianKind {
         match self {
             Self::GaussNewton => "gauss-newton",
             Self::Exact => "exact",
+            Self::Adaptive => "adaptive",
         }
     }
 }
@@ -571,7 +576,7 @@ fn bench(
             announce: false,
             sqp_budget: None,
             ocp: OcpKind::Nominal,
-            hessian: HessianKind::GaussNewton,
+            hessian: HessianKind::Adaptive,
         };
         summaries.push(fly_and_write(spec, sc, *mode, &options, dir.as_deref())?);
     }

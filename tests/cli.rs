@@ -498,11 +498,15 @@ fn solve_with_the_exact_hessian_needs_fewer_iterations_for_the_same_solution() {
     let scratch = Scratch::new("exact");
     let name = "circle_t0.50_saturated.json";
     let tight = ["--tol", "1e-10", "--max-iter", "200"];
-    let (_, gauss_newton) = solve_to_file(&scratch, name, &tight);
+    let (_, gauss_newton) = solve_to_file(&scratch, name, &[&tight[..], &["--hessian", "gauss-newton"]].concat());
+    let (_, adaptive) = solve_to_file(&scratch, name, &tight);
+    assert_eq!(adaptive["hessian"], "adaptive", "the default");
     let (_, exact) = solve_to_file(&scratch, name, &[&tight[..], &["--hessian", "exact"]].concat());
     assert_eq!((&gauss_newton["hessian"], &exact["hessian"]), (&Value::from("gauss-newton"), &Value::from("exact")));
     assert_eq!(exact["status"], "converged");
+    assert_eq!(adaptive["status"], "converged");
     let iterations = |v: &Value| v["sqp_iterations"].as_u64().unwrap();
+    assert!(iterations(&adaptive) * 4 <= iterations(&gauss_newton), "adaptive {}", iterations(&adaptive));
     assert!(
         iterations(&exact) * 4 <= iterations(&gauss_newton),
         "{} vs {}",

@@ -153,7 +153,8 @@ fn exact_hessian_reaches_the_acados_optimum_in_few_iterations() {
     for path in reference_files() {
         let instance = Instance::load(&path).unwrap();
         let tight = SqpSettings { max_iter: 200, ..SqpSettings::default() }.with_tolerance(1e-10);
-        let mut gauss_newton = solver_for(&instance, tight.clone(), Engine::Riccati);
+        let gn_settings = SqpSettings { hessian: HessianApproximation::GaussNewton, ..tight.clone() };
+        let mut gauss_newton = solver_for(&instance, gn_settings, Engine::Riccati);
         let gn = gauss_newton.solve().unwrap();
         let exact_settings = SqpSettings { hessian: HessianApproximation::Exact, ..tight };
         let mut exact = solver_for(&instance, exact_settings, Engine::Riccati);

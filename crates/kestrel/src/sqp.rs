@@ -34,13 +34,20 @@ pub enum HessianApproximation {
     /// The cost's curvature only: `Jᵀ W J` for least squares (exact for a
     /// linear residual), the cost's own Hessian for a general cost. Always
     /// convex for least squares; converges linearly when multipliers are large.
-    #[default]
     GaussNewton,
     /// The cost's Hessian plus the curvature of the dynamics and of the path
     /// constraints weighted by their multipliers (second-order kernels of the
     /// model), each stage block mirrored into a convex one where it is not
     /// (see [`crate::hessian`]).
     Exact,
+    /// Gauss-Newton while it converges, the exact Hessian for the rest of a
+    /// [`Solver::solve`] once it stalls: when three SQP iterations have not
+    /// reduced the largest KKT residual tenfold (Gauss-Newton cycles or
+    /// converges only linearly when bounds with large multipliers are
+    /// active). The real-time iteration keeps Gauss-Newton. On a model
+    /// without second-order kernels this is Gauss-Newton. The default.
+    #[default]
+    Adaptive,
 }
 
 /// Settings of the SQP driver.
@@ -82,9 +89,10 @@ pub struct SqpSettings {
 
 impl Default for SqpSettings {
     /// Full steps (acados' FIXED_STEP), tolerances 1e-6, at most 100
-    /// iterations. The benchmark's acados SQP stops at 50; Gauss-Newton
-    /// converges only linearly when many inputs saturate (acados needs 89
-    /// iterations on the saturated reference vector), hence the margin.
+    /// iterations, the adaptive Hessian: Gauss-Newton, which converges only
+    /// linearly when many inputs saturate (acados needs 89 iterations on the
+    /// saturated reference vector) and can cycle from a cold start, hands
+    /// over to the exact Hessian when it stalls.
     fn default() -> Self {
         Self {
             max_iter: 100,
@@ -96,7 +104,7 @@ impl Default for SqpSettings {
             min_step: 1.0 / 64.0,
             speculative_prepare: true,
             time_limit: None,
-            hessian: HessianApproximation::GaussNewton,
+            hessian: HessianApproximation::Adaptive,
             min_curvature: 1e-6,
         }
     }
@@ -245,6 +253,11 @@ pub struct SolveReport {
     pub shortest_step: f64,
     /// Residuals at the last linearisation point.
     pub residuals: Residuals,
+    /// The SQP iteration from which the QPs carried the exact Hessian:
+    /// 0 with [`HessianApproximation::Exact`], the iteration where
+    /// Gauss-Newton stalled with [`HessianApproximation::Adaptive`], `None`
+    /// when every QP was Gauss-Newton.
+    pub exact_hessian_from: Option<usize>,
     /// Time per phase.
     pub timings: Timings,
 }
@@ -279,6 +292,8 @@ pub struct Solver<M, const NX: usize, const NU: usize, const NP: usize> {
     cost_kernels: Option<CostKernels<NX, NU, NP>>,
     curvature: Curvature<NX, NU>,
     nonlinear_cost: f64,
+    /// Whether the QPs carry the exact Hessian now (see [`HessianApproximation`]).
+    exact_hessian: bool,
     prepared: bool,
     last_residuals: Residuals,
 }
@@ -325,6 +340,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             None => None,
         };
         check_hessian_kernels(&settings, &kernels)?;
+        let exact_hessian = settings.hessian == HessianApproximation::Exact;
         let dims = ocp.dims().qp_dims();
         let mut qp = OcpQp::new(dims.clone());
         copy_general_constraints(&mut qp, &ocp);
@@ -348,6 +364,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             curvature: Curvature::new(ocp.dims()),
             cost_kernels,
             nonlinear_cost: 0.0,
+            exact_hessian,
             prepared: false,
             last_residuals: Residuals::default(),
             ocp,
@@ -414,6 +431,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     pub fn set_settings(&mut self, settings: SqpSettings) -> Result<(), SolverError> {
         settings.validate()?;
         check_hessian_kernels(&settings, &self.kernels)?;
+        self.exact_hessian = settings.hessian == HessianApproximation::Exact;
         self.settings = settings;
         Ok(())
     }
@@ -612,7 +630,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     /// Whether stage blocks get more than the constant Gauss-Newton blocks
     /// of a linear least-squares cost.
     fn has_curvature_terms(&self) -> bool {
-        self.settings.hessian == HessianApproximation::Exact || !self.ocp.cost_is_linear()
+        self.exact_hessian || !self.ocp.cost_is_linear()
     }
 
     /// A declared cost's nonlinear stage term (value into `nonlinear_cost`,
@@ -628,7 +646,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         if !self.has_curvature_terms() {
             return Ok(());
         }
-        let exact = self.settings.hessian == HessianApproximation::Exact;
+        let exact = self.exact_hessian;
         let h = self.ocp.step();
         let model = |source| SolverError::Model { stage: k, source };
         let (qp, cv) = (&mut self.qp, &mut self.curvature);
@@ -690,7 +708,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             return Ok(());
         }
         let n = self.ocp.horizon();
-        let exact = self.settings.hessian == HessianApproximation::Exact;
+        let exact = self.exact_hessian;
         let (x, p) = (self.x[n], *self.ocp.parameters(n - 1));
         let model = |source| SolverError::Model { stage: n, source };
         let (qp, cv) = (&mut self.qp, &mut self.curvature);
@@ -1145,16 +1163,33 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         let (mut qp_iterations, mut qp_factorizations, mut status) = (0, 0, SqpStatus::MaxIterations);
         let mut shortest_step = 1.0f64;
         let mut iteration = 0;
+        self.exact_hessian = self.settings.hessian == HessianApproximation::Exact;
+        let mut exact_hessian_from = self.exact_hessian.then_some(0);
+        // The largest residual of the last iterations, for the adaptive Hessian.
+        let mut history = [f64::INFINITY; STALL_WINDOW];
         loop {
             let t = Instant::now();
             self.linearize()?;
             let residuals = self.compute_residuals();
             self.last_residuals = residuals;
-            timings.linearization += t.elapsed();
             if self.converged(&residuals) {
+                timings.linearization += t.elapsed();
                 status = SqpStatus::Converged;
                 break;
             }
+            let oldest = history[iteration % STALL_WINDOW];
+            history[iteration % STALL_WINDOW] = residuals.max();
+            if self.settings.hessian == HessianApproximation::Adaptive
+                && !self.exact_hessian
+                && self.kernels.has_exact_hessian()
+                && residuals.max() > STALL_PROGRESS * oldest
+            {
+                // Gauss-Newton stalls: the same point, linearised with the curvature.
+                self.exact_hessian = true;
+                exact_hessian_from = Some(iteration);
+                self.linearize()?;
+            }
+            timings.linearization += t.elapsed();
             if iteration == self.settings.max_iter {
                 break;
             }
@@ -1181,6 +1216,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             qp_factorizations,
             shortest_step,
             residuals: self.last_residuals,
+            exact_hessian_from,
             timings,
         })
     }
@@ -1193,6 +1229,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     pub fn prepare(&mut self) -> Result<SolveReport, SolverError> {
         let start = Instant::now();
         self.invalidate_prepared();
+        self.exact_hessian = self.settings.hessian == HessianApproximation::Exact;
         self.linearize()?;
         self.last_residuals = self.compute_residuals();
         let linearization = start.elapsed();
@@ -1218,6 +1255,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             qp_factorizations,
             shortest_step: 1.0,
             residuals: self.last_residuals,
+            exact_hessian_from: self.exact_hessian.then_some(0),
             timings: Timings { linearization, qp: qp_time, total: start.elapsed() },
         })
     }
@@ -1255,10 +1293,19 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             qp_factorizations: qp_factorizations + stats.factorizations,
             shortest_step: 1.0,
             residuals: self.last_residuals,
+            exact_hessian_from: self.exact_hessian.then_some(0),
             timings,
         })
     }
 }
+
+/// [`HessianApproximation::Adaptive`] switches to the exact Hessian when
+/// the largest residual is above `STALL_PROGRESS` times its value
+/// `STALL_WINDOW` iterations earlier: less than a digit in three
+/// iterations. Converging Gauss-Newton steps (the benchmark's closed loop
+/// takes 2 to 3) never reach the window.
+const STALL_WINDOW: usize = 3;
+const STALL_PROGRESS: f64 = 0.1;
 
 /// The exact Hessian needs the model's second-order kernels.
 fn check_hessian_kernels<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize>(
