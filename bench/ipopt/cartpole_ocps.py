@@ -69,7 +69,15 @@ def solve(name: str, x0: list[float]) -> dict:
     objective += l_e(X[:, N], params)
     w = ca.vertcat(ca.vec(X), ca.vec(U))
     nlp = {"x": w, "f": objective, "g": ca.vertcat(*g)}
-    options = {"ipopt.tol": 1e-12, "ipopt.acceptable_tol": 1e-12, "ipopt.print_level": 0, "print_time": False}
+    # No bound relaxation (IPOPT relaxes bounds by 1e-8 by default), so the
+    # solution is that of the problem as stated.
+    options = {
+        "ipopt.tol": 1e-12,
+        "ipopt.acceptable_tol": 1e-12,
+        "ipopt.bound_relax_factor": 0.0,
+        "ipopt.print_level": 0,
+        "print_time": False,
+    }
     solver = ca.nlpsol("s", "ipopt", nlp, options)
     guess = ca.vertcat(ca.repmat(ca.DM(x0), N + 1, 1), ca.DM.zeros(nu * N))
     inf = float("inf")
