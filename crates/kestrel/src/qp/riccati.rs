@@ -810,6 +810,10 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                     }
                     shift = (shift * 100.0).min(1e-4);
                 };
+                if !factored && !crate::model::all_finite(ruu.as_slice()) {
+                    // Non-finite data, not an indefinite Hessian.
+                    return Err(QpError::Numerical(format!("non-finite R + B'PB at stage {k}")));
+                }
                 if !factored {
                     return Err(QpError::NotConvex { stage: k });
                 }
