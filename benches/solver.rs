@@ -8,6 +8,9 @@
 //!   RTI iteration, timed separately in a closed-loop-like sequence (solve
 //!   once, then repeatedly `shift_with_prediction(0.01)`, `prepare()`,
 //!   `feedback(x̂)` with x̂ the predicted state slightly perturbed);
+//! * `sqp_hessian/...` (percentile report only): Gauss-Newton, exact and
+//!   adaptive Hessian on the saturated vector, where Gauss-Newton needs 89
+//!   iterations to 1e-10;
 //! * `clarabel_engine/...`: the Clarabel engine updating its data in place
 //!   against `ClarabelSettings { rebuild_every_solve: true, .. }`, on a
 //!   cold-start SQP and on RTI feedbacks.
@@ -28,7 +31,7 @@ use criterion::{Criterion, SamplingMode};
 use kestrel::nalgebra::SVector;
 use kestrel::qp::clarabel::{ClarabelQp, ClarabelSettings};
 use kestrel::qp::riccati::RiccatiSettings;
-use kestrel::sqp::{SqpSettings, SqpStatus};
+use kestrel::sqp::{HessianApproximation, SqpSettings, SqpStatus};
 use kestrel_app::benchmark::{QuadrotorOcpConfig, default_parameters};
 use kestrel_app::instance::Instance;
 use kestrel_app::models::quadrotor::{self, state};
@@ -72,9 +75,12 @@ impl Engine {
         }
     }
 
-    /// The SQP solver for `ocp` on this engine.
+    /// The SQP solver for `ocp` on this engine, default settings.
     fn solver(&self, ocp: quadrotor::Ocp) -> quadrotor::Solver {
-        let settings = SqpSettings::default();
+        self.solver_with(ocp, SqpSettings::default())
+    }
+
+    fn solver_with(&self, ocp: quadrotor::Ocp, settings: SqpSettings) -> quadrotor::Solver {
         match self {
             Engine::Riccati => quadrotor::Solver::with_riccati_settings(ocp, settings, RiccatiSettings::realtime()),
             Engine::Clarabel(clarabel) => {
@@ -113,6 +119,15 @@ impl ColdStart {
         x[state::QW] = 1.0;
         let u = U::from(config(instance).hover_input());
         Self { solver: solver(instance, engine), guess: (x, u) }
+    }
+
+    /// The same with other SQP settings (Riccati engine).
+    fn with_settings(instance: &Instance, settings: SqpSettings) -> Self {
+        let mut cold = Self::new(instance, Engine::Riccati);
+        let mut ocp = config(instance).build().unwrap();
+        instance.apply(&mut ocp).unwrap();
+        cold.solver = Engine::Riccati.solver_with(ocp, settings);
+        cold
     }
 
     fn run(&mut self) -> Duration {
@@ -292,6 +307,21 @@ fn percentile_report() {
             let (prepare, feedback) = lp.step();
             [prepare, feedback][phase]
         });
+    }
+    // The Hessian options on the vector where Gauss-Newton is slow (ratio
+    // to Gauss-Newton), to the tolerance of the acados vectors.
+    println!(
+        "{:<46} {:>6} {:>10} {:>10} {:>10} {:>8}",
+        "sqp_hessian (Riccati, tol 1e-10)", "n", "median", "p99", "max", "/ gn"
+    );
+    let saturated = reference("circle_t0.50_saturated");
+    let tight = SqpSettings { max_iter: 200, ..SqpSettings::default() }.with_tolerance(1e-10);
+    let mut peer = None;
+    for hessian in [HessianApproximation::GaussNewton, HessianApproximation::Exact, HessianApproximation::Adaptive] {
+        let mut cold = ColdStart::with_settings(&saturated, SqpSettings { hessian, ..tight.clone() });
+        let median =
+            report_line(&format!("sqp_hessian/{hessian:?}/circle_t0.50_saturated"), budget, few, peer, || cold.run());
+        peer = peer.or(Some(median));
     }
     for (label, engine) in [("in_place", ClarabelSettings::default()), ("rebuild", rebuilding())] {
         let mut cold = ColdStart::new(&instance, Engine::Clarabel(Box::new(engine.clone())));

@@ -97,3 +97,18 @@ fn a_nonlinear_least_squares_cost_matches_ipopt_with_either_hessian() {
     let reached = gn.status == SqpStatus::Converged && dx <= 1e-6 && du <= 1e-6;
     assert!(!reached || gn.sqp_iterations > report.sqp_iterations, "exact {report:?} vs Gauss-Newton {gn:?}");
 }
+
+/// The defaults (adaptive Hessian, line search) from the cold start: the
+/// same optimum. Without the line search the first full step leaves the
+/// region where the linearisation means anything.
+#[test]
+fn the_default_settings_reach_the_ipopt_optimum_too() {
+    for name in ["calm", "upright"] {
+        let reference = reference(name);
+        let (report, dx, du) =
+            compare(&reference, SqpSettings { max_iter: 200, ..SqpSettings::default() }.with_tolerance(1e-9));
+        assert_eq!(report.status, SqpStatus::Converged, "{name}: {report:?}");
+        assert!(report.exact_hessian_from.is_some(), "{name}: Gauss-Newton stalls here: {report:?}");
+        assert!(dx <= 1e-6 && du <= 1e-6, "{name}: |dX| {dx:e}, |dU| {du:e}");
+    }
+}

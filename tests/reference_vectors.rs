@@ -120,8 +120,11 @@ fn cold_start_from_hover_converges_with_default_settings() {
 fn line_search_backtracks_far_away_and_reaches_the_same_solution() {
     let path = reference_files().into_iter().find(|p| p.ends_with("circle_t0.50_saturated.json")).unwrap();
     let instance = Instance::load(&path).unwrap();
-    let tight =
-        |line_search| SqpSettings { line_search, max_iter: 200, ..SqpSettings::default() }.with_tolerance(1e-10);
+    // Gauss-Newton throughout (the adaptive default switches on this vector).
+    let tight = |line_search| {
+        let hessian = kestrel::sqp::HessianApproximation::GaussNewton;
+        SqpSettings { line_search, hessian, max_iter: 200, ..SqpSettings::default() }.with_tolerance(1e-10)
+    };
     let mut full = solver_for(&instance, tight(false), Engine::Riccati);
     let full_report = full.solve().unwrap();
     let mut searched = solver_for(&instance, tight(true), Engine::Riccati);

@@ -159,8 +159,15 @@ impl ClosedLoopConfig {
     /// Solver settings for [`ClosedLoopConfig::mode`].
     #[must_use]
     pub fn sqp_settings(&self) -> SqpSettings {
-        SqpSettings { max_iter: self.sqp_max_iter, time_limit: self.sqp_time_limit, ..SqpSettings::default() }
-            .with_tolerance(self.sqp_tol)
+        // Full steps, as the benchmark's acados SQP (FIXED_STEP): every solve
+        // is warm-started from the shifted plan.
+        SqpSettings {
+            max_iter: self.sqp_max_iter,
+            time_limit: self.sqp_time_limit,
+            line_search: false,
+            ..SqpSettings::default()
+        }
+        .with_tolerance(self.sqp_tol)
     }
 
     /// A quadrotor solver with the Riccati QP engine (the default) for this

@@ -45,7 +45,10 @@ pub enum HessianApproximation {
     /// reduced the largest KKT residual tenfold (Gauss-Newton cycles or
     /// converges only linearly when bounds with large multipliers are
     /// active). The real-time iteration keeps Gauss-Newton. On a model
-    /// without second-order kernels this is Gauss-Newton. The default.
+    /// without second-order kernels, or with an engine that needs convex
+    /// stage blocks ([`QpSolver::needs_convex_stages`]: Clarabel, whose
+    /// mirrored blocks converge no faster than Gauss-Newton), this is
+    /// Gauss-Newton. The default.
     #[default]
     Adaptive,
 }
@@ -63,8 +66,12 @@ pub struct SqpSettings {
     pub tol_ineq: f64,
     /// Tolerance on complementarity.
     pub tol_comp: f64,
-    /// Backtracking line search on an L1 merit function (acados' default is
-    /// full steps; this helps cold starts far from the solution).
+    /// Backtracking line search on an L1 merit function. On by default:
+    /// from a cold start a full step can leave the region where the
+    /// linearisation means anything (the cart-pole's first QP step does);
+    /// near a solution full steps pass its test and cost only the two merit
+    /// evaluations. A closed loop warm-started every step may turn it off,
+    /// as acados' default FIXED_STEP does.
     pub line_search: bool,
     /// Smallest step length the line search tries before accepting it anyway.
     pub min_step: f64,
@@ -88,8 +95,8 @@ pub struct SqpSettings {
 }
 
 impl Default for SqpSettings {
-    /// Full steps (acados' FIXED_STEP), tolerances 1e-6, at most 100
-    /// iterations, the adaptive Hessian: Gauss-Newton, which converges only
+    /// The line search, tolerances 1e-6, at most 100 iterations, the
+    /// adaptive Hessian: Gauss-Newton, which converges only
     /// linearly when many inputs saturate (acados needs 89 iterations on the
     /// saturated reference vector) and can cycle from a cold start, hands
     /// over to the exact Hessian when it stalls.
@@ -100,7 +107,7 @@ impl Default for SqpSettings {
             tol_eq: 1e-6,
             tol_ineq: 1e-6,
             tol_comp: 1e-6,
-            line_search: false,
+            line_search: true,
             min_step: 1.0 / 64.0,
             speculative_prepare: true,
             time_limit: None,
@@ -1182,6 +1189,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             if self.settings.hessian == HessianApproximation::Adaptive
                 && !self.exact_hessian
                 && self.kernels.has_exact_hessian()
+                && !self.engine.needs_convex_stages()
                 && residuals.max() > STALL_PROGRESS * oldest
             {
                 // Gauss-Newton stalls: the same point, linearised with the curvature.
