@@ -682,5 +682,14 @@ fn solve(spec: &BenchmarkSpec, path: &Path, options: SolveOptions, out: Option<&
         output.largest_soft_violation,
         output.solve_ms
     );
+    if let Some(k) = report.exact_hessian_from.filter(|_| hessian == HessianKind::Adaptive) {
+        eprintln!("kestrel solve: Gauss-Newton stalled; the exact Hessian took over at SQP iteration {k}");
+    }
+    if matches!(report.status, SqpStatus::MaxIterations | SqpStatus::TimeLimit) {
+        eprintln!(
+            "kestrel solve: warning: NOT CONVERGED ({}): the output is the last iterate, KKT residual {:.2e} above the tolerance {tol:e}; raise --max-iter or try --hessian exact",
+            output.status, output.kkt_residual
+        );
+    }
     Ok(())
 }

@@ -520,3 +520,16 @@ fn solve_with_the_exact_hessian_needs_fewer_iterations_for_the_same_solution() {
         .fold(0.0, f64::max);
     assert!(dx <= 1e-8, "exact vs Gauss-Newton: |dX| = {dx:e}");
 }
+
+#[test]
+fn solve_that_stops_short_says_so() {
+    let scratch = Scratch::new("short");
+    let name = "circle_t0.50_saturated.json";
+    let (output, result) = solve_to_file(&scratch, name, &["--max-iter", "3", "--hessian", "gauss-newton"]);
+    assert_eq!(result["status"], "max_iterations");
+    assert!(stderr(&output).contains("NOT CONVERGED (max_iterations)"), "{}", stderr(&output));
+    let (output, result) = solve_to_file(&scratch, name, &["--tol", "1e-10", "--max-iter", "200"]);
+    assert_eq!(result["status"], "converged");
+    assert!(!stderr(&output).contains("NOT CONVERGED"), "{}", stderr(&output));
+    assert!(stderr(&output).contains("the exact Hessian took over"), "{}", stderr(&output));
+}
