@@ -79,7 +79,7 @@ fn benchmark_qp_with(dims: QpDims) -> OcpQp<NX, NU> {
     let params = Quadrotor::default_parameters();
     let mut qp = OcpQp::<NX, NU>::new(dims);
     let mut sens = StepSensitivities::default();
-    let blocks = ocp.cost_blocks().clone();
+    let blocks = ocp.cost_blocks(0).clone();
     for k in 0..n {
         kernels.rk4_sensitivities_into(&x_lin, &hover_u, &params, config.step, &mut sens).unwrap();
         qp.A[k] = sens.a;
@@ -93,7 +93,7 @@ fn benchmark_qp_with(dims: QpDims) -> OcpQp<NX, NU> {
         qp.lbu[k] = lbu - hover_u;
         qp.ubu[k] = ubu - hover_u;
     }
-    qp.Q[n] = blocks.Q_e;
+    qp.Q[n] = *ocp.terminal_cost_block();
     qp.q[n] = ocp.terminal_gradient(&x_lin);
     // Falling at 1 m/s, 0.3 m low: the first inputs saturate.
     qp.x0[state::VZ] = -1.0;

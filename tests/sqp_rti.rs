@@ -1378,3 +1378,59 @@ fn path_constraint_setters_name_the_row_in_their_errors() {
     cold_start(&mut solver, &instance);
     assert_eq!(solver.solve().unwrap().status, SqpStatus::Converged);
 }
+
+/// Per-stage weights: setting every stage's weight one by one is the same
+/// OCP as the common weight (bit for bit); a heavier weight on the second
+/// half of the horizon moves the solution, both engines agree on it, and the
+/// cost is that of the stage weights.
+#[test]
+fn per_stage_weights_are_the_common_weight_when_equal_and_change_the_solution_when_not() {
+    let instance = reference("circle_t4.00_offset.json");
+    let cfg = config(&instance);
+    let mut ocp = constrained_ocp(&instance, vec![], 0);
+    let mut reference_solver = quadrotor::Solver::with_riccati(ocp.clone(), tight()).unwrap();
+    cold_start(&mut reference_solver, &instance);
+    assert_eq!(reference_solver.solve().unwrap().status, SqpStatus::Converged);
+    let common = snapshot(&reference_solver);
+    let n = cfg.horizon;
+    for k in 0..n {
+        ocp.set_stage_weight_diag(k, &cfg.w_diag).unwrap();
+    }
+    let mut solver = quadrotor::Solver::with_riccati(ocp.clone(), tight()).unwrap();
+    cold_start(&mut solver, &instance);
+    assert_eq!(solver.solve().unwrap().status, SqpStatus::Converged);
+    assert_same_solution(&solver, &common, 0.0, "stage-by-stage equal weights");
+
+    let heavy: Vec<f64> = cfg.w_diag.iter().map(|w| 10.0 * w).collect();
+    for k in n / 2..n {
+        ocp.set_stage_weight_diag(k, &heavy).unwrap();
+    }
+    assert!(matches!(ocp.set_stage_weight_diag(n, &heavy), Err(OcpError::Stage { .. })));
+    assert!(matches!(ocp.set_stage_weight_diag(0, &heavy[1..]), Err(OcpError::Dimension { stage: Some(0), .. })));
+    let mut riccati = quadrotor::Solver::with_riccati(ocp.clone(), tight()).unwrap();
+    let mut clarabel = quadrotor::Solver::with_clarabel(ocp.clone(), tight()).unwrap();
+    for solver in [&mut riccati, &mut clarabel] {
+        cold_start(solver, &instance);
+        assert_eq!(solver.solve().unwrap().status, SqpStatus::Converged);
+    }
+    assert!(max_diff(riccati.states(), clarabel.states()) <= 1e-7, "engines differ");
+    assert!(max_diff(riccati.states(), &common.x) > 1e-4, "the heavier weights must move the solution");
+    // The cost by hand: h ½ rᵀ W_k r with each stage's own weight.
+    let (xs, us) = (riccati.states(), riccati.inputs());
+    let mut cost = 0.0;
+    for k in 0..n {
+        let w: &[f64] = if k < n / 2 { &cfg.w_diag } else { &heavy };
+        let y: Vec<f64> = xs[k].iter().chain(us[k].iter()).copied().collect();
+        cost += 0.5
+            * cfg.step
+            * y.iter().zip(ocp.yref(k).iter()).zip(w).map(|((y, r), w)| w * (y - r) * (y - r)).sum::<f64>();
+    }
+    let terminal: f64 = TERMINAL_STATES
+        .iter()
+        .zip(ocp.yref_e().iter())
+        .zip(&cfg.w_e_diag)
+        .map(|((&s, r), w)| w * (xs[n][s] - r) * (xs[n][s] - r))
+        .sum();
+    cost += 0.5 * terminal;
+    assert!((riccati.cost() - cost).abs() <= 1e-10 * cost, "{} vs {cost}", riccati.cost());
+}

@@ -214,7 +214,8 @@ pub struct Ocp<const NX: usize, const NU: usize, const NP: usize> {
     dims: OcpDims,
     vx: DMatrix<f64>,
     vu: DMatrix<f64>,
-    w: DMatrix<f64>,
+    /// The stage weight `W` per stage.
+    w: Vec<DMatrix<f64>>,
     vx_e: DMatrix<f64>,
     w_e: DMatrix<f64>,
     yref: Vec<DVector<f64>>,
@@ -239,12 +240,13 @@ pub struct Ocp<const NX: usize, const NU: usize, const NP: usize> {
     cost_def: Option<&'static CostDef>,
     // Derived from the weights: Gauss-Newton blocks (exact for LS costs)
     // and the reference gradients, so a linearisation is fixed-size work.
-    hess: CostBlocks<NX, NU>,
+    hess: Vec<CostBlocks<NX, NU>>,
+    hess_e: SMatrix<f64, NX, NX>,
     grad_ref: Vec<(SVector<f64, NX>, SVector<f64, NU>)>,
     grad_ref_e: SVector<f64, NX>,
     // h Vx' W, h Vu' W and Vx_e' We: map a reference to its gradient.
-    ref_map_x: DMatrix<f64>,
-    ref_map_u: DMatrix<f64>,
+    ref_map_x: Vec<DMatrix<f64>>,
+    ref_map_u: Vec<DMatrix<f64>>,
     ref_map_e: DMatrix<f64>,
 }
 
@@ -256,7 +258,7 @@ pub struct CostScratch {
     terminal: (DVector<f64>, DVector<f64>),
 }
 
-/// The constant Hessian blocks of the least-squares cost.
+/// The constant Hessian blocks of a stage's linear least-squares cost.
 #[derive(Debug, Clone)]
 pub struct CostBlocks<const NX: usize, const NU: usize> {
     /// `h Vx' W Vx`.
@@ -265,8 +267,6 @@ pub struct CostBlocks<const NX: usize, const NU: usize> {
     pub S: SMatrix<f64, NU, NX>,
     /// `h Vu' W Vu`.
     pub R: SMatrix<f64, NU, NU>,
-    /// `Vx_e' We Vx_e`.
-    pub Q_e: SMatrix<f64, NX, NX>,
 }
 
 impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
@@ -311,7 +311,7 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
             dims: OcpDims { horizon, step, ny, ny_e, idxbx, ng, nh: 0, soft: SoftRows::default() },
             vx,
             vu,
-            w: DMatrix::identity(ny, ny),
+            w: vec![DMatrix::identity(ny, ny); horizon],
             vx_e: DMatrix::identity(NX, NX),
             w_e: DMatrix::identity(NX, NX),
             yref: vec![DVector::zeros(ny); horizon],
@@ -331,11 +331,12 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
             lh: vec![DVector::zeros(0); horizon + 1],
             uh: vec![DVector::zeros(0); horizon + 1],
             cost_def: None,
-            hess: CostBlocks { Q: SMatrix::zeros(), S: SMatrix::zeros(), R: SMatrix::zeros(), Q_e: SMatrix::zeros() },
+            hess: vec![CostBlocks { Q: SMatrix::zeros(), S: SMatrix::zeros(), R: SMatrix::zeros() }; horizon],
+            hess_e: SMatrix::zeros(),
             grad_ref: vec![(SVector::zeros(), SVector::zeros()); horizon],
             grad_ref_e: SVector::zeros(),
-            ref_map_x: DMatrix::zeros(NX, ny),
-            ref_map_u: DMatrix::zeros(NU, ny),
+            ref_map_x: vec![DMatrix::zeros(NX, ny); horizon],
+            ref_map_u: vec![DMatrix::zeros(NU, ny); horizon],
             ref_map_e: DMatrix::zeros(NX, ny_e),
         };
         ocp.refresh_cost();
@@ -579,13 +580,13 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
         self.vx = matrix(def.vx, ny, NX, "Vx")?;
         self.vu = matrix(def.vu, ny, NU, "Vu")?;
         self.vx_e = matrix(def.vx_e, ny_e, NX, "Vx_e")?;
-        self.w = DMatrix::identity(ny, ny);
+        self.w = vec![DMatrix::identity(ny, ny); self.dims.horizon];
         self.w_e = DMatrix::identity(ny_e, ny_e);
         self.yref = vec![DVector::zeros(ny); self.dims.horizon];
         self.yref_e = DVector::zeros(ny_e);
         (self.dims.ny, self.dims.ny_e) = (ny, ny_e);
-        self.ref_map_x = DMatrix::zeros(NX, ny);
-        self.ref_map_u = DMatrix::zeros(NU, ny);
+        self.ref_map_x = vec![DMatrix::zeros(NX, ny); self.dims.horizon];
+        self.ref_map_u = vec![DMatrix::zeros(NU, ny); self.dims.horizon];
         self.ref_map_e = DMatrix::zeros(NX, ny_e);
         self.cost_def = Some(def);
         self.refresh_cost();
@@ -605,10 +606,13 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
         self.cost_def.is_none_or(|d| d.stage_is_linear() && d.terminal_is_linear())
     }
 
-    /// The stage weight `W`.
+    /// The stage weight `W` of stage `k`.
+    ///
+    /// # Panics
+    /// If `k >= N`.
     #[must_use]
-    pub fn weight(&self) -> &DMatrix<f64> {
-        &self.w
+    pub fn weight(&self, k: usize) -> &DMatrix<f64> {
+        &self.w[k]
     }
 
     /// The terminal weight `W_e`.
@@ -656,7 +660,7 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
         }
         self.vx = DMatrix::from_column_slice(ny, NX, vx);
         self.vu = DMatrix::from_column_slice(ny, NU, vu);
-        self.w = w;
+        self.w = vec![w; self.dims.horizon];
         self.refresh_cost();
         Ok(())
     }
@@ -684,7 +688,7 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
         Ok(())
     }
 
-    /// Sets the stage weight to `diag(w_diag)`, keeping `Vx`, `Vu`.
+    /// Sets the stage weight of every stage to `diag(w_diag)`, keeping `Vx`, `Vu`.
     ///
     /// # Errors
     /// Wrong length, non-finite or negative weights.
@@ -692,8 +696,24 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
         check_len("W_diag", None, self.dims.ny, w_diag)?;
         check_finite("W_diag", None, w_diag)?;
         check_nonnegative("W_diag", w_diag)?;
-        self.w = DMatrix::from_diagonal(&DVector::from_column_slice(w_diag));
+        let w = DMatrix::from_diagonal(&DVector::from_column_slice(w_diag));
+        self.w = vec![w; self.dims.horizon];
         self.refresh_cost();
+        Ok(())
+    }
+
+    /// Sets the weight of stage `k` (k < N) alone to `diag(w_diag)`, e.g. to
+    /// weigh the end of the horizon more.
+    ///
+    /// # Errors
+    /// Stage, length, non-finite or negative weights.
+    pub fn set_stage_weight_diag(&mut self, k: usize, w_diag: &[f64]) -> Result<(), OcpError> {
+        self.check_stage("W_diag", k, self.dims.horizon - 1)?;
+        check_len("W_diag", Some(k), self.dims.ny, w_diag)?;
+        check_finite("W_diag", Some(k), w_diag)?;
+        check_nonnegative("W_diag", w_diag)?;
+        self.w[k] = DMatrix::from_diagonal(&DVector::from_column_slice(w_diag));
+        self.refresh_stage(k);
         Ok(())
     }
 
@@ -908,10 +928,20 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
         (&self.lg[k], &self.ug[k])
     }
 
-    /// The Gauss-Newton Hessian blocks (constant for a least-squares cost).
+    /// The Gauss-Newton Hessian blocks of stage `k` (constant for a linear
+    /// least-squares cost).
+    ///
+    /// # Panics
+    /// If `k >= N`.
     #[must_use]
-    pub fn cost_blocks(&self) -> &CostBlocks<NX, NU> {
-        &self.hess
+    pub fn cost_blocks(&self, k: usize) -> &CostBlocks<NX, NU> {
+        &self.hess[k]
+    }
+
+    /// The terminal block `Vx_e' We Vx_e`.
+    #[must_use]
+    pub fn terminal_cost_block(&self) -> &SMatrix<f64, NX, NX> {
+        &self.hess_e
     }
 
     /// Cost gradient at stage `k` (k < N): `(Q x + S' u − gx_ref, S x + R u − gu_ref)`.
@@ -925,7 +955,7 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
         x: &SVector<f64, NX>,
         u: &SVector<f64, NU>,
     ) -> (SVector<f64, NX>, SVector<f64, NU>) {
-        let h = &self.hess;
+        let h = &self.hess[k];
         let (gx, gu) = &self.grad_ref[k];
         (h.Q * x + h.S.transpose() * u - gx, h.S * x + h.R * u - gu)
     }
@@ -933,7 +963,7 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
     /// Terminal cost gradient.
     #[must_use]
     pub fn terminal_gradient(&self, x: &SVector<f64, NX>) -> SVector<f64, NX> {
-        self.hess.Q_e * x - self.grad_ref_e
+        self.hess_e * x - self.grad_ref_e
     }
 
     /// The objective in acados' convention at a trajectory, with the price
@@ -1005,7 +1035,7 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
                     y.gemv(1.0, &self.vx, &xs[k], -1.0);
                     y.gemv(1.0, &self.vu, &us[k], 1.0);
                 };
-                total += 0.5 * self.dims.step * weighted_square(&mut scratch.stage, self.dims.ny, fill, &self.w);
+                total += 0.5 * self.dims.step * weighted_square(&mut scratch.stage, self.dims.ny, fill, &self.w[k]);
             }
             total += self.soft_cost(k, &xs[k], Some(&us[k])).0;
         }
@@ -1021,24 +1051,27 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
     }
 
     fn refresh_cost(&mut self) {
-        let h = self.dims.step;
-        let wvx = &self.w * &self.vx;
-        let wvu = &self.w * &self.vu;
-        let q = self.vx.transpose() * &wvx * h;
-        let s = self.vu.transpose() * &wvx * h;
-        let r = self.vu.transpose() * &wvu * h;
-        let q_e = self.vx_e.transpose() * &self.w_e * &self.vx_e;
-        self.hess.Q.copy_from(&q);
-        self.hess.S.copy_from(&s);
-        self.hess.R.copy_from(&r);
-        self.hess.Q_e.copy_from(&q_e);
-        self.ref_map_x = self.vx.transpose() * &self.w * h;
-        self.ref_map_u = self.vu.transpose() * &self.w * h;
-        self.ref_map_e = self.vx_e.transpose() * &self.w_e;
         for k in 0..self.dims.horizon {
-            self.grad_ref[k] = self.reference_gradient(k);
+            self.refresh_stage(k);
         }
+        let q_e = self.vx_e.transpose() * &self.w_e * &self.vx_e;
+        self.hess_e.copy_from(&q_e);
+        self.ref_map_e = self.vx_e.transpose() * &self.w_e;
         self.grad_ref_e = self.terminal_reference_gradient();
+    }
+
+    /// The Gauss-Newton blocks and reference maps of stage `k` from its weight.
+    fn refresh_stage(&mut self, k: usize) {
+        let (h, w) = (self.dims.step, &self.w[k]);
+        let wvx = w * &self.vx;
+        let wvu = w * &self.vu;
+        let blocks = &mut self.hess[k];
+        blocks.Q.copy_from(&(self.vx.transpose() * &wvx * h));
+        blocks.S.copy_from(&(self.vu.transpose() * &wvx * h));
+        blocks.R.copy_from(&(self.vu.transpose() * &wvu * h));
+        self.ref_map_x[k] = self.vx.transpose() * w * h;
+        self.ref_map_u[k] = self.vu.transpose() * w * h;
+        self.grad_ref[k] = self.reference_gradient(k);
     }
 
     /// `(h Vx' W yref_k, h Vu' W yref_k)` with the precomputed maps; no allocation.
@@ -1048,10 +1081,10 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
         let mut gu = SVector::<f64, NU>::zeros();
         for (j, &y) in yref.iter().enumerate() {
             for i in 0..NX {
-                gx[i] += self.ref_map_x[(i, j)] * y;
+                gx[i] += self.ref_map_x[k][(i, j)] * y;
             }
             for i in 0..NU {
-                gu[i] += self.ref_map_u[(i, j)] * y;
+                gu[i] += self.ref_map_u[k][(i, j)] * y;
             }
         }
         (gx, gu)

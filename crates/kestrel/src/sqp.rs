@@ -610,7 +610,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         qp.A[k] = self.sens.a;
         qp.B[k] = self.sens.b;
         qp.b[k] = self.sens.x_next - self.x[k + 1];
-        let blocks = self.ocp.cost_blocks();
+        let blocks = self.ocp.cost_blocks(k);
         qp.Q[k] = blocks.Q;
         qp.S[k] = blocks.S;
         qp.R[k] = blocks.R;
@@ -666,12 +666,12 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                     // v = h W (y − yref): the gradient is Jᵀv, the cost ½ h rᵀWr.
                     let r = &mut cv.residual.y;
                     *r -= self.ocp.yref(k);
-                    cv.weighted.gemv(h, self.ocp.weight(), r, 0.0);
+                    cv.weighted.gemv(h, self.ocp.weight(k), r, 0.0);
                     self.nonlinear_cost += 0.5 * r.dot(&cv.weighted);
                     let (dydx, dydu) = (&cv.residual.dydx, &cv.residual.dydu);
                     qp.q[k].gemv_tr(1.0, dydx, &cv.weighted, 1.0);
                     qp.r[k].gemv_tr(1.0, dydu, &cv.weighted, 1.0);
-                    cv.add_gauss_newton(self.ocp.weight(), h);
+                    cv.add_gauss_newton(self.ocp.weight(k), h);
                     if exact {
                         ck.residual_hessian_into(x, u, p, &cv.weighted, &mut cv.term).map_err(model)?;
                         cv.block += &cv.term;
@@ -841,7 +841,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                 (self.qp.Zl[k][i], self.qp.Zu[k][i]) = (p.l2_lower, p.l2_upper);
             }
         }
-        self.qp.Q[n] = self.ocp.cost_blocks().Q_e;
+        self.qp.Q[n] = *self.ocp.terminal_cost_block();
         self.qp.q[n] = self.ocp.terminal_gradient(&self.x[n]);
         self.add_terminal_curvature()?;
         self.qp.x0 = self.ocp.x0() - self.x[0];
@@ -1088,7 +1088,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                     CostKind::LeastSquares => {
                         ck.residual_into(x, u, p, &mut cv.residual).map_err(model)?;
                         cv.residual.y -= self.ocp.yref(k);
-                        cv.weighted.gemv(1.0, self.ocp.weight(), &cv.residual.y, 0.0);
+                        cv.weighted.gemv(1.0, self.ocp.weight(k), &cv.residual.y, 0.0);
                         0.5 * h * cv.residual.y.dot(&cv.weighted)
                     }
                     CostKind::General => {
