@@ -69,6 +69,8 @@ fn manifest_matches_bindings<M: Model<NX, NU, NP>, const NX: usize, const NU: us
     kernels.extend(M::CONSTRAINT_KERNEL.map(|def| ("h_jac".to_string(), def)));
     kernels.extend(M::DYNAMICS_HESSIAN.map(|def| ("rk4_hess".to_string(), def)));
     kernels.extend(M::CONSTRAINT_HESSIAN.map(|def| ("h_hess".to_string(), def)));
+    kernels.extend(M::PARAMETER_SENSITIVITY.map(|def| ("rk4_psens".to_string(), def)));
+    assert!(M::PARAMETER_SENSITIVITY.is_some(), "every generated model has dx+/dp");
     assert_eq!(M::CONSTRAINT_KERNEL.is_some(), !M::CONSTRAINTS.is_empty());
     assert_eq!(M::CONSTRAINT_HESSIAN.is_some(), !M::CONSTRAINTS.is_empty());
     // The declared costs, as listed, with the kernels of their nonlinear terms.
@@ -233,7 +235,7 @@ fn eval_raw_checks_lengths_and_counts() {
         ("short x", Kernel::Ode, vec![&x[..12], u, p], vec![13], dim("x", 13, 12)),
         ("long x", Kernel::Ode, vec![&long_x, u, p], vec![13], dim("x", 13, 14)),
         ("short u", Kernel::OdeJac, vec![x, &u[..3], p], vec![13, 169, 52], dim("u", 4, 3)),
-        ("empty p", Kernel::Rk4, vec![x, u, &[], &h], vec![13], dim("p", 8, 0)),
+        ("empty p", Kernel::Rk4, vec![x, u, &[], &h], vec![13], dim("p", quadrotor::NP, 0)),
         ("two h", Kernel::Rk4Sens, vec![x, u, p, &[0.05, 0.05]], vec![13, 169, 52], dim("h", 1, 2)),
         ("short xdot", Kernel::Ode, vec![x, u, p], vec![12], dim("xdot", 13, 12)),
         ("short dfdu", Kernel::OdeJac, vec![x, u, p], vec![13, 169, 13], dim("dfdu", 52, 13)),

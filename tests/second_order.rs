@@ -298,7 +298,8 @@ fn the_cost_kernels_match_finite_differences() {
 
 #[test]
 fn the_quadrotor_tracking_cost_is_linear_and_is_the_benchmark_selection() {
-    let costs: &'static [kestrel::CostDef] = <quadrotor::Quadrotor as Model<13, 4, 8>>::COSTS;
+    let costs: &'static [kestrel::CostDef] =
+        <quadrotor::Quadrotor as Model<{ quadrotor::NX }, { quadrotor::NU }, { quadrotor::NP }>>::COSTS;
     let tracking = costs.iter().find(|c| c.name == "tracking").unwrap();
     assert!(tracking.stage_is_linear() && tracking.terminal_is_linear(), "emitted as constant matrices");
     assert!(tracking.stage.is_none() && tracking.terminal_kernel.is_none(), "no kernels for a linear residual");
@@ -314,4 +315,76 @@ fn the_quadrotor_tracking_cost_is_linear_and_is_the_benchmark_selection() {
     let vx_e = DMatrix::from_column_slice(7, nx, tracking.vx_e.unwrap());
     let rows = [0, 1, 2, 6, 7, 8, 9];
     assert_eq!(vx_e, DMatrix::from_fn(7, nx, |i, j| if rows[i] == j { 1.0 } else { 0.0 }));
+}
+
+/// `dx+/dp` against a fourth-order central difference in `p` whose step is
+/// relative to each parameter (`1e-5 |p_j|`, at least 1e-8). The
+/// quadrotor's inertias are ~1e-5 kg m², so the absolute step of
+/// `fd_jacobian` would be a sizeable fraction of the value; and the
+/// gyroscopic terms depend on the small differences `Iyy − Izz` etc., so
+/// that even a 1e-3 relative step leaves a 3 % truncation error at some
+/// points (measured), 1e-2 a wrong sign.
+fn parameter_sensitivity<M, const NX: usize, const NU: usize, const NP: usize>(
+    mut sample: impl FnMut() -> (SVector<f64, NX>, SVector<f64, NU>, SVector<f64, NP>),
+    step: f64,
+) -> Worst
+where
+    M: Model<NX, NU, NP>,
+{
+    let mut kernels = Kernels::<M, NX, NU, NP>::new().unwrap();
+    assert!(kernels.has_parameter_sensitivity());
+    let mut worst = Worst::default();
+    let mut out = kestrel::ParameterSensitivities::<NX, NP>::default();
+    for s in 0..SAMPLES {
+        let (x, u, p) = sample();
+        kernels.rk4_parameter_sensitivities_into(&x, &u, &p, step, &mut out).unwrap();
+        // The value output is the plain RK4 step.
+        let x_next = kernels.rk4(&x, &u, &p, step).unwrap();
+        assert_eq!(out.x_next, x_next, "sample {s}");
+        let mut fd = SMatrix::<f64, NX, NP>::zeros();
+        for j in 0..NP {
+            let h = 1e-5 * p[j].abs().max(1e-3);
+            let mut at = |d: f64| {
+                let mut q = p;
+                q[j] += d;
+                kernels.rk4(&x, &u, &q, step).unwrap()
+            };
+            let column = (at(-2.0 * h) - at(2.0 * h) + (at(h) - at(-h)) * 8.0) / (12.0 * h);
+            fd.set_column(j, &column);
+        }
+        worst.record(s, worst_scaled_error(&out.dxdp, &fd));
+    }
+    worst
+}
+
+#[test]
+fn the_parameter_sensitivity_matches_finite_differences() {
+    let mut rng = common::rng(0x2E_0006);
+    let quad = parameter_sensitivity::<quadrotor::Quadrotor, { quadrotor::NX }, { quadrotor::NU }, { quadrotor::NP }>(
+        || {
+            let mut p = common::random_quadrotor_parameters(&mut rng);
+            // The torque disturbance too, about 10 % of the torque bounds.
+            for i in [quadrotor::param::TAU_EXT_X, quadrotor::param::TAU_EXT_Y, quadrotor::param::TAU_EXT_Z] {
+                p[i] = common::uniform(&mut rng, -1e-4, 1e-4);
+            }
+            (common::random_quadrotor_state(&mut rng), common::random_quadrotor_input(&mut rng, Vehicle::get()), p)
+        },
+        0.05,
+    );
+    println!("quadrotor: dx+/dp worst {quad:?}");
+    assert!(quad.within(TOLERANCE), "{quad:?}");
+
+    let mut rng = common::rng(0x2E_0007);
+    let cart = parameter_sensitivity::<cartpole::Cartpole, { cartpole::NX }, { cartpole::NU }, { cartpole::NP }>(
+        || {
+            (
+                common::random_cartpole_state(&mut rng),
+                common::random_cartpole_input(&mut rng),
+                common::random_cartpole_parameters(&mut rng),
+            )
+        },
+        0.02,
+    );
+    println!("cartpole: dx+/dp worst {cart:?}");
+    assert!(cart.within(TOLERANCE), "{cart:?}");
 }

@@ -1,11 +1,13 @@
 """Emit the C kernels and the manifest of one model.
 
-Per model, one C file with five CasADi functions, all taking (x, u, p[, h]):
+Per model, one C file with six CasADi functions, all taking (x, u, p[, h]):
 
     <m>_ode       x' = f(x, u, p)
     <m>_ode_jac   f, df/dx, df/du
     <m>_rk4       x+ = F(x, u, p, h): one classic RK4 step of length h
     <m>_rk4_sens  x+, dx+/dx, dx+/du by forward AD through the four stages
+    <m>_rk4_psens x+, dx+/dp (NX x NP): the step's parameter sensitivity, for
+                  estimators that treat parameters as unknowns
 
     <m>_rk4_hess  the Hessian of lamᵀ F(x, u, p, h) in w = (x, u), by AD
                   through the four stages (input lam after h), for the exact
@@ -90,6 +92,14 @@ def kernels(model: Model) -> list[ca.Function]:
         ["x_next", "a", "b"],
         FUNCTION_OPTIONS,
     )
+    rk4_psens = ca.Function(
+        f"{m}_rk4_psens",
+        [x, u, p, h],
+        [x_next, ca.densify(ca.jacobian(x_next, p))],
+        ["x", "u", "p", "h"],
+        ["x_next", "dxdp"],
+        FUNCTION_OPTIONS,
+    )
     w = ca.vertcat(x, u)
     lam = ca.SX.sym("lam", x.shape[0])
     rk4_hess = ca.Function(
@@ -100,7 +110,7 @@ def kernels(model: Model) -> list[ca.Function]:
         ["hess"],
         FUNCTION_OPTIONS,
     )
-    functions = [ode, ode_jac, rk4, rk4_sens, rk4_hess]
+    functions = [ode, ode_jac, rk4, rk4_sens, rk4_hess, rk4_psens]
     if model.constraints:
         h = ca.vertcat(*(c.expr for c in model.constraints))
         h_jac = ca.Function(

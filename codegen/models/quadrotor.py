@@ -7,10 +7,12 @@ OCP does not re-normalise q along the horizon, so the algebraic form matters):
     r' = v
     v' = -g e3 + R(q) [0, 0, fz] / m + f_ext / m
     q' = 0.5 Omega(w) q
-    w' = I^-1 (tau - w x (I w))
+    w' = I^-1 (tau + tau_ext - w x (I w))
 
-Mass, principal inertia, gravity and a world-frame external force are
-parameters; their defaults are the toml's Crazyflie values (f_ext = 0).
+Mass, principal inertia, gravity, a world-frame external force f_ext and a
+body-frame external torque tau_ext are parameters; their defaults are the
+toml's Crazyflie values (f_ext = tau_ext = 0). The disturbances come last,
+so the indices of the vehicle parameters are those of the toml.
 
 One path constraint, the tilt limit of data/benchmark/constrained.toml: the
 world-z component of the body z axis, 1 - 2 (qx^2 + qy^2) >= cos(tilt_max).
@@ -43,6 +45,9 @@ MODEL = Model(
         "fext_x": 0.0,
         "fext_y": 0.0,
         "fext_z": 0.0,
+        "tau_ext_x": 0.0,
+        "tau_ext_y": 0.0,
+        "tau_ext_z": 0.0,
     },
     doc="Rigid-body quadrotor with quaternion attitude, thrust and body torques as inputs.",
 )
@@ -66,11 +71,11 @@ def _f(x, u, p):
         0.5 * (wy * qw - wz * qx + wx * qz),
         0.5 * (wz * qw + wy * qx - wx * qy),
     ]
-    # Euler's equations for principal axes: I w' = tau - w x (I w)
+    # Euler's equations for principal axes: I w' = tau + tau_ext - w x (I w)
     wdot = [
-        (u.tx - (wy * p.izz * wz - wz * p.iyy * wy)) / p.ixx,
-        (u.ty - (wz * p.ixx * wx - wx * p.izz * wz)) / p.iyy,
-        (u.tz - (wx * p.iyy * wy - wy * p.ixx * wx)) / p.izz,
+        (u.tx + p.tau_ext_x - (wy * p.izz * wz - wz * p.iyy * wy)) / p.ixx,
+        (u.ty + p.tau_ext_y - (wz * p.ixx * wx - wx * p.izz * wz)) / p.iyy,
+        (u.tz + p.tau_ext_z - (wx * p.iyy * wy - wy * p.ixx * wx)) / p.izz,
     ]
     return [x.vx, x.vy, x.vz, *acc, *qdot, *wdot]
 

@@ -32,6 +32,7 @@ extern "C" {
 #define casadi_f0 CASADI_PREFIX(f0)
 #define casadi_f1 CASADI_PREFIX(f1)
 #define casadi_f10 CASADI_PREFIX(f10)
+#define casadi_f11 CASADI_PREFIX(f11)
 #define casadi_f2 CASADI_PREFIX(f2)
 #define casadi_f3 CASADI_PREFIX(f3)
 #define casadi_f4 CASADI_PREFIX(f4)
@@ -2942,8 +2943,843 @@ CASADI_SYMBOL_EXPORT int cartpole_rk4_hess_work_bytes(casadi_int *sz_arg, casadi
   return 0;
 }
 
-/* cartpole_cost_upright_y_jac:(x[4],u,p[4])->(y[6],dydx[6x4],dydu[6]) */
+/* cartpole_rk4_psens:(x[4],u,p[4],h)->(x_next[4],dxdp[4x4]) */
 static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20, a21, a22, a23;
+  casadi_real a24, a25, a26, a27, a28, a29, a30, a31, a32, a33, a34, a35;
+  casadi_real a36, a37, a38, a39, a40, a41, a42, a43, a44, a45, a46, a47;
+  casadi_real a48, a49, a50, a51, a52, a53, a54, a55, a56, a57, a58, a59;
+  casadi_real a60, a61, a62, a63, a64, a65, a66, a67, a68, a69, a70;
+  a00=arg[0]? arg[0][0] : 0;
+  a01=arg[3]? arg[3][0] : 0;
+  a02=6.;
+  a02=(a01/a02);
+  a03=arg[0]? arg[0][2] : 0;
+  a04=2.;
+  a04=(a01/a04);
+  a05=arg[1]? arg[1][0] : 0;
+  a06=arg[2]? arg[2][1] : 0;
+  a07=arg[0]? arg[0][1] : 0;
+  a08=sin(a07);
+  a09=(a06*a08);
+  a10=arg[2]? arg[2][2] : 0;
+  a11=arg[0]? arg[0][3] : 0;
+  a12=(a10*a11);
+  a12=(a12*a11);
+  a13=arg[2]? arg[2][3] : 0;
+  a14=cos(a07);
+  a15=(a13*a14);
+  a12=(a12+a15);
+  a15=(a09*a12);
+  a15=(a05+a15);
+  a16=arg[2]? arg[2][0] : 0;
+  a17=(a09*a08);
+  a17=(a16+a17);
+  a15=(a15/a17);
+  a18=(a04*a15);
+  a18=(a03+a18);
+  a18=(2.*a18);
+  a18=(a03+a18);
+  a19=(a04*a11);
+  a19=(a07+a19);
+  a20=sin(a19);
+  a21=(a06*a20);
+  a22=(a05*a14);
+  a23=(a06*a10);
+  a24=(a23*a11);
+  a24=(a24*a11);
+  a24=(a24*a14);
+  a24=(a24*a08);
+  a22=(a22+a24);
+  a24=(a16+a06);
+  a25=(a24*a13);
+  a26=(a25*a08);
+  a22=(a22+a26);
+  a26=(a10*a17);
+  a22=(a22/a26);
+  a27=(a04*a22);
+  a27=(a11-a27);
+  a28=(a10*a27);
+  a29=(a28*a27);
+  a19=cos(a19);
+  a30=(a13*a19);
+  a29=(a29+a30);
+  a30=(a21*a29);
+  a30=(a05+a30);
+  a31=(a21*a20);
+  a31=(a16+a31);
+  a30=(a30/a31);
+  a32=(a04*a30);
+  a32=(a03+a32);
+  a32=(2.*a32);
+  a18=(a18+a32);
+  a32=(a04*a27);
+  a32=(a07+a32);
+  a33=sin(a32);
+  a34=(a06*a33);
+  a35=(a05*a19);
+  a36=(a23*a27);
+  a37=(a36*a27);
+  a37=(a37*a19);
+  a37=(a37*a20);
+  a35=(a35+a37);
+  a37=(a25*a20);
+  a35=(a35+a37);
+  a37=(a10*a31);
+  a35=(a35/a37);
+  a38=(a04*a35);
+  a38=(a11-a38);
+  a39=(a10*a38);
+  a40=(a39*a38);
+  a32=cos(a32);
+  a41=(a13*a32);
+  a40=(a40+a41);
+  a41=(a34*a40);
+  a41=(a05+a41);
+  a42=(a34*a33);
+  a42=(a16+a42);
+  a41=(a41/a42);
+  a43=(a01*a41);
+  a43=(a03+a43);
+  a18=(a18+a43);
+  a18=(a02*a18);
+  a00=(a00+a18);
+  if (res[0]!=0) res[0][0]=a00;
+  a00=(2.*a27);
+  a00=(a11+a00);
+  a18=(2.*a38);
+  a00=(a00+a18);
+  a18=(a05*a32);
+  a43=(a23*a38);
+  a44=(a43*a38);
+  a45=(a44*a32);
+  a46=(a45*a33);
+  a18=(a18+a46);
+  a46=(a25*a33);
+  a18=(a18+a46);
+  a46=(a10*a42);
+  a18=(a18/a46);
+  a47=(a01*a18);
+  a47=(a11-a47);
+  a00=(a00+a47);
+  a00=(a02*a00);
+  a00=(a07+a00);
+  if (res[0]!=0) res[0][1]=a00;
+  a00=(2.*a30);
+  a00=(a15+a00);
+  a48=(2.*a41);
+  a00=(a00+a48);
+  a48=(a01*a38);
+  a07=(a07+a48);
+  a48=sin(a07);
+  a49=(a06*a48);
+  a50=(a10*a47);
+  a51=(a50*a47);
+  a07=cos(a07);
+  a52=(a13*a07);
+  a51=(a51+a52);
+  a52=(a49*a51);
+  a52=(a05+a52);
+  a53=(a49*a48);
+  a16=(a16+a53);
+  a52=(a52/a16);
+  a00=(a00+a52);
+  a00=(a02*a00);
+  a03=(a03+a00);
+  if (res[0]!=0) res[0][2]=a03;
+  a03=(-a35);
+  a03=(2.*a03);
+  a03=(a03-a22);
+  a00=(-a18);
+  a00=(2.*a00);
+  a03=(a03+a00);
+  a00=(a05*a07);
+  a53=(a23*a47);
+  a54=(a53*a47);
+  a55=(a54*a07);
+  a56=(a55*a48);
+  a00=(a00+a56);
+  a56=(a25*a48);
+  a00=(a00+a56);
+  a56=(a10*a16);
+  a00=(a00/a56);
+  a03=(a03-a00);
+  a03=(a02*a03);
+  a03=(a11+a03);
+  if (res[0]!=0) res[0][3]=a03;
+  a15=(a15/a17);
+  a03=(a04*a15);
+  a03=(-a03);
+  a03=(2.*a03);
+  a57=(a08*a13);
+  a58=(a57/a26);
+  a22=(a22/a26);
+  a59=(a22*a10);
+  a58=(a58-a59);
+  a59=(a04*a58);
+  a60=(a10*a59);
+  a60=(a27*a60);
+  a61=(a28*a59);
+  a60=(a60+a61);
+  a60=(a21*a60);
+  a60=(a60/a31);
+  a30=(a30/a31);
+  a60=(a60+a30);
+  a61=(a04*a60);
+  a61=(-a61);
+  a61=(2.*a61);
+  a03=(a03+a61);
+  a61=(a04*a59);
+  a62=(a33*a61);
+  a63=(a13*a62);
+  a64=(a20*a13);
+  a65=(a23*a59);
+  a65=(a27*a65);
+  a66=(a36*a59);
+  a65=(a65+a66);
+  a65=(a19*a65);
+  a65=(a20*a65);
+  a65=(a64-a65);
+  a65=(a65/a37);
+  a35=(a35/a37);
+  a66=(a35*a10);
+  a65=(a65-a66);
+  a66=(a04*a65);
+  a67=(a10*a66);
+  a67=(a38*a67);
+  a68=(a39*a66);
+  a67=(a67+a68);
+  a63=(a63-a67);
+  a63=(a34*a63);
+  a61=(a32*a61);
+  a67=(a06*a61);
+  a68=(a40*a67);
+  a63=(a63-a68);
+  a63=(a63/a42);
+  a41=(a41/a42);
+  a68=1.;
+  a67=(a33*a67);
+  a69=(a34*a61);
+  a67=(a67+a69);
+  a67=(a68-a67);
+  a69=(a41*a67);
+  a63=(a63-a69);
+  a69=(a01*a63);
+  a03=(a03+a69);
+  a03=(a02*a03);
+  if (res[1]!=0) res[1][0]=a03;
+  a59=(-a59);
+  a59=(2.*a59);
+  a03=(-a66);
+  a03=(2.*a03);
+  a59=(a59+a03);
+  a03=(a05*a62);
+  a62=(a44*a62);
+  a69=(a23*a66);
+  a69=(a38*a69);
+  a70=(a43*a66);
+  a69=(a69+a70);
+  a69=(a32*a69);
+  a62=(a62-a69);
+  a62=(a33*a62);
+  a69=(a45*a61);
+  a62=(a62-a69);
+  a03=(a03+a62);
+  a62=(a33*a13);
+  a61=(a25*a61);
+  a61=(a62-a61);
+  a03=(a03+a61);
+  a03=(a03/a46);
+  a18=(a18/a46);
+  a67=(a10*a67);
+  a67=(a18*a67);
+  a03=(a03-a67);
+  a67=(a01*a03);
+  a59=(a59-a67);
+  a59=(a02*a59);
+  if (res[1]!=0) res[1][1]=a59;
+  a60=(-a60);
+  a60=(2.*a60);
+  a60=(a60-a15);
+  a63=(2.*a63);
+  a60=(a60+a63);
+  a66=(a01*a66);
+  a63=(a48*a66);
+  a59=(a13*a63);
+  a61=(a10*a67);
+  a61=(a47*a61);
+  a69=(a50*a67);
+  a61=(a61+a69);
+  a59=(a59-a61);
+  a59=(a49*a59);
+  a66=(a07*a66);
+  a61=(a06*a66);
+  a69=(a51*a61);
+  a59=(a59-a69);
+  a59=(a59/a16);
+  a52=(a52/a16);
+  a61=(a48*a61);
+  a69=(a49*a66);
+  a61=(a61+a69);
+  a68=(a68-a61);
+  a61=(a52*a68);
+  a59=(a59-a61);
+  a60=(a60+a59);
+  a60=(a02*a60);
+  if (res[1]!=0) res[1][2]=a60;
+  a65=(-a65);
+  a65=(2.*a65);
+  a65=(a65-a58);
+  a03=(-a03);
+  a03=(2.*a03);
+  a65=(a65+a03);
+  a03=(a05*a63);
+  a63=(a54*a63);
+  a58=(a23*a67);
+  a58=(a47*a58);
+  a67=(a53*a67);
+  a58=(a58+a67);
+  a58=(a07*a58);
+  a63=(a63-a58);
+  a63=(a48*a63);
+  a58=(a55*a66);
+  a63=(a63-a58);
+  a03=(a03+a63);
+  a63=(a48*a13);
+  a66=(a25*a66);
+  a66=(a63-a66);
+  a03=(a03+a66);
+  a03=(a03/a56);
+  a00=(a00/a56);
+  a68=(a10*a68);
+  a68=(a00*a68);
+  a03=(a03-a68);
+  a65=(a65-a03);
+  a65=(a02*a65);
+  if (res[1]!=0) res[1][3]=a65;
+  a12=(a12*a08);
+  a12=(a12/a17);
+  a65=casadi_sq(a08);
+  a15=(a15*a65);
+  a12=(a12-a15);
+  a15=(a04*a12);
+  a15=(2.*a15);
+  a29=(a29*a20);
+  a03=(a11*a10);
+  a03=(a11*a03);
+  a03=(a14*a03);
+  a03=(a08*a03);
+  a03=(a03+a57);
+  a03=(a03/a26);
+  a65=(a10*a65);
+  a65=(a22*a65);
+  a03=(a03-a65);
+  a65=(a04*a03);
+  a57=(a10*a65);
+  a57=(a27*a57);
+  a68=(a28*a65);
+  a57=(a57+a68);
+  a57=(a21*a57);
+  a29=(a29-a57);
+  a29=(a29/a31);
+  a57=casadi_sq(a20);
+  a30=(a30*a57);
+  a29=(a29-a30);
+  a30=(a04*a29);
+  a30=(2.*a30);
+  a15=(a15+a30);
+  a30=(a04*a65);
+  a68=(a32*a30);
+  a66=(a06*a68);
+  a66=(a33-a66);
+  a58=(a40*a66);
+  a30=(a33*a30);
+  a67=(a13*a30);
+  a60=(a27*a10);
+  a59=(a23*a65);
+  a60=(a60-a59);
+  a60=(a27*a60);
+  a59=(a36*a65);
+  a60=(a60-a59);
+  a60=(a19*a60);
+  a60=(a20*a60);
+  a60=(a60+a64);
+  a60=(a60/a37);
+  a57=(a10*a57);
+  a57=(a35*a57);
+  a60=(a60-a57);
+  a57=(a04*a60);
+  a64=(a10*a57);
+  a64=(a38*a64);
+  a59=(a39*a57);
+  a64=(a64+a59);
+  a67=(a67-a64);
+  a67=(a34*a67);
+  a58=(a58+a67);
+  a58=(a58/a42);
+  a66=(a33*a66);
+  a67=(a34*a68);
+  a66=(a66-a67);
+  a67=(a41*a66);
+  a58=(a58-a67);
+  a67=(a01*a58);
+  a15=(a15+a67);
+  a15=(a02*a15);
+  if (res[1]!=0) res[1][4]=a15;
+  a65=(-a65);
+  a65=(2.*a65);
+  a15=(-a57);
+  a15=(2.*a15);
+  a65=(a65+a15);
+  a15=(a05*a30);
+  a67=(a38*a10);
+  a64=(a23*a57);
+  a67=(a67-a64);
+  a67=(a38*a67);
+  a64=(a43*a57);
+  a67=(a67-a64);
+  a67=(a32*a67);
+  a30=(a44*a30);
+  a67=(a67+a30);
+  a67=(a33*a67);
+  a30=(a45*a68);
+  a67=(a67-a30);
+  a15=(a15+a67);
+  a68=(a25*a68);
+  a62=(a62-a68);
+  a15=(a15+a62);
+  a15=(a15/a46);
+  a66=(a10*a66);
+  a66=(a18*a66);
+  a15=(a15-a66);
+  a66=(a01*a15);
+  a65=(a65-a66);
+  a65=(a02*a65);
+  if (res[1]!=0) res[1][5]=a65;
+  a29=(2.*a29);
+  a12=(a12+a29);
+  a58=(2.*a58);
+  a12=(a12+a58);
+  a57=(a01*a57);
+  a58=(a07*a57);
+  a29=(a06*a58);
+  a29=(a48-a29);
+  a65=(a51*a29);
+  a57=(a48*a57);
+  a62=(a13*a57);
+  a68=(a10*a66);
+  a68=(a47*a68);
+  a67=(a50*a66);
+  a68=(a68+a67);
+  a62=(a62-a68);
+  a62=(a49*a62);
+  a65=(a65+a62);
+  a65=(a65/a16);
+  a29=(a48*a29);
+  a62=(a49*a58);
+  a29=(a29-a62);
+  a62=(a52*a29);
+  a65=(a65-a62);
+  a12=(a12+a65);
+  a12=(a02*a12);
+  if (res[1]!=0) res[1][6]=a12;
+  a60=(-a60);
+  a60=(2.*a60);
+  a60=(a60-a03);
+  a15=(-a15);
+  a15=(2.*a15);
+  a60=(a60+a15);
+  a15=(a05*a57);
+  a03=(a47*a10);
+  a12=(a23*a66);
+  a03=(a03-a12);
+  a03=(a47*a03);
+  a66=(a53*a66);
+  a03=(a03-a66);
+  a03=(a07*a03);
+  a57=(a54*a57);
+  a03=(a03+a57);
+  a03=(a48*a03);
+  a57=(a55*a58);
+  a03=(a03-a57);
+  a15=(a15+a03);
+  a58=(a25*a58);
+  a63=(a63-a58);
+  a15=(a15+a63);
+  a15=(a15/a56);
+  a29=(a10*a29);
+  a29=(a00*a29);
+  a15=(a15-a29);
+  a60=(a60-a15);
+  a60=(a02*a60);
+  if (res[1]!=0) res[1][7]=a60;
+  a60=casadi_sq(a11);
+  a60=(a09*a60);
+  a60=(a60/a17);
+  a15=(a04*a60);
+  a15=(2.*a15);
+  a29=(a11*a06);
+  a11=(a11*a29);
+  a11=(a14*a11);
+  a11=(a08*a11);
+  a11=(a11/a26);
+  a22=(a22*a17);
+  a11=(a11-a22);
+  a22=(a04*a11);
+  a29=(a10*a22);
+  a29=(a27-a29);
+  a29=(a27*a29);
+  a63=(a28*a22);
+  a29=(a29-a63);
+  a29=(a21*a29);
+  a29=(a29/a31);
+  a63=(a04*a29);
+  a63=(2.*a63);
+  a15=(a15+a63);
+  a63=(a27*a06);
+  a58=(a23*a22);
+  a63=(a63-a58);
+  a63=(a27*a63);
+  a58=(a36*a22);
+  a63=(a63-a58);
+  a63=(a19*a63);
+  a63=(a20*a63);
+  a63=(a63/a37);
+  a35=(a35*a31);
+  a63=(a63-a35);
+  a35=(a04*a63);
+  a58=(a10*a35);
+  a58=(a38-a58);
+  a58=(a38*a58);
+  a03=(a39*a35);
+  a58=(a58-a03);
+  a03=(a04*a22);
+  a57=(a33*a03);
+  a66=(a13*a57);
+  a58=(a58+a66);
+  a58=(a34*a58);
+  a03=(a32*a03);
+  a66=(a06*a03);
+  a12=(a40*a66);
+  a58=(a58-a12);
+  a58=(a58/a42);
+  a66=(a33*a66);
+  a12=(a34*a03);
+  a66=(a66+a12);
+  a12=(a41*a66);
+  a58=(a58+a12);
+  a12=(a01*a58);
+  a15=(a15+a12);
+  a15=(a02*a15);
+  if (res[1]!=0) res[1][8]=a15;
+  a22=(-a22);
+  a22=(2.*a22);
+  a15=(-a35);
+  a15=(2.*a15);
+  a22=(a22+a15);
+  a15=(a05*a57);
+  a12=(a38*a06);
+  a65=(a23*a35);
+  a12=(a12-a65);
+  a12=(a38*a12);
+  a65=(a43*a35);
+  a12=(a12-a65);
+  a12=(a32*a12);
+  a57=(a44*a57);
+  a12=(a12+a57);
+  a12=(a33*a12);
+  a57=(a45*a03);
+  a12=(a12-a57);
+  a15=(a15+a12);
+  a03=(a25*a03);
+  a15=(a15-a03);
+  a15=(a15/a46);
+  a66=(a10*a66);
+  a66=(a42-a66);
+  a66=(a18*a66);
+  a15=(a15-a66);
+  a66=(a01*a15);
+  a22=(a22-a66);
+  a22=(a02*a22);
+  if (res[1]!=0) res[1][9]=a22;
+  a29=(2.*a29);
+  a60=(a60+a29);
+  a58=(2.*a58);
+  a60=(a60+a58);
+  a58=(a10*a66);
+  a58=(a47-a58);
+  a58=(a47*a58);
+  a29=(a50*a66);
+  a58=(a58-a29);
+  a35=(a01*a35);
+  a29=(a48*a35);
+  a22=(a13*a29);
+  a58=(a58+a22);
+  a58=(a49*a58);
+  a35=(a07*a35);
+  a22=(a06*a35);
+  a03=(a51*a22);
+  a58=(a58-a03);
+  a58=(a58/a16);
+  a22=(a48*a22);
+  a03=(a49*a35);
+  a22=(a22+a03);
+  a03=(a52*a22);
+  a58=(a58+a03);
+  a60=(a60+a58);
+  a60=(a02*a60);
+  if (res[1]!=0) res[1][10]=a60;
+  a63=(-a63);
+  a63=(2.*a63);
+  a63=(a63-a11);
+  a15=(-a15);
+  a15=(2.*a15);
+  a63=(a63+a15);
+  a15=(a05*a29);
+  a11=(a47*a06);
+  a60=(a23*a66);
+  a11=(a11-a60);
+  a11=(a47*a11);
+  a66=(a53*a66);
+  a11=(a11-a66);
+  a11=(a07*a11);
+  a29=(a54*a29);
+  a11=(a11+a29);
+  a11=(a48*a11);
+  a29=(a55*a35);
+  a11=(a11-a29);
+  a15=(a15+a11);
+  a35=(a25*a35);
+  a15=(a15-a35);
+  a15=(a15/a56);
+  a22=(a10*a22);
+  a22=(a16-a22);
+  a22=(a00*a22);
+  a15=(a15-a22);
+  a63=(a63-a15);
+  a63=(a02*a63);
+  if (res[1]!=0) res[1][11]=a63;
+  a09=(a09*a14);
+  a09=(a09/a17);
+  a17=(a04*a09);
+  a17=(2.*a17);
+  a08=(a08*a24);
+  a08=(a08/a26);
+  a26=(a04*a08);
+  a14=(a10*a26);
+  a14=(a27*a14);
+  a28=(a28*a26);
+  a14=(a14+a28);
+  a14=(a19-a14);
+  a21=(a21*a14);
+  a21=(a21/a31);
+  a31=(a04*a21);
+  a31=(2.*a31);
+  a17=(a17+a31);
+  a31=(a04*a26);
+  a14=(a33*a31);
+  a28=(a13*a14);
+  a28=(a32+a28);
+  a63=(a20*a24);
+  a15=(a23*a26);
+  a27=(a27*a15);
+  a36=(a36*a26);
+  a27=(a27+a36);
+  a19=(a19*a27);
+  a20=(a20*a19);
+  a63=(a63-a20);
+  a63=(a63/a37);
+  a04=(a04*a63);
+  a37=(a10*a04);
+  a37=(a38*a37);
+  a39=(a39*a04);
+  a37=(a37+a39);
+  a28=(a28-a37);
+  a28=(a34*a28);
+  a31=(a32*a31);
+  a37=(a06*a31);
+  a40=(a40*a37);
+  a28=(a28-a40);
+  a28=(a28/a42);
+  a37=(a33*a37);
+  a34=(a34*a31);
+  a37=(a37+a34);
+  a41=(a41*a37);
+  a28=(a28+a41);
+  a41=(a01*a28);
+  a17=(a17+a41);
+  a17=(a02*a17);
+  if (res[1]!=0) res[1][12]=a17;
+  a26=(-a26);
+  a26=(2.*a26);
+  a17=(-a04);
+  a17=(2.*a17);
+  a26=(a26+a17);
+  a17=(a05*a14);
+  a44=(a44*a14);
+  a14=(a23*a04);
+  a38=(a38*a14);
+  a43=(a43*a04);
+  a38=(a38+a43);
+  a32=(a32*a38);
+  a44=(a44-a32);
+  a44=(a33*a44);
+  a45=(a45*a31);
+  a44=(a44-a45);
+  a17=(a17+a44);
+  a33=(a33*a24);
+  a31=(a25*a31);
+  a33=(a33-a31);
+  a17=(a17+a33);
+  a17=(a17/a46);
+  a37=(a10*a37);
+  a18=(a18*a37);
+  a17=(a17+a18);
+  a18=(a01*a17);
+  a26=(a26-a18);
+  a26=(a02*a26);
+  if (res[1]!=0) res[1][13]=a26;
+  a21=(2.*a21);
+  a09=(a09+a21);
+  a28=(2.*a28);
+  a09=(a09+a28);
+  a01=(a01*a04);
+  a04=(a48*a01);
+  a13=(a13*a04);
+  a13=(a07+a13);
+  a28=(a10*a18);
+  a28=(a47*a28);
+  a50=(a50*a18);
+  a28=(a28+a50);
+  a13=(a13-a28);
+  a13=(a49*a13);
+  a01=(a07*a01);
+  a06=(a06*a01);
+  a51=(a51*a06);
+  a13=(a13-a51);
+  a13=(a13/a16);
+  a06=(a48*a06);
+  a49=(a49*a01);
+  a06=(a06+a49);
+  a52=(a52*a06);
+  a13=(a13+a52);
+  a09=(a09+a13);
+  a09=(a02*a09);
+  if (res[1]!=0) res[1][14]=a09;
+  a63=(-a63);
+  a63=(2.*a63);
+  a63=(a63-a08);
+  a17=(-a17);
+  a17=(2.*a17);
+  a63=(a63+a17);
+  a05=(a05*a04);
+  a54=(a54*a04);
+  a23=(a23*a18);
+  a47=(a47*a23);
+  a53=(a53*a18);
+  a47=(a47+a53);
+  a07=(a07*a47);
+  a54=(a54-a07);
+  a54=(a48*a54);
+  a55=(a55*a01);
+  a54=(a54-a55);
+  a05=(a05+a54);
+  a48=(a48*a24);
+  a25=(a25*a01);
+  a48=(a48-a25);
+  a05=(a05+a48);
+  a05=(a05/a56);
+  a10=(a10*a06);
+  a00=(a00*a10);
+  a05=(a05+a00);
+  a63=(a63-a05);
+  a02=(a02*a63);
+  if (res[1]!=0) res[1][15]=a02;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int cartpole_rk4_psens(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f5(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int cartpole_rk4_psens_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void cartpole_rk4_psens_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void cartpole_rk4_psens_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void cartpole_rk4_psens_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int cartpole_rk4_psens_n_in(void) { return 4;}
+
+CASADI_SYMBOL_EXPORT casadi_int cartpole_rk4_psens_n_out(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_real cartpole_rk4_psens_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* cartpole_rk4_psens_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "x";
+    case 1: return "u";
+    case 2: return "p";
+    case 3: return "h";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* cartpole_rk4_psens_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "x_next";
+    case 1: return "dxdp";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* cartpole_rk4_psens_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s1;
+    case 2: return casadi_s0;
+    case 3: return casadi_s1;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* cartpole_rk4_psens_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s2;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int cartpole_rk4_psens_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 4;
+  if (sz_res) *sz_res = 2;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int cartpole_rk4_psens_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 4*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 2*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* cartpole_cost_upright_y_jac:(x[4],u,p[4])->(y[6],dydx[6x4],dydu[6]) */
+static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=arg[0]? arg[0][0] : 0;
   if (res[0]!=0) res[0][0]=a0;
@@ -2995,7 +3831,7 @@ static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int cartpole_cost_upright_y_jac(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f5(arg, res, iw, w, mem);
+  return casadi_f6(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int cartpole_cost_upright_y_jac_checkout(void) {
@@ -3074,7 +3910,7 @@ CASADI_SYMBOL_EXPORT int cartpole_cost_upright_y_jac_work_bytes(casadi_int *sz_a
 }
 
 /* cartpole_cost_upright_y_hess:(x[4],u,p[4],v[6])->(hess[5x5]) */
-static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
   if (res[0]!=0) res[0][0]=a0;
@@ -3115,7 +3951,7 @@ static int casadi_f6(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int cartpole_cost_upright_y_hess(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f6(arg, res, iw, w, mem);
+  return casadi_f7(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int cartpole_cost_upright_y_hess_checkout(void) {
@@ -3192,7 +4028,7 @@ CASADI_SYMBOL_EXPORT int cartpole_cost_upright_y_hess_work_bytes(casadi_int *sz_
 }
 
 /* cartpole_cost_upright_y_e_jac:(x[4],p[4])->(y[5],dydx[5x4]) */
-static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=arg[0]? arg[0][0] : 0;
   if (res[0]!=0) res[0][0]=a0;
@@ -3232,7 +4068,7 @@ static int casadi_f7(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int cartpole_cost_upright_y_e_jac(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f7(arg, res, iw, w, mem);
+  return casadi_f8(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int cartpole_cost_upright_y_e_jac_checkout(void) {
@@ -3307,7 +4143,7 @@ CASADI_SYMBOL_EXPORT int cartpole_cost_upright_y_e_jac_work_bytes(casadi_int *sz
 }
 
 /* cartpole_cost_upright_y_e_hess:(x[4],p[4],v[5])->(hess[4x4]) */
-static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a0, a1, a2, a3;
   a0=0.;
   if (res[0]!=0) res[0][0]=a0;
@@ -3339,7 +4175,7 @@ static int casadi_f8(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int cartpole_cost_upright_y_e_hess(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f8(arg, res, iw, w, mem);
+  return casadi_f9(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int cartpole_cost_upright_y_e_hess_checkout(void) {
@@ -3414,7 +4250,7 @@ CASADI_SYMBOL_EXPORT int cartpole_cost_upright_y_e_hess_work_bytes(casadi_int *s
 }
 
 /* cartpole_cost_calm_l:(x[4],u,p[4])->(l,dldx[4],dldu,hess[5x5]) */
-static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
   casadi_real a12;
   a00=arg[0]? arg[0][0] : 0;
@@ -3509,7 +4345,7 @@ static int casadi_f9(const casadi_real** arg, casadi_real** res, casadi_int* iw,
 }
 
 CASADI_SYMBOL_EXPORT int cartpole_cost_calm_l(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f9(arg, res, iw, w, mem);
+  return casadi_f10(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int cartpole_cost_calm_l_checkout(void) {
@@ -3590,7 +4426,7 @@ CASADI_SYMBOL_EXPORT int cartpole_cost_calm_l_work_bytes(casadi_int *sz_arg, cas
 }
 
 /* cartpole_cost_calm_l_e:(x[4],p[4])->(l,dldx[4],hess[4x4]) */
-static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+static int casadi_f11(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
   casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10;
   a00=10.;
   a01=arg[0]? arg[0][0] : 0;
@@ -3670,7 +4506,7 @@ static int casadi_f10(const casadi_real** arg, casadi_real** res, casadi_int* iw
 }
 
 CASADI_SYMBOL_EXPORT int cartpole_cost_calm_l_e(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
-  return casadi_f10(arg, res, iw, w, mem);
+  return casadi_f11(arg, res, iw, w, mem);
 }
 
 CASADI_SYMBOL_EXPORT int cartpole_cost_calm_l_e_checkout(void) {

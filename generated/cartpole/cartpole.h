@@ -107,6 +107,24 @@ int cartpole_rk4_hess_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_
 #define cartpole_rk4_hess_SZ_RES 1
 #define cartpole_rk4_hess_SZ_IW 0
 #define cartpole_rk4_hess_SZ_W 0
+int cartpole_rk4_psens(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int cartpole_rk4_psens_checkout(void);
+void cartpole_rk4_psens_release(int mem);
+void cartpole_rk4_psens_incref(void);
+void cartpole_rk4_psens_decref(void);
+casadi_int cartpole_rk4_psens_n_in(void);
+casadi_int cartpole_rk4_psens_n_out(void);
+casadi_real cartpole_rk4_psens_default_in(casadi_int i);
+const char* cartpole_rk4_psens_name_in(casadi_int i);
+const char* cartpole_rk4_psens_name_out(casadi_int i);
+const casadi_int* cartpole_rk4_psens_sparsity_in(casadi_int i);
+const casadi_int* cartpole_rk4_psens_sparsity_out(casadi_int i);
+int cartpole_rk4_psens_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int cartpole_rk4_psens_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define cartpole_rk4_psens_SZ_ARG 4
+#define cartpole_rk4_psens_SZ_RES 2
+#define cartpole_rk4_psens_SZ_IW 0
+#define cartpole_rk4_psens_SZ_W 0
 int cartpole_cost_upright_y_jac(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
 int cartpole_cost_upright_y_jac_checkout(void);
 void cartpole_cost_upright_y_jac_release(int mem);

@@ -381,6 +381,7 @@ pub fn bindings_for(m: &Manifest, runtime: &str) -> String {
          const CONSTRAINTS: &'static [{runtime}::model::ConstraintRow] = &[{rows}];\n        \
          const CONSTRAINT_KERNEL: Option<FunctionDef> = {constraint_kernel};\n        \
          const DYNAMICS_HESSIAN: Option<FunctionDef> = Some(RK4_HESS);\n        \
+         const PARAMETER_SENSITIVITY: Option<FunctionDef> = Some(RK4_PSENS);\n        \
          const CONSTRAINT_HESSIAN: Option<FunctionDef> = {constraint_hessian};\n        \
          const COSTS: &'static [{runtime}::model::CostDef] = &[\n            {costs}\n        ];\n    }}\n\n    \
          /// The compiled kernels of `{module}`, ready to evaluate.\n    \
@@ -610,6 +611,7 @@ mod tests {
         let code = bindings_for(&manifest, "::my_kestrel");
         assert!(code.contains("impl ::my_kestrel::Model<4, 1, 4> for Cartpole"), "{code}");
         assert!(code.contains("unsafe {\n        FunctionDef::new("), "{code}");
+        assert!(code.contains("const PARAMETER_SENSITIVITY: Option<FunctionDef> = Some(RK4_PSENS);"), "{code}");
         assert!(!code.contains("crate::"), "generated code must not name `crate::` paths");
     }
 }

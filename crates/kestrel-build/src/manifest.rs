@@ -20,6 +20,8 @@ pub const CONSTRAINT_KIND: &str = "h_jac";
 pub const DYNAMICS_HESSIAN_KIND: &str = "rk4_hess";
 /// The Hessian of `muᵀ h` in `(x, u)`: `(x, u, p, mu) -> hess`.
 pub const CONSTRAINT_HESSIAN_KIND: &str = "h_hess";
+/// The parameter sensitivity of the RK4 step: `(x, u, p, h) -> (x+, dx+/dp)`.
+pub const PARAMETER_SENSITIVITY_KIND: &str = "rk4_psens";
 
 /// One `generated/<model>/manifest.json`.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -271,6 +273,10 @@ impl Manifest {
             return Err(format!("{nx} states and {nu} inputs: the Hessians have more entries than can be counted"));
         };
         expected.push((DYNAMICS_HESSIAN_KIND.into(), vec![nx, nu, np, 1, nx], vec![nw_nw]));
+        let Some(nx_np) = nx.checked_mul(np) else {
+            return Err(format!("{nx} states and {np} parameters: dx+/dp has more entries than can be counted"));
+        };
+        expected.push((PARAMETER_SENSITIVITY_KIND.into(), vec![nx, nu, np, 1], vec![nx, nx_np]));
         if nh > 0 {
             expected.push((CONSTRAINT_KIND.into(), vec![nx, nu, np], vec![nh, nh_nx, nh_nu]));
             expected.push((CONSTRAINT_HESSIAN_KIND.into(), vec![nx, nu, np, nh], vec![nw_nw]));
@@ -422,13 +428,14 @@ mod tests {
     #[test]
     fn inconsistent_manifests_are_rejected() {
         type Edit = fn(&mut Manifest);
-        let cases: [(&str, Edit); 8] = [
+        let cases: [(&str, Edit); 9] = [
             ("schema", |m| m.schema = "kestrel-model/0".into()),
             ("Rust keyword", |m| m.name = "loop".into()),
             ("casadi_int", |m| m.codegen_options.casadi_int = "int".into()),
             ("`nx` is", |m| m.nx += 1),
             ("listed twice", |m| m.states[1] = m.states[0].clone()),
             ("exactly one `rk4`", |m| m.functions.retain(|f| f.kind != "rk4")),
+            ("exactly one `rk4_psens`", |m| m.functions.retain(|f| f.kind != "rk4_psens")),
             ("non-finite", |m| m.parameters[0].default = f64::NAN),
             // A size beyond usize is an error, not an overflow.
             ("more entries than can be counted", |m| {

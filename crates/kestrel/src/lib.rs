@@ -56,7 +56,9 @@ pub mod verify;
 pub use nalgebra;
 
 pub use error::ModelError;
-pub use model::{ConstraintRow, CostDef, CostKind, Kernels, Model, PathConstraintValues, StepSensitivities};
+pub use model::{
+    ConstraintRow, CostDef, CostKind, Kernels, Model, ParameterSensitivities, PathConstraintValues, StepSensitivities,
+};
 
 /// Includes the model modules that `kestrel-build` wrote into `OUT_DIR`.
 ///

@@ -48,6 +48,10 @@ pub trait Model<const NX: usize, const NU: usize, const NP: usize>: 'static + Se
     const DYNAMICS_HESSIAN: Option<FunctionDef> = None;
     /// `(x, u, p, mu) -> ∇²_(x,u) muᵀ h(x, u, p)` of [`Model::CONSTRAINTS`].
     const CONSTRAINT_HESSIAN: Option<FunctionDef> = None;
+    /// `(x, u, p, h) -> (x+, dx+/dp)`, the RK4 step's parameter sensitivity
+    /// (`NX × NP`, column-major) for estimators of unknown parameters (none:
+    /// [`Kernels::rk4_parameter_sensitivities_into`] is an error).
+    const PARAMETER_SENSITIVITY: Option<FunctionDef> = None;
     /// Costs declared with the model, for [`crate::ocp::Ocp::with_cost`].
     const COSTS: &'static [CostDef] = &[];
 
@@ -210,6 +214,21 @@ impl<const NX: usize, const NU: usize> Default for StepSensitivities<NX, NU> {
     }
 }
 
+/// One discrete step with its parameter sensitivity: `x+ ≈ x_next + dxdp dp`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParameterSensitivities<const NX: usize, const NP: usize> {
+    /// `F(x, u, p, h)`.
+    pub x_next: SVector<f64, NX>,
+    /// `dF/dp`.
+    pub dxdp: SMatrix<f64, NX, NP>,
+}
+
+impl<const NX: usize, const NP: usize> Default for ParameterSensitivities<NX, NP> {
+    fn default() -> Self {
+        Self { x_next: SVector::zeros(), dxdp: SMatrix::zeros() }
+    }
+}
+
 /// The compiled kernels of model `M`, each with its own workspace.
 ///
 /// Every typed method checks that its inputs are finite, never allocates,
@@ -225,6 +244,8 @@ pub struct Kernels<M, const NX: usize, const NU: usize, const NP: usize> {
     /// Second-order kernels for the exact Hessian, if generated.
     rk4_hess: Option<CasadiFunction>,
     h_hess: Option<CasadiFunction>,
+    /// The RK4 step's parameter sensitivity, if generated.
+    rk4_psens: Option<CasadiFunction>,
     model: PhantomData<fn() -> M>,
 }
 
@@ -313,6 +334,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ke
             h_jac: M::CONSTRAINT_KERNEL.as_ref().map(CasadiFunction::new).transpose()?,
             rk4_hess: M::DYNAMICS_HESSIAN.as_ref().map(CasadiFunction::new).transpose()?,
             h_hess: M::CONSTRAINT_HESSIAN.as_ref().map(CasadiFunction::new).transpose()?,
+            rk4_psens: M::PARAMETER_SENSITIVITY.as_ref().map(CasadiFunction::new).transpose()?,
             model: PhantomData,
         };
         let expect = |f: &CasadiFunction, ins: &[usize], outs: &[usize]| -> Result<(), ModelError> {
@@ -339,6 +361,9 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ke
         }
         if let Some(f) = &kernels.h_hess {
             expect(f, &[NX, NU, NP, nh], &[nw * nw])?;
+        }
+        if let Some(f) = &kernels.rk4_psens {
+            expect(f, &[NX, NU, NP, 1], &[NX, NX * NP])?;
         }
         match &kernels.h_jac {
             Some(h_jac) => expect(h_jac, &[NX, NU, NP], &[nh, nh * NX, nh * NU])?,
@@ -434,6 +459,42 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ke
         check_output(&self.rk4_sens, 0, out.x_next.as_slice())?;
         check_output(&self.rk4_sens, 1, out.a.as_slice())?;
         check_output(&self.rk4_sens, 2, out.b.as_slice())
+    }
+
+    /// Whether the model has the RK4 step's parameter sensitivity kernel.
+    #[must_use]
+    pub fn has_parameter_sensitivity(&self) -> bool {
+        self.rk4_psens.is_some()
+    }
+
+    /// One RK4 step with its parameter sensitivity `dx+/dp`, written into `out`.
+    ///
+    /// # Errors
+    /// [`ModelError::Manifest`] if the model has no such kernel; non-finite
+    /// inputs or outputs, `h <= 0`, or a CasADi failure. On error `out`
+    /// holds unspecified values.
+    pub fn rk4_parameter_sensitivities_into(
+        &mut self,
+        x: &SVector<f64, NX>,
+        u: &SVector<f64, NU>,
+        p: &SVector<f64, NP>,
+        h: f64,
+        out: &mut ParameterSensitivities<NX, NP>,
+    ) -> Result<(), ModelError> {
+        check_inputs(x, u, p)?;
+        check_step(h)?;
+        let Some(kernel) = self.rk4_psens.as_mut() else {
+            return Err(ModelError::Manifest {
+                function: M::NAME,
+                detail: "the model has no parameter-sensitivity kernel".into(),
+            });
+        };
+        kernel.eval(
+            &[x.as_slice(), u.as_slice(), p.as_slice(), &[h]],
+            &mut [out.x_next.as_mut_slice(), out.dxdp.as_mut_slice()],
+        )?;
+        check_output(kernel, 0, out.x_next.as_slice())?;
+        check_output(kernel, 1, out.dxdp.as_slice())
     }
 
     /// The path constraints `h(x, u, p)` and their Jacobians into `out`,

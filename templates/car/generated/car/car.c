@@ -34,6 +34,7 @@ extern "C" {
 #define casadi_f2 CASADI_PREFIX(f2)
 #define casadi_f3 CASADI_PREFIX(f3)
 #define casadi_f4 CASADI_PREFIX(f4)
+#define casadi_f5 CASADI_PREFIX(f5)
 #define casadi_s0 CASADI_PREFIX(s0)
 #define casadi_s1 CASADI_PREFIX(s1)
 #define casadi_s2 CASADI_PREFIX(s2)
@@ -1181,6 +1182,209 @@ CASADI_SYMBOL_EXPORT int car_rk4_hess_work(casadi_int *sz_arg, casadi_int* sz_re
 CASADI_SYMBOL_EXPORT int car_rk4_hess_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
   if (sz_arg) *sz_arg = 5*sizeof(const casadi_real*);
   if (sz_res) *sz_res = 1*sizeof(casadi_real*);
+  if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
+  if (sz_w) *sz_w = 0*sizeof(casadi_real);
+  return 0;
+}
+
+/* car_rk4_psens:(x[4],u[2],p,h)->(x_next[4],dxdp[4]) */
+static int casadi_f5(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem) {
+  casadi_real a00, a01, a02, a03, a04, a05, a06, a07, a08, a09, a10, a11;
+  casadi_real a12, a13, a14, a15, a16, a17, a18, a19, a20;
+  a00=arg[0]? arg[0][0] : 0;
+  a01=arg[3]? arg[3][0] : 0;
+  a02=6.;
+  a02=(a01/a02);
+  a03=arg[0]? arg[0][3] : 0;
+  a04=arg[0]? arg[0][2] : 0;
+  a05=cos(a04);
+  a05=(a03*a05);
+  a06=2.;
+  a06=(a01/a06);
+  a07=arg[1]? arg[1][0] : 0;
+  a08=(a06*a07);
+  a08=(a03+a08);
+  a09=arg[1]? arg[1][1] : 0;
+  a09=tan(a09);
+  a10=(a03*a09);
+  a11=arg[2]? arg[2][0] : 0;
+  a10=(a10/a11);
+  a12=(a06*a10);
+  a12=(a04+a12);
+  a13=cos(a12);
+  a14=(a08*a13);
+  a14=(2.*a14);
+  a05=(a05+a14);
+  a14=(a08*a09);
+  a14=(a14/a11);
+  a15=(a06*a14);
+  a15=(a04+a15);
+  a16=cos(a15);
+  a17=(a08*a16);
+  a17=(2.*a17);
+  a05=(a05+a17);
+  a17=(a01*a07);
+  a17=(a03+a17);
+  a18=(a01*a14);
+  a18=(a04+a18);
+  a19=cos(a18);
+  a20=(a17*a19);
+  a05=(a05+a20);
+  a05=(a02*a05);
+  a00=(a00+a05);
+  if (res[0]!=0) res[0][0]=a00;
+  a00=arg[0]? arg[0][1] : 0;
+  a05=sin(a04);
+  a05=(a03*a05);
+  a12=sin(a12);
+  a20=(a08*a12);
+  a20=(2.*a20);
+  a05=(a05+a20);
+  a15=sin(a15);
+  a20=(a08*a15);
+  a20=(2.*a20);
+  a05=(a05+a20);
+  a18=sin(a18);
+  a20=(a17*a18);
+  a05=(a05+a20);
+  a05=(a02*a05);
+  a00=(a00+a05);
+  if (res[0]!=0) res[0][1]=a00;
+  a00=(2.*a14);
+  a05=(a10+a00);
+  a05=(a05+a00);
+  a09=(a17*a09);
+  a09=(a09/a11);
+  a05=(a05+a09);
+  a05=(a02*a05);
+  a04=(a04+a05);
+  if (res[0]!=0) res[0][2]=a04;
+  a04=3.;
+  a04=(a04*a07);
+  a05=(2.*a07);
+  a04=(a04+a05);
+  a04=(a04+a07);
+  a04=(a02*a04);
+  a03=(a03+a04);
+  if (res[0]!=0) res[0][3]=a03;
+  a10=(a10/a11);
+  a03=(a06*a10);
+  a12=(a12*a03);
+  a12=(a08*a12);
+  a12=(2.*a12);
+  a14=(a14/a11);
+  a06=(a06*a14);
+  a15=(a15*a06);
+  a15=(a08*a15);
+  a15=(2.*a15);
+  a12=(a12+a15);
+  a01=(a01*a14);
+  a18=(a18*a01);
+  a18=(a17*a18);
+  a12=(a12+a18);
+  a12=(a02*a12);
+  if (res[1]!=0) res[1][0]=a12;
+  a13=(a13*a03);
+  a13=(a08*a13);
+  a13=(-a13);
+  a13=(2.*a13);
+  a16=(a16*a06);
+  a08=(a08*a16);
+  a08=(-a08);
+  a08=(2.*a08);
+  a13=(a13+a08);
+  a19=(a19*a01);
+  a17=(a17*a19);
+  a13=(a13-a17);
+  a13=(a02*a13);
+  if (res[1]!=0) res[1][1]=a13;
+  a14=(-a14);
+  a14=(2.*a14);
+  a10=(a14-a10);
+  a10=(a10+a14);
+  a09=(a09/a11);
+  a10=(a10-a09);
+  a02=(a02*a10);
+  if (res[1]!=0) res[1][2]=a02;
+  a02=0.;
+  if (res[1]!=0) res[1][3]=a02;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int car_rk4_psens(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem){
+  return casadi_f5(arg, res, iw, w, mem);
+}
+
+CASADI_SYMBOL_EXPORT int car_rk4_psens_checkout(void) {
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT void car_rk4_psens_release(int mem) {
+}
+
+CASADI_SYMBOL_EXPORT void car_rk4_psens_incref(void) {
+}
+
+CASADI_SYMBOL_EXPORT void car_rk4_psens_decref(void) {
+}
+
+CASADI_SYMBOL_EXPORT casadi_int car_rk4_psens_n_in(void) { return 4;}
+
+CASADI_SYMBOL_EXPORT casadi_int car_rk4_psens_n_out(void) { return 2;}
+
+CASADI_SYMBOL_EXPORT casadi_real car_rk4_psens_default_in(casadi_int i) {
+  switch (i) {
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* car_rk4_psens_name_in(casadi_int i) {
+  switch (i) {
+    case 0: return "x";
+    case 1: return "u";
+    case 2: return "p";
+    case 3: return "h";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const char* car_rk4_psens_name_out(casadi_int i) {
+  switch (i) {
+    case 0: return "x_next";
+    case 1: return "dxdp";
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* car_rk4_psens_sparsity_in(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s1;
+    case 2: return casadi_s2;
+    case 3: return casadi_s2;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT const casadi_int* car_rk4_psens_sparsity_out(casadi_int i) {
+  switch (i) {
+    case 0: return casadi_s0;
+    case 1: return casadi_s0;
+    default: return 0;
+  }
+}
+
+CASADI_SYMBOL_EXPORT int car_rk4_psens_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 4;
+  if (sz_res) *sz_res = 2;
+  if (sz_iw) *sz_iw = 0;
+  if (sz_w) *sz_w = 0;
+  return 0;
+}
+
+CASADI_SYMBOL_EXPORT int car_rk4_psens_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w) {
+  if (sz_arg) *sz_arg = 4*sizeof(const casadi_real*);
+  if (sz_res) *sz_res = 2*sizeof(casadi_real*);
   if (sz_iw) *sz_iw = 0*sizeof(casadi_int);
   if (sz_w) *sz_w = 0*sizeof(casadi_real);
   return 0;

@@ -107,6 +107,24 @@ int car_rk4_hess_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *
 #define car_rk4_hess_SZ_RES 1
 #define car_rk4_hess_SZ_IW 0
 #define car_rk4_hess_SZ_W 0
+int car_rk4_psens(const casadi_real** arg, casadi_real** res, casadi_int* iw, casadi_real* w, int mem);
+int car_rk4_psens_checkout(void);
+void car_rk4_psens_release(int mem);
+void car_rk4_psens_incref(void);
+void car_rk4_psens_decref(void);
+casadi_int car_rk4_psens_n_in(void);
+casadi_int car_rk4_psens_n_out(void);
+casadi_real car_rk4_psens_default_in(casadi_int i);
+const char* car_rk4_psens_name_in(casadi_int i);
+const char* car_rk4_psens_name_out(casadi_int i);
+const casadi_int* car_rk4_psens_sparsity_in(casadi_int i);
+const casadi_int* car_rk4_psens_sparsity_out(casadi_int i);
+int car_rk4_psens_work(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+int car_rk4_psens_work_bytes(casadi_int *sz_arg, casadi_int* sz_res, casadi_int *sz_iw, casadi_int *sz_w);
+#define car_rk4_psens_SZ_ARG 4
+#define car_rk4_psens_SZ_RES 2
+#define car_rk4_psens_SZ_IW 0
+#define car_rk4_psens_SZ_W 0
 void car_casadi_version(int* major, int* minor, int* patch);
 int car_casadi_int_size(void);
 int car_casadi_real_size(void);
