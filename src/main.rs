@@ -16,7 +16,7 @@ use kestrel_app::instance::Instance;
 use kestrel_app::models::quadrotor;
 use kestrel_app::report::{self, Summary};
 use kestrel_app::sim::scenario::{self, PlantKind, Scenario};
-use kestrel_app::sim::{ClosedLoopConfig, SolverMode, build_plant, fly};
+use kestrel_app::sim::{ClosedLoopConfig, EstimatorKind, SolverMode, build_plant, fly};
 use kestrel_app::spec::BenchmarkSpec;
 
 #[derive(Parser)]
@@ -108,6 +108,11 @@ enum Command {
         /// Hessian of the controller's QPs (as for `solve`).
         #[arg(long, value_enum, default_value_t = HessianKind::GaussNewton)]
         hessian: HessianKind,
+        /// Disturbance estimator: `ekf` estimates the external force and
+        /// torque from the measured state and gives the OCP the estimate
+        /// at every step; default: the scenario file's `estimator`, else none.
+        #[arg(long, value_enum)]
+        estimator: Option<EstimatorArg>,
     },
     /// Fly every built-in scenario with both solvers and print one summary
     /// table (Markdown).
@@ -153,6 +158,23 @@ impl PlantArg {
         match self {
             Self::Rk4 => PlantKind::Rk4,
             Self::Physics => PlantKind::Physics,
+        }
+    }
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum EstimatorArg {
+    /// The OCP keeps the nominal parameters.
+    None,
+    /// Extended Kalman filter of the external force and torque.
+    Ekf,
+}
+
+impl EstimatorArg {
+    fn kind(self) -> EstimatorKind {
+        match self {
+            Self::None => EstimatorKind::None,
+            Self::Ekf => EstimatorKind::Ekf,
         }
     }
 }
@@ -282,13 +304,22 @@ fn run(cli: Cli) -> Result<(), String> {
             sqp_budget_ms,
             ocp,
             hessian,
+            estimator,
         } => {
             let sqp_budget = match sqp_budget_ms {
                 Some(ms) if ms.is_finite() && ms > 0.0 && ms < 1e9 => Some(Duration::from_secs_f64(ms * 1e-3)),
                 Some(ms) => return Err(format!("--sqp-budget-ms must be a positive number of milliseconds, got {ms}")),
                 None => None,
             };
-            let options = RunOptions { qp, plots: !no_plots, announce: true, sqp_budget, ocp, hessian };
+            let options = RunOptions {
+                qp,
+                plots: !no_plots,
+                announce: true,
+                sqp_budget,
+                ocp,
+                hessian,
+                estimator: estimator.map(EstimatorArg::kind),
+            };
             let (spec, scenarios, file_solver) =
                 scenario::resolve(&spec, &scenario, wind_fraction).map_err(|e| e.to_string())?;
             let mode = solver.map(SolverKind::mode).or(file_solver).unwrap_or(SolverMode::Rti);
@@ -446,6 +477,8 @@ struct RunOptions {
     ocp: OcpKind,
     /// The Hessian of its QPs.
     hessian: HessianKind,
+    /// The disturbance estimator (`None`: the scenario's, else none).
+    estimator: Option<EstimatorKind>,
 }
 
 /// Flies one scenario (progress bar on stderr), writes the CSV log and the
@@ -457,8 +490,9 @@ fn fly_and_write(
     options: &RunOptions,
     dir: Option<&Path>,
 ) -> Result<Summary, String> {
-    let RunOptions { qp, plots, announce, sqp_budget, ocp: ocp_kind, hessian } = *options;
-    let config = ClosedLoopConfig { sqp_time_limit: sqp_budget, ..ClosedLoopConfig::from_spec(spec, mode) };
+    let RunOptions { qp, plots, announce, sqp_budget, ocp: ocp_kind, hessian, estimator } = *options;
+    let estimator = estimator.or(sc.estimator).unwrap_or_default();
+    let config = ClosedLoopConfig { sqp_time_limit: sqp_budget, estimator, ..ClosedLoopConfig::from_spec(spec, mode) };
     let ocp = match ocp_kind {
         OcpKind::Nominal => config.ocp.build(),
         OcpKind::Constrained => {
@@ -572,6 +606,7 @@ fn bench(
             sqp_budget: None,
             ocp: OcpKind::Nominal,
             hessian: HessianKind::GaussNewton,
+            estimator: None,
         };
         summaries.push(fly_and_write(spec, sc, *mode, &options, dir.as_deref())?);
     }

@@ -21,6 +21,7 @@ use crate::benchmark::{
 };
 use crate::models::quadrotor;
 use crate::sim::SimError;
+use crate::sim::estimator::{ESTIMATED, EstimatorKind, QuadrotorEkf, quadrotor_ekf_settings};
 use crate::sim::plant::{Input, Plant, Rk4Plant, State, rest_state, tilt_cosine};
 use crate::sim::scenario::Scenario;
 use crate::spec::BenchmarkSpec;
@@ -85,6 +86,8 @@ pub struct ClosedLoopConfig {
     /// Most control steps one run may have (the log holds every one):
     /// [`DEFAULT_MAX_STEPS`], one hour at 100 Hz.
     pub max_steps: usize,
+    /// Whether the disturbance is estimated and fed to the OCP.
+    pub estimator: EstimatorKind,
 }
 
 /// Default [`ClosedLoopConfig::max_steps`]: one hour at 100 Hz, about 150 MB
@@ -113,6 +116,7 @@ impl ClosedLoopConfig {
             inverse_mixer: spec.vehicle.inverse_mixer(),
             f_max: spec.vehicle.f_max(),
             max_steps: DEFAULT_MAX_STEPS,
+            estimator: EstimatorKind::None,
         }
     }
 
@@ -253,6 +257,9 @@ pub struct StepRecord {
     pub saturated: [bool; quadrotor::NU],
     /// External force on the plant at the start of the step (N).
     pub f_ext: Vector3<f64>,
+    /// The estimator's `[f_ext; tau_ext]` (N, N m) that this step's OCP
+    /// used, if the run has an estimator.
+    pub estimate: Option<[f64; 6]>,
 }
 
 /// The record of one closed-loop run.
@@ -289,6 +296,11 @@ pub struct RunLog {
     /// `(step, error text)` of each failed step, in step order (the first
     /// [`MAX_KEPT_ERRORS`]; [`StepStatus::Failed`] counts them all).
     pub errors: Vec<(usize, String)>,
+    /// The disturbance estimator of the run.
+    pub estimator: EstimatorKind,
+    /// Estimator calls that were rejected (a bad measurement or a failed
+    /// prediction); the OCP kept the last estimate then.
+    pub estimator_rejections: usize,
 }
 
 /// Most error texts one [`RunLog`] keeps.
@@ -371,6 +383,18 @@ pub fn fly(
     samples.push(sample_at(0, x_start));
     let mut diverged = false;
     let mut errors = Vec::new();
+    // The estimator sees the same measurement as the controller and the
+    // input held over the last period; it starts at the initial state with
+    // the OCP's nominal parameters (no disturbance).
+    let mut ekf = match config.estimator {
+        EstimatorKind::None => None,
+        EstimatorKind::Ekf => Some(
+            QuadrotorEkf::new(&quadrotor_ekf_settings(), &checked, &config.ocp.params.into())
+                .map_err(|e| SimError::Controller(e.to_string()))?,
+        ),
+    };
+    let mut u_prev: Option<Input> = None;
+    let mut estimator_rejections = 0;
 
     for i in 0..m {
         let mut x = plant.measurement();
@@ -379,6 +403,23 @@ pub fn fly(
         let measured = normalise_attitude(x.as_mut_slice());
         let ocp = controller.begin_step().map_err(controller_error)?;
         references.fill(ocp, |k| time_at(i, k), reference_signal(traj)).map_err(controller_error)?;
+        let estimate = match ekf.as_mut() {
+            None => None,
+            Some(ekf) => {
+                // A rejected call leaves the filter as it was: the OCP keeps
+                // the last estimate.
+                if let Some(u) = &u_prev {
+                    estimator_rejections += usize::from(ekf.predict(u, dt).is_err());
+                }
+                if measured.is_ok() {
+                    estimator_rejections += usize::from(ekf.update(x.as_slice()).is_err());
+                } else {
+                    estimator_rejections += 1;
+                }
+                ocp.set_all_parameters(ekf.parameters().as_slice()).map_err(|e| SimError::Controller(e.to_string()))?;
+                Some(ESTIMATED.map(|j| ekf.parameters()[j]))
+            }
+        };
 
         let t0 = Instant::now();
         controller.prepare();
@@ -438,7 +479,9 @@ pub fn fly(
             status,
             saturated,
             f_ext,
+            estimate,
         });
+        u_prev = Some(u);
 
         plant.advance(&u, dt, &scenario.disturbance)?;
         let sample = sample_at(i + 1, plant.state());
@@ -465,6 +508,8 @@ pub fn fly(
         steps,
         diverged,
         errors,
+        estimator: config.estimator,
+        estimator_rejections,
     })
 }
 

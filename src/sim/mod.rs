@@ -11,6 +11,7 @@
 //! step 1 ms, controller at 100 Hz with zero-order hold.
 
 pub mod closed_loop;
+pub mod estimator;
 pub mod physics;
 pub mod plant;
 pub mod scenario;
@@ -19,6 +20,7 @@ pub use closed_loop::{
     ClosedLoopConfig, DEFAULT_MAX_STEPS, MAX_PLANT_STEPS_PER_CONTROL, RunLog, Sample, SolverMode, StepRecord,
     StepStatus, fly, fly_rk4,
 };
+pub use estimator::EstimatorKind;
 pub use physics::{PhysicsPlant, PhysicsSettings};
 pub use plant::{Disturbance, Plant, Rk4Plant};
 pub use scenario::{PlantKind, Scenario, ScenarioError};

@@ -12,6 +12,7 @@ use kestrel::nalgebra::Vector3;
 use serde::Deserialize;
 
 use crate::sim::closed_loop::SolverMode;
+use crate::sim::estimator::EstimatorKind;
 use crate::sim::plant::Disturbance;
 use crate::spec::{BenchmarkSpec, SpecError, TomlError, TrajectorySpec, from_toml};
 use crate::trajectory::Trajectory;
@@ -67,6 +68,9 @@ pub struct Scenario {
     pub plant: PlantKind,
     /// For wind runs: the force in units of `m g`.
     pub wind_fraction: Option<f64>,
+    /// The disturbance estimator a scenario file asks for (`estimator =
+    /// "none" | "ekf"`; the command line wins), `None` if it names none.
+    pub estimator: Option<EstimatorKind>,
 }
 
 /// Errors in finding or reading a scenario.
@@ -166,6 +170,7 @@ impl Scenario {
                         duration,
                         plant: PlantKind::Rk4,
                         wind_fraction: Some(f),
+                        estimator: None,
                     })
                     .collect())
             }
@@ -176,6 +181,7 @@ impl Scenario {
                 duration,
                 plant: PlantKind::Rk4,
                 wind_fraction: None,
+                estimator: None,
             }]),
         }
     }
@@ -214,6 +220,7 @@ struct RawScenario {
     #[serde(default = "default_plant")]
     plant: String,
     solver: Option<String>,
+    estimator: Option<String>,
     duration: Option<f64>,
     disturbance: Option<RawDisturbance>,
 }
@@ -296,6 +303,7 @@ impl ScenarioFile {
                     disturbance,
                     plant,
                     wind_fraction: d.fraction.filter(|_| d.kind == "constant"),
+                    estimator: None,
                 }]
             }
         };
@@ -304,9 +312,12 @@ impl ScenarioFile {
                 return Err(invalid("duration", format!("must be positive, got {duration}")));
             }
         }
+        let estimator =
+            raw.estimator.as_deref().map(EstimatorKind::parse).transpose().map_err(|e| invalid("estimator", e))?;
         let single = scenarios.len() == 1;
         for s in &mut scenarios {
             s.plant = plant;
+            s.estimator = estimator;
             if let Some(duration) = raw.duration {
                 s.duration = duration;
             }

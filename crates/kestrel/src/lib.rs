@@ -31,6 +31,8 @@
 //! - [`cost`]: the kernels of costs declared in the model source;
 //! - [`hessian`]: keeping the exact Hessian's stage blocks convex;
 //! - [`sqp`]: SQP (Gauss-Newton or exact Hessian) and the real-time iteration (prepare/feedback);
+//! - [`estimate`]: an extended Kalman filter of the state and chosen
+//!   parameters (e.g. a disturbance) of any model;
 //! - [`control`]: what a control loop needs around the solver (references by
 //!   name, warm start, input clipping, fallback on a failed step);
 //! - [`verify`]: finite-difference, integration-order and bad-input checks
@@ -46,6 +48,7 @@ pub mod casadi;
 pub mod control;
 pub mod cost;
 pub mod error;
+pub mod estimate;
 pub mod hessian;
 pub mod model;
 pub mod ocp;

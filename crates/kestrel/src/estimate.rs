@@ -1,0 +1,472 @@
+//! Estimating the state and slowly varying parameters of any generated model.
+//!
+//! [`Ekf`] is an extended Kalman filter on the augmented state `z = [x; d]`,
+//! where `d` is a chosen subset of the model's parameters (e.g. a
+//! disturbance force) modelled as a random walk:
+//!
+//! ```text
+//! x+ = F(x, u, p(d), h) + w_x,    d+ = d + w_d,    y = x[rows] + v
+//! ```
+//!
+//! The prediction uses the generated RK4 step and its sensitivities:
+//! `A = dF/dx` from `rk4_sens` and `dF/dd`, the columns of `dF/dp` of the
+//! estimated parameters, from `rk4_psens`. The measurement is the state,
+//! or chosen rows of it. Noise is given as densities (standard deviation
+//! per √s) so that the filter does not depend on the step length; all
+//! matrices are preallocated by [`Ekf::new`] and no call after it
+//! allocates. A rejected call (bad measurement, non-finite input, a kernel
+//! failure) leaves the filter as it was.
+//!
+//! ```ignore
+//! let settings = EkfSettings::new::<NX, NP>(vec![param::FEXT_X, param::FEXT_Y, param::FEXT_Z]);
+//! let mut ekf = Ekf::<Quadrotor, NX, NU, NP>::new(&settings, &x0, &Quadrotor::default_parameters())?;
+//! // each control step: the input applied over the last period, then the measured state
+//! ekf.step(&u_prev, dt, y.as_slice())?;
+//! ocp.set_all_parameters(ekf.parameters().as_slice())?;
+//! ```
+
+use nalgebra::{DMatrix, DVector, SVector};
+
+use crate::error::{ModelError, first_non_finite};
+use crate::model::{Kernels, Model, ParameterSensitivities, StepSensitivities, check_inputs};
+
+/// Errors of the estimator. After any of them the filter is unchanged
+/// and usable.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum EstimateError {
+    /// Inconsistent settings (at construction only).
+    #[error("estimator settings: {0}")]
+    Settings(String),
+    /// The measurement has the wrong length or a non-finite entry.
+    #[error("measurement rejected: {0}")]
+    Measurement(ModelError),
+    /// The input, step or initial values were rejected, or a kernel failed.
+    #[error("estimator: {0}")]
+    Model(#[from] ModelError),
+    /// The innovation covariance is not positive definite (the covariance
+    /// lost its definiteness, e.g. with zero noise everywhere).
+    #[error("the innovation covariance is not positive definite")]
+    Covariance,
+    /// The update produced a non-finite estimate or covariance.
+    #[error("the update produced a non-finite estimate")]
+    NonFiniteEstimate,
+}
+
+/// What an [`Ekf`] estimates and how noisy it assumes things are.
+///
+/// Densities are standard deviations per √s: over a step `h` a random walk
+/// of density `σ` moves by `σ √h` (variance `σ² h`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct EkfSettings {
+    /// Indices of the estimated parameters (the `d` of `[x; d]`).
+    pub estimated: Vec<usize>,
+    /// Indices of the measured states, in the order of the measurement.
+    pub measured: Vec<usize>,
+    /// Process noise density of each state (`NX` entries): the model error
+    /// the filter attributes to the state rather than to `d`.
+    pub state_noise: Vec<f64>,
+    /// Random-walk density of each estimated parameter: how fast it may
+    /// change (larger converges faster and is noisier).
+    pub parameter_noise: Vec<f64>,
+    /// Standard deviation of each measured row.
+    pub measurement_noise: Vec<f64>,
+    /// Initial standard deviation of each state (`NX` entries).
+    pub initial_state_std: Vec<f64>,
+    /// Initial standard deviation of each estimated parameter.
+    pub initial_parameter_std: Vec<f64>,
+}
+
+impl EkfSettings {
+    /// Estimates the parameters `estimated` from a full-state measurement,
+    /// with unit noise everywhere: a starting point to scale per model.
+    #[must_use]
+    pub fn new<const NX: usize, const NP: usize>(estimated: Vec<usize>) -> Self {
+        let nd = estimated.len();
+        Self {
+            estimated,
+            measured: (0..NX).collect(),
+            state_noise: vec![1.0; NX],
+            parameter_noise: vec![1.0; nd],
+            measurement_noise: vec![1.0; NX],
+            initial_state_std: vec![1.0; NX],
+            initial_parameter_std: vec![1.0; nd],
+        }
+    }
+
+    fn check<const NX: usize, const NP: usize>(&self) -> Result<(), EstimateError> {
+        let bad = |m: String| Err(EstimateError::Settings(m));
+        let nd = self.estimated.len();
+        let m = self.measured.len();
+        if m == 0 {
+            return bad("no measured state".into());
+        }
+        for (what, indices, limit) in [("estimated", &self.estimated, NP), ("measured", &self.measured, NX)] {
+            for (i, &j) in indices.iter().enumerate() {
+                if j >= limit {
+                    return bad(format!("{what} index {j} is out of range (0..{limit})"));
+                }
+                if indices[..i].contains(&j) {
+                    return bad(format!("{what} index {j} is listed twice"));
+                }
+            }
+        }
+        let lengths = [
+            ("state_noise", &self.state_noise, NX, true),
+            ("parameter_noise", &self.parameter_noise, nd, true),
+            ("measurement_noise", &self.measurement_noise, m, false),
+            ("initial_state_std", &self.initial_state_std, NX, true),
+            ("initial_parameter_std", &self.initial_parameter_std, nd, true),
+        ];
+        for (what, values, n, zero_ok) in lengths {
+            if values.len() != n {
+                return bad(format!("{what} has {} entries, expected {n}", values.len()));
+            }
+            // A zero measurement noise would make the innovation covariance
+            // singular as soon as the state is known exactly.
+            if let Some(v) = values.iter().find(|v| !(v.is_finite() && (**v > 0.0 || (zero_ok && **v == 0.0)))) {
+                let need = if zero_ok { "finite and not negative" } else { "finite and positive" };
+                return bad(format!("{what} has the entry {v}; each must be {need}"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// An extended Kalman filter on `[x; d]` for model `M`, see the [module
+/// docs](self).
+#[derive(Debug)]
+pub struct Ekf<M, const NX: usize, const NU: usize, const NP: usize> {
+    kernels: Kernels<M, NX, NU, NP>,
+    estimated: Vec<usize>,
+    measured: Vec<usize>,
+    /// Process noise densities squared, per augmented entry.
+    q: DVector<f64>,
+    /// Measurement variances.
+    r: DVector<f64>,
+    x: SVector<f64, NX>,
+    /// All parameters; the estimated entries are the filter's `d`.
+    p: SVector<f64, NP>,
+    cov: DMatrix<f64>,
+    innovation: DVector<f64>,
+    // Scratch, sized once.
+    sens: StepSensitivities<NX, NU>,
+    psens: ParameterSensitivities<NX, NP>,
+    /// `Φᵀ`, the transposed transition of `[x; d]`.
+    phi_t: DMatrix<f64>,
+    tmp: DMatrix<f64>,
+    /// The covariance before a [`Ekf::step`], to undo its prediction.
+    saved: DMatrix<f64>,
+    cov_next: DMatrix<f64>,
+    s: DMatrix<f64>,
+    /// `H P`, then overwritten by `Kᵀ = S⁻¹ H P`.
+    kt: DMatrix<f64>,
+    hp: DMatrix<f64>,
+    delta: DVector<f64>,
+}
+
+impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ekf<M, NX, NU, NP> {
+    /// A filter at the state `x0` and parameters `p0` (the estimated entries
+    /// are the initial guesses, the others stay fixed), with the initial
+    /// covariance of `settings`.
+    ///
+    /// # Errors
+    /// [`EstimateError::Settings`] for inconsistent settings or a model
+    /// without the parameter-sensitivity kernel; [`EstimateError::Model`]
+    /// for non-finite `x0`, `p0` or a kernel that does not match `M`.
+    pub fn new(settings: &EkfSettings, x0: &SVector<f64, NX>, p0: &SVector<f64, NP>) -> Result<Self, EstimateError> {
+        settings.check::<NX, NP>()?;
+        check_inputs(x0, &SVector::<f64, NU>::zeros(), p0)?;
+        let kernels = Kernels::<M, NX, NU, NP>::new()?;
+        if !kernels.has_parameter_sensitivity() {
+            return Err(EstimateError::Settings(format!(
+                "model `{}` has no parameter-sensitivity kernel (`rk4_psens`); regenerate it",
+                M::NAME
+            )));
+        }
+        let nd = settings.estimated.len();
+        let (n, m) = (NX + nd, settings.measured.len());
+        let square = |v: &f64| v * v;
+        let q = DVector::from_iterator(n, settings.state_noise.iter().chain(&settings.parameter_noise).map(square));
+        let mut filter = Self {
+            kernels,
+            estimated: settings.estimated.clone(),
+            measured: settings.measured.clone(),
+            q,
+            r: DVector::from_iterator(m, settings.measurement_noise.iter().map(square)),
+            x: *x0,
+            p: *p0,
+            cov: DMatrix::zeros(n, n),
+            innovation: DVector::zeros(m),
+            sens: StepSensitivities::default(),
+            psens: ParameterSensitivities::default(),
+            phi_t: DMatrix::zeros(n, n),
+            tmp: DMatrix::zeros(n, n),
+            saved: DMatrix::zeros(n, n),
+            cov_next: DMatrix::zeros(n, n),
+            s: DMatrix::zeros(m, m),
+            kt: DMatrix::zeros(m, n),
+            hp: DMatrix::zeros(m, n),
+            delta: DVector::zeros(n),
+        };
+        filter.reset_covariance(settings);
+        Ok(filter)
+    }
+
+    fn reset_covariance(&mut self, settings: &EkfSettings) {
+        self.cov.fill(0.0);
+        for (i, v) in settings.initial_state_std.iter().chain(&settings.initial_parameter_std).enumerate() {
+            self.cov[(i, i)] = v * v;
+        }
+    }
+
+    /// Restarts at `x0`, `p0` with the initial covariance of `settings`
+    /// (which must be the settings the filter was built with, up to the
+    /// initial standard deviations).
+    ///
+    /// # Errors
+    /// As [`Ekf::new`]; the filter is unchanged then.
+    pub fn reset(
+        &mut self,
+        settings: &EkfSettings,
+        x0: &SVector<f64, NX>,
+        p0: &SVector<f64, NP>,
+    ) -> Result<(), EstimateError> {
+        settings.check::<NX, NP>()?;
+        if settings.estimated != self.estimated || settings.measured != self.measured {
+            return Err(EstimateError::Settings("reset with other estimated or measured indices".into()));
+        }
+        check_inputs(x0, &SVector::<f64, NU>::zeros(), p0)?;
+        self.x = *x0;
+        self.p = *p0;
+        self.reset_covariance(settings);
+        Ok(())
+    }
+
+    /// The time update over one step of length `h` with the input `u`
+    /// held: `x ← F(x, u, p, h)`, `d` unchanged, `P ← Φ P Φᵀ + Q h`.
+    ///
+    /// # Errors
+    /// [`EstimateError::Model`] for a non-finite `u`, a bad `h` or a kernel
+    /// failure; the filter is unchanged then.
+    pub fn predict(&mut self, u: &SVector<f64, NU>, h: f64) -> Result<(), EstimateError> {
+        self.kernels.rk4_sensitivities_into(&self.x, u, &self.p, h, &mut self.sens)?;
+        self.kernels.rk4_parameter_sensitivities_into(&self.x, u, &self.p, h, &mut self.psens)?;
+        // Φᵀ, with Φ = [A, dF/dd; 0, I]; P ← Φ (P Φᵀ) as (Φᵀ)ᵀ (P Φᵀ).
+        let n = self.phi_t.nrows();
+        self.phi_t.fill(0.0);
+        self.phi_t.view_mut((0, 0), (NX, NX)).copy_from(&self.sens.a.transpose());
+        for (c, &j) in self.estimated.iter().enumerate() {
+            self.phi_t.view_mut((NX + c, 0), (1, NX)).copy_from(&self.psens.dxdp.column(j).transpose());
+        }
+        for i in NX..n {
+            self.phi_t[(i, i)] = 1.0;
+        }
+        self.tmp.gemm(1.0, &self.cov, &self.phi_t, 0.0);
+        self.cov_next.gemm_tr(1.0, &self.phi_t, &self.tmp, 0.0);
+        for i in 0..n {
+            self.cov_next[(i, i)] += self.q[i] * h;
+        }
+        symmetrize(&mut self.cov_next);
+        if first_non_finite(self.cov_next.as_slice()).is_some() {
+            return Err(EstimateError::NonFiniteEstimate);
+        }
+        std::mem::swap(&mut self.cov, &mut self.cov_next);
+        self.x = self.sens.x_next;
+        Ok(())
+    }
+
+    /// The measurement update with `y`, the measured rows of the state in
+    /// the order of [`EkfSettings::measured`].
+    ///
+    /// # Errors
+    /// [`EstimateError::Measurement`] for a wrong length or a non-finite
+    /// entry, [`EstimateError::Covariance`] or
+    /// [`EstimateError::NonFiniteEstimate`] if the algebra fails; the
+    /// filter is unchanged then.
+    pub fn update(&mut self, y: &[f64]) -> Result<(), EstimateError> {
+        let m = self.measured.len();
+        if y.len() != m {
+            return Err(EstimateError::Measurement(ModelError::Dimension {
+                what: "measurement",
+                expected: m,
+                got: y.len(),
+            }));
+        }
+        if let Some(index) = first_non_finite(y) {
+            return Err(EstimateError::Measurement(ModelError::NonFinite {
+                what: "measurement",
+                index,
+                value: y[index],
+            }));
+        }
+        let n = self.cov.nrows();
+        for (a, &i) in self.measured.iter().enumerate() {
+            self.innovation[a] = y[a] - self.x[i];
+            for j in 0..n {
+                self.hp[(a, j)] = self.cov[(i, j)];
+            }
+            for (b, &k) in self.measured.iter().enumerate() {
+                self.s[(a, b)] = self.cov[(i, k)];
+            }
+            self.s[(a, a)] += self.r[a];
+        }
+        // Kᵀ = S⁻¹ H P, by Cholesky of S in place.
+        self.kt.copy_from(&self.hp);
+        if !cholesky_in_place(&mut self.s) {
+            return Err(EstimateError::Covariance);
+        }
+        cholesky_solve_in_place(&self.s, &mut self.kt);
+        // δ = K ν, P ← P − K H P.
+        self.delta.gemv_tr(1.0, &self.kt, &self.innovation, 0.0);
+        self.cov_next.copy_from(&self.cov);
+        self.cov_next.gemm_tr(-1.0, &self.kt, &self.hp, 1.0);
+        symmetrize(&mut self.cov_next);
+        if first_non_finite(self.cov_next.as_slice()).is_some() || first_non_finite(self.delta.as_slice()).is_some() {
+            return Err(EstimateError::NonFiniteEstimate);
+        }
+        std::mem::swap(&mut self.cov, &mut self.cov_next);
+        for i in 0..NX {
+            self.x[i] += self.delta[i];
+        }
+        for (c, &j) in self.estimated.iter().enumerate() {
+            self.p[j] += self.delta[NX + c];
+        }
+        Ok(())
+    }
+
+    /// [`Ekf::predict`] with the input applied since the last measurement,
+    /// then [`Ekf::update`] with the new one. The measurement is checked
+    /// first, so that a bad one changes nothing (not even the prediction).
+    ///
+    /// # Errors
+    /// As the two.
+    pub fn step(&mut self, u: &SVector<f64, NU>, h: f64, y: &[f64]) -> Result<(), EstimateError> {
+        if y.len() != self.measured.len() {
+            return Err(EstimateError::Measurement(ModelError::Dimension {
+                what: "measurement",
+                expected: self.measured.len(),
+                got: y.len(),
+            }));
+        }
+        if let Some(index) = first_non_finite(y) {
+            return Err(EstimateError::Measurement(ModelError::NonFinite {
+                what: "measurement",
+                index,
+                value: y[index],
+            }));
+        }
+        let x = self.x;
+        self.saved.copy_from(&self.cov);
+        self.predict(u, h)?;
+        if let Err(e) = self.update(y) {
+            // Undo the prediction, so that a failed step changes nothing.
+            self.x = x;
+            self.cov.copy_from(&self.saved);
+            return Err(e);
+        }
+        Ok(())
+    }
+
+    /// The estimated state.
+    #[must_use]
+    pub fn state(&self) -> &SVector<f64, NX> {
+        &self.x
+    }
+
+    /// All parameters, the estimated ones at their estimates: what the
+    /// controller's OCP should use.
+    #[must_use]
+    pub fn parameters(&self) -> &SVector<f64, NP> {
+        &self.p
+    }
+
+    /// The indices of the estimated parameters.
+    #[must_use]
+    pub fn estimated(&self) -> &[usize] {
+        &self.estimated
+    }
+
+    /// The standard deviation of estimated parameter number `c` (in the
+    /// order of [`EkfSettings::estimated`]).
+    ///
+    /// # Panics
+    /// If `c` is not below the number of estimated parameters.
+    #[must_use]
+    pub fn parameter_std(&self, c: usize) -> f64 {
+        assert!(c < self.estimated.len(), "estimated parameter {c} of {}", self.estimated.len());
+        self.cov[(NX + c, NX + c)].sqrt()
+    }
+
+    /// The covariance of `[x; d]`.
+    #[must_use]
+    pub fn covariance(&self) -> &DMatrix<f64> {
+        &self.cov
+    }
+
+    /// The innovation `y − x[rows]` of the last successful update.
+    #[must_use]
+    pub fn innovation(&self) -> &DVector<f64> {
+        &self.innovation
+    }
+}
+
+fn symmetrize(m: &mut DMatrix<f64>) {
+    let n = m.nrows();
+    for j in 0..n {
+        for i in (j + 1)..n {
+            let v = 0.5 * (m[(i, j)] + m[(j, i)]);
+            m[(i, j)] = v;
+            m[(j, i)] = v;
+        }
+    }
+}
+
+/// Overwrites the lower triangle of the symmetric `s` with its Cholesky
+/// factor `L`; false if `s` is not (numerically) positive definite.
+/// Hand-written because nalgebra's `Cholesky` takes the matrix by value,
+/// which would need a fresh buffer on every update.
+fn cholesky_in_place(s: &mut DMatrix<f64>) -> bool {
+    let n = s.nrows();
+    for j in 0..n {
+        let mut d = s[(j, j)];
+        for k in 0..j {
+            d -= s[(j, k)] * s[(j, k)];
+        }
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
+        }
+        let d = d.sqrt();
+        s[(j, j)] = d;
+        for i in (j + 1)..n {
+            let mut v = s[(i, j)];
+            for k in 0..j {
+                v -= s[(i, k)] * s[(j, k)];
+            }
+            s[(i, j)] = v / d;
+        }
+    }
+    true
+}
+
+/// Solves `L Lᵀ X = B` in place of `B` (every column), `L` the lower
+/// triangle of `l`.
+fn cholesky_solve_in_place(l: &DMatrix<f64>, b: &mut DMatrix<f64>) {
+    let n = l.nrows();
+    for c in 0..b.ncols() {
+        for i in 0..n {
+            let mut v = b[(i, c)];
+            for k in 0..i {
+                v -= l[(i, k)] * b[(k, c)];
+            }
+            b[(i, c)] = v / l[(i, i)];
+        }
+        for i in (0..n).rev() {
+            let mut v = b[(i, c)];
+            for k in (i + 1)..n {
+                v -= l[(k, i)] * b[(k, c)];
+            }
+            b[(i, c)] = v / l[(i, i)];
+        }
+    }
+}
