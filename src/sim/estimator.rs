@@ -56,8 +56,10 @@ pub const ESTIMATED: [usize; 6] =
 /// on the state, since the RK4 step over one control period is accurate;
 /// the model error is meant to land in `d`. Random walk of `f_ext`
 /// 0.5 N/√s (about 2 m g/√s) and of `tau_ext` 1e-3 N m/√s: fast enough to
-/// follow a wind onset within a few control periods; slower ones lag
-/// (the tuning was measured on the wind sweep, see the README).
+/// follow a wind onset within a few control periods (slower ones lag; the
+/// tuning was measured on the wind sweep, see the README). Initially
+/// `f_ext` is 0 ± 0.3 N (about 1 m g) and `tau_ext` 0 ± 1e-3 N m (a
+/// seventh of the roll and pitch torque bounds).
 #[must_use]
 pub fn quadrotor_ekf_settings() -> EkfSettings {
     let mut s = EkfSettings::new::<{ quadrotor::NX }, { quadrotor::NP }>(ESTIMATED.to_vec());
@@ -76,6 +78,6 @@ pub fn quadrotor_ekf_settings() -> EkfSettings {
     s.state_noise = state_noise;
     s.measurement_noise = measurement;
     s.parameter_noise = vec![0.5, 0.5, 0.5, 1e-3, 1e-3, 1e-3];
-    s.initial_parameter_std = vec![0.1, 0.1, 0.1, 1e-4, 1e-4, 1e-4];
+    s.initial_parameter_std = vec![0.3, 0.3, 0.3, 1e-3, 1e-3, 1e-3];
     s
 }

@@ -262,8 +262,8 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
         for i in NX..n {
             self.phi_t[(i, i)] = 1.0;
         }
-        self.tmp.gemm(1.0, &self.cov, &self.phi_t, 0.0);
-        self.cov_next.gemm_tr(1.0, &self.phi_t, &self.tmp, 0.0);
+        gemm_into(&mut self.tmp, &self.cov, &self.phi_t);
+        gemm_tr_into(&mut self.cov_next, 1.0, &self.phi_t, &self.tmp, 0.0);
         for i in 0..n {
             self.cov_next[(i, i)] += self.q[i] * h;
         }
@@ -318,9 +318,11 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
         }
         cholesky_solve_in_place(&self.s, &mut self.kt);
         // δ = K ν, P ← P − K H P.
-        self.delta.gemv_tr(1.0, &self.kt, &self.innovation, 0.0);
+        for j in 0..n {
+            self.delta[j] = self.kt.column(j).dot(&self.innovation);
+        }
         self.cov_next.copy_from(&self.cov);
-        self.cov_next.gemm_tr(-1.0, &self.kt, &self.hp, 1.0);
+        gemm_tr_into(&mut self.cov_next, -1.0, &self.kt, &self.hp, 1.0);
         symmetrize(&mut self.cov_next);
         if first_non_finite(self.cov_next.as_slice()).is_some() || first_non_finite(self.delta.as_slice()).is_some() {
             return Err(EstimateError::NonFiniteEstimate);
@@ -408,6 +410,35 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
     #[must_use]
     pub fn innovation(&self) -> &DVector<f64> {
         &self.innovation
+    }
+}
+
+/// `out = a b`. Plain loops: nalgebra's `gemm` on dynamic matrices goes
+/// through `matrixmultiply`, which allocates a packing buffer per call (the
+/// allocation test counted one per filter step), and the matrices here are
+/// small (`NX + nd` square).
+fn gemm_into(out: &mut DMatrix<f64>, a: &DMatrix<f64>, b: &DMatrix<f64>) {
+    out.fill(0.0);
+    for j in 0..b.ncols() {
+        for k in 0..a.ncols() {
+            let bkj = b[(k, j)];
+            if bkj != 0.0 {
+                for i in 0..a.nrows() {
+                    out[(i, j)] += a[(i, k)] * bkj;
+                }
+            }
+        }
+    }
+}
+
+/// `out = alpha aᵀ b + beta out`, column dot products (contiguous in
+/// column-major storage).
+fn gemm_tr_into(out: &mut DMatrix<f64>, alpha: f64, a: &DMatrix<f64>, b: &DMatrix<f64>, beta: f64) {
+    for j in 0..b.ncols() {
+        for i in 0..a.ncols() {
+            let dot = a.column(i).dot(&b.column(j));
+            out[(i, j)] = alpha * dot + if beta == 0.0 { 0.0 } else { beta * out[(i, j)] };
+        }
     }
 }
 

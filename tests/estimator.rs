@@ -1,0 +1,286 @@
+//! The extended Kalman filter of `kestrel::estimate` on the generated
+//! models: it finds a constant disturbance force and torque on the
+//! quadrotor (and a wrong pole mass of the cart-pole: the filter is not
+//! quadrotor-only), rejects bad measurements with typed errors and stays
+//! usable, and allocates nothing per step after construction.
+//!
+//! The "plant" here is the model's own RK4 at a ten times finer step (1 ms
+//! against the filter's 10 ms), with seeded measurement noise, so that the
+//! filter's prediction is not exactly the truth.
+
+mod common;
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use common::{CartP, CartU, CartX, QuadP, QuadU, QuadX};
+use kestrel::estimate::{Ekf, EkfSettings, EstimateError};
+use kestrel::{Kernels, Model, ModelError};
+use kestrel_app::models::cartpole::{self, Cartpole};
+use kestrel_app::models::quadrotor::{self, Quadrotor, param, state};
+use kestrel_app::sim::estimator::{ESTIMATED, QuadrotorEkf, quadrotor_ekf_settings};
+use rand::Rng;
+
+struct Counting;
+
+thread_local! {
+    static COUNTED: Cell<bool> = const { Cell::new(false) };
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn count() {
+    if COUNTED.with(Cell::get) {
+        ALLOCATIONS.with(|n| n.set(n.get() + 1));
+    }
+}
+
+// SAFETY: forwards to the system allocator unchanged; only counts calls.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        count();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        count();
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+const DT: f64 = 0.01;
+const SUBSTEPS: usize = 10;
+
+/// The true disturbance: 0.3 m g along x (as the wind scenario), a little
+/// along y and z, and a torque of about 2 % of the roll/pitch bound.
+fn true_parameters() -> QuadP {
+    let mut p = Quadrotor::default_parameters();
+    let mg = p[param::MASS] * p[param::GRAVITY];
+    p[param::FEXT_X] = 0.3 * mg;
+    p[param::FEXT_Y] = -0.05 * mg;
+    p[param::FEXT_Z] = 0.02 * mg;
+    p[param::TAU_EXT_X] = 1e-4;
+    p[param::TAU_EXT_Y] = -5e-5;
+    p[param::TAU_EXT_Z] = 2e-5;
+    p
+}
+
+/// A quadrotor plant hovering under a hand-made stabilising law (so that
+/// the flight stays bounded without the NMPC): thrust and a PD on the
+/// attitude and rates that does not know the disturbance.
+struct QuadPlant {
+    kernels: Kernels<Quadrotor, { quadrotor::NX }, { quadrotor::NU }, { quadrotor::NP }>,
+    x: QuadX,
+    p: QuadP,
+}
+
+impl QuadPlant {
+    fn new(p: QuadP) -> Self {
+        let mut x = QuadX::zeros();
+        x[state::PZ] = 1.0;
+        x[state::QW] = 1.0;
+        Self { kernels: Kernels::new().unwrap(), x, p }
+    }
+
+    fn control(&self, t: f64) -> QuadU {
+        let p = Quadrotor::default_parameters();
+        // Small-angle PD to level (natural frequency 20 rad/s, damping 1 on
+        // the angle 2 q), plus a little excitation.
+        let pd = |inertia: f64, q: f64, w: f64| -inertia * (400.0 * 2.0 * q + 40.0 * w);
+        let x = &self.x;
+        let wobble = 2e-5 * (3.0 * t).sin();
+        QuadU::new(
+            p[param::MASS] * p[param::GRAVITY] * (1.0 + 0.05 * (2.0 * t).sin()),
+            pd(p[param::IXX], x[state::QX], x[state::WX]) + wobble,
+            pd(p[param::IYY], x[state::QY], x[state::WY]) - wobble,
+            pd(p[param::IZZ], x[state::QZ], x[state::WZ]),
+        )
+    }
+
+    fn advance(&mut self, u: &QuadU) {
+        for _ in 0..SUBSTEPS {
+            self.x = self.kernels.rk4(&self.x, u, &self.p, DT / SUBSTEPS as f64).unwrap();
+        }
+    }
+}
+
+fn noisy<const N: usize>(
+    x: &kestrel::nalgebra::SVector<f64, N>,
+    sigma: &[f64],
+    rng: &mut impl Rng,
+) -> kestrel::nalgebra::SVector<f64, N> {
+    // Uniform noise of standard deviation sigma (half-width sigma √3).
+    kestrel::nalgebra::SVector::from_fn(|i, _| x[i] + sigma[i] * 3f64.sqrt() * common::uniform(rng, -1.0, 1.0))
+}
+
+#[test]
+fn the_quadrotor_filter_finds_a_constant_force_and_torque() {
+    let truth = true_parameters();
+    let mut plant = QuadPlant::new(truth);
+    let settings = quadrotor_ekf_settings();
+    let mut ekf = QuadrotorEkf::new(&settings, &plant.x, &Quadrotor::default_parameters()).unwrap();
+    let mut rng = common::rng(0xE4F_0001);
+    // Sensor noise of a tenth of what the filter assumes.
+    let sigma: Vec<f64> = settings.measurement_noise.iter().map(|s| 0.1 * s).collect();
+    let (mut worst_late, mut mean_late) = ([0.0f64; 6], [0.0f64; 6]);
+    for i in 0..300 {
+        let t = i as f64 * DT;
+        let u = plant.control(t);
+        plant.advance(&u);
+        let y = noisy(&plant.x, &sigma, &mut rng);
+        ekf.step(&u, DT, y.as_slice()).unwrap();
+        // After one second, the estimate must have settled.
+        if i >= 100 {
+            for (c, &j) in ESTIMATED.iter().enumerate() {
+                let e = ekf.parameters()[j] - truth[j];
+                worst_late[c] = worst_late[c].max(e.abs());
+                mean_late[c] += e / 200.0;
+            }
+        }
+    }
+    let mg = truth[param::MASS] * truth[param::GRAVITY];
+    println!("after 1 s, worst error {worst_late:?}, mean error {mean_late:?} (force N, torque N m; m g = {mg} N)");
+    // The mean (what an offset comes from) within 0.2 % of m g and 1 % of the
+    // largest torque component; the noisy worst within 3 % and 10 %.
+    for c in 0..3 {
+        assert!(mean_late[c].abs() < 2e-3 * mg && worst_late[c] < 0.03 * mg, "force {c}: {worst_late:?} {mean_late:?}");
+        assert!(mean_late[3 + c].abs() < 1e-6 && worst_late[3 + c] < 1e-5, "torque {c}: {worst_late:?} {mean_late:?}");
+    }
+    // The filter's own uncertainty shrank from its initial value and covers
+    // the errors it made (its noise model is ten times the actual noise);
+    // the other parameters were left alone.
+    for c in 0..6 {
+        let std = ekf.parameter_std(c);
+        assert!(std < settings.initial_parameter_std[c] && worst_late[c] < 3.0 * std, "{c}: std {std}, {worst_late:?}");
+    }
+    for j in [param::MASS, param::IXX, param::IYY, param::IZZ, param::GRAVITY] {
+        assert_eq!(ekf.parameters()[j], Quadrotor::DEFAULT_PARAMETERS[j]);
+    }
+}
+
+#[test]
+fn bad_measurements_are_typed_errors_and_the_filter_stays_usable() {
+    let mut plant = QuadPlant::new(true_parameters());
+    let settings = quadrotor_ekf_settings();
+    let mut ekf = QuadrotorEkf::new(&settings, &plant.x, &Quadrotor::default_parameters()).unwrap();
+    for i in 0..20 {
+        let u = plant.control(i as f64 * DT);
+        plant.advance(&u);
+        ekf.step(&u, DT, plant.x.as_slice()).unwrap();
+    }
+    let (x, p, cov) = (*ekf.state(), *ekf.parameters(), ekf.covariance().clone());
+    let u = plant.control(0.2);
+    plant.advance(&u);
+    let mut y = plant.x;
+    y[state::VY] = f64::NAN;
+    let err = ekf.step(&u, DT, y.as_slice()).unwrap_err();
+    assert!(
+        matches!(err, EstimateError::Measurement(ModelError::NonFinite { index, .. }) if index == state::VY),
+        "{err:?}"
+    );
+    assert!(matches!(ekf.update(y.as_slice()), Err(EstimateError::Measurement(_))));
+    let short = &plant.x.as_slice()[..12];
+    assert!(matches!(
+        ekf.step(&u, DT, short),
+        Err(EstimateError::Measurement(ModelError::Dimension { expected: 13, got: 12, .. }))
+    ));
+    let mut bad_u = u;
+    bad_u[0] = f64::INFINITY;
+    assert!(matches!(
+        ekf.step(&bad_u, DT, plant.x.as_slice()),
+        Err(EstimateError::Model(ModelError::NonFinite { .. }))
+    ));
+    assert!(matches!(ekf.predict(&u, -DT), Err(EstimateError::Model(ModelError::Step(_)))));
+    // Nothing moved.
+    assert_eq!((*ekf.state(), *ekf.parameters()), (x, p));
+    assert_eq!(ekf.covariance(), &cov);
+    // The next good measurement is taken (it predicts over the held input
+    // and updates as usual).
+    ekf.step(&u, DT, plant.x.as_slice()).unwrap();
+    assert!((ekf.state() - plant.x).norm() < 1e-2, "{}", (ekf.state() - plant.x).norm());
+    assert_ne!(*ekf.parameters(), p, "the update moved the estimate");
+}
+
+#[test]
+fn inconsistent_settings_are_rejected() {
+    let x = QuadX::from_fn(|i, _| if i == state::QW { 1.0 } else { 0.0 });
+    let p = Quadrotor::default_parameters();
+    type Edit = fn(&mut EkfSettings);
+    let cases: [(&str, Edit); 5] = [
+        ("out of range", |s| s.estimated.push(quadrotor::NP)),
+        ("listed twice", |s| s.measured.push(0)),
+        ("measurement_noise has", |s| {
+            s.measurement_noise.pop();
+        }),
+        ("finite and positive", |s| s.measurement_noise[0] = 0.0),
+        ("not negative", |s| s.parameter_noise[0] = -1.0),
+    ];
+    for (needle, edit) in cases {
+        let mut settings = quadrotor_ekf_settings();
+        edit(&mut settings);
+        let err = QuadrotorEkf::new(&settings, &x, &p).unwrap_err();
+        assert!(matches!(&err, EstimateError::Settings(m) if m.contains(needle)), "{needle}: {err}");
+    }
+}
+
+#[test]
+fn a_filter_step_allocates_nothing() {
+    let mut plant = QuadPlant::new(true_parameters());
+    let mut ekf = QuadrotorEkf::new(&quadrotor_ekf_settings(), &plant.x, &Quadrotor::default_parameters()).unwrap();
+    let mut nan = plant.x;
+    nan[0] = f64::NAN;
+    COUNTED.with(|c| c.set(true));
+    let before = ALLOCATIONS.with(Cell::get);
+    for i in 0..200 {
+        let u = plant.control(i as f64 * DT);
+        plant.advance(&u);
+        ekf.step(&u, DT, plant.x.as_slice()).unwrap();
+        // A rejected measurement allocates nothing either.
+        assert!(ekf.step(&u, DT, nan.as_slice()).is_err());
+    }
+    let after = ALLOCATIONS.with(Cell::get);
+    COUNTED.with(|c| c.set(false));
+    assert_eq!(after - before, 0, "allocations in 200 filter steps");
+}
+
+#[test]
+fn the_cartpole_filter_finds_a_wrong_pole_mass() {
+    use cartpole::param as cp;
+    let nominal = Cartpole::default_parameters();
+    let mut truth: CartP = nominal;
+    truth[cp::MASS_POLE] *= 1.3;
+    let mut settings = EkfSettings::new::<{ cartpole::NX }, { cartpole::NP }>(vec![cp::MASS_POLE]);
+    settings.state_noise = vec![1e-4; cartpole::NX];
+    settings.measurement_noise = vec![1e-3; cartpole::NX];
+    settings.initial_state_std = vec![1e-3; cartpole::NX];
+    settings.parameter_noise = vec![1e-2];
+    settings.initial_parameter_std = vec![0.5 * nominal[cp::MASS_POLE]];
+    let mut kernels = Kernels::<Cartpole, { cartpole::NX }, { cartpole::NU }, { cartpole::NP }>::new().unwrap();
+    let mut x = CartX::zeros();
+    x[cartpole::state::THETA] = 0.5;
+    let mut ekf =
+        Ekf::<Cartpole, { cartpole::NX }, { cartpole::NU }, { cartpole::NP }>::new(&settings, &x, &nominal).unwrap();
+    let h = 0.02;
+    for i in 0..500 {
+        let u = CartU::new(2.0 * (1.7 * i as f64 * h).sin());
+        for _ in 0..SUBSTEPS {
+            x = kernels.rk4(&x, &u, &truth, h / SUBSTEPS as f64).unwrap();
+        }
+        ekf.step(&u, h, x.as_slice()).unwrap();
+    }
+    let found = ekf.parameters()[cp::MASS_POLE];
+    let relative = (found - truth[cp::MASS_POLE]).abs() / truth[cp::MASS_POLE];
+    println!(
+        "pole mass: nominal {}, true {}, found {found} ({relative:.1e})",
+        nominal[cp::MASS_POLE],
+        truth[cp::MASS_POLE]
+    );
+    assert!(relative < 0.01, "{found} vs {}", truth[cp::MASS_POLE]);
+}
