@@ -351,7 +351,7 @@ pub fn rti_phase_table(summaries: &[Summary]) -> String {
 }
 
 /// Columns of the CSV log, in order.
-pub const CSV_COLUMNS: [&str; 53] = [
+pub const CSV_COLUMNS: [&str; 59] = [
     "t",
     "px",
     "py",
@@ -398,6 +398,12 @@ pub const CSV_COLUMNS: [&str; 53] = [
     "fext_x",
     "fext_y",
     "fext_z",
+    "fext_est_x",
+    "fext_est_y",
+    "fext_est_z",
+    "tau_est_x",
+    "tau_est_y",
+    "tau_est_z",
     "tilt_deg",
     "ex",
     "ey",
@@ -459,6 +465,13 @@ struct CsvRow<'a> {
     fext_x: Option<f64>,
     fext_y: Option<f64>,
     fext_z: Option<f64>,
+    /// The estimator's force and torque (empty without one).
+    fext_est_x: Option<f64>,
+    fext_est_y: Option<f64>,
+    fext_est_z: Option<f64>,
+    tau_est_x: Option<f64>,
+    tau_est_y: Option<f64>,
+    tau_est_z: Option<f64>,
     tilt_deg: f64,
     ex: f64,
     ey: f64,
@@ -479,6 +492,7 @@ impl<'a> CsvRow<'a> {
         let rotor = |i: usize| step.map(|st| st.rotor[i]);
         let sat = |i: usize| step.map(|st| u8::from(st.saturated[i]));
         let fext = |i: usize| step.map(|st| st.f_ext[i]);
+        let est = |i: usize| step.and_then(|st| st.estimate).map(|e| e[i]);
         Self {
             t: s.t,
             px: x[is::PX],
@@ -526,6 +540,12 @@ impl<'a> CsvRow<'a> {
             fext_x: fext(0),
             fext_y: fext(1),
             fext_z: fext(2),
+            fext_est_x: est(0),
+            fext_est_y: est(1),
+            fext_est_z: est(2),
+            tau_est_x: est(3),
+            tau_est_y: est(4),
+            tau_est_z: est(5),
             tilt_deg: tilt_cosine(x).clamp(-1.0, 1.0).acos().to_degrees(),
             ex: e[0],
             ey: e[1],

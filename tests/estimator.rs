@@ -284,3 +284,40 @@ fn the_cartpole_filter_finds_a_wrong_pole_mass() {
     );
     assert!(relative < 0.01, "{found} vs {}", truth[cp::MASS_POLE]);
 }
+
+/// The closed loop of the benchmark (RTI, RK4 plant) on the line with a
+/// constant wind along x: with the estimator the offset vanishes and the
+/// transient stays small, where the nominal NMPC keeps an offset.
+#[test]
+fn with_the_estimator_the_wind_offset_vanishes_in_closed_loop() {
+    use kestrel_app::report::Summary;
+    use kestrel_app::sim::{ClosedLoopConfig, EstimatorKind, Scenario, SolverMode, fly_rk4};
+    use kestrel_app::spec::BenchmarkSpec;
+    let spec = BenchmarkSpec::builtin();
+    let fly = |name: &str, fraction: Option<f64>, estimator: EstimatorKind| {
+        let config = ClosedLoopConfig { estimator, ..ClosedLoopConfig::from_spec(&spec, SolverMode::Rti) };
+        let scenario = Scenario::builtin(&spec, name, fraction).unwrap().remove(0);
+        let log = fly_rk4(&config, &scenario, |_, _| {}).unwrap();
+        assert_eq!(log.estimator_rejections, 0);
+        assert_eq!(log.steps.iter().all(|s| s.estimate.is_some()), estimator == EstimatorKind::Ekf);
+        Summary::of(&log)
+    };
+    let nominal = fly("wind", Some(0.3), EstimatorKind::None);
+    let ekf = fly("wind", Some(0.3), EstimatorKind::Ekf);
+    println!(
+        "wind 0.3 m g: max / final error {:.4} / {:.4} m nominal, {:.4} / {:.4} m with the EKF",
+        nominal.max_error_m, nominal.final_error_m, ekf.max_error_m, ekf.final_error_m
+    );
+    assert!(nominal.final_error_m > 0.1, "the nominal offset: {}", nominal.final_error_m);
+    assert!(ekf.final_error_m <= 5e-3 && ekf.max_error_m <= 0.03, "{} {}", ekf.final_error_m, ekf.max_error_m);
+    // Beyond where the nominal NMPC is lost (1.7 m g), still not lost.
+    let strong = fly("wind", Some(1.9), EstimatorKind::Ekf);
+    println!("wind 1.9 m g with the EKF: max / final error {:.4} / {:.4} m", strong.max_error_m, strong.final_error_m);
+    assert!(strong.max_error_m < 0.5 && strong.final_error_m <= 5e-3, "{strong:?}");
+    // Without a disturbance the estimator costs nothing: RMSE within 5 %.
+    for name in ["line", "circle"] {
+        let (off, on) = (fly(name, None, EstimatorKind::None), fly(name, None, EstimatorKind::Ekf));
+        println!("{name}: RMSE {:.6} m without, {:.6} m with the EKF", off.rmse_norm_m, on.rmse_norm_m);
+        assert!(on.rmse_norm_m <= 1.05 * off.rmse_norm_m, "{name}: {} vs {}", on.rmse_norm_m, off.rmse_norm_m);
+    }
+}

@@ -2,7 +2,8 @@
 //! DejaVu Sans (`assets/fonts/`), so that no system font is needed:
 //! position, velocity, attitude (roll/pitch/yaw) and body rates against
 //! the reference over time, inputs with rotor thrusts, the 3-D path with its
-//! top view, and the solve-time histogram.
+//! top view, the solve-time histogram, and with an estimator the estimated
+//! disturbance against the true one.
 
 use std::error::Error;
 use std::ops::Range;
@@ -147,6 +148,35 @@ fn write_all_inner(log: &RunLog, dir: &Path) -> PlotResult<Vec<PathBuf>> {
         ],
     });
     png(&out("inputs.png"), SIZE_TIME, |root| time_figure(root, &format!("Inputs: {title}"), &tu, &inputs))?;
+
+    // The estimate the OCP used against the force on the plant (the
+    // scenarios apply no torque, so its true value is 0).
+    if log.steps.iter().any(|s| s.estimate.is_some()) {
+        let est = |i: usize, scale: f64| -> Vec<f64> {
+            log.steps.iter().map(|s| s.estimate.map_or(f64::NAN, |e| e[i] * scale)).collect()
+        };
+        let mut panels: Vec<Panel> = (0..3)
+            .map(|a| Panel {
+                label: format!("f_ext {} (mN)", axes[a]),
+                series: vec![
+                    ("true", REFERENCE, log.steps.iter().map(|s| s.f_ext[a] * 1e3).collect()),
+                    ("estimate", ACTUAL, est(a, 1e3)),
+                ],
+            })
+            .collect();
+        panels.push(Panel {
+            label: "tau_ext (uN m)".into(),
+            series: vec![
+                ("true", REFERENCE, vec![0.0; tu.len()]),
+                ("x", ACTUAL, est(3, 1e6)),
+                ("y", EXTRA, est(4, 1e6)),
+                ("z", EXTRA2, est(5, 1e6)),
+            ],
+        });
+        png(&out("disturbance.png"), SIZE_TIME, |root| {
+            time_figure(root, &format!("Disturbance and its estimate: {title}"), &tu, &panels)
+        })?;
+    }
 
     png(&out("path.png"), (1300, 650), |root| path_figure(root, &format!("Path: {title}"), log))?;
     let timing = histogram_panels(log);
