@@ -55,11 +55,13 @@ pub const ESTIMATED: [usize; 6] =
 /// noise in mind (mm in position, mrad in attitude). Process noise: small
 /// on the state, since the RK4 step over one control period is accurate;
 /// the model error is meant to land in `d`. Random walk of `f_ext`
-/// 0.5 N/√s (about 2 m g/√s) and of `tau_ext` 1e-3 N m/√s: fast enough to
-/// follow a wind onset within a few control periods (slower ones lag; the
-/// tuning was measured on the wind sweep, see the README). Initially
-/// `f_ext` is 0 ± 0.3 N (about 1 m g) and `tau_ext` 0 ± 1e-3 N m (a
-/// seventh of the roll and pitch torque bounds).
+/// 0.5 N/√s (about 2 m g/√s): fast enough to follow a wind onset within a
+/// few control periods (the tuning was measured on the wind sweep, see the
+/// README). The torque walks slower, 1e-4 N m/√s: on the physics plant a
+/// faster one took the ground contact's torques at take-off for a
+/// disturbance, measured: 0.067 m max error at 0.3 m g with 1e-3, 0.026 m
+/// with 1e-4. Initially `f_ext` is 0 ± 0.3 N (about 1 m g) and `tau_ext`
+/// 0 ± 1e-4 N m (1.5 % of the roll and pitch torque bounds).
 #[must_use]
 pub fn quadrotor_ekf_settings() -> EkfSettings {
     let mut s = EkfSettings::new::<{ quadrotor::NX }, { quadrotor::NP }>(ESTIMATED.to_vec());
@@ -77,7 +79,7 @@ pub fn quadrotor_ekf_settings() -> EkfSettings {
     s.initial_state_std.clone_from(&measurement);
     s.state_noise = state_noise;
     s.measurement_noise = measurement;
-    s.parameter_noise = vec![0.5, 0.5, 0.5, 1e-3, 1e-3, 1e-3];
-    s.initial_parameter_std = vec![0.3, 0.3, 0.3, 1e-3, 1e-3, 1e-3];
+    s.parameter_noise = vec![0.5, 0.5, 0.5, 1e-4, 1e-4, 1e-4];
+    s.initial_parameter_std = vec![0.3, 0.3, 0.3, 1e-4, 1e-4, 1e-4];
     s
 }
