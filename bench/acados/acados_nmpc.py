@@ -239,10 +239,14 @@ class Solver:
     """One compiled acados solver plus direct ctypes access to its data."""
 
     def __init__(self, spec: S.Spec, mode: str, variant: Variant, build_root: Path,
-                 cons: S.Constrained | None = None, options: dict | None = None, tag: str = ""):
+                 cons: S.Constrained | None = None, options: dict | None = None, tag: str = "",
+                 load_only: bool = False):
         """cons: the constrained variant instead of the nominal OCP; options:
         solver_options overrides; tag: part of the solver name (a C
-        identifier), so that solvers with other options get their own build."""
+        identifier), so that solvers with other options get their own build;
+        load_only: load the compiled solver of an earlier (verified) build
+        without generating code again (for runs under valgrind, where the
+        code generation would be slow); fails if there is none."""
         self.spec, self.mode, self.variant, self.cons = spec, mode, variant, cons
         self.name = f"kbench_{'c_' if cons is not None else ''}{tag}{mode}_{variant.slug}"
         where = (build_root / self.name).resolve()
@@ -254,11 +258,16 @@ class Solver:
             with _quiet(log):
                 ocp = _ocp(spec, mode, variant, self.name, where, cons, options)
                 json_file = str(where / "acados_ocp.json")
-                AcadosOcpSolver.generate(ocp, json_file=json_file)
                 stamp = where / ".built"
-                digest = _digest(where)
                 lib = where / f"libacados_ocp_solver_{self.name}.so"
-                self.rebuilt = not (lib.exists() and stamp.exists() and stamp.read_text() == digest)
+                if load_only:
+                    if not (lib.exists() and stamp.exists()):
+                        raise RuntimeError(f"no compiled {self.name} in {where} to load")
+                    self.rebuilt = False
+                else:
+                    AcadosOcpSolver.generate(ocp, json_file=json_file)
+                    digest = _digest(where)
+                    self.rebuilt = not (lib.exists() and stamp.exists() and stamp.read_text() == digest)
                 if self.rebuilt:
                     AcadosOcpSolver.build(str(where), verbose=False)
                     if not lib.exists():
@@ -407,11 +416,14 @@ class ClosedLoop:
             self._refs[name] = (tr, m, Y, Ye)
         return self._refs[name]
 
-    def fly(self, solver: Solver, name: str, split: bool = False) -> Run:
+    def fly(self, solver: Solver, name: str, split: bool = False, steps: int | None = None) -> Run:
+        """steps: fly only the first `steps` control steps (default all)."""
         sp = self.spec
         N, stride = sp.horizon, sp.stride
         theta = sp.control_period / sp.step
         tr, m, Y, Ye = self.references(name)
+        if steps is not None:
+            m = min(m, steps)
         rti = solver.mode == "rti"
         split = split and rti
 

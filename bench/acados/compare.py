@@ -36,6 +36,7 @@ sys.path.insert(0, str(HERE))
 import numpy as np  # noqa: E402
 
 import acados_nmpc as A  # noqa: E402
+import instructions as I  # noqa: E402
 import spec as S  # noqa: E402
 
 SCHEMA = "kestrel-vs-acados/1"
@@ -76,9 +77,22 @@ def cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
+def cpu_flags() -> dict:
+    """The instruction-set extensions that matter here (BLASFEO in the wheel uses AVX2 and FMA)."""
+    flags = set()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                flags = set(line.split(":", 1)[1].split())
+                break
+    except OSError:
+        pass
+    return {f: f in flags for f in ("avx2", "fma", "avx512f")}
+
+
 def system_info(repo: Path) -> dict:
     lscpu = dict(line.split(":", 1) for line in sh(["lscpu"]).splitlines() if ":" in line)
-    return {"cpu_model": cpu_model(), "cpus": os.cpu_count(),
+    return {"cpu_model": cpu_model(), "cpus": os.cpu_count(), "cpu_flags": cpu_flags(),
             "hypervisor": lscpu.get("Hypervisor vendor", "").strip() or None,
             "kernel": platform.release(), "python": platform.python_version(),
             "numpy": version("numpy"), "casadi": version("casadi"),
@@ -147,10 +161,12 @@ def acados_record(run: A.Run, split: A.Run | None = None) -> dict:
 # aggregation and output
 # ---------------------------------------------------------------------------
 def combine(series: list[dict]) -> dict:
-    """Over repeats: median of the per-run p50 and p99, mean of the means, largest max."""
+    """Over repeats: median (and min, max) of the per-run p50, median of the
+    per-run p99, mean of the means, largest max."""
     if not series or not all(series):
         return {}
     return {"p50": float(np.median([s["p50"] for s in series])),
+            "p50_min": float(min(s["p50"] for s in series)), "p50_max": float(max(s["p50"] for s in series)),
             "p99": float(np.median([s["p99"] for s in series])),
             "mean": float(np.mean([s["mean"] for s in series])),
             "max": float(max(s["max"] for s in series)),
@@ -196,11 +212,15 @@ def aggregate(k_runs: list[dict], a_runs: list[dict], mode: str) -> dict:
 
 
 def fmt3(d: dict) -> str:
-    return f"{d['p50']:.3f} / {d['p99']:.3f} / {d['mean']:.3f}" if d else "-"
+    """p50 (median over runs, [min - max] of the runs' p50) / p99 / mean."""
+    if not d:
+        return "-"
+    return f"{d['p50']:.3f} [{d['p50_min']:.3f}-{d['p50_max']:.3f}] / {d['p99']:.3f} / {d['mean']:.3f}"
 
 
 def table(rows: dict) -> str:
-    L = ["| OCP | scenario | mode | kestrel ms p50 / p99 / mean | acados ms p50 / p99 / mean | ratio p50 | "
+    L = ["| OCP | scenario | mode | kestrel ms p50 [range of runs] / p99 / mean | "
+         "acados ms p50 [range of runs] / p99 / mean | ratio p50 | "
          "feedback p50 kestrel / acados (ratio) | prepare p50 kestrel / acados | QP it kestrel / acados | "
          "SQP it kestrel / acados | RMSE mm kestrel / acados | acados QP variant |",
          "|---|---|---|---|---|---:|---|---|---|---|---|---|"]
@@ -238,6 +258,31 @@ def screening_table(screen: dict) -> str:
     return "\n".join(L)
 
 
+def ir_head(args, info: dict) -> str:
+    return (f"Instructions per control step (callgrind Ir, counted only inside the solver calls: kestrel's "
+            f"prepare + feedback or solve, acados' solve()), mean over the first {args.ir_steps} control steps of "
+            f"the same closed loop, in millions. acados: every QP variant flown, 'best' = fewest instructions "
+            f"with the default variant's RMSE (within 1 %), 'default' = partial condensing, cond_N = N, BALANCE. "
+            f"RTI: acados one solve() per step. Machine-independent up to the instruction set: acados' BLASFEO "
+            f"is built for AVX2 (this CPU: {', '.join(k for k, v in info['cpu_flags'].items() if v) or 'none'}), "
+            f"kestrel for baseline x86-64.")
+
+
+def ir_json(ir_rows: dict) -> list[dict]:
+    return [{"ocp": o, "scenario": sc, "mode": m, **r} for (o, sc, m), r in ir_rows.items()]
+
+
+def config_json(args, spec, cons, ocps, scenarios, modes) -> dict:
+    return {"spec": str(spec.path), "spec_sha256": spec.sha256, "ocps": ocps,
+            "constrained": str(cons.path), "constrained_sha256": cons.sha256, "scenarios": scenarios,
+            "modes": modes, "repeats": args.repeats, "screen_rounds": args.screen_rounds,
+            "kestrel_qp": args.qp, "kestrel_binary": str(args.kestrel), "ir_steps": args.ir_steps,
+            "kestrel_instructions_binary": str(args.example) if args.example else None,
+            "rmse_tolerance": {"relative": RMSE_REL_TOL, "absolute_m": RMSE_ABS_TOL},
+            "horizon": spec.horizon, "step_s": spec.step,
+            "control_period_s": spec.control_period, "plant_step_s": spec.plant_step}
+
+
 # ---------------------------------------------------------------------------
 def parse_list(text: str | None, allowed, what: str) -> list[str]:
     if text is None:
@@ -254,13 +299,18 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, help="write the results here")
     ap.add_argument("--only", help="scenarios, comma-separated (line,circle,lemniscate; default all)")
     ap.add_argument("--modes", help="rti,sqp (default both)")
-    ap.add_argument("--repeats", type=int, default=3, help="timed kestrel/acados pairs per scenario and mode (default 3)")
+    ap.add_argument("--repeats", type=int, default=5, help="timed kestrel/acados pairs per scenario and mode (default 5)")
     ap.add_argument("--screen-rounds", type=int, default=2,
                     help="flights of every acados QP variant per scenario in the screening (default 2)")
     ap.add_argument("--qp", choices=["riccati", "clarabel"], default="riccati", help="kestrel QP engine (default riccati)")
     ap.add_argument("--ocp", choices=["nominal", "constrained", "both"], default="both",
                     help="the nominal OCP, its constrained variant, or both (default both)")
     ap.add_argument("--quick", action="store_true", help="smoke test: circle, rti, 1 repeat, 1 screening round")
+    ap.add_argument("--instructions", action="store_true",
+                    help="also count instructions per control step under callgrind (both sides)")
+    ap.add_argument("--instructions-only", action="store_true",
+                    help="only the instruction counts, no timing (run instructions)")
+    I.add_arguments(ap)
     ap.add_argument("--spec", type=Path, required=True, help="benchmark toml (run passes data/benchmark/quadrotor.toml)")
     ap.add_argument("--constrained", type=Path, required=True,
                     help="the constrained variant's toml (run passes data/benchmark/constrained.toml)")
@@ -287,6 +337,21 @@ def main(argv=None) -> int:
     info = system_info(repo)
     log(f"CPU {info['cpu_model']} ({info['cpus']} CPUs), load {info['loadavg_start']}; "
         f"OCP {','.join(ocps)}; scenarios {','.join(scenarios)}; modes {','.join(modes)}; repeats {args.repeats}; kestrel --qp {args.qp}")
+
+    if args.instructions_only:
+        ir_rows = I.measure(args, spec, cons, ocps, scenarios, modes)
+        info["loadavg_end"] = list(os.getloadavg())
+        text = ir_head(args, info) + "\n\n" + I.table(ir_rows)
+        print(text)
+        log(f"done in {time.time() - t_start:.0f} s")
+        if args.json:
+            res = {"schema": SCHEMA, "system": info, "config": config_json(args, spec, cons, ocps, scenarios, modes),
+                   "cpu_model": info["cpu_model"], "instructions": ir_json(ir_rows),
+                   "instructions_table_markdown": I.table(ir_rows), "elapsed_s": time.time() - t_start}
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+            args.json.write_text(json.dumps(res, indent=1) + "\n")
+            log(f"wrote {args.json}")
+        return 0
 
     # 1. acados solvers, per OCP and mode
     groups = [(ocp, mode) for ocp in ocps for mode in modes]
@@ -360,6 +425,7 @@ def main(argv=None) -> int:
 
     # 4. output
     rows = {key: aggregate(v["kestrel"], v["acados"], key[2]) for key, v in runs.items()}
+    ir_rows = I.measure(args, spec, cons, ocps, scenarios, modes) if args.instructions else None
     info["loadavg_end"] = list(os.getloadavg())
     elapsed = time.time() - t_start
     engine = next(iter(rows.values()))["kestrel_qp_engine"]
@@ -371,23 +437,22 @@ def main(argv=None) -> int:
             f"CPU: {info['cpu_model']}, {info['cpus']} CPUs, load {info['loadavg_start'][0]:.2f} -> "
             f"{info['loadavg_end'][0]:.2f}.")
     text = head + "\n\n" + table(rows) + "\n\nacados QP variants (screening):\n\n" + screening_table(screen)
+    if ir_rows:
+        text += "\n\n" + ir_head(args, info) + "\n\n" + I.table(ir_rows)
     print(text)
     log(f"done in {elapsed:.0f} s")
     if args.json:
         res = {"schema": SCHEMA, "system": info,
-               "config": {"spec": str(spec.path), "spec_sha256": spec.sha256, "ocps": ocps,
-                          "constrained": str(cons.path), "constrained_sha256": cons.sha256, "scenarios": scenarios,
-                          "modes": modes, "repeats": args.repeats, "screen_rounds": args.screen_rounds,
-                          "kestrel_qp": args.qp, "kestrel_binary": str(args.kestrel),
-                          "rmse_tolerance": {"relative": RMSE_REL_TOL, "absolute_m": RMSE_ABS_TOL},
-                          "horizon": spec.horizon, "step_s": spec.step,
-                          "control_period_s": spec.control_period, "plant_step_s": spec.plant_step},
+               "config": config_json(args, spec, cons, ocps, scenarios, modes),
                "cpu_model": info["cpu_model"], "kestrel_qp_engine": engine,
                "results": [{"ocp": o, "scenario": sc, "mode": m, **r} for (o, sc, m), r in rows.items()],
                "acados_screening": [{"ocp": o, "mode": m, **d} for (o, m), d in screen.items()],
                "acados_build_s": build_s,
                "runs": [{"ocp": o, "scenario": sc, "mode": m, **v} for (o, sc, m), v in runs.items()],
                "table_markdown": table(rows), "elapsed_s": elapsed}
+        if ir_rows:
+            res["instructions"] = ir_json(ir_rows)
+            res["instructions_table_markdown"] = I.table(ir_rows)
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(res, indent=1) + "\n")
         log(f"wrote {args.json}")
