@@ -311,6 +311,7 @@ def main(argv=None) -> int:
     ap.add_argument("--instructions-only", action="store_true",
                     help="only the instruction counts, no timing (run instructions)")
     I.add_arguments(ap)
+    ap.add_argument("--tag", default="", help=argparse.SUPPRESS)   # acados solver names (horizon.py: n<N>_)
     ap.add_argument("--spec", type=Path, required=True, help="benchmark toml (run passes data/benchmark/quadrotor.toml)")
     ap.add_argument("--constrained", type=Path, required=True,
                     help="the constrained variant's toml (run passes data/benchmark/constrained.toml)")
@@ -360,7 +361,7 @@ def main(argv=None) -> int:
     for ocp, mode in groups:
         solvers[(ocp, mode)] = []
         for v in A.variants(spec):
-            s = A.Solver(spec, mode, v, build_root, cons if ocp == "constrained" else None)
+            s = A.Solver(spec, mode, v, build_root, cons if ocp == "constrained" else None, tag=args.tag)
             solvers[(ocp, mode)].append(s)
             build_s[s.name] = round(s.build_s, 2)
             log(f"acados {ocp} {mode} {v.label}: {'built' if s.rebuilt else 'cached build'} in {s.build_s:.1f} s")
