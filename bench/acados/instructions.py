@@ -21,7 +21,7 @@ collection switched on only inside the solver calls:
   cost of each `<solver>_acados_solve` is that solver's count. RTI is one
   `solve()` per step (rti_phase 0: preparation and feedback in one call).
 
-Both sides fly the first `--ir-steps` control steps (default 100, the cold
+Both sides fly the first `--ir-steps` control steps (default 50, the cold
 first step included) from the same start; Ir per step = counted Ir / steps.
 acados is compared at its best by this measure: the variant with the fewest
 instructions among those whose closed-loop RMSE over the flown steps is
@@ -236,8 +236,8 @@ def geomean(xs) -> float:
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
-    ap.add_argument("--ir-steps", type=int, default=100,
-                    help="control steps flown under callgrind per closed loop (default 100)")
+    ap.add_argument("--ir-steps", type=int, default=50,
+                    help="control steps flown under callgrind per closed loop (default 50)")
     ap.add_argument("--example", type=Path, help="target/release/examples/solver_instructions (run passes it)")
 
 
