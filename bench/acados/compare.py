@@ -340,7 +340,7 @@ def main(argv=None) -> int:
         f"OCP {','.join(ocps)}; scenarios {','.join(scenarios)}; modes {','.join(modes)}; repeats {args.repeats}; kestrel --qp {args.qp}")
 
     if args.instructions_only:
-        ir_rows = I.measure(args, spec, cons, ocps, scenarios, modes)
+        ir_rows = I.measure(args, spec, cons, ocps, scenarios, modes, tag=args.tag)
         info["loadavg_end"] = list(os.getloadavg())
         text = ir_head(args, info) + "\n\n" + I.table(ir_rows)
         print(text)
@@ -426,7 +426,7 @@ def main(argv=None) -> int:
 
     # 4. output
     rows = {key: aggregate(v["kestrel"], v["acados"], key[2]) for key, v in runs.items()}
-    ir_rows = I.measure(args, spec, cons, ocps, scenarios, modes) if args.instructions else None
+    ir_rows = I.measure(args, spec, cons, ocps, scenarios, modes, tag=args.tag) if args.instructions else None
     info["loadavg_end"] = list(os.getloadavg())
     elapsed = time.time() - t_start
     engine = next(iter(rows.values()))["kestrel_qp_engine"]

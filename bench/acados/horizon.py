@@ -12,6 +12,7 @@ per-run p50s as error bars), drawn by `examples/horizon_plot.rs`.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import re
 import subprocess
@@ -61,10 +62,11 @@ def main(argv=None) -> int:
         spec = spec_with_horizon(args.spec.resolve(), n, work / "horizon")
         js = tmp / f"N{n}.json"
         C.log(f"horizon N = {n}: {spec}")
-        C.main(["--spec", str(spec), "--constrained", str(args.constrained), "--kestrel", str(args.kestrel),
-                "--work", str(work), "--ocp", "nominal", "--only", args.only, "--modes", args.modes,
-                "--repeats", str(args.repeats), "--screen-rounds", str(args.screen_rounds), "--tag", f"n{n}_",
-                "--json", str(js), *rest])
+        with contextlib.redirect_stdout(sys.stderr):     # its own tables go to the log
+            C.main(["--spec", str(spec), "--constrained", str(args.constrained), "--kestrel", str(args.kestrel),
+                    "--work", str(work), "--ocp", "nominal", "--only", args.only, "--modes", args.modes,
+                    "--repeats", str(args.repeats), "--screen-rounds", str(args.screen_rounds), "--tag", f"n{n}_",
+                    "--json", str(js), *rest])
         d = json.loads(js.read_text())
         system = system or d["system"]
         system.setdefault("loadavg_per_horizon", {})[str(n)] = [d["system"]["loadavg_start"],
