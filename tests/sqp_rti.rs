@@ -20,6 +20,10 @@ use kestrel_app::spec::BenchmarkSpec;
 const NX: usize = quadrotor::NX;
 const NU: usize = quadrotor::NU;
 const NP: usize = quadrotor::NP;
+/// One parameter short, for the length errors.
+const NP_SHORT: usize = NP - 1;
+/// One parameter too many.
+const NP_LONG: usize = NP + 1;
 const INF: f64 = f64::INFINITY;
 
 type X = SVector<f64, NX>;
@@ -361,7 +365,7 @@ fn bad_problem_data_gives_typed_errors_naming_the_field() {
         instance,
         good,
         |o: &mut Ocp| o.set_parameters(2, &p[..NP - 1]),
-        OcpError::Dimension { field: "parameters", stage: Some(2), expected: NP, got: 7 },
+        OcpError::Dimension { field: "parameters", stage: Some(2), expected: NP, got: NP_SHORT },
         "parameters"
     );
     rejects!(
@@ -369,7 +373,7 @@ fn bad_problem_data_gives_typed_errors_naming_the_field() {
         instance,
         good,
         |o: &mut Ocp| o.set_all_parameters(&[p.as_slice(), &[1.0]].concat()),
-        OcpError::Dimension { field: "parameters", stage: None, expected: NP, got: 9 },
+        OcpError::Dimension { field: "parameters", stage: None, expected: NP, got: NP_LONG },
         "parameters"
     );
     rejects!(
@@ -721,7 +725,7 @@ fn bad_guesses_and_settings_give_typed_errors() {
     ));
     assert!(matches!(
         invalid(quadrotor::Ocp::new(20, 0.05, &p[..NP - 1], vec![], 0)),
-        OcpError::Dimension { field: "parameters", stage: None, expected: NP, got: 7 }
+        OcpError::Dimension { field: "parameters", stage: None, expected: NP, got: NP_SHORT }
     ));
 }
 
