@@ -8,10 +8,8 @@
 //! against the filter's 10 ms), with seeded measurement noise, so that the
 //! filter's prediction is not exactly the truth.
 
+mod alloc_counter;
 mod common;
-
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 
 use common::{CartP, CartU, CartX, QuadP, QuadU, QuadX};
 use kestrel::estimate::{Ekf, EkfSettings, EstimateError};
@@ -20,40 +18,6 @@ use kestrel_app::models::cartpole::{self, Cartpole};
 use kestrel_app::models::quadrotor::{self, Quadrotor, param, state};
 use kestrel_app::sim::estimator::{ESTIMATED, QuadrotorEkf, quadrotor_ekf_settings};
 use rand::Rng;
-
-struct Counting;
-
-thread_local! {
-    static COUNTED: Cell<bool> = const { Cell::new(false) };
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-fn count() {
-    if COUNTED.with(Cell::get) {
-        ALLOCATIONS.with(|n| n.set(n.get() + 1));
-    }
-}
-
-// SAFETY: forwards to the system allocator unchanged; only counts calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
 
 const DT: f64 = 0.01;
 const SUBSTEPS: usize = 10;
@@ -236,18 +200,16 @@ fn a_filter_step_allocates_nothing() {
     let mut ekf = QuadrotorEkf::new(&quadrotor_ekf_settings(), &plant.x, &Quadrotor::default_parameters()).unwrap();
     let mut nan = plant.x;
     nan[0] = f64::NAN;
-    COUNTED.with(|c| c.set(true));
-    let before = ALLOCATIONS.with(Cell::get);
-    for i in 0..200 {
-        let u = plant.control(i as f64 * DT);
-        plant.advance(&u);
-        ekf.step(&u, DT, plant.x.as_slice()).unwrap();
-        // A rejected measurement allocates nothing either.
-        assert!(ekf.step(&u, DT, nan.as_slice()).is_err());
-    }
-    let after = ALLOCATIONS.with(Cell::get);
-    COUNTED.with(|c| c.set(false));
-    assert_eq!(after - before, 0, "allocations in 200 filter steps");
+    let ((), during) = alloc_counter::counting(|| {
+        for i in 0..200 {
+            let u = plant.control(i as f64 * DT);
+            plant.advance(&u);
+            ekf.step(&u, DT, plant.x.as_slice()).unwrap();
+            // A rejected measurement allocates nothing either.
+            assert!(ekf.step(&u, DT, nan.as_slice()).is_err());
+        }
+    });
+    assert_eq!(during, 0, "allocations in 200 filter steps");
 }
 
 #[test]

@@ -4,13 +4,11 @@
 //! clipping, fallback); nor does a step of the benchmark's closed loop
 //! (`kestrel_app::sim::fly`, the measured attitude's check included).
 //!
-//! A counting global allocator wraps the system one and counts the calls
-//! made on the test's own thread (the test harness's threads may allocate
-//! at any time).
+//! Allocations are counted on the test's own thread (`alloc_counter`).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
+mod alloc_counter;
 
+use alloc_counter::{COUNTED, allocations, counting};
 use kestrel::control::{Controller, ControllerSettings};
 use kestrel::nalgebra::SVector;
 use kestrel::sqp::SqpSettings;
@@ -18,47 +16,6 @@ use kestrel_app::benchmark::{QuadrotorOcpConfig, benchmark_references, normalise
 use kestrel_app::models::{cartpole, quadrotor};
 use kestrel_app::sim::{ClosedLoopConfig, Rk4Plant, Scenario, SolverMode, fly};
 use kestrel_app::spec::BenchmarkSpec;
-
-struct Counting;
-
-thread_local! {
-    /// Whether allocations on this thread count (const-initialised, so
-    /// reading it does not allocate).
-    static COUNTED: Cell<bool> = const { Cell::new(false) };
-    /// This thread's count: the tests run in parallel threads.
-    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
-}
-
-fn count() {
-    if COUNTED.with(Cell::get) {
-        ALLOCATIONS.with(|n| n.set(n.get() + 1));
-    }
-}
-
-// SAFETY: forwards to the system allocator unchanged; only counts calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        count();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        count();
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
-#[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn allocations() -> usize {
-    ALLOCATIONS.with(Cell::get)
-}
 
 #[test]
 fn solve_path_allocates_nothing() {
@@ -184,16 +141,6 @@ fn solve_path_allocates_nothing() {
     let counted = allocations() - before;
     COUNTED.with(|c| c.set(false));
     assert_eq!(counted, 1, "the counting allocator must count");
-}
-
-/// Allocations on this thread while `f` runs.
-fn counting<T>(f: impl FnOnce() -> T) -> (T, usize) {
-    COUNTED.with(|c| c.set(true));
-    let before = allocations();
-    let value = f();
-    let during = allocations() - before;
-    COUNTED.with(|c| c.set(false));
-    (value, during)
 }
 
 /// A closed-loop run allocates as much for 10 control steps as for 100:
