@@ -297,12 +297,29 @@ struct SoftLimit {
     soft_l2: f64,
 }
 
+/// How close to its bound a row counts as active in [`PlanActivity`].
+pub const ACTIVE_TOLERANCE: f64 = 1e-6;
+
+/// The rows of one plan (the solver's trajectory after a control step) that
+/// are at their bounds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanActivity {
+    /// Largest soft violation ([`ConstrainedOcpConfig::largest_violation`]).
+    pub largest_violation: f64,
+    /// Some rotor at zero or full thrust at some stage.
+    pub rotor: bool,
+    /// The tilt row at or beyond its limit at some stage.
+    pub tilt: bool,
+    /// The floor at or beyond its limit at some stage.
+    pub floor: bool,
+}
+
 /// The constrained variant of the benchmark OCP: the nominal problem with
 /// the exact rotor limits `0 <= (M^-1 u)_i <= F_max` as hard linear rows
 /// instead of the rotor box, a soft tilt limit (the model's `tilt` row) and
 /// a soft floor `z >= z_min`, both on stages 1..N with lower-side penalties
 /// that are not scaled by the step.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ConstrainedOcpConfig {
     /// The nominal problem (its input box is not used).
     pub base: QuadrotorOcpConfig,
@@ -387,6 +404,25 @@ impl ConstrainedOcpConfig {
         ocp.set_all_soft_penalties(SoftRow::General(4), self.tilt_penalty)?;
         ocp.set_all_soft_penalties(SoftRow::General(0), self.tilt_penalty)?;
         Ok(ocp)
+    }
+
+    /// Which rows of a plan are at their bounds (within [`ACTIVE_TOLERANCE`]
+    /// or beyond, for the soft rows), and its largest soft violation.
+    #[must_use]
+    pub fn plan_activity(
+        &self,
+        xs: &[kestrel::nalgebra::SVector<f64, { quadrotor::NX }>],
+        us: &[kestrel::nalgebra::SVector<f64, { quadrotor::NU }>],
+    ) -> PlanActivity {
+        use quadrotor::state::{PZ, QX, QY};
+        let tol = ACTIVE_TOLERANCE;
+        let rotor = us.iter().any(|u| {
+            let thrusts = self.inverse_mixer * u;
+            thrusts.iter().any(|&f| f <= tol || f >= self.f_max - tol)
+        });
+        let tilt = xs.iter().skip(1).any(|x| 1.0 - 2.0 * (x[QX] * x[QX] + x[QY] * x[QY]) <= self.tilt_cos + tol);
+        let floor = xs.iter().skip(1).any(|x| x[PZ] <= self.z_min + tol);
+        PlanActivity { largest_violation: self.largest_violation(xs), rotor, tilt, floor }
     }
 
     /// The largest violation of the soft limits (floor in m, tilt row in

@@ -497,12 +497,15 @@ fn fly_and_write(
 ) -> Result<Summary, String> {
     let RunOptions { qp, plots, announce, sqp_budget, ocp: ocp_kind, hessian, estimator } = *options;
     let estimator = estimator.or(sc.estimator).unwrap_or_default();
-    let config = ClosedLoopConfig { sqp_time_limit: sqp_budget, estimator, ..ClosedLoopConfig::from_spec(spec, mode) };
-    let ocp = match ocp_kind {
-        OcpKind::Nominal => config.ocp.build(),
-        OcpKind::Constrained => {
-            ConstrainedOcpConfig { base: config.ocp.clone(), ..ConstrainedOcpConfig::from_spec(spec)? }.build()
-        }
+    let mut config =
+        ClosedLoopConfig { sqp_time_limit: sqp_budget, estimator, ..ClosedLoopConfig::from_spec(spec, mode) };
+    if ocp_kind == OcpKind::Constrained {
+        config.constrained =
+            Some(ConstrainedOcpConfig { base: config.ocp.clone(), ..ConstrainedOcpConfig::from_spec(spec)? });
+    }
+    let ocp = match &config.constrained {
+        None => config.ocp.build(),
+        Some(constrained) => constrained.build(),
     }
     .map_err(|e| e.to_string())?;
     let settings = SqpSettings { hessian: hessian.approximation(), ..config.sqp_settings() };
@@ -559,6 +562,10 @@ fn print_tables(summaries: &[Summary]) {
     let phases = report::rti_phase_table(summaries);
     if !phases.is_empty() {
         println!("{phases}");
+    }
+    let constraints = report::constraint_table(summaries);
+    if !constraints.is_empty() {
+        println!("Constrained OCP: steps whose plan had each kind of row at its bound (within 1e-6):\n\n{constraints}");
     }
     let anchor = report::anchor_tables(summaries);
     if !anchor.is_empty() {

@@ -191,6 +191,9 @@ pub struct Summary {
     pub min_altitude_m: f64,
     /// The reference was tracked: not lost and not flipped.
     pub trackable: bool,
+    /// The constrained variant's rows over the run, when it flew it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub constraints: Option<crate::sim::closed_loop::ConstraintActivity>,
 }
 
 impl Summary {
@@ -273,6 +276,7 @@ impl Summary {
             max_rate_rad_s: max_rate,
             min_altitude_m: min_z,
             trackable: !lost && !flipped,
+            constraints: log.constraints,
         }
     }
 }
@@ -344,6 +348,35 @@ pub fn rti_phase_table(summaries: &[Summary]) -> String {
             out += &format!(
                 "| {} | {} | {:.3} / {:.3} / {:.3} / {:.3} | {:.3} / {:.3} / {:.3} / {:.3} | {:.2} / {} |\n",
                 s.scenario, s.plant, p.mean, p.p50, p.p99, p.max, f.mean, f.p50, f.p99, f.max, fact.mean, fact.max
+            );
+        }
+    }
+    if any { out } else { String::new() }
+}
+
+/// The constrained variant's rows per run (empty when no run flew it):
+/// in how many steps' plans each kind of row was at its bound, and the
+/// largest soft violation.
+#[must_use]
+pub fn constraint_table(summaries: &[Summary]) -> String {
+    let mut out = String::from(
+        "| scenario | solver | plant | steps | rotor at 0 or F_max | tilt limit active | floor active | soft row violated | largest soft violation |\n|---|---|---|---:|---:|---:|---:|---:|---:|\n",
+    );
+    let mut any = false;
+    for s in summaries {
+        if let Some(c) = &s.constraints {
+            any = true;
+            out += &format!(
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {:.2e} |\n",
+                s.scenario,
+                s.solver,
+                s.plant,
+                s.steps,
+                c.rotor_active_steps,
+                c.tilt_active_steps,
+                c.floor_active_steps,
+                c.soft_violated_steps,
+                c.largest_soft_violation
             );
         }
     }

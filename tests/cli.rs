@@ -491,6 +491,40 @@ fn track_flies_the_constrained_variant() {
     assert_eq!(run["status"], "completed", "{run}");
     assert_eq!(run["failed_steps"], 0, "{run}");
     assert!(out_dir.join("log.csv").is_file());
+    // The report counts the constrained rows' activity; the steady line
+    // keeps every row inside its bounds.
+    let constraints = &run["constraints"];
+    for key in ["rotor_active_steps", "tilt_active_steps", "floor_active_steps", "soft_violated_steps"] {
+        assert!(constraints[key].as_u64().is_some_and(|n| n <= 50), "{key}: {constraints}");
+    }
+    assert_eq!(constraints["soft_violated_steps"], 0, "{constraints}");
+    let printed = String::from_utf8_lossy(&output.stdout);
+    assert!(printed.contains("Constrained OCP: steps whose plan"), "{printed}");
+}
+
+#[test]
+fn track_counts_the_active_constraints_where_the_reference_is_infeasible() {
+    let scratch = Scratch::new("track-constrained-infeasible");
+    let scenario = scratch.write("short.toml", "trajectory = \"infeasible\"\nduration = 2.0\n");
+    let json = scratch.path("run.json");
+    let args =
+        ["track", scenario.to_str().unwrap(), "--ocp", "constrained", "--no-plots", "--json", json.to_str().unwrap()];
+    let output = kestrel(&[&args[..], &["--out", scratch.path("out").to_str().unwrap()]].concat());
+    assert!(output.status.success(), "{}", stderr(&output));
+    let summary = read_json(&json);
+    let run = if summary.is_array() { summary[0].clone() } else { summary };
+    let constraints = &run["constraints"];
+    // The fast circle needs more than the rotors and the tilt limit allow.
+    assert!(constraints["rotor_active_steps"].as_u64().unwrap() > 0, "{constraints}");
+    assert!(constraints["tilt_active_steps"].as_u64().unwrap() > 0, "{constraints}");
+    assert!(constraints["largest_soft_violation"].as_f64().unwrap() > 0.0, "{constraints}");
+    // A nominal run reports no constrained rows.
+    let (nominal_json, out) = (scratch.path("nominal.json"), scratch.path("out-nominal"));
+    let args = ["track", scenario.to_str().unwrap(), "--no-plots", "--json", nominal_json.to_str().unwrap()];
+    assert!(kestrel(&[&args[..], &["--out", out.to_str().unwrap()]].concat()).status.success());
+    let nominal = read_json(&nominal_json);
+    let nominal = if nominal.is_array() { nominal[0].clone() } else { nominal };
+    assert!(nominal.get("constraints").is_none(), "{nominal}");
 }
 
 #[test]

@@ -88,6 +88,9 @@ pub struct ClosedLoopConfig {
     pub max_steps: usize,
     /// Whether the disturbance is estimated and fed to the OCP.
     pub estimator: EstimatorKind,
+    /// The constrained variant, when the solver's OCP is it: each step's plan
+    /// is then checked for active rows and soft violations ([`RunLog::constraints`]).
+    pub constrained: Option<crate::benchmark::ConstrainedOcpConfig>,
 }
 
 /// Default [`ClosedLoopConfig::max_steps`]: one hour at 100 Hz, about 150 MB
@@ -117,6 +120,7 @@ impl ClosedLoopConfig {
             f_max: spec.vehicle.f_max(),
             max_steps: DEFAULT_MAX_STEPS,
             estimator: EstimatorKind::None,
+            constrained: None,
         }
     }
 
@@ -308,6 +312,25 @@ pub struct RunLog {
     /// Estimator calls that were rejected (a bad measurement or a failed
     /// prediction); the OCP kept the last estimate then.
     pub estimator_rejections: usize,
+    /// How often the constrained variant's rows were active in the plans,
+    /// when the run flew it ([`ClosedLoopConfig::constrained`]).
+    pub constraints: Option<ConstraintActivity>,
+}
+
+/// The constrained variant's rows over a run: steps whose plan had each kind
+/// of row at its bound, and the largest soft violation of any plan.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct ConstraintActivity {
+    /// Largest violation of a soft row (floor in m, tilt row in its unit).
+    pub largest_soft_violation: f64,
+    /// Steps with a soft row violated (beyond the tolerance).
+    pub soft_violated_steps: usize,
+    /// Steps with a rotor at zero or full thrust somewhere in the plan.
+    pub rotor_active_steps: usize,
+    /// Steps with the tilt limit active somewhere in the plan.
+    pub tilt_active_steps: usize,
+    /// Steps with the floor active somewhere in the plan.
+    pub floor_active_steps: usize,
 }
 
 /// Most error texts one [`RunLog`] keeps.
@@ -402,6 +425,7 @@ pub fn fly(
     };
     let mut u_prev: Option<Input> = None;
     let mut estimator_rejections = 0;
+    let mut activity = config.constrained.as_ref().map(|_| ConstraintActivity::default());
 
     for i in 0..m {
         let mut x = plant.measurement();
@@ -472,6 +496,16 @@ pub fn fly(
                 (u, saturated, StepStatus::Failed, 0, 0, 0)
             }
         };
+        if let (Some(c), Some(a)) = (&config.constrained, activity.as_mut()) {
+            if status != StepStatus::Failed {
+                let plan = c.plan_activity(controller.solver().states(), controller.solver().inputs());
+                a.largest_soft_violation = a.largest_soft_violation.max(plan.largest_violation);
+                a.soft_violated_steps += usize::from(plan.largest_violation > crate::benchmark::ACTIVE_TOLERANCE);
+                a.rotor_active_steps += usize::from(plan.rotor);
+                a.tilt_active_steps += usize::from(plan.tilt);
+                a.floor_active_steps += usize::from(plan.floor);
+            }
+        }
         let f_ext = scenario.disturbance.force(plant.time());
         let rotor = config.inverse_mixer * Vector4::from(u);
         steps.push(StepRecord {
@@ -517,6 +551,7 @@ pub fn fly(
         errors,
         estimator: config.estimator,
         estimator_rejections,
+        constraints: activity,
     })
 }
 
