@@ -664,10 +664,8 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                 CostKind::LeastSquares => {
                     ck.residual_into(x, u, p, &mut cv.residual).map_err(model)?;
                     // v = h W (y − yref): the gradient is Jᵀv, the cost ½ h rᵀWr.
-                    let r = &mut cv.residual.y;
-                    *r -= self.ocp.yref(k);
-                    cv.weighted.gemv(h, self.ocp.weight(k), r, 0.0);
-                    self.nonlinear_cost += 0.5 * r.dot(&cv.weighted);
+                    self.nonlinear_cost +=
+                        weigh_residual(&mut cv.residual.y, &mut cv.weighted, self.ocp.yref(k), self.ocp.weight(k), h);
                     let (dydx, dydu) = (&cv.residual.dydx, &cv.residual.dydu);
                     qp.q[k].gemv_tr(1.0, dydx, &cv.weighted, 1.0);
                     qp.r[k].gemv_tr(1.0, dydu, &cv.weighted, 1.0);
@@ -725,10 +723,8 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             match ck.def().kind {
                 CostKind::LeastSquares => {
                     ck.terminal_residual_into(&x, &p, &mut cv.residual_e).map_err(model)?;
-                    let r = &mut cv.residual_e.y;
-                    *r -= self.ocp.yref_e();
-                    cv.weighted_e.gemv(1.0, self.ocp.terminal_weight(), r, 0.0);
-                    self.nonlinear_cost += 0.5 * r.dot(&cv.weighted_e);
+                    let (yref_e, w_e) = (self.ocp.yref_e(), self.ocp.terminal_weight());
+                    self.nonlinear_cost += weigh_residual(&mut cv.residual_e.y, &mut cv.weighted_e, yref_e, w_e, 1.0);
                     qp.q[n].gemv_tr(1.0, &cv.residual_e.dydx, &cv.weighted_e, 1.0);
                     cv.wjx_e.gemm(1.0, self.ocp.terminal_weight(), &cv.residual_e.dydx, 0.0);
                     cv.block_e.gemm_tr(1.0, &cv.residual_e.dydx, &cv.wjx_e, 1.0);
@@ -1087,9 +1083,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
                 total += match ck.def().kind {
                     CostKind::LeastSquares => {
                         ck.residual_into(x, u, p, &mut cv.residual).map_err(model)?;
-                        cv.residual.y -= self.ocp.yref(k);
-                        cv.weighted.gemv(1.0, self.ocp.weight(k), &cv.residual.y, 0.0);
-                        0.5 * h * cv.residual.y.dot(&cv.weighted)
+                        weigh_residual(&mut cv.residual.y, &mut cv.weighted, self.ocp.yref(k), self.ocp.weight(k), h)
                     }
                     CostKind::General => {
                         ck.general_into(x, u, p, &mut cv.general).map_err(model)?;
@@ -1104,9 +1098,8 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             total += match ck.def().kind {
                 CostKind::LeastSquares => {
                     ck.terminal_residual_into(x, p, &mut cv.residual_e).map_err(model)?;
-                    cv.residual_e.y -= self.ocp.yref_e();
-                    cv.weighted_e.gemv(1.0, self.ocp.terminal_weight(), &cv.residual_e.y, 0.0);
-                    0.5 * cv.residual_e.y.dot(&cv.weighted_e)
+                    let (yref_e, w_e) = (self.ocp.yref_e(), self.ocp.terminal_weight());
+                    weigh_residual(&mut cv.residual_e.y, &mut cv.weighted_e, yref_e, w_e, 1.0)
                 }
                 CostKind::General => {
                     ck.general_terminal_into(x, p, &mut cv.general_e).map_err(model)?;
@@ -1305,6 +1298,21 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             timings,
         })
     }
+}
+
+/// A least-squares term in place: `y` becomes `r = y − yref`, `weighted`
+/// becomes `scale W r`; returns `½ rᵀ (scale W) r`. One definition for the
+/// linearisation (where `weighted` is the gradient's weight) and the merit.
+fn weigh_residual(
+    y: &mut DVector<f64>,
+    weighted: &mut DVector<f64>,
+    yref: &DVector<f64>,
+    w: &DMatrix<f64>,
+    scale: f64,
+) -> f64 {
+    *y -= yref;
+    weighted.gemv(scale, w, y, 0.0);
+    0.5 * y.dot(weighted)
 }
 
 /// [`HessianApproximation::Adaptive`] switches to the exact Hessian when
