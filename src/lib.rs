@@ -28,6 +28,7 @@ pub mod instance;
 pub mod report;
 pub mod sim;
 pub mod spec;
+pub mod sweep;
 pub mod trajectory;
 
 /// The in-tree models (quadrotor, cart-pole), one module each, written by

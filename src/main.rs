@@ -18,6 +18,7 @@ use kestrel_app::report::{self, Summary};
 use kestrel_app::sim::scenario::{self, PlantKind, Scenario};
 use kestrel_app::sim::{ClosedLoopConfig, EstimatorKind, SolverMode, build_plant, fly};
 use kestrel_app::spec::BenchmarkSpec;
+use kestrel_app::sweep::{self, FlightSettings, MonteCarloHeader, MonteCarloPlan, MonteCarloSummary, Randomisation};
 
 #[derive(Parser)]
 #[command(name = "kestrel", version, about = "Code-generated NMPC: solve and fly the quadrotor benchmark")]
@@ -114,6 +115,93 @@ enum Command {
         /// at every step; default: the scenario file's `estimator`, else none.
         #[arg(long, value_enum)]
         estimator: Option<EstimatorArg>,
+    },
+    /// Monte Carlo: fly one scenario many times under randomised wind, mass
+    /// and inertia error, initial offset (and with --sensor-noise, noise on
+    /// the physics plant's measurements) on all cores; prints the success
+    /// rate and the percentiles of the errors and solve times, writes the
+    /// runs (CSV), the summary (JSON) and their distributions (PNG).
+    Sweep {
+        /// A built-in scenario or a scenario file (.toml), as for `track`.
+        scenario: String,
+        /// Number of runs.
+        #[arg(long, default_value_t = 32)]
+        runs: usize,
+        /// Seed: the same seed draws the same runs, whatever the threads.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// SQP or RTI (default: the scenario file's `solver`, else rti).
+        #[arg(long, value_enum)]
+        solver: Option<SolverKind>,
+        /// Plant (default: the scenario file's `plant`, else rk4).
+        #[arg(long, value_enum)]
+        plant: Option<PlantArg>,
+        /// Disturbance estimator (default: the scenario file's, else none).
+        #[arg(long, value_enum)]
+        estimator: Option<EstimatorArg>,
+        /// Worker threads (default: the available cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Largest wind force (m g), from a uniform horizontal direction.
+        #[arg(long, default_value_t = 0.5)]
+        wind_max: f64,
+        /// Relative mass error of the plant (uniform in [1 - e, 1 + e]).
+        #[arg(long, default_value_t = 0.2)]
+        mass_error: f64,
+        /// Relative error of each principal inertia of the plant.
+        #[arg(long, default_value_t = 0.3)]
+        inertia_error: f64,
+        /// Radius of the initial position offset (m).
+        #[arg(long, default_value_t = 0.1)]
+        initial_offset: f64,
+        /// Physics plant only: measurement noise with standard deviations
+        /// 1 mm, 1 cm/s, 1 mrad and 10 mrad/s.
+        #[arg(long)]
+        sensor_noise: bool,
+        /// Output folder (default out/sweep-<scenario>-<solver>-<plant>/, or
+        /// the next free one).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Write the sweep summary as JSON here too.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Skip the PNG plots.
+        #[arg(long)]
+        no_plots: bool,
+        /// Replace the files of an earlier sweep in a non-empty --out folder.
+        #[arg(long)]
+        force: bool,
+    },
+    /// Fly the line under a constant wind along x at each fraction of the
+    /// weight, with and without the disturbance estimator, beside the acados
+    /// anchor; prints the table and plots max and final error against the wind.
+    WindSweep {
+        /// SQP or RTI.
+        #[arg(long, value_enum, default_value_t = SolverKind::Rti)]
+        solver: SolverKind,
+        /// Plant.
+        #[arg(long, value_enum, default_value_t = PlantArg::Rk4)]
+        plant: PlantArg,
+        /// Wind forces in m g (comma-separated; default: the spec's recorded
+        /// and extended fractions).
+        #[arg(long, value_delimiter = ',')]
+        fractions: Vec<f64>,
+        /// Worker threads (default: the available cores).
+        #[arg(long)]
+        threads: Option<usize>,
+        /// Output folder (default out/wind-sweep-<solver>-<plant>/, or the
+        /// next free one).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Write the sweep (every run's summary) as JSON here too.
+        #[arg(long)]
+        json: Option<PathBuf>,
+        /// Skip the PNG plot.
+        #[arg(long)]
+        no_plots: bool,
+        /// Replace the files of an earlier sweep in a non-empty --out folder.
+        #[arg(long)]
+        force: bool,
     },
     /// Fly every built-in scenario with both solvers and print one summary
     /// table (Markdown).
@@ -370,6 +458,51 @@ fn run(cli: Cli) -> Result<(), String> {
             }
             Ok(())
         }
+        Command::Sweep {
+            scenario,
+            runs,
+            seed,
+            solver,
+            plant,
+            estimator,
+            threads,
+            wind_max,
+            mass_error,
+            inertia_error,
+            initial_offset,
+            sensor_noise,
+            out,
+            json,
+            no_plots,
+            force,
+        } => {
+            let ranges = Randomisation {
+                wind_max,
+                mass_error,
+                inertia_error,
+                initial_offset,
+                sensor_noise: sensor_noise.then_some(SWEEP_SENSOR_NOISE),
+            };
+            ranges.validate()?;
+            let request = SweepRequest {
+                runs,
+                seed,
+                solver,
+                plant: plant.map(PlantArg::kind),
+                estimator: estimator.map(EstimatorArg::kind),
+                threads,
+                output: Output { out, json, plots: !no_plots, force },
+            };
+            monte_carlo_sweep(&spec, &scenario, &ranges, request)
+        }
+        Command::WindSweep { solver, plant, fractions, threads, out, json, no_plots, force } => wind_sweep_command(
+            &spec,
+            solver.mode(),
+            plant.kind(),
+            &fractions,
+            threads,
+            Output { out, json, plots: !no_plots, force },
+        ),
         Command::Bench { json, only, solvers, plants, out, no_plots, force, qp } => {
             let plants: Vec<PlantKind> = if plants.is_empty() {
                 vec![PlantKind::Rk4, PlantKind::Physics]
@@ -733,5 +866,153 @@ fn solve(spec: &BenchmarkSpec, path: &Path, options: SolveOptions, out: Option<&
             output.status, output.kkt_residual
         );
     }
+    Ok(())
+}
+
+/// Sensor noise of `kestrel sweep --sensor-noise`: standard deviations of
+/// position (m), velocity (m/s), attitude (rad) and rates (rad/s).
+const SWEEP_SENSOR_NOISE: [f64; 4] = [1e-3, 1e-2, 1e-3, 1e-2];
+
+/// Where a sweep writes.
+struct Output {
+    out: Option<PathBuf>,
+    json: Option<PathBuf>,
+    plots: bool,
+    force: bool,
+}
+
+impl Output {
+    /// The sweep's folder (made, and checked as for `track`) and its JSON
+    /// file's place, before anything is flown.
+    fn prepare(&self, default_name: &str) -> Result<PathBuf, String> {
+        if let Some(file) = &self.json {
+            check_output_file(file)?;
+        }
+        let dir = match &self.out {
+            Some(d) => d.clone(),
+            None if self.force => Path::new("out").join(default_name),
+            None => fresh_dir(&Path::new("out").join(default_name)),
+        };
+        prepare_output_dir(&dir, self.force)?;
+        Ok(dir)
+    }
+}
+
+/// What `kestrel sweep` flies, besides the scenario and the ranges.
+struct SweepRequest {
+    runs: usize,
+    seed: u64,
+    solver: Option<SolverKind>,
+    plant: Option<PlantKind>,
+    estimator: Option<EstimatorKind>,
+    threads: Option<usize>,
+    output: Output,
+}
+
+fn sweep_bar(len: usize, prefix: String) -> Result<ProgressBar, String> {
+    let bar = ProgressBar::new(len as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{prefix:>24} [{bar:30}] {pos}/{len} runs {elapsed_precise} eta {eta}")
+            .map_err(|e| e.to_string())?
+            .progress_chars("=> "),
+    );
+    bar.set_prefix(prefix);
+    Ok(bar)
+}
+
+fn threads_of(threads: Option<usize>) -> Result<usize, String> {
+    match threads {
+        Some(0) => Err("--threads must be at least 1".into()),
+        Some(t) => Ok(t),
+        None => Ok(sweep::default_threads()),
+    }
+}
+
+fn monte_carlo_sweep(
+    spec: &BenchmarkSpec,
+    scenario_name: &str,
+    ranges: &Randomisation,
+    request: SweepRequest,
+) -> Result<(), String> {
+    if request.runs == 0 {
+        return Err("--runs must be at least 1".into());
+    }
+    let threads = threads_of(request.threads)?;
+    let (spec, scenarios, file_solver) = scenario::resolve(spec, scenario_name, None).map_err(|e| e.to_string())?;
+    let [base] = scenarios.as_slice() else {
+        return Err(format!(
+            "{scenario_name} is {} runs (one per wind fraction); a sweep draws its own wind: sweep `line` or a scenario file",
+            scenarios.len()
+        ));
+    };
+    let flight = FlightSettings {
+        mode: request.solver.map(SolverKind::mode).or(file_solver).unwrap_or(SolverMode::Rti),
+        plant: request.plant.unwrap_or(base.plant),
+        estimator: request.estimator.or(base.estimator).unwrap_or_default(),
+    };
+    ClosedLoopConfig::from_spec(&spec, flight.mode)
+        .control_steps(base.duration)
+        .map_err(|e| format!("{}: {e}", base.name))?;
+    let label = format!("{} {} {}", base.name, flight.mode, flight.plant.name());
+    let dir = request.output.prepare(&format!("sweep-{}", label.replace(' ', "-")))?;
+    let bar = sweep_bar(request.runs, label.clone())?;
+    let start = std::time::Instant::now();
+    let plan = MonteCarloPlan { randomisation: ranges.clone(), runs: request.runs, seed: request.seed };
+    let runs = sweep::monte_carlo(&spec, base, &flight, &plan, threads, || bar.inc(1));
+    let wall_s = start.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    let header = MonteCarloHeader { scenario: base.name.clone(), flight, plan };
+    let summary = MonteCarloSummary::of(&runs, header, wall_s, threads);
+    println!("{}", summary.markdown());
+    let csv = dir.join("runs.csv");
+    report::write_whole(&csv, |w| sweep::write_runs_csv(&runs, w))
+        .map_err(|e| format!("cannot write {}: {e}", csv.display()))?;
+    let json = serde_json::to_string_pretty(&summary).map_err(|e| e.to_string())?;
+    write_text(&dir.join("summary.json"), &json)?;
+    let mut written = 2;
+    if request.output.plots {
+        written += sweep::plot::write_monte_carlo(&runs, &label, &dir)?.len();
+    }
+    if let Some(file) = &request.output.json {
+        write_text(file, &json)?;
+    }
+    eprintln!("kestrel sweep: {label}: wrote {written} files into {}", dir.display());
+    Ok(())
+}
+
+fn wind_sweep_command(
+    spec: &BenchmarkSpec,
+    mode: SolverMode,
+    plant: PlantKind,
+    fractions: &[f64],
+    threads: Option<usize>,
+    output: Output,
+) -> Result<(), String> {
+    let threads = threads_of(threads)?;
+    let wind = spec.wind().ok_or("the spec has no line_with_wind trajectory to sweep")?;
+    let fractions = if fractions.is_empty() { wind.sweep() } else { fractions.to_vec() };
+    let mut winds = Vec::with_capacity(fractions.len());
+    for f in fractions {
+        winds.extend(Scenario::builtin(spec, "wind", Some(f)).map_err(|e| e.to_string())?);
+    }
+    let label = format!("{mode} {}", plant.name());
+    let dir = output.prepare(&format!("wind-sweep-{mode}-{}", plant.name()))?;
+    let bar = sweep_bar(2 * winds.len(), format!("wind sweep {label}"))?;
+    let points = sweep::wind_sweep(spec, &winds, mode, plant, threads, || bar.inc(1));
+    bar.finish_and_clear();
+    let table = sweep::wind_table(&points);
+    println!("Constant wind along x on the line, {label}; lost = error above the loss threshold or flipped\n\n{table}");
+    let json = serde_json::to_string_pretty(&points).map_err(|e| e.to_string())?;
+    write_text(&dir.join("wind_sweep.json"), &json)?;
+    write_text(&dir.join("wind_sweep.md"), &table)?;
+    let mut written = 2;
+    if output.plots {
+        sweep::plot::write_wind_sweep(&points, &label, &dir)?;
+        written += 1;
+    }
+    if let Some(file) = &output.json {
+        write_text(file, &json)?;
+    }
+    eprintln!("kestrel wind-sweep: {label}: wrote {written} files into {}", dir.display());
     Ok(())
 }

@@ -661,7 +661,8 @@ pub const ANCHOR_JSON: &str = include_str!("../data/benchmark/acados_anchor_rmse
 /// plant: a third of the paper's (17.6, 17.6, 12.5) and (73.2, 68, 34) mm.
 pub const PHYSICS_RMSE_BOUND_MM: [(&str, [f64; 3]); 2] = [("line", [5.9, 5.9, 4.2]), ("circle", [24.0, 23.0, 11.0])];
 
-fn anchor_mode(mode: SolverMode) -> &'static str {
+/// The anchor's name of a solver mode (`SQP`, `SQP_RTI`).
+pub(crate) fn anchor_mode(mode: SolverMode) -> &'static str {
     match mode {
         SolverMode::Sqp => "SQP",
         SolverMode::Rti => "SQP_RTI",

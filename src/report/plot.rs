@@ -19,13 +19,13 @@ use crate::sim::closed_loop::{RunLog, SolverMode};
 
 /// DejaVu Sans 2.37 (Debian `fonts-dejavu-core`; licence in `assets/fonts/`).
 static FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
-const FAMILY: &str = "sans-serif";
+pub(crate) const FAMILY: &str = "sans-serif";
 
-type PlotResult<T = ()> = Result<T, Box<dyn Error>>;
+pub(crate) type PlotResult<T = ()> = Result<T, Box<dyn Error>>;
 /// The whole picture of one PNG.
-type Root<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+pub(crate) type Root<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
 
-fn register_font() -> PlotResult {
+pub(crate) fn register_font() -> PlotResult {
     static ONCE: Once = Once::new();
     let mut result = Ok(());
     ONCE.call_once(|| {
@@ -35,10 +35,10 @@ fn register_font() -> PlotResult {
     result
 }
 
-const ACTUAL: RGBColor = RGBColor(31, 119, 180);
-const REFERENCE: RGBColor = RGBColor(214, 39, 40);
-const EXTRA: RGBColor = RGBColor(44, 160, 44);
-const EXTRA2: RGBColor = RGBColor(148, 103, 189);
+pub(crate) const ACTUAL: RGBColor = RGBColor(31, 119, 180);
+pub(crate) const REFERENCE: RGBColor = RGBColor(214, 39, 40);
+pub(crate) const EXTRA: RGBColor = RGBColor(44, 160, 44);
+pub(crate) const EXTRA2: RGBColor = RGBColor(148, 103, 189);
 const SIZE_TIME: (u32, u32) = (1100, 900);
 
 /// Writes every plot of `log` into `dir` and returns the files.
@@ -190,7 +190,7 @@ fn write_all_inner(log: &RunLog, dir: &Path) -> PlotResult<Vec<PathBuf>> {
 /// Draws a `size` PNG with `draw` and puts it at `path` whole or not at all
 /// ([`crate::report::replace_whole`]): a reader never sees half a plot, and
 /// a failed one leaves no file behind.
-fn png(path: &Path, size: (u32, u32), draw: impl FnOnce(&Root<'_>) -> PlotResult) -> PlotResult {
+pub(crate) fn png(path: &Path, size: (u32, u32), draw: impl FnOnce(&Root<'_>) -> PlotResult) -> PlotResult {
     // Hidden, this process's own, and still `.png`: the backend picks the
     // encoder by the extension.
     let mut name = std::ffi::OsString::from(".");
@@ -212,14 +212,14 @@ struct Panel {
     series: Vec<(&'static str, RGBColor, Vec<f64>)>,
 }
 
-fn padded(lo: f64, hi: f64) -> Range<f64> {
+pub(crate) fn padded(lo: f64, hi: f64) -> Range<f64> {
     let (lo, hi) = if lo.is_finite() && hi.is_finite() { (lo, hi) } else { (-1.0, 1.0) };
     let span = hi - lo;
     let pad = if span < 1e-9 { 0.5 * lo.abs().max(hi.abs()).max(1e-3) } else { 0.06 * span };
     (lo - pad)..(hi + pad)
 }
 
-fn range_of<'a>(values: impl Iterator<Item = &'a f64>) -> (f64, f64) {
+pub(crate) fn range_of<'a>(values: impl Iterator<Item = &'a f64>) -> (f64, f64) {
     values.filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| (lo.min(v), hi.max(v)))
 }
 
@@ -433,7 +433,7 @@ pub fn euler_deg(q: [f64; 4]) -> [f64; 3] {
 }
 
 /// A tick label with adaptive precision and no "-0.0".
-fn tick_label(v: f64) -> String {
+pub(crate) fn tick_label(v: f64) -> String {
     // Ticks computed as sums of steps land at ±1e-17 instead of 0.
     let v = if v.abs() < 1e-9 { 0.0 } else { v };
     let digits = if v == 0.0 || v.abs() >= 10.0 {

@@ -1,0 +1,120 @@
+//! The sweeps: the Monte Carlo sweep is deterministic for a seed whatever
+//! the threads, the wind sweep shows the estimator removing the wind's
+//! offset, and both commands write what they say and refuse bad input.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+use kestrel_app::sim::{EstimatorKind, PlantKind, Scenario, SolverMode};
+use kestrel_app::spec::BenchmarkSpec;
+use kestrel_app::sweep::{self, FlightSettings, MonteCarloPlan, Randomisation};
+
+fn kestrel(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_kestrel")).args(args).output().expect("the kestrel binary runs")
+}
+
+fn scratch(test: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("kestrel-sweep-{}-{test}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+#[test]
+fn a_monte_carlo_sweep_depends_on_its_seed_not_on_its_threads() {
+    let spec = BenchmarkSpec::builtin();
+    let line = Scenario::builtin(&spec, "line", None).unwrap().remove(0);
+    let flight = FlightSettings { mode: SolverMode::Rti, plant: PlantKind::Rk4, estimator: EstimatorKind::None };
+    let fly = |threads: usize, seed: u64| {
+        let plan = MonteCarloPlan { randomisation: Randomisation::default(), runs: 4, seed };
+        sweep::monte_carlo(&spec, &line, &flight, &plan, threads, || {})
+    };
+    let (one, two) = (fly(1, 5), fly(2, 5));
+    for (a, b) in one.iter().zip(&two) {
+        assert_eq!(a.draw, b.draw);
+        let (a, b) = (a.outcome.as_ref().unwrap(), b.outcome.as_ref().unwrap());
+        assert_eq!((a.rmse_norm_m, a.max_error_m, a.final_error_m), (b.rmse_norm_m, b.max_error_m, b.final_error_m));
+    }
+    // The runs differ from each other and from another seed's.
+    let other = fly(2, 6);
+    let rmse = |runs: &[sweep::MonteCarloRun]| -> Vec<f64> {
+        runs.iter().map(|r| r.outcome.as_ref().unwrap().rmse_norm_m).collect()
+    };
+    assert_ne!(rmse(&one), rmse(&other));
+    assert!(rmse(&one).windows(2).all(|w| w[0] != w[1]));
+    // The drawn wind and model error move the vehicle off the line, but not
+    // far: a 0.5 m g wind leaves at most ~0.2 m of offset.
+    for run in &one {
+        let s = run.outcome.as_ref().unwrap();
+        assert!(run.succeeded(), "run {}: {s:?}", run.draw.index);
+        assert!(
+            s.final_error_m > 1e-4 && s.final_error_m < 0.25,
+            "run {}: final error {}",
+            run.draw.index,
+            s.final_error_m
+        );
+    }
+}
+
+/// The line under a constant wind along x (RTI, the model as plant): with
+/// the estimator the offset is gone at every fraction up to 1.5 m g, the
+/// transient at 0.3 m g stays within 3 cm, and 1.9 m g is not lost; without
+/// it the errors are the acados anchor's.
+#[test]
+fn the_wind_sweep_shows_the_estimator_removing_the_offset() {
+    let spec = BenchmarkSpec::builtin();
+    let fractions = [0.05, 0.1, 0.2, 0.3, 0.5, 1.0, 1.5, 1.9];
+    let winds: Vec<Scenario> =
+        fractions.iter().flat_map(|&f| Scenario::builtin(&spec, "wind", Some(f)).unwrap()).collect();
+    let points = sweep::wind_sweep(&spec, &winds, SolverMode::Rti, PlantKind::Rk4, 2, || {});
+    println!("{}", sweep::wind_table(&points));
+    for p in &points {
+        let (nominal, ekf) = (p.nominal.as_ref().unwrap(), p.estimated.as_ref().unwrap());
+        assert!(!ekf.lost && !ekf.flipped, "{} m g with the estimator: {ekf:?}", p.fraction);
+        if p.fraction <= 1.5 {
+            assert!(ekf.final_error_m <= 5e-3, "{} m g: final error {} m", p.fraction, ekf.final_error_m);
+        }
+        if let Some((max, last)) = p.acados {
+            assert!((nominal.max_error_m - max).abs() <= 1e-3 && (nominal.final_error_m - last).abs() <= 1e-3);
+        }
+    }
+    let at = |f: f64| points.iter().find(|p| p.fraction == f).unwrap();
+    assert!(at(0.3).estimated.as_ref().unwrap().max_error_m <= 0.03);
+    assert!(at(1.9).nominal.as_ref().unwrap().lost, "without the estimator 1.9 m g is lost");
+}
+
+#[test]
+fn the_sweep_commands_write_their_files_and_refuse_bad_input() {
+    let dir = scratch("files");
+    let out = dir.join("mc");
+    let run = kestrel(&["sweep", "line", "--runs", "3", "--seed", "2", "--no-plots", "--out", out.to_str().unwrap()]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(stdout.contains("Success") && stdout.contains("| position error RMSE (mm) |"), "{stdout}");
+    let csv = std::fs::read_to_string(out.join("runs.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 4, "a header and one row per run:\n{csv}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["runs"], 3);
+    assert_eq!(summary["seed"], 2);
+
+    let wind = dir.join("wind");
+    let run = kestrel(&["wind-sweep", "--fractions", "0.3", "--out", wind.to_str().unwrap()]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    for file in ["wind_sweep.json", "wind_sweep.md", "wind_sweep.png"] {
+        assert!(wind.join(file).is_file(), "{file} missing");
+    }
+    assert!(String::from_utf8_lossy(&run.stdout).contains("| 0.30 |"));
+
+    for (args, wanted) in [
+        (vec!["sweep", "line", "--runs", "0"], "--runs"),
+        (vec!["sweep", "line", "--mass-error", "1.5"], "mass_error"),
+        (vec!["sweep", "line", "--threads", "0"], "--threads"),
+        (vec!["sweep", "wind"], "draws its own wind"),
+        (vec!["sweep", "nowhere"], "nowhere"),
+    ] {
+        let run = kestrel(&args);
+        let stderr = String::from_utf8_lossy(&run.stderr);
+        assert!(!run.status.success() && stderr.contains(wanted), "{args:?}: {stderr}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
