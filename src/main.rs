@@ -158,6 +158,9 @@ enum Command {
         /// 1 mm, 1 cm/s, 1 mrad and 10 mrad/s.
         #[arg(long)]
         sensor_noise: bool,
+        /// Physics plant only: first-order motor lag with this time constant (s).
+        #[arg(long)]
+        motor_time_constant: Option<f64>,
         /// Output folder (default out/sweep-<scenario>-<solver>-<plant>/, or
         /// the next free one).
         #[arg(long)]
@@ -471,6 +474,7 @@ fn run(cli: Cli) -> Result<(), String> {
             inertia_error,
             initial_offset,
             sensor_noise,
+            motor_time_constant,
             out,
             json,
             no_plots,
@@ -491,6 +495,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 plant: plant.map(PlantArg::kind),
                 estimator: estimator.map(EstimatorArg::kind),
                 threads,
+                motor_time_constant,
                 output: Output { out, json, plots: !no_plots, force },
             };
             monte_carlo_sweep(&spec, &scenario, &ranges, request)
@@ -906,6 +911,7 @@ struct SweepRequest {
     plant: Option<PlantKind>,
     estimator: Option<EstimatorKind>,
     threads: Option<usize>,
+    motor_time_constant: Option<f64>,
     output: Output,
 }
 
@@ -945,11 +951,12 @@ fn monte_carlo_sweep(
             scenarios.len()
         ));
     };
-    let flight = FlightSettings {
-        mode: request.solver.map(SolverKind::mode).or(file_solver).unwrap_or(SolverMode::Rti),
-        plant: request.plant.unwrap_or(base.plant),
-        estimator: request.estimator.or(base.estimator).unwrap_or_default(),
-    };
+    let mut flight = FlightSettings::new(
+        request.solver.map(SolverKind::mode).or(file_solver).unwrap_or(SolverMode::Rti),
+        request.plant.unwrap_or(base.plant),
+        request.estimator.or(base.estimator).unwrap_or_default(),
+    );
+    flight.physics.motor_time_constant = request.motor_time_constant;
     ClosedLoopConfig::from_spec(&spec, flight.mode)
         .control_steps(base.duration)
         .map_err(|e| format!("{}: {e}", base.name))?;

@@ -23,7 +23,7 @@ fn scratch(test: &str) -> PathBuf {
 fn a_monte_carlo_sweep_depends_on_its_seed_not_on_its_threads() {
     let spec = BenchmarkSpec::builtin();
     let line = Scenario::builtin(&spec, "line", None).unwrap().remove(0);
-    let flight = FlightSettings { mode: SolverMode::Rti, plant: PlantKind::Rk4, estimator: EstimatorKind::None };
+    let flight = FlightSettings::new(SolverMode::Rti, PlantKind::Rk4, EstimatorKind::None);
     let fly = |threads: usize, seed: u64| {
         let plan = MonteCarloPlan { randomisation: Randomisation::default(), runs: 4, seed };
         sweep::monte_carlo(&spec, &line, &flight, &plan, threads, || {})

@@ -16,7 +16,8 @@
 //! - an initial position offset, uniform in a horizontal disc of radius
 //!   `initial_offset`, plus up to `initial_offset` upwards (the physics plant
 //!   cannot start below the ground);
-//! - with the physics plant, optional sensor noise with its own seed.
+//! - with the physics plant, optional sensor noise with its own seed (the
+//!   physics plant's sensor noise applies only to the physics plant).
 
 pub mod plot;
 
@@ -150,6 +151,17 @@ pub struct FlightSettings {
     pub plant: PlantKind,
     /// The disturbance estimator.
     pub estimator: EstimatorKind,
+    /// The physics plant's effects (motor lag, sensor noise; its noise seed
+    /// is a draw's when there is one).
+    pub physics: PhysicsSettings,
+}
+
+impl FlightSettings {
+    /// `mode` on `plant` with `estimator` and an ideal physics plant.
+    #[must_use]
+    pub fn new(mode: SolverMode, plant: PlantKind, estimator: EstimatorKind) -> Self {
+        Self { mode, plant, estimator, physics: PhysicsSettings::default() }
+    }
 }
 
 /// Flies `scenario` once with `draw` applied (no draw: as it is) and
@@ -163,7 +175,6 @@ pub fn fly_one(
     scenario: &Scenario,
     flight: &FlightSettings,
     draw: Option<&Draw>,
-    sensor_noise: Option<[f64; 4]>,
 ) -> Result<Summary, String> {
     let config = ClosedLoopConfig { estimator: flight.estimator, ..ClosedLoopConfig::from_spec(spec, flight.mode) };
     let ocp = config.ocp.build().map_err(|e| e.to_string())?;
@@ -196,7 +207,7 @@ pub fn fly_one(
         }
         PlantKind::Physics => {
             let mut vehicle = spec.vehicle.clone();
-            let mut settings = PhysicsSettings { sensor_noise, ..PhysicsSettings::default() };
+            let mut settings = flight.physics.clone();
             if let Some(d) = draw {
                 // Same rotors, different body: the absolute thrust limit stays.
                 vehicle.thrust_to_weight /= d.mass_factor;
@@ -293,13 +304,16 @@ pub fn monte_carlo(
     done: impl Fn() + Sync,
 ) -> Vec<MonteCarloRun> {
     let ranges = &plan.randomisation;
-    let noise = if flight.plant == PlantKind::Physics { ranges.sensor_noise } else { None };
+    let mut flight = flight.clone();
+    if ranges.sensor_noise.is_some() {
+        flight.physics.sensor_noise = ranges.sensor_noise;
+    }
     parallel_map(
         plan.runs,
         threads,
         |i| {
             let draw = Draw::new(plan.seed, i, ranges);
-            let outcome = fly_one(spec, scenario, flight, Some(&draw), noise);
+            let outcome = fly_one(spec, scenario, &flight, Some(&draw));
             MonteCarloRun { draw, outcome }
         },
         done,
@@ -528,8 +542,8 @@ pub fn wind_sweep(
         winds.len() * 2,
         threads,
         |j| {
-            let flight = FlightSettings { mode, plant, estimator: estimators[j % 2] };
-            fly_one(spec, &winds[j / 2], &flight, None, None)
+            let flight = FlightSettings::new(mode, plant, estimators[j % 2]);
+            fly_one(spec, &winds[j / 2], &flight, None)
         },
         done,
     )

@@ -1,0 +1,159 @@
+//! Flight when the world is not the model, with and without the
+//! disturbance estimator (which estimates a force and a torque, not mass or
+//! inertia):
+//! - model error unknown to the controller (payload, inertia) on the line
+//!   and the circle, on the model as plant and on the physics plant (one run
+//!   with motor lag and sensor noise): with the estimator nothing is lost or
+//!   flipped and the final error is within 1 cm;
+//! - gusts on the circle: with the estimator the RMSE is at most half of
+//!   what it is without;
+//! - no disturbance: the estimator leaves the RMSE within 5 %.
+//!
+//! Every table is printed (`-- --nocapture`).
+
+use kestrel_app::report::Summary;
+use kestrel_app::sim::{EstimatorKind, PhysicsSettings, PlantKind, Scenario, SolverMode, scenario};
+use kestrel_app::spec::BenchmarkSpec;
+use kestrel_app::sweep::{Draw, FlightSettings, fly_one};
+
+/// A draw with only the model error: no wind, no offset.
+fn model_error(mass_factor: f64, inertia_factors: [f64; 3]) -> Draw {
+    Draw {
+        index: 0,
+        wind_fraction: 0.0,
+        wind_azimuth_deg: 0.0,
+        mass_factor,
+        inertia_factors,
+        initial_offset_m: [0.0; 3],
+        noise_seed: 1,
+    }
+}
+
+/// The physics plant with a 10 ms motor lag and the sensor noise of
+/// `kestrel sweep --sensor-noise` (1 mm, 1 cm/s, 1 mrad, 10 mrad/s).
+fn lag_and_noise() -> PhysicsSettings {
+    PhysicsSettings {
+        motor_time_constant: Some(0.01),
+        sensor_noise: Some([1e-3, 1e-2, 1e-3, 1e-2]),
+        ..PhysicsSettings::default()
+    }
+}
+
+fn builtin(spec: &BenchmarkSpec, name: &str) -> Scenario {
+    Scenario::builtin(spec, name, None).unwrap().remove(0)
+}
+
+fn flight(mode: SolverMode, plant: PlantKind, estimator: EstimatorKind, physics: &PhysicsSettings) -> FlightSettings {
+    FlightSettings { physics: physics.clone(), ..FlightSettings::new(mode, plant, estimator) }
+}
+
+/// Flies `scenario` without and with the estimator.
+fn off_and_on(
+    spec: &BenchmarkSpec,
+    scenario: &Scenario,
+    (mode, plant, physics): (SolverMode, PlantKind, &PhysicsSettings),
+    draw: Option<&Draw>,
+) -> (Summary, Summary) {
+    let fly = |estimator| fly_one(spec, scenario, &flight(mode, plant, estimator, physics), draw).unwrap();
+    (fly(EstimatorKind::None), fly(EstimatorKind::Ekf))
+}
+
+#[test]
+fn the_estimator_absorbs_mass_and_inertia_error() {
+    let spec = BenchmarkSpec::builtin();
+    let ideal = PhysicsSettings::default();
+    let lagged = lag_and_noise();
+    let cases = [
+        ("payload +30 % mass", model_error(1.3, [1.0; 3])),
+        ("inertia +30 %", model_error(1.0, [1.3; 3])),
+        ("inertia -30 %", model_error(1.0, [0.7; 3])),
+    ];
+    println!("| model error | scenario | plant | max e off / on (m) | final e off / on (m) | lost off / on |");
+    println!("|---|---|---|---|---|---|");
+    let mut failures = Vec::new();
+    for (what, error) in &cases {
+        for name in ["line", "circle"] {
+            let runs = [
+                ("rk4", PlantKind::Rk4, &ideal),
+                ("physics", PlantKind::Physics, &ideal),
+                ("physics, motor lag and noise", PlantKind::Physics, &lagged),
+            ];
+            // One lag-and-noise run per case is enough to show the effects together.
+            let runs = if name == "line" { &runs[..] } else { &runs[..2] };
+            for &(plant_name, plant, physics) in runs {
+                let (off, on) =
+                    off_and_on(&spec, &builtin(&spec, name), (SolverMode::Rti, plant, physics), Some(error));
+                println!(
+                    "| {what} | {name} | {plant_name} | {:.4} / {:.4} | {:.4} / {:.4} | {} / {} |",
+                    off.max_error_m,
+                    on.max_error_m,
+                    off.final_error_m,
+                    on.final_error_m,
+                    off.lost || off.flipped,
+                    on.lost || on.flipped,
+                );
+                if on.lost || on.flipped || on.final_error_m > 0.01 {
+                    failures.push(format!("{what}, {name}, {plant_name}: {on:?}"));
+                }
+            }
+        }
+    }
+    // The payload leaves the nominal controller an offset that the estimator removes.
+    let (off, on) =
+        off_and_on(&spec, &builtin(&spec, "line"), (SolverMode::Rti, PlantKind::Rk4, &ideal), Some(&cases[0].1));
+    assert!(off.final_error_m > 0.02 && on.final_error_m < 1e-3, "{} {}", off.final_error_m, on.final_error_m);
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+#[test]
+fn with_the_estimator_gusts_cost_at_most_half_the_error() {
+    let spec = BenchmarkSpec::builtin();
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
+    let ideal = PhysicsSettings::default();
+    let lagged = lag_and_noise();
+    let runs = [
+        ("rti", SolverMode::Rti, PlantKind::Rk4, &ideal),
+        ("sqp", SolverMode::Sqp, PlantKind::Rk4, &ideal),
+        ("rti, physics with motor lag and noise", SolverMode::Rti, PlantKind::Physics, &lagged),
+    ];
+    println!("| scenario | solver, plant | RMSE off / on (mm) | ratio | max e off / on (m) |");
+    println!("|---|---|---|---:|---|");
+    for file in ["circle_gust.toml", "circle_gust_1.0.toml", "circle_gust_1.5.toml"] {
+        let (spec, scenarios, _) = scenario::resolve(&spec, root.join(file).to_str().unwrap(), None).unwrap();
+        for &(label, mode, plant, physics) in &runs {
+            let (off, on) = off_and_on(&spec, &scenarios[0], (mode, plant, physics), None);
+            let ratio = on.rmse_norm_m / off.rmse_norm_m;
+            println!(
+                "| {file} | {label} | {:.2} / {:.2} | {ratio:.2} | {:.4} / {:.4} |",
+                1e3 * off.rmse_norm_m,
+                1e3 * on.rmse_norm_m,
+                off.max_error_m,
+                on.max_error_m
+            );
+            assert!(!on.lost && !on.flipped, "{file}, {label}: {on:?}");
+            assert!(ratio <= 0.5, "{file}, {label}: RMSE {} with, {} without", on.rmse_norm_m, off.rmse_norm_m);
+        }
+    }
+}
+
+#[test]
+fn without_a_disturbance_the_estimator_changes_little() {
+    let spec = BenchmarkSpec::builtin();
+    let ideal = PhysicsSettings::default();
+    for name in ["line", "circle", "lemniscate"] {
+        for mode in [SolverMode::Rti, SolverMode::Sqp] {
+            let (off, on) = off_and_on(&spec, &builtin(&spec, name), (mode, PlantKind::Rk4, &ideal), None);
+            println!(
+                "{name} {mode}: RMSE {:.4} mm without, {:.4} mm with",
+                1e3 * off.rmse_norm_m,
+                1e3 * on.rmse_norm_m
+            );
+            assert!(
+                on.rmse_norm_m <= 1.05 * off.rmse_norm_m,
+                "{name} {mode}: {} vs {}",
+                on.rmse_norm_m,
+                off.rmse_norm_m
+            );
+        }
+    }
+}
