@@ -35,11 +35,11 @@ __version__ = "0.1.0"
 # Also pinned in pyproject.toml (a test checks that the two agree).
 CASADI_VERSION = "3.8.2"
 
-__all__ = ["CASADI_VERSION", "Model", "Symbols", "__version__", "emit"]
+__all__ = ["CASADI_VERSION", "Model", "Soft", "Symbols", "__version__", "emit"]
 
 try:
     from .emit import emit
-    from .model import Model, Symbols
+    from .model import Model, Soft, Symbols
 except ModuleNotFoundError as _missing:
     if _missing.name != "casadi":
         raise

@@ -13,9 +13,10 @@ Per model, one C file with six CasADi functions, all taking (x, u, p[, h]):
                   through the four stages (input lam after h), for the exact
                   Hessian of the SQP
 
-for a model with path constraints, two more:
+for a model with nonlinear path constraints, two more:
 
     <m>_h_jac     h, dh/dx, dh/du of the rows declared with `Model.constraint`
+                  that are not linear (see `linear_rows`)
     <m>_h_hess    the Hessian of muᵀ h in w (input mu after p)
 
 and per declared cost `c` (see `Model.least_squares`, `Model.general_cost`):
@@ -27,7 +28,8 @@ and per declared cost `c` (see `Model.least_squares`, `Model.general_cost`):
                                              Hessian (in w; in x at the end)
 
 A residual linear in (x, u) has no kernels: the manifest carries its
-constant matrices Vx, Vu (Vx_e), column-major.
+constant matrices Vx, Vu (Vx_e), column-major; so does a linear
+constraint row (its C and D rows).
 
 Per-stage kernels only: the horizon loop stays in the Rust runtime, so the
 generated code does not grow with N. Jacobians are densified: CasADi's dense
@@ -111,8 +113,10 @@ def kernels(model: Model) -> list[ca.Function]:
         FUNCTION_OPTIONS,
     )
     functions = [ode, ode_jac, rk4, rk4_sens, rk4_hess, rk4_psens]
-    if model.constraints:
-        h = ca.vertcat(*(c.expr for c in model.constraints))
+    linear = linear_rows(model)
+    nonlinear = [c for c in model.constraints if c.name not in linear]
+    if nonlinear:
+        h = ca.vertcat(*(c.expr for c in nonlinear))
         h_jac = ca.Function(
             f"{m}_h_jac",
             [x, u, p],
@@ -144,6 +148,24 @@ def linear_map(y: ca.SX, w: ca.SX, everything: ca.SX):
     if ca.depends_on(at_origin, everything) or ca.norm_inf(ca.evalf(at_origin)) != 0:
         return None
     return ca.DM(ca.evalf(ca.densify(jac)))
+
+
+def linear_rows(model: Model) -> dict:
+    """The constraint rows emitted as constant ``C``, ``D`` rows: name -> (c, d).
+
+    A row qualifies when ``h = c x + d u`` exactly (`linear_map`: constant
+    Jacobian, no parameter in it, zero at the origin) and it is not terminal
+    (the terminal stage has no linear rows). The others get kernels.
+    """
+    x, u, p = model.x.vec, model.u.vec, model.p.vec
+    nx = x.shape[0]
+    rows = {}
+    for c in model.constraints:
+        jac = None if c.terminal else linear_map(c.expr, ca.vertcat(x, u), ca.vertcat(x, u, p))
+        if jac is not None:
+            values = [float(v) for v in jac.full().ravel()]
+            rows[c.name] = (values[:nx], values[nx:])
+    return rows
 
 
 def _cost_kernels(model: Model, cost) -> list[ca.Function]:
@@ -215,7 +237,7 @@ def _cost_entry(model: Model, cost) -> dict:
     nx = x.shape[0]
     entry = {"name": cost.name, "kind": cost.kind, "terminal": cost.terminal is not None}
     if cost.kind == "general":
-        return {**entry, "ny": 0, "ny_e": 0, "vx": None, "vu": None, "vx_e": None}
+        return {**entry, "ny": 0, "ny_e": 0, "outputs": [], "outputs_e": [], "vx": None, "vu": None, "vx_e": None}
     jac = linear_map(cost.stage, ca.vertcat(x, u), ca.vertcat(x, u, p))
     jac_e = None if cost.terminal is None else linear_map(cost.terminal, x, ca.vertcat(x, p))
     columns = lambda m: [float(v) for v in m.T.full().ravel()]  # noqa: E731
@@ -223,10 +245,16 @@ def _cost_entry(model: Model, cost) -> dict:
         **entry,
         "ny": cost.stage.shape[0],
         "ny_e": 0 if cost.terminal is None else cost.terminal.shape[0],
+        "outputs": cost.outputs,
+        "outputs_e": cost.outputs_e,
         "vx": None if jac is None else columns(jac[:, :nx]),
         "vu": None if jac is None else columns(jac[:, nx:]),
         "vx_e": None if jac_e is None else columns(jac_e),
     }
+
+
+def _bound_entry(b) -> dict:
+    return {"name": b.name, "lower": b.lower, "upper": b.upper, "soft": b.soft}
 
 
 def _ports(fn: ca.Function, inputs: bool) -> list[dict]:
@@ -268,6 +296,7 @@ def emit(model: Model, out_dir: Path, sources: Sequence[Path] = (), *, model_fil
     manifest, see `source_hash`.
     """
     functions = kernels(model)
+    linear = linear_rows(model)
     target = Path(out_dir) / model.name
     target.mkdir(parents=True, exist_ok=True)
     gen = ca.CodeGenerator(f"{model.name}.c", CODEGEN_OPTIONS)
@@ -277,7 +306,7 @@ def emit(model: Model, out_dir: Path, sources: Sequence[Path] = (), *, model_fil
     gen.generate(str(target) + os.sep)
 
     manifest = {
-        "schema": "kestrel-model/1",
+        "schema": "kestrel-model/2",
         "name": model.name,
         "doc": model.doc,
         "nx": len(model.x),
@@ -289,8 +318,20 @@ def emit(model: Model, out_dir: Path, sources: Sequence[Path] = (), *, model_fil
             {"name": n, "default": v} for n, v in zip(model.p.names, model.parameter_defaults)
         ],
         "constraints": [
-            {"name": c.name, "lower": c.lower, "upper": c.upper, "terminal": c.terminal} for c in model.constraints
+            {
+                "name": c.name,
+                "lower": c.lower,
+                "upper": c.upper,
+                "terminal": c.terminal,
+                "initial": c.initial,
+                "soft": c.soft,
+                "c": linear[c.name][0] if c.name in linear else None,
+                "d": linear[c.name][1] if c.name in linear else None,
+            }
+            for c in model.constraints
         ],
+        "state_bounds": [_bound_entry(b) for b in model.state_bounds],
+        "input_bounds": [_bound_entry(b) for b in model.input_bounds],
         "costs": [_cost_entry(model, c) for c in model.costs],
         "functions": [
             {

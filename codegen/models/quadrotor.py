@@ -14,23 +14,27 @@ body-frame external torque tau_ext are parameters; their defaults are the
 toml's Crazyflie values (f_ext = tau_ext = 0). The disturbances come last,
 so the indices of the vehicle parameters are those of the toml.
 
-One path constraint, the tilt limit of data/benchmark/constrained.toml: the
-world-z component of the body z axis, 1 - 2 (qx^2 + qy^2) >= cos(tilt_max).
-The nominal OCP does not use it; the constrained one makes it soft.
+The constraints of data/benchmark/constrained.toml, with its numbers as
+defaults: the four rotor rows 0 <= (M^-1 u)_i <= F_max (hard; linear in u,
+so emitted as constant D rows), the tilt limit 1 - 2 (qx^2 + qy^2) >=
+cos(tilt_max) (the world-z component of the body z axis; soft) and the floor
+pz >= z_min (soft). The nominal OCP uses none of them.
 """
 
 import math
 import tomllib
 from pathlib import Path
 
-from kestrel_codegen import Model
+from kestrel_codegen import Model, Soft
 
 SPEC = Path(__file__).resolve().parents[2] / "data" / "benchmark" / "quadrotor.toml"
 CONSTRAINED = SPEC.with_name("constrained.toml")
 SOURCES = [SPEC, CONSTRAINED]
 
 _vehicle = tomllib.loads(SPEC.read_text())["vehicle"]
-_tilt_max = math.radians(tomllib.loads(CONSTRAINED.read_text())["tilt"]["tilt_max_deg"])
+_constrained = tomllib.loads(CONSTRAINED.read_text())
+_tilt, _floor = _constrained["tilt"], _constrained["floor"]
+_tilt_max = math.radians(_tilt["tilt_max_deg"])
 
 MODEL = Model(
     "quadrotor",
@@ -80,9 +84,37 @@ def _f(x, u, p):
     return [x.vx, x.vy, x.vz, *acc, *qdot, *wdot]
 
 
-@MODEL.constraint("tilt", lower=math.cos(_tilt_max), terminal=True)
-def _tilt(x, u, p):
+# The rotor thrusts F = M^-1 u of the toml's mixer, in the closed form (and
+# the operation order) of src/spec.rs's inverse_mixer. The mixer is made of
+# vehicle constants, not model parameters, so the rows are constant D rows
+# (no kernel); F_max is a bound, a number the runtime can change.
+_a = 1.0 / (2.0 * _vehicle["arm"])
+_b = 1.0 / (4.0 * (_vehicle["km"] / _vehicle["kf"]))
+_f_max = _vehicle["thrust_to_weight"] * _vehicle["mass"] * _vehicle["gravity"] / 4.0
+_inverse_mixer = [
+    (0.25, 0.0, -_a, _b),
+    (0.25, _a, 0.0, -_b),
+    (0.25, 0.0, _a, _b),
+    (0.25, -_a, 0.0, -_b),
+]
+for _i, _row in enumerate(_inverse_mixer):
+    # Hard, on the stages 0..N-1 (the rows depend on u).
+    MODEL.constraint(f"rotor{_i + 1}", lower=0.0, upper=_f_max)(
+        lambda x, u, p, row=_row: sum(c * u[n] for c, n in zip(row, u.names) if c != 0.0)
+    )
+
+
+@MODEL.constraint(
+    "tilt",
+    lower=math.cos(_tilt_max),
+    terminal=True,
+    soft=Soft(l1=_tilt["soft_l1"], l2=_tilt["soft_l2"]),
+)
+def _tilt_row(x, u, p):
     return 1 - 2 * (x.qx * x.qx + x.qy * x.qy)
+
+
+MODEL.state_bound("pz", lower=_floor["z_min"], soft=Soft(l1=_floor["soft_l1"], l2=_floor["soft_l2"]))
 
 
 # The benchmark's cost: y = [x; u] at every stage, y_e = [r; q] at the end
