@@ -297,6 +297,9 @@ struct SoftLimit {
     soft_l2: f64,
 }
 
+/// The declared rotor rows of the quadrotor model, `(M^-1 u)_i`.
+pub const ROTOR_ROWS: [&str; 4] = ["rotor1", "rotor2", "rotor3", "rotor4"];
+
 /// How close to its bound a row counts as active in [`PlanActivity`].
 pub const ACTIVE_TOLERANCE: f64 = 1e-6;
 
@@ -377,32 +380,41 @@ impl ConstrainedOcpConfig {
         })
     }
 
-    /// The constrained OCP: the nominal cost, no input box, the four rotor
-    /// rows (general rows 0..4, hard), the floor (state bound on `pz`,
-    /// soft) and the tilt row (general row 4 and terminal row 0, soft).
+    /// The constrained OCP as the model file declares it
+    /// (`codegen/models/quadrotor.py`: the rotor rows `rotor1..4`, hard
+    /// linear rows on stages 0..N-1; the soft `tilt` row on 1..N; the soft
+    /// floor on `pz`, 1..N), with the declared tracking cost, no input box,
+    /// and this configuration's numbers set by name: the weights, `F_max`,
+    /// the tilt and floor limits and their penalties.
     ///
     /// # Errors
-    /// An [`OcpError`] if the numbers are invalid.
+    /// An [`OcpError`] if the numbers are invalid, or if the model's rotor
+    /// rows were generated for another mixer than this configuration's.
     pub fn build(&self) -> Result<quadrotor::Ocp, OcpError> {
-        use kestrel::ocp::{SoftRow, SoftRows};
         let base = &self.base;
-        let (n, nx) = (base.horizon, quadrotor::NX);
-        let ocp = quadrotor::Ocp::new(n, base.step, &base.params, vec![quadrotor::state::PZ], 4)?;
-        let soft = SoftRows { state: vec![0], general: vec![4], general_e: vec![0], ..SoftRows::default() };
-        let mut ocp = base.with_cost(ocp)?.with_constraints(Quadrotor::CONSTRAINTS)?.with_soft_rows(soft)?;
-        let d: Vec<f64> = self.inverse_mixer.as_slice().to_vec();
-        ocp.set_general_constraints(&vec![0.0; 4 * nx], &d)?;
-        for k in 0..n {
-            ocp.set_general_bounds(k, &[0.0; 4], &[self.f_max; 4])?;
+        let tracking = Quadrotor::COSTS.iter().find(|c| c.name == "tracking").ok_or_else(|| OcpError::Invalid {
+            field: "cost",
+            reason: "the quadrotor model declares no `tracking` cost".into(),
+        })?;
+        let mut ocp = quadrotor::Ocp::from_declaration(base.horizon, base.step, &base.params, &Quadrotor::declaration())?
+            .with_cost(tracking)?;
+        ocp.set_weight_diag(&base.w_diag)?;
+        ocp.set_terminal_weight_diag(&base.w_e_diag)?;
+        for (i, rotor) in ROTOR_ROWS.iter().enumerate() {
+            let declared = Quadrotor::LINEAR_CONSTRAINTS.iter().find(|r| r.name == *rotor);
+            let mixer_row: Vec<f64> = self.inverse_mixer.row(i).iter().copied().collect();
+            if declared.is_none_or(|r| r.d != mixer_row.as_slice() || r.c.iter().any(|&c| c != 0.0)) {
+                return Err(OcpError::Invalid {
+                    field: rotor,
+                    reason: "the model file's rotor row is not this vehicle's inverse mixer; regenerate the model".into(),
+                });
+            }
+            ocp.set_all_bounds(rotor, 0.0, self.f_max)?;
         }
-        let tilt = ocp.constraint_index("tilt")?;
-        for k in 1..=n {
-            ocp.set_state_bounds(k, &[self.z_min], &[f64::INFINITY])?;
-            ocp.set_constraint_bounds(k, tilt, self.tilt_cos, f64::INFINITY)?;
-        }
-        ocp.set_all_soft_penalties(SoftRow::State(0), self.floor_penalty)?;
-        ocp.set_all_soft_penalties(SoftRow::General(4), self.tilt_penalty)?;
-        ocp.set_all_soft_penalties(SoftRow::General(0), self.tilt_penalty)?;
+        ocp.set_all_bounds("tilt", self.tilt_cos, f64::INFINITY)?;
+        ocp.set_all_penalties("tilt", self.tilt_penalty)?;
+        ocp.set_all_bounds("pz", self.z_min, f64::INFINITY)?;
+        ocp.set_all_penalties("pz", self.floor_penalty)?;
         Ok(ocp)
     }
 

@@ -311,12 +311,14 @@ pub fn bindings_for(m: &Manifest, runtime: &str) -> String {
     index_module(&mut out, "state", "states", &m.states.iter().collect::<Vec<_>>());
     index_module(&mut out, "input", "inputs", &m.inputs.iter().collect::<Vec<_>>());
     index_module(&mut out, "param", "parameters", &m.parameters.iter().map(|p| &p.name).collect::<Vec<_>>());
-    if !m.constraints.is_empty() {
+    let kernel_rows: Vec<&manifest::Constraint> = m.constraints.iter().filter(|c| !c.is_linear()).collect();
+    let linear_rows: Vec<&manifest::Constraint> = m.constraints.iter().filter(|c| c.is_linear()).collect();
+    if !kernel_rows.is_empty() {
         index_module(
             &mut out,
             "constraint",
-            "path-constraint rows",
-            &m.constraints.iter().map(|c| &c.name).collect::<Vec<_>>(),
+            "path-constraint rows of the constraint kernel",
+            &kernel_rows.iter().map(|c| &c.name).collect::<Vec<_>>(),
         );
     }
 
@@ -349,22 +351,68 @@ pub fn bindings_for(m: &Manifest, runtime: &str) -> String {
 
     let defaults = m.parameters.iter().map(|p| format!("{:?}", p.default)).collect::<Vec<_>>().join(", ");
     let bound = |b: Option<f64>, none: &str| b.map_or_else(|| none.to_string(), |v| format!("{v:?}"));
-    let rows = m
-        .constraints
+    let soft = |p: Option<&manifest::Penalty>| {
+        p.map_or_else(
+            || "None".to_string(),
+            |p| {
+                format!(
+                    "Some({runtime}::ocp::SoftPenalty {{ l1_lower: {:?}, l1_upper: {:?}, l2_lower: {:?}, l2_upper: {:?} }})",
+                    p.l1_lower, p.l1_upper, p.l2_lower, p.l2_upper
+                )
+            },
+        )
+    };
+    let floats = |v: &[f64]| v.iter().map(|x| format!("{x:?}")).collect::<Vec<_>>().join(", ");
+    let rows = kernel_rows
         .iter()
         .map(|c| {
             format!(
-                "{runtime}::model::ConstraintRow {{ name: {:?}, lower: {}, upper: {}, terminal: {} }}",
+                "{runtime}::model::ConstraintRow {{ name: {:?}, lower: {}, upper: {}, terminal: {}, initial: {}, soft: {} }}",
                 c.name,
                 bound(c.lower, "f64::NEG_INFINITY"),
                 bound(c.upper, "f64::INFINITY"),
-                c.terminal
+                c.terminal,
+                c.initial,
+                soft(c.soft.as_ref()),
             )
         })
         .collect::<Vec<_>>()
-        .join(", ");
-    let constraint_kernel = if m.constraints.is_empty() { "None" } else { "Some(H_JAC)" };
-    let constraint_hessian = if m.constraints.is_empty() { "None" } else { "Some(H_HESS)" };
+        .join(",\n            ");
+    let linear = linear_rows
+        .iter()
+        .map(|c| {
+            format!(
+                "{runtime}::model::LinearRow {{ name: {:?}, lower: {}, upper: {}, initial: {}, soft: {}, c: &[{}], d: &[{}] }}",
+                c.name,
+                bound(c.lower, "f64::NEG_INFINITY"),
+                bound(c.upper, "f64::INFINITY"),
+                c.initial,
+                soft(c.soft.as_ref()),
+                floats(c.c.as_deref().unwrap_or_default()),
+                floats(c.d.as_deref().unwrap_or_default()),
+            )
+        })
+        .collect::<Vec<_>>()
+        .join(",\n            ");
+    let bounds = |list: &[manifest::Bound], names: &[String]| {
+        list.iter()
+            .map(|b| {
+                format!(
+                    "{runtime}::model::BoundRow {{ name: {:?}, index: {}, lower: {}, upper: {}, soft: {} }}",
+                    b.name,
+                    names.iter().position(|n| *n == b.name).unwrap_or_default(),
+                    bound(b.lower, "f64::NEG_INFINITY"),
+                    bound(b.upper, "f64::INFINITY"),
+                    soft(b.soft.as_ref()),
+                )
+            })
+            .collect::<Vec<_>>()
+            .join(",\n            ")
+    };
+    let state_bounds = bounds(&m.state_bounds, &m.states);
+    let input_bounds = bounds(&m.input_bounds, &m.inputs);
+    let constraint_kernel = if kernel_rows.is_empty() { "None" } else { "Some(H_JAC)" };
+    let constraint_hessian = if kernel_rows.is_empty() { "None" } else { "Some(H_HESS)" };
     let costs = m.costs.iter().map(|c| cost_def(m, c, runtime)).collect::<Vec<_>>().join(",\n            ");
     let _ = writeln!(
         out,
@@ -378,7 +426,10 @@ pub fn bindings_for(m: &Manifest, runtime: &str) -> String {
          const SOURCE_SHA256: &'static str = {sha:?};\n        \
          const KERNELS: {runtime}::model::KernelDefs =\n            \
          {runtime}::model::KernelDefs {{ ode: ODE, ode_jac: ODE_JAC, rk4: RK4, rk4_sens: RK4_SENS }};\n        \
-         const CONSTRAINTS: &'static [{runtime}::model::ConstraintRow] = &[{rows}];\n        \
+         const CONSTRAINTS: &'static [{runtime}::model::ConstraintRow] = &[\n            {rows}\n        ];\n        \
+         const LINEAR_CONSTRAINTS: &'static [{runtime}::model::LinearRow] = &[\n            {linear}\n        ];\n        \
+         const STATE_BOUNDS: &'static [{runtime}::model::BoundRow] = &[\n            {state_bounds}\n        ];\n        \
+         const INPUT_BOUNDS: &'static [{runtime}::model::BoundRow] = &[\n            {input_bounds}\n        ];\n        \
          const CONSTRAINT_KERNEL: Option<FunctionDef> = {constraint_kernel};\n        \
          const DYNAMICS_HESSIAN: Option<FunctionDef> = Some(RK4_HESS);\n        \
          const PARAMETER_SENSITIVITY: Option<FunctionDef> = Some(RK4_PSENS);\n        \
@@ -421,12 +472,14 @@ fn cost_def(m: &Manifest, c: &manifest::Cost, runtime: &str) -> String {
     };
     format!(
         "{runtime}::model::CostDef {{ name: {name:?}, kind: {runtime}::model::CostKind::{kind}, terminal: {t}, ny: {ny}, ny_e: {ny_e}, \
-         vx: {vx}, vu: {vu}, vx_e: {vx_e}, stage: {stage}, stage_hessian: {stage_hessian}, terminal_kernel: {terminal}, \
+         outputs: &[{outputs}], outputs_e: &[{outputs_e}], vx: {vx}, vu: {vu}, vx_e: {vx_e}, stage: {stage}, stage_hessian: {stage_hessian}, terminal_kernel: {terminal}, \
          terminal_hessian: {terminal_hessian} }}",
         name = c.name,
         t = c.terminal,
         ny = c.ny,
         ny_e = c.ny_e,
+        outputs = c.outputs.iter().map(|n| format!("{n:?}")).collect::<Vec<_>>().join(", "),
+        outputs_e = c.outputs_e.iter().map(|n| format!("{n:?}")).collect::<Vec<_>>().join(", "),
         vx = matrix(&c.vx),
         vu = matrix(&c.vu),
         vx_e = matrix(&c.vx_e),

@@ -7,7 +7,7 @@
 use serde::Deserialize;
 
 /// The manifest format this crate reads.
-pub const SCHEMA: &str = "kestrel-model/1";
+pub const SCHEMA: &str = "kestrel-model/2";
 /// The C integer type the runtime declares (`CasadiInt = i64`).
 pub const CASADI_INT: &str = "long long int";
 /// The C real type the runtime declares.
@@ -45,9 +45,16 @@ pub struct Manifest {
     pub inputs: Vec<String>,
     /// Parameters with their defaults, in order.
     pub parameters: Vec<Parameter>,
-    /// Path-constraint rows, in order (none for a model without them).
+    /// Path-constraint rows, in declaration order (none for a model
+    /// without them): linear rows (with `c`, `d`) and kernel rows.
     #[serde(default)]
     pub constraints: Vec<Constraint>,
+    /// Bounds on states by name.
+    #[serde(default)]
+    pub state_bounds: Vec<Bound>,
+    /// Bounds on inputs by name.
+    #[serde(default)]
+    pub input_bounds: Vec<Bound>,
     /// Declared costs, in order (none for a model without them).
     #[serde(default)]
     pub costs: Vec<Cost>,
@@ -85,6 +92,50 @@ pub struct Constraint {
     pub upper: Option<f64>,
     /// Whether the row also holds at the terminal state (then independent of u).
     pub terminal: bool,
+    /// Whether the row also holds at stage 0.
+    pub initial: bool,
+    /// Default penalties of a soft row; `None` for a hard row.
+    pub soft: Option<Penalty>,
+    /// `C` (`nx` entries) of a row linear in `(x, u)`, emitted without a kernel.
+    pub c: Option<Vec<f64>>,
+    /// `D` (`nu` entries) of a linear row.
+    pub d: Option<Vec<f64>>,
+}
+
+impl Constraint {
+    /// Whether the row is linear (constant `c`, `d`, no kernel).
+    #[must_use]
+    pub fn is_linear(&self) -> bool {
+        self.c.is_some()
+    }
+}
+
+/// A bound `lower <= v <= upper` on the state or input called `name`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Bound {
+    /// The state's or input's name (also the row's name).
+    pub name: String,
+    /// Default lower bound; `None` for none.
+    pub lower: Option<f64>,
+    /// Default upper bound; `None` for none.
+    pub upper: Option<f64>,
+    /// Default penalties of a soft bound; `None` for a hard one.
+    pub soft: Option<Penalty>,
+}
+
+/// The default price of violating a soft row: L1 and L2 penalties per side.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Penalty {
+    /// L1 penalty of the lower side.
+    pub l1_lower: f64,
+    /// L1 penalty of the upper side.
+    pub l1_upper: f64,
+    /// L2 penalty of the lower side.
+    pub l2_lower: f64,
+    /// L2 penalty of the upper side.
+    pub l2_upper: f64,
 }
 
 /// One declared cost: a least-squares residual or a general cost.
@@ -101,6 +152,10 @@ pub struct Cost {
     pub ny: usize,
     /// Terminal residual size (0 without a terminal residual).
     pub ny_e: usize,
+    /// Names of the stage residual's outputs (`ny` of them).
+    pub outputs: Vec<String>,
+    /// Names of the terminal residual's outputs (`ny_e` of them).
+    pub outputs_e: Vec<String>,
     /// `Vx` (`ny × nx`, column-major) of a residual linear in `(x, u)`.
     pub vx: Option<Vec<f64>>,
     /// `Vu` (`ny × nu`, column-major) of a residual linear in `(x, u)`.
@@ -245,23 +300,11 @@ impl Manifest {
         let (Some(nx_nx), Some(nx_nu)) = (nx.checked_mul(nx), nx.checked_mul(nu)) else {
             return Err(format!("{nx} states and {nu} inputs: the Jacobians have more entries than can be counted"));
         };
-        let nh = self.constraints.len();
+        self.validate_rows()?;
+        let nh = self.constraints.iter().filter(|c| !c.is_linear()).count();
         let (Some(nh_nx), Some(nh_nu)) = (nh.checked_mul(nx), nh.checked_mul(nu)) else {
             return Err(format!("{nh} constraint rows: the Jacobians have more entries than can be counted"));
         };
-        for (i, c) in self.constraints.iter().enumerate() {
-            if !is_identifier(&c.name) {
-                return Err(format!("constraints: `{}` is not a lower-case identifier", c.name));
-            }
-            if self.constraints[..i].iter().any(|d| d.name == c.name) {
-                return Err(format!("constraints: `{}` is listed twice", c.name));
-            }
-            let (lower, upper) = (c.lower.unwrap_or(f64::NEG_INFINITY), c.upper.unwrap_or(f64::INFINITY));
-            if lower.is_nan() || upper.is_nan() || lower > upper || lower == f64::INFINITY || upper == f64::NEG_INFINITY
-            {
-                return Err(format!("constraint `{}` has the bounds {lower}..{upper}", c.name));
-            }
-        }
         let mut expected: Vec<(String, Vec<usize>, Vec<usize>)> = vec![
             ("ode".into(), vec![nx, nu, np], vec![nx]),
             ("ode_jac".into(), vec![nx, nu, np], vec![nx, nx_nx, nx_nu]),
@@ -320,6 +363,64 @@ impl Manifest {
         Ok(())
     }
 
+    /// Checks the declared rows: constraints, state and input bounds share
+    /// one namespace of identifiers; bounds ordered, penalties finite and
+    /// non-negative, linear rows with `nx` + `nu` finite entries.
+    fn validate_rows(&self) -> Result<(), String> {
+        let bounds = self.state_bounds.iter().map(|b| ("state bound", b, &self.states));
+        let bounds = bounds.chain(self.input_bounds.iter().map(|b| ("input bound", b, &self.inputs)));
+        let mut names: Vec<&str> = Vec::new();
+        let rows = self.constraints.iter().map(|c| ("constraint", c.name.as_str(), c.lower, c.upper, c.soft.as_ref()));
+        let rows = rows.chain(bounds.clone().map(|(kind, b, _)| (kind, b.name.as_str(), b.lower, b.upper, b.soft.as_ref())));
+        for (kind, name, lower, upper, soft) in rows {
+            if !is_identifier(name) {
+                return Err(format!("{kind} `{name}`: not a lower-case identifier"));
+            }
+            if names.contains(&name) {
+                return Err(format!("{kind} `{name}`: a row of that name is listed twice"));
+            }
+            names.push(name);
+            let (lo, up) = (lower.unwrap_or(f64::NEG_INFINITY), upper.unwrap_or(f64::INFINITY));
+            if lo.is_nan() || up.is_nan() || lo > up || lo == f64::INFINITY || up == f64::NEG_INFINITY {
+                return Err(format!("{kind} `{name}` has the bounds {lo}..{up}"));
+            }
+            if let Some(p) = soft {
+                let sides = [("l1_lower", p.l1_lower), ("l1_upper", p.l1_upper), ("l2_lower", p.l2_lower), ("l2_upper", p.l2_upper)];
+                if let Some((side, v)) = sides.iter().find(|(_, v)| !v.is_finite() || *v < 0.0) {
+                    return Err(format!("{kind} `{name}`: soft penalty {side} is {v}, expected a finite number >= 0"));
+                }
+            }
+        }
+        for (kind, b, list) in bounds {
+            if !list.contains(&b.name) {
+                return Err(format!("{kind} `{}`: the model has no such {}", b.name, &kind[..5]));
+            }
+            if b.lower.is_none() && b.upper.is_none() {
+                return Err(format!("{kind} `{}` has neither a lower nor an upper bound", b.name));
+            }
+        }
+        for c in &self.constraints {
+            match (&c.c, &c.d) {
+                (None, None) => {}
+                (Some(cx), Some(du)) if cx.len() == self.nx && du.len() == self.nu => {
+                    if cx.iter().chain(du).any(|v| !v.is_finite()) {
+                        return Err(format!("constraint `{}`: a linear coefficient is not finite", c.name));
+                    }
+                    if c.terminal {
+                        return Err(format!("constraint `{}`: a linear row cannot be terminal", c.name));
+                    }
+                }
+                _ => {
+                    return Err(format!(
+                        "constraint `{}`: `c` and `d` must both be {} and {} entries or absent",
+                        c.name, self.nx, self.nu
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Checks cost `c` (number `i`) and returns the kernels it needs, with
     /// their port sizes: none for a linear residual, the residual's Jacobian
     /// and Hessian kernels otherwise, the value-gradient-Hessian kernels of
@@ -338,7 +439,14 @@ impl Manifest {
         let mut kernels = Vec::new();
         match c.kind.as_str() {
             "general" => {
-                if c.ny != 0 || c.ny_e != 0 || c.vx.is_some() || c.vu.is_some() || c.vx_e.is_some() {
+                if c.ny != 0
+                    || c.ny_e != 0
+                    || !c.outputs.is_empty()
+                    || !c.outputs_e.is_empty()
+                    || c.vx.is_some()
+                    || c.vu.is_some()
+                    || c.vx_e.is_some()
+                {
                     return Err(format!("cost `{name}`: a general cost has no residual sizes or matrices"));
                 }
                 kernels.push((format!("{stem}_l"), vec![nx, nu, np], vec![1, nx, nu, nw_nw]));
@@ -352,6 +460,16 @@ impl Manifest {
                         "cost `{name}`: residual sizes {} and {} do not fit a least-squares cost (terminal: {})",
                         c.ny, c.ny_e, c.terminal
                     ));
+                }
+                for (what, names, count) in [("outputs", &c.outputs, c.ny), ("outputs_e", &c.outputs_e, c.ny_e)] {
+                    if names.len() != count {
+                        return Err(format!("cost `{name}`: {} `{what}` for {count} residual rows", names.len()));
+                    }
+                    for (j, n) in names.iter().enumerate() {
+                        if !is_identifier(n) || names[..j].contains(n) {
+                            return Err(format!("cost `{name}`: `{what}` entry `{n}` is not a distinct identifier"));
+                        }
+                    }
                 }
                 let (Some(ny_nx), Some(ny_nu), Some(nye_nx)) =
                     (c.ny.checked_mul(nx), c.ny.checked_mul(nu), c.ny_e.checked_mul(nx))

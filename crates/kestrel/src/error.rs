@@ -44,6 +44,18 @@ pub enum ModelError {
         /// Output port.
         output: &'static str,
     },
+    /// A path-constraint row came out non-finite from finite inputs.
+    #[error(
+        "path constraint `{row}` is not finite (`{output}` of `{function}`); the inputs are probably outside the model's domain"
+    )]
+    NonFiniteRow {
+        /// C symbol.
+        function: &'static str,
+        /// Output port (`h`, `dhdx` or `dhdu`).
+        output: &'static str,
+        /// The row's declared name.
+        row: &'static str,
+    },
     /// The step length of an integrator is not positive.
     #[error("integration step must be positive and finite, got {0}")]
     Step(f64),

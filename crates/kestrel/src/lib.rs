@@ -60,7 +60,8 @@ pub use nalgebra;
 
 pub use error::ModelError;
 pub use model::{
-    ConstraintRow, CostDef, CostKind, Kernels, Model, ParameterSensitivities, PathConstraintValues, StepSensitivities,
+    BoundRow, ConstraintRow, CostDef, CostKind, Declaration, Kernels, LinearRow, Model, ParameterSensitivities,
+    PathConstraintValues, StepSensitivities,
 };
 
 /// Includes the model modules that `kestrel-build` wrote into `OUT_DIR`.

@@ -23,7 +23,7 @@
 
 use nalgebra::{DMatrix, DVector, SMatrix, SVector};
 
-use crate::model::{ConstraintRow, CostDef, CostKind};
+use crate::model::{BoundRow, ConstraintRow, CostDef, CostKind, Declaration, LinearRow};
 use crate::qp::QpDims;
 pub use crate::qp::{SoftRow, SoftRows};
 
@@ -83,6 +83,16 @@ pub enum OcpError {
         stage: usize,
         /// Last valid stage.
         last: usize,
+    },
+    /// No declared row or cost output has this name.
+    #[error("no {what} named `{name}`; the OCP has {known:?}")]
+    UnknownName {
+        /// What was looked up (`row`, `cost output`, ...).
+        what: &'static str,
+        /// The name given.
+        name: String,
+        /// The names that exist.
+        known: Vec<&'static str>,
     },
     /// A structural setting is invalid (horizon, step, weights).
     #[error("invalid `{field}`: {reason}")]
@@ -238,6 +248,9 @@ pub struct Ocp<const NX: usize, const NU: usize, const NP: usize> {
     uh: Vec<DVector<f64>>,
     /// The declared cost, if the OCP uses one ([`Ocp::with_cost`]).
     cost_def: Option<&'static CostDef>,
+    /// The declared rows ([`Ocp::from_declaration`]): the linear rows are
+    /// the general rows `0..linear.len()`, the state bounds `idxbx`, in order.
+    declared: Declaration,
     // Derived from the weights: Gauss-Newton blocks (exact for LS costs)
     // and the reference gradients, so a linearisation is fixed-size work.
     hess: Vec<CostBlocks<NX, NU>>,
@@ -331,6 +344,7 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
             lh: vec![DVector::zeros(0); horizon + 1],
             uh: vec![DVector::zeros(0); horizon + 1],
             cost_def: None,
+            declared: Declaration::default(),
             hess: vec![CostBlocks { Q: SMatrix::zeros(), S: SMatrix::zeros(), R: SMatrix::zeros() }; horizon],
             hess_e: SMatrix::zeros(),
             grad_ref: vec![(SVector::zeros(), SVector::zeros()); horizon],
@@ -350,8 +364,9 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
     }
 
     /// Uses the model's path-constraint rows (`M::CONSTRAINTS`), with their
-    /// default bounds on stages 1..N-1 and, for rows marked terminal, at
-    /// stage N; stage 0 gets none (x0 is fixed). In the QP and in
+    /// default bounds on stages 1..N-1, at stage 0 for rows marked initial
+    /// and at stage N for rows marked terminal (the declared penalties are
+    /// not applied here: [`Ocp::from_declaration`] does that). In the QP and in
     /// [`SoftRows::general`] they are the general rows `ng..ng + nh`, and
     /// the terminal rows `0..nh` ([`SoftRows::general_e`]). Structural: call
     /// it before building the solver.
@@ -443,6 +458,231 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
     #[must_use]
     pub fn constraint_bounds(&self, k: usize) -> (&DVector<f64>, &DVector<f64>) {
         (&self.lh[k], &self.uh[k])
+    }
+
+    /// An OCP with the constraints a model file declares ([`crate::Model::declaration`]),
+    /// their default bounds and penalties: the linear rows become the
+    /// general rows `C x + D u` (`ng` of them, in declaration order), the
+    /// kernel rows follow them ([`Ocp::with_constraints`]), the state bounds
+    /// are `idxbx` (stages 1..N), the input bounds `lbu`, `ubu` (0..N-1);
+    /// declared-soft rows are soft with their default penalties. The cost is
+    /// [`Ocp::new`]'s; give it a declared one with [`Ocp::with_cost`]. Change
+    /// the numbers by name afterwards with [`Ocp::set_bounds`],
+    /// [`Ocp::set_penalty`] and their `set_all_*` forms.
+    ///
+    /// # Errors
+    /// As [`Ocp::new`]; [`OcpError::Invalid`] for a declaration that does not
+    /// fit the dimensions (a `c`/`d` of the wrong length, an index out of
+    /// range) or holds invalid defaults, naming the row.
+    pub fn from_declaration(horizon: usize, step: f64, params: &[f64], decl: &Declaration) -> Result<Self, OcpError> {
+        let idxbx = decl.state_bounds.iter().map(|b| b.index).collect();
+        let ng = decl.linear.len();
+        let mut ocp = Self::new(horizon, step, params, idxbx, ng)?;
+        let invalid = |name: &str, reason: &str| OcpError::Invalid { field: "declaration", reason: format!("row `{name}`: {reason}") };
+        let mut c = DMatrix::zeros(ng, NX);
+        let mut d = DMatrix::zeros(ng, NU);
+        for (g, row) in decl.linear.iter().enumerate() {
+            if row.c.len() != NX || row.d.len() != NU {
+                return Err(invalid(row.name, &format!("{} + {} coefficients for {NX} states and {NU} inputs", row.c.len(), row.d.len())));
+            }
+            check_finite(row.name, None, row.c)?;
+            check_finite(row.name, None, row.d)?;
+            c.row_mut(g).copy_from_slice(row.c);
+            d.row_mut(g).copy_from_slice(row.d);
+        }
+        (ocp.C, ocp.D) = (c, d);
+        if let Some(b) = decl.input_bounds.iter().find(|b| b.index >= NU) {
+            return Err(invalid(b.name, "input index out of range"));
+        }
+        let mut inputs: Vec<usize> = decl.input_bounds.iter().map(|b| b.index).collect();
+        inputs.sort_unstable();
+        inputs.dedup();
+        if inputs.len() != decl.input_bounds.len() {
+            return Err(OcpError::Invalid { field: "declaration", reason: "an input is bounded twice".into() });
+        }
+        if !decl.constraints.is_empty() {
+            ocp = ocp.with_constraints(decl.constraints)?;
+        }
+        ocp.declared = *decl;
+        let soft = SoftRows {
+            input: decl.input_bounds.iter().filter(|b| b.soft.is_some()).map(|b| b.index).collect(),
+            state: (0..decl.state_bounds.len()).filter(|&b| decl.state_bounds[b].soft.is_some()).collect(),
+            general: (0..ng)
+                .filter(|&g| decl.linear[g].soft.is_some())
+                .chain((0..decl.constraints.len()).filter(|&i| decl.constraints[i].soft.is_some()).map(|i| ng + i))
+                .collect(),
+            general_e: (0..decl.constraints.len())
+                .filter(|&i| decl.constraints[i].soft.is_some() && decl.constraints[i].terminal)
+                .collect(),
+        };
+        ocp = ocp.with_soft_rows(soft)?;
+        for name in ocp.row_names() {
+            let (lower, upper, soft) = ocp.declared_defaults(ocp.find_row(name)?);
+            ocp.set_all_bounds(name, lower, upper)?;
+            if let Some(penalty) = soft {
+                ocp.set_all_penalties(name, penalty)?;
+            }
+        }
+        Ok(ocp)
+    }
+
+    /// The names of the declared rows ([`Ocp::from_declaration`]): linear
+    /// rows, kernel rows, state bounds, input bounds.
+    #[must_use]
+    pub fn row_names(&self) -> Vec<&'static str> {
+        let d = &self.declared;
+        let linear = d.linear.iter().map(|r| r.name);
+        let kernel = self.constraint_rows.iter().map(|r| r.name);
+        let bounds = d.state_bounds.iter().chain(d.input_bounds).map(|b| b.name);
+        linear.chain(kernel).chain(bounds).collect()
+    }
+
+    fn find_row(&self, name: &str) -> Result<Declared, OcpError> {
+        let d = &self.declared;
+        if let Some(g) = d.linear.iter().position(|r| r.name == name) {
+            return Ok(Declared::Linear(g));
+        }
+        if let Some(i) = self.constraint_rows.iter().position(|r| r.name == name) {
+            return Ok(Declared::Kernel(i));
+        }
+        if let Some(b) = d.state_bounds.iter().position(|r| r.name == name) {
+            return Ok(Declared::State(b));
+        }
+        if let Some(j) = d.input_bounds.iter().find(|r| r.name == name) {
+            return Ok(Declared::Input(j.index));
+        }
+        Err(OcpError::UnknownName { what: "row", name: name.into(), known: self.row_names() })
+    }
+
+    /// The declared row's name, and its default bounds and penalties.
+    fn declared_defaults(&self, row: Declared) -> (f64, f64, Option<SoftPenalty>) {
+        let d = &self.declared;
+        let bound = |b: &BoundRow| (b.lower, b.upper, b.soft);
+        match row {
+            Declared::Linear(g) => {
+                let r: &LinearRow = &d.linear[g];
+                (r.lower, r.upper, r.soft)
+            }
+            Declared::Kernel(i) => {
+                let r = &self.constraint_rows[i];
+                (r.lower, r.upper, r.soft)
+            }
+            Declared::State(b) => bound(&d.state_bounds[b]),
+            Declared::Input(j) => d.input_bounds.iter().find(|b| b.index == j).map_or((f64::NEG_INFINITY, f64::INFINITY, None), bound),
+        }
+    }
+
+    fn row_name(&self, row: Declared) -> &'static str {
+        let d = &self.declared;
+        match row {
+            Declared::Linear(g) => d.linear[g].name,
+            Declared::Kernel(i) => self.constraint_rows[i].name,
+            Declared::State(b) => d.state_bounds[b].name,
+            Declared::Input(j) => d.input_bounds.iter().find(|b| b.index == j).map_or("?", |b| b.name),
+        }
+    }
+
+    /// The stages where a declared row holds by default.
+    fn default_stages(&self, row: Declared) -> impl Iterator<Item = usize> + use<NX, NU, NP> {
+        let n = self.dims.horizon;
+        let (first, last) = match row {
+            Declared::Linear(g) => (usize::from(!self.declared.linear[g].initial), n - 1),
+            Declared::Kernel(i) => {
+                let r = &self.constraint_rows[i];
+                (usize::from(!r.initial), if r.terminal { n } else { n - 1 })
+            }
+            Declared::State(_) => (1, n),
+            Declared::Input(_) => (0, n - 1),
+        };
+        first..=last
+    }
+
+    /// Sets the bounds of the declared row `name` ([`Ocp::row_names`]) at
+    /// stage `k` (infinite means none): a linear row or an input bound on
+    /// 0..N-1, a state bound on 1..N, a path constraint on 0..N (N only for
+    /// a terminal row).
+    ///
+    /// # Errors
+    /// [`OcpError::UnknownName`] for a name that is no row,
+    /// [`OcpError::Stage`] for a stage where the row does not exist, NaN or
+    /// `lower > upper`, all naming the row.
+    pub fn set_bounds(&mut self, k: usize, name: &str, lower: f64, upper: f64) -> Result<(), OcpError> {
+        let row = self.find_row(name)?;
+        let field = self.row_name(row);
+        let n = self.dims.horizon;
+        match row {
+            Declared::Kernel(i) => return self.set_constraint_bounds(k, i, lower, upper),
+            Declared::State(_) if k == 0 || k > n => return Err(OcpError::Stage { field, stage: k, last: n }),
+            Declared::Linear(_) | Declared::Input(_) => self.check_stage(field, k, n - 1)?,
+            Declared::State(_) => {}
+        }
+        check_bounds(field, Some(k), &[lower], &[upper])?;
+        match row {
+            Declared::Linear(g) => (self.lg[k][g], self.ug[k][g]) = (lower, upper),
+            Declared::State(b) => (self.lbx[k][b], self.ubx[k][b]) = (lower, upper),
+            Declared::Input(j) => (self.lbu[k][j], self.ubu[k][j]) = (lower, upper),
+            Declared::Kernel(_) => {}
+        }
+        Ok(())
+    }
+
+    /// [`Ocp::set_bounds`] on every stage where the row holds by default
+    /// (its declared stages; the others keep no bound).
+    ///
+    /// # Errors
+    /// As [`Ocp::set_bounds`].
+    pub fn set_all_bounds(&mut self, name: &str, lower: f64, upper: f64) -> Result<(), OcpError> {
+        let row = self.find_row(name)?;
+        for k in self.default_stages(row) {
+            self.set_bounds(k, name, lower, upper)?;
+        }
+        Ok(())
+    }
+
+    /// The QP soft row of declared row `row` at stage `k`, if it is soft there.
+    fn soft_row(&self, k: usize, row: Declared) -> Option<SoftRow> {
+        let soft = match row {
+            Declared::Linear(g) if k < self.dims.horizon => SoftRow::General(g),
+            Declared::Kernel(i) if k < self.dims.horizon => SoftRow::General(self.dims.ng + i),
+            Declared::Kernel(i) => SoftRow::General(i),
+            Declared::State(b) => SoftRow::State(b),
+            Declared::Input(j) => SoftRow::Input(j),
+            Declared::Linear(_) => return None,
+        };
+        self.dims.qp_dims().soft_rows(k).any(|r| r == soft).then_some(soft)
+    }
+
+    /// Sets the penalties of the declared soft row `name` at stage `k`.
+    ///
+    /// # Errors
+    /// [`OcpError::UnknownName`] for a name that is no row, [`OcpError::Stage`]
+    /// beyond N, [`OcpError::Invalid`] if the row is not soft at stage `k`,
+    /// negative or non-finite penalties.
+    pub fn set_penalty(&mut self, k: usize, name: &str, penalty: SoftPenalty) -> Result<(), OcpError> {
+        let row = self.find_row(name)?;
+        let field = self.row_name(row);
+        self.check_stage(field, k, self.dims.horizon)?;
+        let Some(soft) = self.soft_row(k, row) else {
+            return Err(OcpError::Invalid { field, reason: format!("`{field}` is not a soft row at stage {k}") });
+        };
+        self.set_soft_penalty(k, soft, penalty)
+    }
+
+    /// [`Ocp::set_penalty`] on every stage where the row is soft.
+    ///
+    /// # Errors
+    /// As [`Ocp::set_penalty`]; a row that is soft at no stage is an error.
+    pub fn set_all_penalties(&mut self, name: &str, penalty: SoftPenalty) -> Result<(), OcpError> {
+        let row = self.find_row(name)?;
+        let stages: Vec<usize> = (0..=self.dims.horizon).filter(|&k| self.soft_row(k, row).is_some()).collect();
+        if stages.is_empty() {
+            let field = self.row_name(row);
+            return Err(OcpError::Invalid { field, reason: format!("`{field}` is not a soft row") });
+        }
+        for k in stages {
+            self.set_penalty(k, name, penalty)?;
+        }
+        Ok(())
     }
 
     /// Declares which rows are soft (the same at every stage where the row
@@ -726,6 +966,63 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
         check_finite("W_e_diag", None, w_e_diag)?;
         check_nonnegative("W_e_diag", w_e_diag)?;
         self.w_e = DMatrix::from_diagonal(&DVector::from_column_slice(w_e_diag));
+        self.refresh_cost();
+        Ok(())
+    }
+
+    /// The index of the declared cost's output `name` (terminal: of its
+    /// terminal residual).
+    fn output_index(&self, name: &str, terminal: bool) -> Result<usize, OcpError> {
+        let what = if terminal { "terminal cost output" } else { "cost output" };
+        let names = match self.cost_def {
+            Some(d) if d.kind == CostKind::LeastSquares => if terminal { d.outputs_e } else { d.outputs },
+            _ => &[],
+        };
+        let rows = if terminal { self.dims.ny_e } else { self.dims.ny };
+        if names.len() != rows {
+            return Err(OcpError::UnknownName { what, name: name.into(), known: Vec::new() });
+        }
+        names.iter().position(|n| *n == name).ok_or_else(|| OcpError::UnknownName { what, name: name.into(), known: names.to_vec() })
+    }
+
+    /// Sets the weight of the declared least-squares cost's output `name`
+    /// (its diagonal entry of `W`) at stage `k` (k < N).
+    ///
+    /// # Errors
+    /// [`OcpError::UnknownName`] for a name that is no output of the OCP's
+    /// declared cost (or without one), [`OcpError::Stage`] beyond N − 1,
+    /// a non-finite or negative weight.
+    pub fn set_stage_weight(&mut self, k: usize, name: &str, w: f64) -> Result<(), OcpError> {
+        let i = self.output_index(name, false)?;
+        self.check_stage("W", k, self.dims.horizon - 1)?;
+        check_finite("W", Some(k), &[w])?;
+        check_nonnegative("W", &[w])?;
+        self.w[k][(i, i)] = w;
+        self.refresh_stage(k);
+        Ok(())
+    }
+
+    /// [`Ocp::set_stage_weight`] on every stage.
+    ///
+    /// # Errors
+    /// As [`Ocp::set_stage_weight`].
+    pub fn set_weight(&mut self, name: &str, w: f64) -> Result<(), OcpError> {
+        for k in 0..self.dims.horizon {
+            self.set_stage_weight(k, name, w)?;
+        }
+        Ok(())
+    }
+
+    /// Sets the weight of the declared terminal residual's output `name`
+    /// (its diagonal entry of `W_e`).
+    ///
+    /// # Errors
+    /// As [`Ocp::set_stage_weight`].
+    pub fn set_terminal_weight(&mut self, name: &str, w: f64) -> Result<(), OcpError> {
+        let i = self.output_index(name, true)?;
+        check_finite("W_e", None, &[w])?;
+        check_nonnegative("W_e", &[w])?;
+        self.w_e[(i, i)] = w;
         self.refresh_cost();
         Ok(())
     }
@@ -1103,7 +1400,20 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
 
 /// Whether a path-constraint row is imposed by default at stage `k` of `n`.
 fn active(k: usize, n: usize, row: &ConstraintRow) -> bool {
-    k > 0 && (k < n || row.terminal)
+    (k > 0 || row.initial) && (k < n || row.terminal)
+}
+
+/// A declared row by kind and index within it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Declared {
+    /// General row `g` (a linear row).
+    Linear(usize),
+    /// Path-constraint (kernel) row `i`.
+    Kernel(usize),
+    /// State bound `b` (position in `idxbx`).
+    State(usize),
+    /// Input `j`.
+    Input(usize),
 }
 
 fn check_nonnegative(field: &'static str, values: &[f64]) -> Result<(), OcpError> {
