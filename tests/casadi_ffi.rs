@@ -35,7 +35,7 @@ fn manifest_matches_bindings<M: Model<NX, NU, NP>, const NX: usize, const NU: us
 ) {
     let json = manifest(M::NAME);
     assert_eq!(json["name"], M::NAME);
-    assert_eq!(json["schema"], "kestrel-model/1");
+    assert_eq!(json["schema"], "kestrel-model/2");
     let dims = (json["nx"].as_u64().unwrap(), json["nu"].as_u64().unwrap(), json["np"].as_u64().unwrap());
     let dims = (dims.0 as usize, dims.1 as usize, dims.2 as usize);
     assert_eq!(dims, (NX, NU, NP), "manifest dimensions vs Model type");
@@ -53,14 +53,46 @@ fn manifest_matches_bindings<M: Model<NX, NU, NP>, const NX: usize, const NU: us
     let defs = M::KERNELS;
     let functions = json["functions"].as_array().expect("functions");
     // The four dynamics kernels, and the path constraints' one when the
-    // model declares rows (their names, bounds and terminal flags as listed).
+    // model declares rows that need it (their names, bounds, stages and
+    // penalties as listed); the linear rows as constant coefficients.
     let rows = json["constraints"].as_array().expect("constraints");
-    assert_eq!(rows.len(), M::CONSTRAINTS.len());
-    for (listed, row) in rows.iter().zip(M::CONSTRAINTS) {
+    let (linear, kernel): (Vec<&Value>, Vec<&Value>) = rows.iter().partition(|r| !r["c"].is_null());
+    assert_eq!(kernel.len(), M::CONSTRAINTS.len());
+    assert_eq!(linear.len(), M::LINEAR_CONSTRAINTS.len());
+    let bits = |v: &Value, none: f64| v.as_f64().unwrap_or(none).to_bits();
+    let penalty = |v: &Value| {
+        (!v.is_null()).then(|| ["l1_lower", "l1_upper", "l2_lower", "l2_upper"].map(|k| v[k].as_f64().unwrap()))
+    };
+    let of = |p: Option<kestrel::ocp::SoftPenalty>| p.map(|p| [p.l1_lower, p.l1_upper, p.l2_lower, p.l2_upper]);
+    for (listed, row) in kernel.iter().zip(M::CONSTRAINTS) {
         assert_eq!(listed["name"], row.name);
-        assert_eq!(listed["lower"].as_f64().unwrap_or(f64::NEG_INFINITY).to_bits(), row.lower.to_bits());
-        assert_eq!(listed["upper"].as_f64().unwrap_or(f64::INFINITY).to_bits(), row.upper.to_bits());
-        assert_eq!(listed["terminal"], row.terminal);
+        assert_eq!(bits(&listed["lower"], f64::NEG_INFINITY), row.lower.to_bits());
+        assert_eq!(bits(&listed["upper"], f64::INFINITY), row.upper.to_bits());
+        assert_eq!((&listed["terminal"], &listed["initial"]), (&Value::from(row.terminal), &Value::from(row.initial)));
+        assert_eq!(penalty(&listed["soft"]), of(row.soft));
+    }
+    let floats = |v: &Value| v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap().to_bits()).collect::<Vec<_>>();
+    for (listed, row) in linear.iter().zip(M::LINEAR_CONSTRAINTS) {
+        assert_eq!(listed["name"], row.name);
+        assert_eq!(bits(&listed["lower"], f64::NEG_INFINITY), row.lower.to_bits());
+        assert_eq!(bits(&listed["upper"], f64::INFINITY), row.upper.to_bits());
+        assert_eq!(listed["initial"], row.initial);
+        assert_eq!(listed["terminal"], false, "a linear row is never terminal");
+        assert_eq!(penalty(&listed["soft"]), of(row.soft));
+        assert_eq!(floats(&listed["c"]), row.c.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+        assert_eq!(floats(&listed["d"]), row.d.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+    }
+    for (key, bounds, names) in
+        [("state_bounds", M::STATE_BOUNDS, &M::STATE_NAMES[..]), ("input_bounds", M::INPUT_BOUNDS, &M::INPUT_NAMES[..])]
+    {
+        let listed = json[key].as_array().expect(key);
+        assert_eq!(listed.len(), bounds.len(), "{key}");
+        for (listed, b) in listed.iter().zip(bounds) {
+            assert_eq!((listed["name"].as_str().unwrap(), names[b.index]), (b.name, b.name));
+            assert_eq!(bits(&listed["lower"], f64::NEG_INFINITY), b.lower.to_bits());
+            assert_eq!(bits(&listed["upper"], f64::INFINITY), b.upper.to_bits());
+            assert_eq!(penalty(&listed["soft"]), of(b.soft));
+        }
     }
     let mut kernels: Vec<(String, kestrel::casadi::FunctionDef)> =
         [("ode", defs.ode), ("ode_jac", defs.ode_jac), ("rk4", defs.rk4), ("rk4_sens", defs.rk4_sens)]
@@ -88,6 +120,8 @@ fn manifest_matches_bindings<M: Model<NX, NU, NP>, const NX: usize, const NU: us
         assert_eq!(listed_matrix("vx").unwrap_or_default(), matrix(cost.vx));
         assert_eq!(listed_matrix("vu").unwrap_or_default(), matrix(cost.vu));
         assert_eq!(listed_matrix("vx_e").unwrap_or_default(), matrix(cost.vx_e));
+        assert_eq!(strings(&listed["outputs"]), cost.outputs);
+        assert_eq!(strings(&listed["outputs_e"]), cost.outputs_e);
         let stem = format!("cost_{}", cost.name);
         let (stage, terminal) = match cost.kind {
             kestrel::CostKind::General => ("l", "l_e"),
