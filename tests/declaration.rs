@@ -113,9 +113,11 @@ fn bad_names_stages_and_numbers_are_errors_naming_the_row() {
     let err = ocp.set_bounds(2, "rotor3", f64::NAN, 0.5).unwrap_err();
     assert!(matches!(err, OcpError::NonFinite { field: "rotor3", .. }), "{err:?}");
     let bad = SoftPenalty { l1_lower: -1.0, ..SoftPenalty::default() };
-    assert!(ocp.set_penalty(2, "tilt", bad).is_err());
+    let err = ocp.set_penalty(2, "tilt", bad).unwrap_err();
+    assert!(matches!(err, OcpError::Invalid { field: "tilt", .. }), "{err:?}");
     let nan = SoftPenalty { l2_upper: f64::NAN, ..SoftPenalty::default() };
-    assert!(ocp.set_all_penalties("pz", nan).is_err());
+    let err = ocp.set_all_penalties("pz", nan).unwrap_err();
+    assert!(matches!(err, OcpError::NonFinite { field: "pz", index: 3, .. }), "{err:?}");
     let err = ocp.set_penalty(2, "rotor1", SoftPenalty::default()).unwrap_err();
     assert!(message(err).contains("`rotor1` is not a soft row"));
     let err = ocp.set_penalty(0, "pz", SoftPenalty::default()).unwrap_err();
@@ -178,4 +180,28 @@ fn a_non_finite_constraint_row_is_reported_by_its_name_and_stage() {
     // The solver stays usable.
     solver.set_constant_guess(&x, &SVector::from(config.base.hover_input())).unwrap();
     solver.solve().unwrap();
+}
+
+#[test]
+fn invalid_declared_defaults_are_typed_errors() {
+    use kestrel::model::{BoundRow, Declaration, LinearRow};
+    static SHORT: [LinearRow; 1] =
+        [LinearRow { name: "short", lower: 0.0, upper: 1.0, initial: true, soft: None, c: &[0.0], d: &[1.0; 4] }];
+    static CROSSED: [BoundRow; 1] =
+        [BoundRow { name: "vz", index: state::VZ, lower: 1.0, upper: 0.0, soft: None }];
+    static NEGATIVE: [BoundRow; 1] = [BoundRow {
+        name: "fz",
+        index: 0,
+        lower: 0.0,
+        upper: 1.0,
+        soft: Some(SoftPenalty { l1_lower: -1.0, l1_upper: 0.0, l2_lower: 0.0, l2_upper: 0.0 }),
+    }];
+    let c = config();
+    let build = |decl: Declaration| quadrotor::Ocp::from_declaration(c.base.horizon, c.base.step, &c.base.params, &decl);
+    let err = build(Declaration { linear: &SHORT, ..Declaration::default() }).unwrap_err();
+    assert!(err.to_string().contains("row `short`"), "{err}");
+    let err = build(Declaration { state_bounds: &CROSSED, ..Declaration::default() }).unwrap_err();
+    assert!(matches!(err, OcpError::Bounds { field: "vz", .. }), "{err:?}");
+    let err = build(Declaration { input_bounds: &NEGATIVE, ..Declaration::default() }).unwrap_err();
+    assert!(matches!(&err, OcpError::Invalid { field: "fz", reason } if reason.contains("-1")), "{err:?}");
 }

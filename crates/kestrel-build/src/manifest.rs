@@ -536,6 +536,82 @@ mod tests {
         assert_eq!(m.type_name(), "Cartpole");
     }
 
+    /// The cartpole with declared rows: a linear row (no kernel), a soft
+    /// state bound and a hard input bound.
+    fn with_rows() -> Manifest {
+        let mut m = cartpole();
+        let soft = Penalty { l1_lower: 1.0, l1_upper: 0.0, l2_lower: 2.0, l2_upper: 0.0 };
+        m.constraints.push(Constraint {
+            name: "span".into(),
+            lower: Some(-1.0),
+            upper: Some(1.0),
+            terminal: false,
+            initial: true,
+            soft: None,
+            c: Some(vec![1.0, 0.0, 0.0, 0.0]),
+            d: Some(vec![0.5]),
+        });
+        m.state_bounds.push(Bound { name: "pos".into(), lower: Some(-2.0), upper: None, soft: Some(soft) });
+        m.input_bounds.push(Bound { name: "force".into(), lower: Some(-5.0), upper: Some(5.0), soft: None });
+        m
+    }
+
+    #[test]
+    fn declared_rows_are_validated() {
+        with_rows().validate().unwrap();
+        type Edit = fn(&mut Manifest);
+        let cases: [(&str, Edit); 12] = [
+            ("constraint `span` has the bounds 2..1", |m| m.constraints[0].lower = Some(2.0)),
+            ("state bound `pos`: soft penalty l1_lower is -1", |m| {
+                m.state_bounds[0].soft.as_mut().unwrap().l1_lower = -1.0;
+            }),
+            ("soft penalty l2_upper is NaN", |m| m.state_bounds[0].soft.as_mut().unwrap().l2_upper = f64::NAN),
+            ("soft penalty l1_upper is inf", |m| {
+                m.constraints[0].soft = Some(Penalty { l1_lower: 0.0, l1_upper: f64::INFINITY, l2_lower: 0.0, l2_upper: 0.0 });
+            }),
+            ("state bound `theta_dot`: the model has no such state", |m| m.state_bounds[0].name = "theta_dot".into()),
+            ("input bound `push`: the model has no such input", |m| m.input_bounds[0].name = "push".into()),
+            ("input bound `force` has neither", |m| (m.input_bounds[0].lower, m.input_bounds[0].upper) = (None, None)),
+            ("`pos`: a row of that name is listed twice", |m| m.constraints[0].name = "pos".into()),
+            ("`c` and `d` must both be 4 and 1 entries", |m| m.constraints[0].d = Some(vec![0.5, 1.0])),
+            ("`c` and `d` must both be", |m| m.constraints[0].c = None),
+            ("a linear coefficient is not finite", |m| m.constraints[0].c = Some(vec![f64::NAN, 0.0, 0.0, 0.0])),
+            ("a linear row cannot be terminal", |m| m.constraints[0].terminal = true),
+        ];
+        for (needle, break_it) in cases {
+            let mut m = with_rows();
+            break_it(&mut m);
+            let err = m.validate().unwrap_err();
+            assert!(err.contains(needle), "expected `{needle}` in `{err}`");
+        }
+        // A row without `c`, `d` needs the constraint kernel, which cartpole lacks.
+        let mut m = with_rows();
+        (m.constraints[0].c, m.constraints[0].d) = (None, None);
+        assert!(m.validate().unwrap_err().contains("needs exactly one `h_jac` function"));
+    }
+
+    #[test]
+    fn residual_output_names_are_validated() {
+        let m = cartpole();
+        let upright = m.costs.iter().position(|c| c.kind == "least_squares").unwrap();
+        let calm = m.costs.iter().position(|c| c.kind == "general").unwrap();
+        type Edit = fn(&mut Manifest, usize, usize);
+        let cases: [(&str, Edit); 4] = [
+            ("1 `outputs` for 6 residual rows", |m, ls, _| m.costs[ls].outputs.truncate(1)),
+            ("`outputs_e` entry `pos` is not a distinct identifier", |m, ls, _| {
+                m.costs[ls].outputs_e[1] = "pos".into();
+            }),
+            ("entry `Pos` is not", |m, ls, _| m.costs[ls].outputs[0] = "Pos".into()),
+            ("a general cost has no residual", |m, _, g| m.costs[g].outputs.push("a".into())),
+        ];
+        for (needle, break_it) in cases {
+            let mut m = cartpole();
+            break_it(&mut m, upright, calm);
+            let err = m.validate().unwrap_err();
+            assert!(err.contains(needle), "expected `{needle}` in `{err}`");
+        }
+    }
+
     #[test]
     fn unknown_fields_are_rejected() {
         let text = include_str!("../tests/data/cartpole_manifest.json").replacen("\"doc\"", "\"docs\"", 1);

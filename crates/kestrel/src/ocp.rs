@@ -662,6 +662,9 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
         let row = self.find_row(name)?;
         let field = self.row_name(row);
         self.check_stage(field, k, self.dims.horizon)?;
+        let values = [penalty.l1_lower, penalty.l1_upper, penalty.l2_lower, penalty.l2_upper];
+        check_finite(field, Some(k), &values)?;
+        check_nonnegative(field, &values)?;
         let Some(soft) = self.soft_row(k, row) else {
             return Err(OcpError::Invalid { field, reason: format!("`{field}` is not a soft row at stage {k}") });
         };
