@@ -396,8 +396,9 @@ impl ConstrainedOcpConfig {
             field: "cost",
             reason: "the quadrotor model declares no `tracking` cost".into(),
         })?;
-        let mut ocp = quadrotor::Ocp::from_declaration(base.horizon, base.step, &base.params, &Quadrotor::declaration())?
-            .with_cost(tracking)?;
+        let mut ocp =
+            quadrotor::Ocp::from_declaration(base.horizon, base.step, &base.params, &Quadrotor::declaration())?
+                .with_cost(tracking)?;
         ocp.set_weight_diag(&base.w_diag)?;
         ocp.set_terminal_weight_diag(&base.w_e_diag)?;
         for (i, rotor) in ROTOR_ROWS.iter().enumerate() {
@@ -406,7 +407,8 @@ impl ConstrainedOcpConfig {
             if declared.is_none_or(|r| r.d != mixer_row.as_slice() || r.c.iter().any(|&c| c != 0.0)) {
                 return Err(OcpError::Invalid {
                     field: rotor,
-                    reason: "the model file's rotor row is not this vehicle's inverse mixer; regenerate the model".into(),
+                    reason: "the model file's rotor row is not this vehicle's inverse mixer; regenerate the model"
+                        .into(),
                 });
             }
             ocp.set_all_bounds(rotor, 0.0, self.f_max)?;

@@ -187,8 +187,7 @@ fn invalid_declared_defaults_are_typed_errors() {
     use kestrel::model::{BoundRow, Declaration, LinearRow};
     static SHORT: [LinearRow; 1] =
         [LinearRow { name: "short", lower: 0.0, upper: 1.0, initial: true, soft: None, c: &[0.0], d: &[1.0; 4] }];
-    static CROSSED: [BoundRow; 1] =
-        [BoundRow { name: "vz", index: state::VZ, lower: 1.0, upper: 0.0, soft: None }];
+    static CROSSED: [BoundRow; 1] = [BoundRow { name: "vz", index: state::VZ, lower: 1.0, upper: 0.0, soft: None }];
     static NEGATIVE: [BoundRow; 1] = [BoundRow {
         name: "fz",
         index: 0,
@@ -197,7 +196,8 @@ fn invalid_declared_defaults_are_typed_errors() {
         soft: Some(SoftPenalty { l1_lower: -1.0, l1_upper: 0.0, l2_lower: 0.0, l2_upper: 0.0 }),
     }];
     let c = config();
-    let build = |decl: Declaration| quadrotor::Ocp::from_declaration(c.base.horizon, c.base.step, &c.base.params, &decl);
+    let build =
+        |decl: Declaration| quadrotor::Ocp::from_declaration(c.base.horizon, c.base.step, &c.base.params, &decl);
     let err = build(Declaration { linear: &SHORT, ..Declaration::default() }).unwrap_err();
     assert!(err.to_string().contains("row `short`"), "{err}");
     let err = build(Declaration { state_bounds: &CROSSED, ..Declaration::default() }).unwrap_err();

@@ -371,7 +371,8 @@ impl Manifest {
         let bounds = bounds.chain(self.input_bounds.iter().map(|b| ("input bound", b, &self.inputs)));
         let mut names: Vec<&str> = Vec::new();
         let rows = self.constraints.iter().map(|c| ("constraint", c.name.as_str(), c.lower, c.upper, c.soft.as_ref()));
-        let rows = rows.chain(bounds.clone().map(|(kind, b, _)| (kind, b.name.as_str(), b.lower, b.upper, b.soft.as_ref())));
+        let rows =
+            rows.chain(bounds.clone().map(|(kind, b, _)| (kind, b.name.as_str(), b.lower, b.upper, b.soft.as_ref())));
         for (kind, name, lower, upper, soft) in rows {
             if !is_identifier(name) {
                 return Err(format!("{kind} `{name}`: not a lower-case identifier"));
@@ -385,7 +386,12 @@ impl Manifest {
                 return Err(format!("{kind} `{name}` has the bounds {lo}..{up}"));
             }
             if let Some(p) = soft {
-                let sides = [("l1_lower", p.l1_lower), ("l1_upper", p.l1_upper), ("l2_lower", p.l2_lower), ("l2_upper", p.l2_upper)];
+                let sides = [
+                    ("l1_lower", p.l1_lower),
+                    ("l1_upper", p.l1_upper),
+                    ("l2_lower", p.l2_lower),
+                    ("l2_upper", p.l2_upper),
+                ];
                 if let Some((side, v)) = sides.iter().find(|(_, v)| !v.is_finite() || *v < 0.0) {
                     return Err(format!("{kind} `{name}`: soft penalty {side} is {v}, expected a finite number >= 0"));
                 }
@@ -567,7 +573,8 @@ mod tests {
             }),
             ("soft penalty l2_upper is NaN", |m| m.state_bounds[0].soft.as_mut().unwrap().l2_upper = f64::NAN),
             ("soft penalty l1_upper is inf", |m| {
-                m.constraints[0].soft = Some(Penalty { l1_lower: 0.0, l1_upper: f64::INFINITY, l2_lower: 0.0, l2_upper: 0.0 });
+                m.constraints[0].soft =
+                    Some(Penalty { l1_lower: 0.0, l1_upper: f64::INFINITY, l2_lower: 0.0, l2_upper: 0.0 });
             }),
             ("state bound `theta_dot`: the model has no such state", |m| m.state_bounds[0].name = "theta_dot".into()),
             ("input bound `push`: the model has no such input", |m| m.input_bounds[0].name = "push".into()),

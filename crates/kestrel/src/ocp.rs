@@ -478,12 +478,18 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
         let idxbx = decl.state_bounds.iter().map(|b| b.index).collect();
         let ng = decl.linear.len();
         let mut ocp = Self::new(horizon, step, params, idxbx, ng)?;
-        let invalid = |name: &str, reason: &str| OcpError::Invalid { field: "declaration", reason: format!("row `{name}`: {reason}") };
+        let invalid = |name: &str, reason: &str| OcpError::Invalid {
+            field: "declaration",
+            reason: format!("row `{name}`: {reason}"),
+        };
         let mut c = DMatrix::zeros(ng, NX);
         let mut d = DMatrix::zeros(ng, NU);
         for (g, row) in decl.linear.iter().enumerate() {
             if row.c.len() != NX || row.d.len() != NU {
-                return Err(invalid(row.name, &format!("{} + {} coefficients for {NX} states and {NU} inputs", row.c.len(), row.d.len())));
+                return Err(invalid(
+                    row.name,
+                    &format!("{} + {} coefficients for {NX} states and {NU} inputs", row.c.len(), row.d.len()),
+                ));
             }
             check_finite(row.name, None, row.c)?;
             check_finite(row.name, None, row.d)?;
@@ -568,7 +574,9 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
                 (r.lower, r.upper, r.soft)
             }
             Declared::State(b) => bound(&d.state_bounds[b]),
-            Declared::Input(j) => d.input_bounds.iter().find(|b| b.index == j).map_or((f64::NEG_INFINITY, f64::INFINITY, None), bound),
+            Declared::Input(j) => {
+                d.input_bounds.iter().find(|b| b.index == j).map_or((f64::NEG_INFINITY, f64::INFINITY, None), bound)
+            }
         }
     }
 
@@ -978,14 +986,24 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
     fn output_index(&self, name: &str, terminal: bool) -> Result<usize, OcpError> {
         let what = if terminal { "terminal cost output" } else { "cost output" };
         let names = match self.cost_def {
-            Some(d) if d.kind == CostKind::LeastSquares => if terminal { d.outputs_e } else { d.outputs },
+            Some(d) if d.kind == CostKind::LeastSquares => {
+                if terminal {
+                    d.outputs_e
+                } else {
+                    d.outputs
+                }
+            }
             _ => &[],
         };
         let rows = if terminal { self.dims.ny_e } else { self.dims.ny };
         if names.len() != rows {
             return Err(OcpError::UnknownName { what, name: name.into(), known: Vec::new() });
         }
-        names.iter().position(|n| *n == name).ok_or_else(|| OcpError::UnknownName { what, name: name.into(), known: names.to_vec() })
+        names.iter().position(|n| *n == name).ok_or_else(|| OcpError::UnknownName {
+            what,
+            name: name.into(),
+            known: names.to_vec(),
+        })
     }
 
     /// Sets the weight of the declared least-squares cost's output `name`
