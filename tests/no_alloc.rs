@@ -282,3 +282,49 @@ fn the_exact_hessian_and_declared_costs_allocate_nothing() {
         assert_eq!(during, 0, "cost `{}` allocated", cost.name);
     }
 }
+
+/// The constrained OCP built from the model file's declaration (linear rotor
+/// rows, soft tilt and floor), bounds changed by row name between solves,
+/// and a solve that fails on a non-finite row (reported by its name): no
+/// allocation either.
+#[test]
+fn the_declared_constrained_ocp_and_its_row_named_errors_allocate_nothing() {
+    use kestrel::ModelError;
+    use kestrel::sqp::SolverError;
+    let spec = BenchmarkSpec::builtin();
+    let config = kestrel_app::benchmark::ConstrainedOcpConfig::from_spec(&spec).unwrap();
+    let n = config.base.horizon;
+    let mut solver = quadrotor::Solver::with_riccati(config.build().unwrap(), SqpSettings::default()).unwrap();
+    let mut x0 = SVector::<f64, 13>::zeros();
+    x0[quadrotor::state::QW] = 1.0;
+    let hover = SVector::from(config.base.hover_input());
+    let mut far = vec![x0; n + 1];
+    far[n][quadrotor::state::QX] = 1e200;
+    let us = vec![hover; n];
+    solver.set_constant_guess(&x0, &hover).unwrap();
+    solver.solve().unwrap();
+    let (iterations, during) = counting(|| {
+        let mut iterations = 0;
+        for step in 0..10 {
+            x0[quadrotor::state::PZ] = 0.05 * step as f64;
+            x0[quadrotor::state::QW] = (0.6f64).cos();
+            x0[quadrotor::state::QX] = (0.6f64).sin();
+            let ocp = solver.ocp_mut();
+            ocp.set_x0(x0.as_slice()).unwrap();
+            ocp.set_bounds(1 + step, "tilt", 0.6 + 0.01 * step as f64, f64::INFINITY).unwrap();
+            ocp.set_bounds(step, "rotor1", 0.0, config.f_max * 0.9).unwrap();
+            iterations += solver.solve().unwrap().sqp_iterations;
+            solver.shift(0.01).unwrap();
+        }
+        solver.set_initial_guess(&far, &us).unwrap();
+        let failed = solver.solve();
+        assert!(
+            matches!(failed, Err(SolverError::Model { source: ModelError::NonFiniteRow { row: "tilt", .. }, .. })),
+            "{failed:?}"
+        );
+        iterations
+    });
+    println!("declared constrained OCP: {iterations} SQP iterations, {during} allocations");
+    assert!(iterations >= 10);
+    assert_eq!(during, 0, "the declared OCP, a by-name setter or a row-named error allocated");
+}
