@@ -5,18 +5,17 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use clap::{Parser, Subcommand, ValueEnum};
-use kestrel::nalgebra::SVector;
-use serde::Serialize;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use kestrel::qp::riccati::RiccatiSettings;
 use kestrel::sqp::{HessianApproximation, SqpSettings, SqpStatus};
-use kestrel_app::benchmark::{ConstrainedOcpConfig, QuadrotorOcpConfig};
+use kestrel_app::benchmark::ConstrainedOcpConfig;
 use kestrel_app::instance::Instance;
 use kestrel_app::models::quadrotor;
 use kestrel_app::report::{self, Summary};
 use kestrel_app::sim::scenario::{self, PlantKind, Scenario};
 use kestrel_app::sim::{ClosedLoopConfig, EstimatorKind, SolverMode, build_plant, fly};
+use kestrel_app::sim::{faults, recorder};
 use kestrel_app::spec::BenchmarkSpec;
 
 #[derive(Parser)]
@@ -33,32 +32,37 @@ struct Cli {
 enum Command {
     /// Solve one OCP instance (JSON in the format of data/benchmark/reference/).
     Solve {
-        /// Instance file: x0, yref, yref_e and optional W_diag, W_e_diag, lbu, ubu, step, N.
+        /// Instance file: x0, yref, yref_e and optional W_diag, W_e_diag, lbu,
+        /// ubu, step, N; a flight recorder's file also carries the
+        /// parameters, settings and initial guess, and solves as recorded.
         instance: PathBuf,
-        /// SQP to convergence, or one RTI iteration from the hover guess.
-        #[arg(long, value_enum, default_value_t = SolverKind::Sqp)]
-        solver: SolverKind,
-        /// QP engine.
-        #[arg(long, value_enum, default_value_t = QpKind::Riccati)]
-        qp: QpKind,
-        /// KKT tolerance of the SQP.
-        #[arg(long, default_value_t = 1e-6)]
-        tol: f64,
-        /// Iteration limit of the SQP.
-        #[arg(long, default_value_t = 100)]
-        max_iter: usize,
+        /// SQP to convergence, or one RTI iteration from the hover guess
+        /// (default: the file's `settings.mode`, else sqp).
+        #[arg(long, value_enum)]
+        solver: Option<SolverKind>,
+        /// QP engine (default: the file's `settings.qp`, else riccati).
+        #[arg(long, value_enum)]
+        qp: Option<QpKind>,
+        /// KKT tolerance of the SQP (default: the file's, else 1e-6).
+        #[arg(long)]
+        tol: Option<f64>,
+        /// Iteration limit of the SQP (default: the file's, else 100).
+        #[arg(long)]
+        max_iter: Option<usize>,
         /// Write the result here instead of standard output.
         #[arg(long)]
         out: Option<PathBuf>,
         /// Which OCP: the benchmark's, or its constrained variant (exact
-        /// rotor limits, soft tilt limit, soft floor; data/benchmark/constrained.toml).
-        #[arg(long, value_enum, default_value_t = OcpKind::Nominal)]
-        ocp: OcpKind,
+        /// rotor limits, soft tilt limit, soft floor; data/benchmark/constrained.toml);
+        /// default: constrained when the file has `constrained`, else nominal.
+        #[arg(long, value_enum)]
+        ocp: Option<OcpKind>,
         /// Hessian of the SQP's QPs: Gauss-Newton, exact (with the dynamics'
         /// and the constraints' curvature; fewer iterations when many bounds
-        /// are active), or adaptive (Gauss-Newton until it stalls, then exact).
-        #[arg(long, value_enum, default_value_t = HessianKind::Adaptive)]
-        hessian: HessianKind,
+        /// are active), or adaptive (Gauss-Newton until it stalls, then
+        /// exact); default: the file's, else adaptive.
+        #[arg(long, value_enum)]
+        hessian: Option<HessianKind>,
     },
     /// Fly one scenario in closed loop: prints the summary table, writes a
     /// CSV log, plots and (with --json) the run summary.
@@ -221,14 +225,6 @@ impl HessianKind {
             Self::Adaptive => HessianApproximation::Adaptive,
         }
     }
-
-    fn name(self) -> &'static str {
-        match self {
-            Self::GaussNewton => "gauss-newton",
-            Self::Exact => "exact",
-            Self::Adaptive => "adaptive",
-        }
-    }
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -252,28 +248,6 @@ impl QpKind {
         }
         .map_err(|e| e.to_string())
     }
-}
-
-/// What `kestrel solve` writes.
-#[derive(Serialize)]
-struct SolveOutput {
-    x0: Vec<f64>,
-    yref: Vec<Vec<f64>>,
-    yref_e: Vec<f64>,
-    #[serde(rename = "X")]
-    x: Vec<Vec<f64>>,
-    #[serde(rename = "U")]
-    u: Vec<Vec<f64>>,
-    cost: f64,
-    kkt_residual: f64,
-    status: &'static str,
-    sqp_iterations: usize,
-    qp_iterations: usize,
-    solve_ms: f64,
-    qp_engine: &'static str,
-    ocp: &'static str,
-    hessian: &'static str,
-    largest_soft_violation: f64,
 }
 
 fn main() -> ExitCode {
@@ -338,6 +312,13 @@ fn run(cli: Cli) -> Result<(), String> {
             for mut sc in scenarios {
                 if let Some(p) = plant {
                     sc.plant = p;
+                }
+                if sc.faults.as_ref().is_some_and(|f| f.rotor.is_some()) && sc.plant != PlantKind::Physics {
+                    return Err(format!(
+                        "{}: the scenario's rotor fault needs the physics plant, not --plant {}",
+                        sc.name,
+                        sc.plant.name()
+                    ));
                 }
                 let dir = match &out {
                     Some(d) if several => d.join(run_dir_name(&sc, mode, ocp)),
@@ -509,7 +490,27 @@ fn fly_and_write(
     }
     .map_err(|e| e.to_string())?;
     let settings = SqpSettings { hessian: hessian.approximation(), ..config.sqp_settings() };
-    let solver = qp.solver(ocp, settings, true)?;
+    let solver = match dir.filter(|_| sc.recorder.cap > 0) {
+        None => qp.solver(ocp, settings, true)?,
+        Some(dir) => {
+            // The recorder writes the engine's settings into its files.
+            let mut record = match qp {
+                QpKind::Clarabel => kestrel_app::instance::QpRecord::Clarabel,
+                QpKind::Riccati => kestrel_app::instance::QpRecord::Riccati((&RiccatiSettings::realtime()).into()),
+            };
+            if let (true, kestrel_app::instance::QpRecord::Riccati(r)) = (sc.recorder.exact_replay, &mut record) {
+                r.warm_start = false;
+            }
+            let recorder_dir = dir.join("recorder");
+            recorder::clear(&recorder_dir).map_err(|e| format!("{}: {e}", sc.name))?;
+            config.recorder = Some(recorder::RecorderConfig {
+                cap: sc.recorder.cap,
+                exact_replay: sc.recorder.exact_replay,
+                ..recorder::RecorderConfig::new(recorder_dir, record.clone())
+            });
+            record.solver(ocp, settings)?
+        }
+    };
     let bar = ProgressBar::new((sc.duration / config.control_period).round() as u64);
     bar.set_style(
         ProgressStyle::with_template("{prefix:>24} [{bar:30}] {pos}/{len} steps {elapsed_precise} eta {eta}")
@@ -536,6 +537,22 @@ fn fly_and_write(
         let mut written = vec![csv];
         if plots {
             written.extend(report::plot::write_all(&log, dir).map_err(|e| format!("plots in {}: {e}", dir.display()))?);
+            if summary.faults.is_some() {
+                written.push(faults::write_timeline(&log, dir)?);
+            }
+        }
+        if let Some(r) = log.recorder.as_ref().filter(|r| !r.written.is_empty() || r.not_written > 0) {
+            eprintln!(
+                "kestrel track: {}: the flight recorder wrote {} step files into {} ({} more steps not written: the cap is {}); replay one with `kestrel solve <file>`",
+                sc.name,
+                r.written.len(),
+                r.dir.display(),
+                r.not_written,
+                sc.recorder.cap
+            );
+            for e in &r.write_errors {
+                eprintln!("kestrel track: warning: {e}");
+            }
         }
         if announce {
             eprintln!(
@@ -566,6 +583,12 @@ fn print_tables(summaries: &[Summary]) {
     let constraints = report::constraint_table(summaries);
     if !constraints.is_empty() {
         println!("Constrained OCP: steps whose plan had each kind of row at its bound (within 1e-6):\n\n{constraints}");
+    }
+    let runs: Vec<(String, Option<faults::FaultSummary>)> =
+        summaries.iter().map(|s| (format!("{} {} {}", s.scenario, s.solver, s.plant), s.faults.clone())).collect();
+    let fault_table = faults::markdown_table(&runs);
+    if !fault_table.is_empty() {
+        println!("Faults (injected measurement faults, solver failures, fallbacks, rotor fault):\n\n{fault_table}");
     }
     let anchor = report::anchor_tables(summaries);
     if !anchor.is_empty() {
@@ -634,18 +657,19 @@ fn bench(
     Ok(())
 }
 
-/// What `kestrel solve` solves with.
+/// What `kestrel solve` solves with (`None`: the file's, else the default).
 struct SolveOptions {
-    kind: SolverKind,
-    qp: QpKind,
-    tol: f64,
-    max_iter: usize,
-    ocp: OcpKind,
-    hessian: HessianKind,
+    kind: Option<SolverKind>,
+    qp: Option<QpKind>,
+    tol: Option<f64>,
+    max_iter: Option<usize>,
+    ocp: Option<OcpKind>,
+    hessian: Option<HessianKind>,
 }
 
 fn solve(spec: &BenchmarkSpec, path: &Path, options: SolveOptions, out: Option<&Path>) -> Result<(), String> {
-    let SolveOptions { kind, qp, tol, max_iter, ocp: ocp_kind, hessian } = options;
+    use kestrel_app::instance::{HessianName, QpRecord, SolveMode, SolveOverrides};
+    let SolveOptions { kind, qp, tol, max_iter, ocp, hessian } = options;
     if let Some(file) = out {
         check_output_file(file)?;
     }
@@ -654,57 +678,28 @@ fn solve(spec: &BenchmarkSpec, path: &Path, options: SolveOptions, out: Option<&
     for warning in kestrel_app::benchmark::check_attitude(&mut instance.x0).map_err(at)? {
         eprintln!("kestrel solve: warning: {}: {warning}", path.display());
     }
-    let config = QuadrotorOcpConfig::from_spec(spec).with_instance(&instance).map_err(|e| at(e.to_string()))?;
-    let constrained = match ocp_kind {
-        OcpKind::Nominal => None,
-        OcpKind::Constrained => {
-            Some(ConstrainedOcpConfig { base: config.clone(), ..ConstrainedOcpConfig::from_spec(spec)? })
-        }
+    let overrides = SolveOverrides {
+        mode: kind.map(|k| match k {
+            SolverKind::Sqp => SolveMode::Sqp,
+            SolverKind::Rti => SolveMode::Rti,
+        }),
+        qp: qp.map(|q| match q {
+            QpKind::Clarabel => QpRecord::Clarabel,
+            QpKind::Riccati => QpRecord::Riccati((&RiccatiSettings::default()).into()),
+        }),
+        tol,
+        max_iter,
+        constrained: ocp.map(|o| o == OcpKind::Constrained),
+        hessian: hessian.map(|h| match h {
+            HessianKind::GaussNewton => HessianName::GaussNewton,
+            HessianKind::Exact => HessianName::Exact,
+            HessianKind::Adaptive => HessianName::Adaptive,
+        }),
     };
-    let mut ocp = match &constrained {
-        None => config.build(),
-        Some(c) => c.build(),
-    }
-    .map_err(|e| at(e.to_string()))?;
-    instance.apply(&mut ocp).map_err(|e| at(e.to_string()))?;
-    let settings =
-        SqpSettings { max_iter, hessian: hessian.approximation(), ..SqpSettings::default() }.with_tolerance(tol);
-    let mut solver = qp.solver(ocp, settings, false)?;
-    let mut hover = SVector::<f64, { quadrotor::NX }>::zeros();
-    hover.fixed_rows_mut::<3>(0).copy_from_slice(&instance.x0[..3]);
-    hover[quadrotor::state::QW] = 1.0;
-    solver.set_constant_guess(&hover, &SVector::from(config.hover_input())).map_err(|e| e.to_string())?;
-    let report = match kind {
-        SolverKind::Sqp => solver.solve(),
-        SolverKind::Rti => solver.prepare().and_then(|_| solver.feedback(&instance.x0)),
-    }
-    .map_err(|e| e.to_string())?;
-    let output = SolveOutput {
-        x0: instance.x0.clone(),
-        yref: instance.yref.clone(),
-        yref_e: instance.yref_e.clone(),
-        x: solver.states().iter().map(|x| x.as_slice().to_vec()).collect(),
-        u: solver.inputs().iter().map(|u| u.as_slice().to_vec()).collect(),
-        cost: solver.cost(),
-        kkt_residual: report.residuals.max(),
-        status: match report.status {
-            SqpStatus::Converged => "converged",
-            SqpStatus::MaxIterations => "max_iterations",
-            SqpStatus::TimeLimit => "time_limit",
-            SqpStatus::RtiStep => "rti_step",
-        },
-        sqp_iterations: report.sqp_iterations,
-        qp_iterations: report.qp_iterations,
-        solve_ms: report.timings.total.as_secs_f64() * 1e3,
-        qp_engine: solver.engine_name(),
-        ocp: match ocp_kind {
-            OcpKind::Nominal => "nominal",
-            OcpKind::Constrained => "constrained",
-        },
-        hessian: hessian.name(),
-        largest_soft_violation: constrained.as_ref().map_or(0.0, |c| c.largest_violation(solver.states())),
-    };
-    let json = serde_json::to_string_pretty(&output).map_err(|e| e.to_string())?;
+    let solved = kestrel_app::instance::solve(spec, &instance, &path.display().to_string(), &overrides)
+        .map_err(|e| e.to_string())?;
+    let (output, report) = (&solved.output, &solved.report);
+    let json = serde_json::to_string_pretty(output).map_err(|e| e.to_string())?;
     match out {
         Some(file) => write_text(file, &json)?,
         // A closed pipe (`kestrel solve f.json | head`) is not a crash.
@@ -724,13 +719,13 @@ fn solve(spec: &BenchmarkSpec, path: &Path, options: SolveOptions, out: Option<&
         output.largest_soft_violation,
         output.solve_ms
     );
-    if let Some(k) = report.exact_hessian_from.filter(|_| hessian == HessianKind::Adaptive) {
+    if let Some(k) = report.exact_hessian_from.filter(|_| solved.settings.hessian == HessianName::Adaptive) {
         eprintln!("kestrel solve: Gauss-Newton stalled; the exact Hessian took over at SQP iteration {k}");
     }
     if matches!(report.status, SqpStatus::MaxIterations | SqpStatus::TimeLimit) {
         eprintln!(
-            "kestrel solve: warning: NOT CONVERGED ({}): the output is the last iterate, KKT residual {:.2e} above the tolerance {tol:e}; raise --max-iter or try --hessian exact",
-            output.status, output.kkt_residual
+            "kestrel solve: warning: NOT CONVERGED ({}): the output is the last iterate, KKT residual {:.2e} above the tolerance {:e}; raise --max-iter or try --hessian exact",
+            output.status, output.kkt_residual, solved.settings.tol_stat
         );
     }
     Ok(())

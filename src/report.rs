@@ -194,6 +194,13 @@ pub struct Summary {
     /// The constrained variant's rows over the run, when it flew it.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub constraints: Option<crate::sim::closed_loop::ConstraintActivity>,
+    /// Injected faults, fallbacks and the rotor fault's outcome, when the
+    /// run had any ([`crate::sim::faults`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub faults: Option<crate::sim::faults::FaultSummary>,
+    /// What the flight recorder wrote, when it was on.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recorder: Option<crate::sim::recorder::RecorderStats>,
 }
 
 impl Summary {
@@ -277,6 +284,8 @@ impl Summary {
             min_altitude_m: min_z,
             trackable: !lost && !flipped,
             constraints: log.constraints,
+            faults: crate::sim::faults::summarise(log),
+            recorder: log.recorder.clone(),
         }
     }
 }

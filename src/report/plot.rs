@@ -25,7 +25,7 @@ type PlotResult<T = ()> = Result<T, Box<dyn Error>>;
 /// The whole picture of one PNG.
 type Root<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
 
-fn register_font() -> PlotResult {
+pub(crate) fn register_font() -> PlotResult {
     static ONCE: Once = Once::new();
     let mut result = Ok(());
     ONCE.call_once(|| {

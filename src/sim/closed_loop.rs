@@ -22,7 +22,9 @@ use crate::benchmark::{
 use crate::models::quadrotor;
 use crate::sim::SimError;
 use crate::sim::estimator::{ESTIMATED, EstimatorKind, QuadrotorEkf, quadrotor_ekf_settings};
+use crate::sim::faults::{Delivery, Fallback, FaultInjector, FaultKind, RotorFault};
 use crate::sim::plant::{Input, Plant, Rk4Plant, State, rest_state, tilt_cosine};
+use crate::sim::recorder::{Recorder, RecorderStats, StepOutcome};
 use crate::sim::scenario::Scenario;
 use crate::spec::BenchmarkSpec;
 use kestrel::control::{ControlError, Controller, ControllerSettings, Mode};
@@ -91,6 +93,8 @@ pub struct ClosedLoopConfig {
     /// The constrained variant, when the solver's OCP is it: each step's plan
     /// is then checked for active rows and soft violations ([`RunLog::constraints`]).
     pub constrained: Option<crate::benchmark::ConstrainedOcpConfig>,
+    /// The flight recorder of failing steps (`None`: off).
+    pub recorder: Option<crate::sim::recorder::RecorderConfig>,
 }
 
 /// Default [`ClosedLoopConfig::max_steps`]: one hour at 100 Hz, about 150 MB
@@ -121,6 +125,7 @@ impl ClosedLoopConfig {
             max_steps: DEFAULT_MAX_STEPS,
             estimator: EstimatorKind::None,
             constrained: None,
+            recorder: None,
         }
     }
 
@@ -271,6 +276,10 @@ pub struct StepRecord {
     /// The estimator's `[f_ext; tau_ext]` (N, N m) that this step's OCP
     /// used, if the run has an estimator.
     pub estimate: Option<[f64; 6]>,
+    /// The fault injected in this period, if any ([`crate::sim::faults`]).
+    pub fault: Option<FaultKind>,
+    /// The fallback applied when the period had no valid solution.
+    pub fallback: Option<Fallback>,
 }
 
 /// The record of one closed-loop run.
@@ -315,6 +324,10 @@ pub struct RunLog {
     /// How often the constrained variant's rows were active in the plans,
     /// when the run flew it ([`ClosedLoopConfig::constrained`]).
     pub constraints: Option<ConstraintActivity>,
+    /// The plant fault of the scenario, if any.
+    pub rotor_fault: Option<RotorFault>,
+    /// What the flight recorder wrote, when it was on.
+    pub recorder: Option<RecorderStats>,
 }
 
 /// The constrained variant's rows over a run: steps whose plan had each kind
@@ -427,8 +440,29 @@ pub fn fly(
     let mut estimator_rejections = 0;
     let mut activity = config.constrained.as_ref().map(|_| ConstraintActivity::default());
 
+    let faults = scenario.faults.as_ref();
+    let mut injector = FaultInjector::new(faults, dt, m).map_err(|e| SimError::Config(e.to_string()))?;
+    let rotor_fault = faults.and_then(|f| f.rotor);
+    let mut rotor_applied = false;
+    let mut recorder = config.recorder.clone().map(|r| Recorder::new(r, controller.solver().ocp().horizon()));
+    let solve_mode =
+        if config.mode == SolverMode::Rti { crate::instance::SolveMode::Rti } else { crate::instance::SolveMode::Sqp };
+
     for i in 0..m {
-        let mut x = plant.measurement();
+        if let Some(r) = rotor_fault.filter(|r| !rotor_applied && time_at(i, 0) >= r.from - 1e-9) {
+            plant.limit_rotor(r.rotor, r.fraction)?;
+            rotor_applied = true;
+        }
+        // The sensor is read every period, so that a plant's noise sequence
+        // does not depend on the faults.
+        let reading = plant.measurement();
+        let (mut x, fault) = match injector.deliver(i, reading, plant.time()) {
+            Delivery::Measurement(x, stamp) => (x, injector.check(&x, stamp)),
+            Delivery::Dropped => (reading, Some(FaultKind::DroppedPeriod)),
+        };
+        // A stale measurement or a dropped period is not solved; a NaN goes
+        // to the controller, which rejects it with a typed error.
+        let skip = matches!(fault, Some(FaultKind::StaleMeasurement | FaultKind::DroppedPeriod));
         // Within tolerance (e.g. a sensor's round-off) the quaternion is
         // normalised; farther, the step fails before the solver sees it.
         let measured = normalise_attitude(x.as_mut_slice());
@@ -442,7 +476,9 @@ pub fn fly(
                 if let Some(u) = &u_prev {
                     estimator_rejections += usize::from(ekf.predict(u, dt).is_err());
                 }
-                if measured.is_ok() {
+                if fault.is_some() {
+                    // No new measurement: the filter only predicts (the fault is counted as such).
+                } else if measured.is_ok() {
                     estimator_rejections += usize::from(ekf.update(x.as_slice()).is_err());
                 } else {
                     estimator_rejections += 1;
@@ -452,18 +488,33 @@ pub fn fly(
             }
         };
 
+        if let Some(r) = recorder.as_mut().filter(|_| !skip) {
+            r.before_solve(controller.solver_mut());
+        }
         let t0 = Instant::now();
-        controller.prepare();
+        if !skip {
+            controller.prepare();
+        }
         let prepare_ms = t0.elapsed().as_secs_f64() * 1e3;
         let t1 = Instant::now();
-        let control = measured.map(|_| controller.feedback(x.as_slice()));
+        let control = (!skip).then(|| measured.map(|_| controller.feedback(x.as_slice())));
         let feedback_ms = t1.elapsed().as_secs_f64() * 1e3;
         let (solve_ms, prepare_ms, feedback_ms) = match config.mode {
             SolverMode::Rti => (prepare_ms + feedback_ms, prepare_ms, feedback_ms),
             SolverMode::Sqp => (prepare_ms + feedback_ms, 0.0, 0.0),
         };
         let (u, saturated, status, sqp_iterations, qp_iterations, feedback_factorizations) = match control {
-            Ok(control) => {
+            None => {
+                keep_error(&mut errors, i, || match fault {
+                    Some(FaultKind::StaleMeasurement) => {
+                        "stale measurement (its timestamp repeats the last one): the step not solved".to_owned()
+                    }
+                    _ => "control period dropped: the step not solved".to_owned(),
+                });
+                let (u, saturated, _) = controller.fallback();
+                (u, saturated, StepStatus::Failed, 0, 0, 0)
+            }
+            Some(Ok(control)) => {
                 // QP iterations of the speculative solve in prepare() count too.
                 let prepare_qp_iterations = control.prepared.map_or(0, |r| r.qp_iterations);
                 let (status, sqp_iterations, qp_iterations, feedback_factorizations) = match &control.result {
@@ -483,9 +534,28 @@ pub fn fly(
                         (StepStatus::Failed, 0, 0, 0)
                     }
                 };
+                // A rejected NaN measurement is a fault, not a solve to replay.
+                if let Some(r) = recorder.as_mut().filter(|_| fault.is_none()) {
+                    let error = control.result.as_ref().err().map(ToString::to_string);
+                    let name = match status {
+                        StepStatus::MaxIterations => Some("max_iterations"),
+                        StepStatus::TimeLimit => Some("time_limit"),
+                        StepStatus::Failed => Some("failed"),
+                        _ => None,
+                    };
+                    let outcome = name.map(|name| StepOutcome {
+                        step: i,
+                        t: time_at(i, 0),
+                        status: name,
+                        sqp_iterations,
+                        qp_iterations,
+                        error: error.as_deref(),
+                    });
+                    r.after_solve(controller.solver(), solve_mode, config.constrained.as_ref(), x.as_slice(), outcome);
+                }
                 (control.u, control.saturated, status, sqp_iterations, qp_iterations, feedback_factorizations)
             }
-            Err(rejected) => {
+            Some(Err(rejected)) => {
                 keep_error(&mut errors, i, || {
                     format!(
                         "{}: the measurement was rejected, the step not solved",
@@ -506,6 +576,17 @@ pub fn fly(
                 a.floor_active_steps += usize::from(plan.floor);
             }
         }
+        // The outage policy: the last valid plan's next input, hover after
+        // `hover_after` periods in a row without a valid solution.
+        let fallback = injector.period(status != StepStatus::Failed);
+        let (u, saturated) = if fallback == Some(Fallback::Hover) {
+            let mut u = hover;
+            let (lower, upper) = controller.solver().ocp().input_bounds(0);
+            let saturated = kestrel::control::clip_to_bounds(&mut u, lower, upper);
+            (u, saturated)
+        } else {
+            (u, saturated)
+        };
         let f_ext = scenario.disturbance.force(plant.time());
         let rotor = config.inverse_mixer * Vector4::from(u);
         steps.push(StepRecord {
@@ -521,6 +602,8 @@ pub fn fly(
             saturated,
             f_ext,
             estimate,
+            fault,
+            fallback,
         });
         u_prev = Some(u);
 
@@ -552,6 +635,8 @@ pub fn fly(
         estimator: config.estimator,
         estimator_rejections,
         constraints: activity,
+        rotor_fault,
+        recorder: recorder.map(Recorder::into_stats),
     })
 }
 

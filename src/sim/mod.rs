@@ -12,8 +12,10 @@
 
 pub mod closed_loop;
 pub mod estimator;
+pub mod faults;
 pub mod physics;
 pub mod plant;
+pub mod recorder;
 pub mod scenario;
 
 pub use closed_loop::{

@@ -76,6 +76,8 @@ pub struct PhysicsPlant {
     gravity: f64,
     inverse_mixer: Matrix4<f64>,
     f_max: f64,
+    /// Per rotor: the fraction of `f_max` it can give (1; less after a rotor fault).
+    rotor_limit: [f64; 4],
     drag_ratio: f64,
     rotors_at: [Vector; 4],
     thrust: [f64; 4],
@@ -158,6 +160,7 @@ impl PhysicsPlant {
             gravity: vehicle.gravity,
             inverse_mixer: vehicle.inverse_mixer(),
             f_max: vehicle.f_max(),
+            rotor_limit: [1.0; 4],
             drag_ratio: vehicle.drag_ratio(),
             rotors_at: rotor_positions(vehicle.arm),
             thrust,
@@ -180,7 +183,7 @@ impl PhysicsPlant {
     #[must_use]
     pub fn commanded_thrusts(&self, u: &Input) -> [f64; 4] {
         let f = self.inverse_mixer * Vector4::new(u[0], u[1], u[2], u[3]);
-        [0, 1, 2, 3].map(|i| f[i].clamp(0.0, self.f_max))
+        [0, 1, 2, 3].map(|i| f[i].clamp(0.0, self.f_max * self.rotor_limit[i]))
     }
 
     /// A standard normal sample (xorshift64* + Box-Muller; no dependency).
@@ -241,6 +244,16 @@ impl Plant for PhysicsPlant {
 
     fn plant_step(&self) -> f64 {
         self.plant_step
+    }
+
+    fn limit_rotor(&mut self, rotor: usize, fraction: f64) -> Result<(), SimError> {
+        if !(1..=4).contains(&rotor) || !(0.0..=1.0).contains(&fraction) {
+            return Err(SimError::Config(format!(
+                "rotor fault: rotor {rotor} (1..4) limited to {fraction} (0..1) of its thrust"
+            )));
+        }
+        self.rotor_limit[rotor - 1] = fraction;
+        Ok(())
     }
 
     fn step(&mut self, u: &Input, f_ext: &Vector3<f64>) -> Result<(), SimError> {

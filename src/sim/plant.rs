@@ -88,6 +88,16 @@ pub trait Plant {
     /// # Errors
     /// [`SimError::Plant`] if the integration fails (non-finite state).
     fn step(&mut self, u: &Input, f_ext: &Vector3<f64>) -> Result<(), SimError>;
+    /// Limits rotor `rotor` (1..4) to `fraction` of its full thrust from now
+    /// on (a plant fault).
+    ///
+    /// # Errors
+    /// [`SimError::Config`] for a plant without rotors (the default) or a
+    /// rotor or fraction out of range.
+    fn limit_rotor(&mut self, rotor: usize, fraction: f64) -> Result<(), SimError> {
+        let _ = (rotor, fraction);
+        Err(SimError::Config(format!("the {} plant has no rotors to limit (use the physics plant)", self.name())))
+    }
     /// Holds `u` for `duration` seconds (zero-order hold), with the external
     /// force `disturbance` evaluated at every plant step.
     ///

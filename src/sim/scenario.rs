@@ -13,7 +13,9 @@ use serde::Deserialize;
 
 use crate::sim::closed_loop::SolverMode;
 use crate::sim::estimator::EstimatorKind;
+use crate::sim::faults::{FaultPlan, RawFaults};
 use crate::sim::plant::Disturbance;
+use crate::sim::recorder::RecorderSettings;
 use crate::spec::{BenchmarkSpec, SpecError, TomlError, TrajectorySpec, from_toml};
 use crate::trajectory::Trajectory;
 
@@ -71,6 +73,10 @@ pub struct Scenario {
     /// The disturbance estimator a scenario file asks for (`estimator =
     /// "none" | "ekf"`; the command line wins), `None` if it names none.
     pub estimator: Option<EstimatorKind>,
+    /// Faults to inject (`[faults]` of a scenario file).
+    pub faults: Option<FaultPlan>,
+    /// The flight recorder's settings (`[recorder]`).
+    pub recorder: RecorderSettings,
 }
 
 /// Errors in finding or reading a scenario.
@@ -171,6 +177,8 @@ impl Scenario {
                         plant: PlantKind::Rk4,
                         wind_fraction: Some(f),
                         estimator: None,
+                        faults: None,
+                        recorder: RecorderSettings::default(),
                     })
                     .collect())
             }
@@ -182,6 +190,8 @@ impl Scenario {
                 plant: PlantKind::Rk4,
                 wind_fraction: None,
                 estimator: None,
+                faults: None,
+                recorder: RecorderSettings::default(),
             }]),
         }
     }
@@ -223,6 +233,8 @@ struct RawScenario {
     estimator: Option<String>,
     duration: Option<f64>,
     disturbance: Option<RawDisturbance>,
+    faults: Option<RawFaults>,
+    recorder: Option<RecorderSettings>,
 }
 
 fn default_plant() -> String {
@@ -304,6 +316,8 @@ impl ScenarioFile {
                     plant,
                     wind_fraction: d.fraction.filter(|_| d.kind == "constant"),
                     estimator: None,
+                    faults: None,
+                    recorder: RecorderSettings::default(),
                 }]
             }
         };
@@ -314,10 +328,32 @@ impl ScenarioFile {
         }
         let estimator =
             raw.estimator.as_deref().map(EstimatorKind::parse).transpose().map_err(|e| invalid("estimator", e))?;
+        let faults = match raw.faults {
+            None => None,
+            Some(f) => {
+                let plan = f.resolve().map_err(|e| invalid(&e.key, e.reason))?;
+                if plan.rotor.is_some() && plant != PlantKind::Physics {
+                    return Err(invalid(
+                        "faults.rotor",
+                        format!("a rotor fault needs plant = \"physics\" (the {} plant has no rotors)", plant.name()),
+                    ));
+                }
+                Some(plan)
+            }
+        };
         let single = scenarios.len() == 1;
         for s in &mut scenarios {
             s.plant = plant;
             s.estimator = estimator;
+            s.recorder = raw.recorder.unwrap_or_default();
+            if let Some(plan) = &faults {
+                // The times against the run's length, here, so that the
+                // error names the file and the key.
+                let dt = spec.closed_loop.control_period;
+                let steps = (raw.duration.unwrap_or(s.duration) / dt).round().max(0.0) as usize;
+                plan.schedule(dt, steps).map_err(|e| invalid(&e.key, e.reason))?;
+                s.faults = Some(plan.clone());
+            }
             if let Some(duration) = raw.duration {
                 s.duration = duration;
             }

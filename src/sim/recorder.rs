@@ -1,0 +1,270 @@
+//! The flight recorder: on every failed, non-converged or budget-capped
+//! solver step of a closed-loop run, the exact input of that solve is
+//! written as an instance file (`<run>/recorder/step-<k>.json`, `k` the
+//! control step), up to [`RecorderConfig::cap`] files ([`DEFAULT_CAP`]).
+//! `kestrel solve <file>` solves it again ([`crate::instance::solve`]).
+//!
+//! A file holds the OCP (horizon, step, weights, stage references, input
+//! bounds, parameters per stage, `x0`, the constrained variant's numbers),
+//! the settings (mode, SQP settings and tolerances, Hessian, QP engine and
+//! its settings), the initial guess (`X_init`, `U_init`: the shifted plan
+//! the step started from) and what the flight's solve returned (`X`, `U`,
+//! `status`, `recorded`).
+//!
+//! What replays bit for bit: the runtime keeps two things a file cannot
+//! hold, the SQP multipliers carried over by the shift and the Riccati
+//! engine's warm start (its last solution); neither can be read nor set
+//! through the solver's API. A replay starts from zero multipliers and a
+//! cold QP, so it is the same solve exactly when the flight's step was one
+//! too: the first step of a run, or every step with
+//! [`RecorderConfig::exact_replay`] (the loop then resets the multipliers
+//! before each solve and the engine must be built without warm start,
+//! which costs QP iterations). `recorded.reproducible` says which. A step
+//! stopped by its time budget is written with `max_iter` = the iteration
+//! at which it stopped and no time limit: the replay reaches the same
+//! iterate and reports `max_iterations`. An RTI step replays exactly only
+//! with `exact_replay` (no speculative QP and no hot start then).
+
+use std::path::PathBuf;
+
+use kestrel::nalgebra::SVector;
+use serde_json::json;
+
+use crate::benchmark::ConstrainedOcpConfig;
+use crate::instance::{ConstrainedRecord, Instance, QpRecord, SolveMode, SolveSettings};
+use crate::models::quadrotor;
+
+/// Most files one run writes by default.
+pub const DEFAULT_CAP: usize = 20;
+
+/// A scenario file's `[recorder]`: `cap` (files, default [`DEFAULT_CAP`];
+/// 0 turns the recorder off) and `exact_replay` (default false).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecorderSettings {
+    /// Most files written.
+    #[serde(default = "default_cap")]
+    pub cap: usize,
+    /// See [`RecorderConfig::exact_replay`].
+    #[serde(default)]
+    pub exact_replay: bool,
+}
+
+fn default_cap() -> usize {
+    DEFAULT_CAP
+}
+
+impl Default for RecorderSettings {
+    fn default() -> Self {
+        Self { cap: DEFAULT_CAP, exact_replay: false }
+    }
+}
+
+/// Where and how a run records its failing steps.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecorderConfig {
+    /// Folder of the files (created at the first one).
+    pub dir: PathBuf,
+    /// Most files written; later steps are only counted.
+    pub cap: usize,
+    /// The QP engine and settings the run's solver was built with (the
+    /// solver does not tell).
+    pub qp: QpRecord,
+    /// Reset the multipliers before each solve, so that every recorded
+    /// step replays bit for bit; needs a QP engine without warm start.
+    pub exact_replay: bool,
+}
+
+impl RecorderConfig {
+    /// Files into `dir`, at most [`DEFAULT_CAP`], no exact replay.
+    #[must_use]
+    pub fn new(dir: PathBuf, qp: QpRecord) -> Self {
+        Self { dir, cap: DEFAULT_CAP, qp, exact_replay: false }
+    }
+}
+
+/// Removes an earlier run's `step-*.json` files from `dir`, so that a run
+/// replacing it (`--force`) does not mix its files with them.
+///
+/// # Errors
+/// The file system's message.
+pub fn clear(dir: &std::path::Path) -> Result<(), String> {
+    let Ok(entries) = std::fs::read_dir(dir) else { return Ok(()) };
+    for path in entries.filter_map(|e| e.ok().map(|e| e.path())) {
+        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
+        if path.is_file() && name.starts_with("step-") && name.ends_with(".json") {
+            std::fs::remove_file(&path).map_err(|e| format!("cannot remove {}: {e}", path.display()))?;
+        }
+    }
+    Ok(())
+}
+
+/// What a run's recorder did.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct RecorderStats {
+    /// The folder.
+    pub dir: PathBuf,
+    /// Files written (step numbers).
+    pub written: Vec<usize>,
+    /// Steps to record beyond the cap (not written).
+    pub not_written: usize,
+    /// Files that could not be written, with the reason.
+    pub write_errors: Vec<String>,
+}
+
+/// One step's outcome as the recorder writes it.
+#[derive(Debug, Clone, Copy)]
+pub struct StepOutcome<'a> {
+    /// Control step.
+    pub step: usize,
+    /// Its time (s).
+    pub t: f64,
+    /// `max_iterations`, `time_limit` or `failed`.
+    pub status: &'static str,
+    /// SQP iterations the solve took (where it stopped).
+    pub sqp_iterations: usize,
+    /// QP iterations.
+    pub qp_iterations: usize,
+    /// The solver's error, for a failed step.
+    pub error: Option<&'a str>,
+}
+
+/// The recorder of one run: keeps the initial guess of the current step
+/// (allocated once) and writes the files.
+#[derive(Debug, Clone)]
+pub struct Recorder {
+    config: RecorderConfig,
+    xs: Vec<SVector<f64, { quadrotor::NX }>>,
+    us: Vec<SVector<f64, { quadrotor::NU }>>,
+    solves: usize,
+    stats: RecorderStats,
+}
+
+impl Recorder {
+    /// For a horizon of `n` stages.
+    #[must_use]
+    pub fn new(config: RecorderConfig, n: usize) -> Self {
+        let stats = RecorderStats { dir: config.dir.clone(), ..RecorderStats::default() };
+        Self { xs: vec![SVector::zeros(); n + 1], us: vec![SVector::zeros(); n], config, solves: 0, stats }
+    }
+
+    /// The settings.
+    #[must_use]
+    pub fn config(&self) -> &RecorderConfig {
+        &self.config
+    }
+
+    /// Keeps the solver's iterate, the initial guess of the solve that
+    /// follows; with exact replay, sets it again to reset the multipliers.
+    pub fn before_solve(&mut self, solver: &mut quadrotor::Solver) {
+        self.xs.copy_from_slice(solver.states());
+        self.us.copy_from_slice(solver.inputs());
+        if self.config.exact_replay {
+            // A non-finite iterate is refused; the solve then fails as it would.
+            let _ = solver.set_initial_guess(&self.xs, &self.us);
+        }
+    }
+
+    /// After the solve: writes the file of a step to record (up to the cap).
+    /// `x0` is the measured state the solve got.
+    pub fn after_solve(
+        &mut self,
+        solver: &quadrotor::Solver,
+        mode: SolveMode,
+        constrained: Option<&ConstrainedOcpConfig>,
+        x0: &[f64],
+        outcome: Option<StepOutcome<'_>>,
+    ) {
+        let first = self.solves == 0;
+        self.solves += 1;
+        let Some(outcome) = outcome else { return };
+        if self.stats.written.len() + self.stats.write_errors.len() >= self.config.cap {
+            self.stats.not_written += 1;
+            return;
+        }
+        let instance = self.instance(solver, mode, constrained, x0, &outcome, first);
+        let file = self.config.dir.join(format!("step-{}.json", outcome.step));
+        let written = std::fs::create_dir_all(&self.config.dir)
+            .and_then(|()| {
+                let text = serde_json::to_string_pretty(&instance).map_err(std::io::Error::other)?;
+                std::fs::write(&file, text)
+            })
+            .map_err(|e| format!("{}: {e}", file.display()));
+        match written {
+            Ok(()) => self.stats.written.push(outcome.step),
+            Err(e) => self.stats.write_errors.push(e),
+        }
+    }
+
+    /// The recorder's account of the run.
+    #[must_use]
+    pub fn into_stats(self) -> RecorderStats {
+        self.stats
+    }
+
+    fn instance(
+        &self,
+        solver: &quadrotor::Solver,
+        mode: SolveMode,
+        constrained: Option<&ConstrainedOcpConfig>,
+        x0: &[f64],
+        outcome: &StepOutcome<'_>,
+        first: bool,
+    ) -> Instance {
+        let ocp = solver.ocp();
+        let n = ocp.horizon();
+        let rows = |v: &[f64]| v.to_vec();
+        let mut settings = solver.settings().clone();
+        if outcome.status == "time_limit" {
+            // Where the budget stopped it: the replay stops there too.
+            settings.max_iter = outcome.sqp_iterations;
+        }
+        let (lbu, ubu) = match constrained {
+            // The constrained variant has no input box; the base's is recorded.
+            Some(c) => (c.base.lbu.to_vec(), c.base.ubu.to_vec()),
+            None => {
+                let (l, u) = ocp.input_bounds(0);
+                (rows(l.as_slice()), rows(u.as_slice()))
+            }
+        };
+        let reproducible = first || self.config.exact_replay;
+        Instance {
+            x0: x0.to_vec(),
+            yref: (0..n).map(|k| rows(ocp.yref(k).as_slice())).collect(),
+            yref_e: rows(ocp.yref_e().as_slice()),
+            w_diag: Some(ocp.weight(0).diagonal().iter().copied().collect()),
+            w_e_diag: Some(ocp.terminal_weight().diagonal().iter().copied().collect()),
+            lbu: Some(lbu),
+            ubu: Some(ubu),
+            step: Some(ocp.step()),
+            n: Some(n),
+            x: Some(solver.states().iter().map(|x| rows(x.as_slice())).collect()),
+            u: Some(solver.inputs().iter().map(|u| rows(u.as_slice())).collect()),
+            cost: Some(solver.cost()).filter(|c| c.is_finite()),
+            status: Some(json!(outcome.status)),
+            sqp_iterations: Some(json!(outcome.sqp_iterations)),
+            qp_iterations: Some(json!(outcome.qp_iterations)),
+            qp_engine: Some(json!(solver.engine_name())),
+            ocp: Some(json!(if constrained.is_some() { "constrained" } else { "nominal" })),
+            parameters: Some((0..n).map(|k| rows(ocp.parameters(k).as_slice())).collect()),
+            constrained: constrained.map(ConstrainedRecord::of),
+            settings: Some(SolveSettings::new(mode, &settings, self.config.qp.clone())),
+            x_init: Some(self.xs.iter().map(|x| rows(x.as_slice())).collect()),
+            u_init: Some(self.us.iter().map(|u| rows(u.as_slice())).collect()),
+            recorded: Some(json!({
+                "step": outcome.step,
+                "t": outcome.t,
+                "status": outcome.status,
+                "error": outcome.error,
+                "reproducible": reproducible,
+                "note": if reproducible {
+                    "the step started from zero multipliers and a cold QP: `kestrel solve` on this file repeats it bit for bit"
+                } else {
+                    "the step started from the multipliers and the QP warm start of the previous step, which a file cannot hold: `kestrel solve` solves the same problem from the same guess but cold (see [recorder] exact_replay)"
+                },
+                "time_limit_ms": solver.settings().time_limit.map(|d| d.as_secs_f64() * 1e3),
+            })),
+            ..Instance::default()
+        }
+    }
+}
