@@ -10,7 +10,12 @@
 //! * RTI: [`prepare`](kestrel::sqp::Solver::prepare) then
 //!   [`feedback`](kestrel::sqp::Solver::feedback) each step; SQP:
 //!   [`solve`](kestrel::sqp::Solver::solve) to the spec's tolerance;
-//! * `u_0`, clipped to the input box, is held for one control period.
+//! * `u_0`, clipped to the input box, is held for one control period;
+//! * a scenario's faults are injected ([`crate::sim::faults`]): a period
+//!   without a valid solution flies the last valid plan, then hover;
+//! * with [`ClosedLoopConfig::recorder`], each failed, non-converged or
+//!   budget-capped solve is written as a replayable instance file
+//!   ([`crate::sim::recorder`]).
 
 use std::time::Instant;
 
@@ -241,9 +246,10 @@ pub enum StepStatus {
     /// One RTI iteration.
     RtiStep,
     /// The solver returned an error, or the measured state was rejected
-    /// (a quaternion far from unit length) and not handed to the solver; the
-    /// controller's fallback was applied (the shifted plan's `u_0`, or hover
-    /// if that is not finite).
+    /// (a quaternion far from unit length, or an injected fault:
+    /// [`StepRecord::fault`]) and not handed to the solver; the fallback was
+    /// applied ([`StepRecord::fallback`]: the shifted plan's `u_0`, or hover
+    /// if that is not finite or the outage is long).
     Failed,
 }
 

@@ -179,7 +179,8 @@ impl PhysicsPlant {
     }
 
     /// The rotor thrusts the plant applies for command `u`: inverse mixer,
-    /// clipped to `[0, F_max]` (before the lag).
+    /// clipped to `[0, F_max]` (before the lag; a limited rotor to its
+    /// fraction of `F_max`, [`Plant::limit_rotor`]).
     #[must_use]
     pub fn commanded_thrusts(&self, u: &Input) -> [f64; 4] {
         let f = self.inverse_mixer * Vector4::new(u[0], u[1], u[2], u[3]);
