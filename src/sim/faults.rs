@@ -427,6 +427,9 @@ pub fn markdown_table(runs: &[(String, Option<FaultSummary>)]) -> String {
     out
 }
 
+/// Picks the steps of one kind of marker.
+type StepFilter = fn(&crate::sim::StepRecord) -> bool;
+
 /// Writes `faults.png` into `dir`: the position error over time with a
 /// marker per fault (by kind), per fallback to hover and per failed solver
 /// step, and the rotor fault's start. Returns the file.
@@ -468,7 +471,7 @@ pub fn write_timeline(log: &RunLog, dir: &Path) -> Result<PathBuf, String> {
                 .label("loss threshold")
                 .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK.mix(0.4)));
         }
-        let kinds: [(&str, RGBColor, fn(&crate::sim::StepRecord) -> bool); 5] = [
+        let kinds: [(&str, RGBColor, StepFilter); 5] = [
             ("NaN measurement", RGBColor(214, 39, 40), |s| s.fault == Some(FaultKind::NanMeasurement)),
             ("stale measurement", RGBColor(255, 127, 14), |s| s.fault == Some(FaultKind::StaleMeasurement)),
             ("dropped period", RGBColor(148, 103, 189), |s| s.fault == Some(FaultKind::DroppedPeriod)),

@@ -136,6 +136,7 @@ pub struct Recorder {
     config: RecorderConfig,
     xs: Vec<SVector<f64, { quadrotor::NX }>>,
     us: Vec<SVector<f64, { quadrotor::NU }>>,
+    /// Solves started so far.
     solves: usize,
     stats: RecorderStats,
 }
@@ -157,6 +158,7 @@ impl Recorder {
     /// Keeps the solver's iterate, the initial guess of the solve that
     /// follows; with exact replay, sets it again to reset the multipliers.
     pub fn before_solve(&mut self, solver: &mut quadrotor::Solver) {
+        self.solves += 1;
         self.xs.copy_from_slice(solver.states());
         self.us.copy_from_slice(solver.inputs());
         if self.config.exact_replay {
@@ -165,8 +167,9 @@ impl Recorder {
         }
     }
 
-    /// After the solve: writes the file of a step to record (up to the cap).
-    /// `x0` is the measured state the solve got.
+    /// After the solve begun by [`Recorder::before_solve`]: writes the file
+    /// of a step to record (up to the cap). `x0` is the measured state the
+    /// solve got.
     pub fn after_solve(
         &mut self,
         solver: &quadrotor::Solver,
@@ -175,8 +178,9 @@ impl Recorder {
         x0: &[f64],
         outcome: Option<StepOutcome<'_>>,
     ) {
-        let first = self.solves == 0;
-        self.solves += 1;
+        // The run's first solve starts from the cold start's zero
+        // multipliers and a QP engine that has not solved yet.
+        let first = self.solves == 1;
         let Some(outcome) = outcome else { return };
         if self.stats.written.len() + self.stats.write_errors.len() >= self.config.cap {
             self.stats.not_written += 1;
