@@ -179,3 +179,35 @@ fn converged_steps_write_nothing() {
     assert!(stats.written.is_empty() && stats.not_written == 0);
     assert!(!scratch.0.join("recorder").exists());
 }
+
+/// RTI with exact replay and a QP engine allowed one iteration: the QP
+/// fails, the step is recorded as failed, and the replay of its file fails
+/// with the same error.
+#[test]
+fn failed_rti_steps_replay_to_the_same_error() {
+    let scratch = Scratch::new("rti");
+    let spec = BenchmarkSpec::builtin();
+    let mut scenario = Scenario::builtin(&spec, "line", None).unwrap().remove(0);
+    let mut config = ClosedLoopConfig::from_spec(&spec, SolverMode::Rti);
+    scenario.duration = 5.0 * config.control_period;
+    let riccati = RiccatiSettings { warm_start: false, max_iter: 1, ..RiccatiSettings::realtime() };
+    let record = QpRecord::Riccati((&riccati).into());
+    config.recorder =
+        Some(RecorderConfig { exact_replay: true, ..RecorderConfig::new(scratch.0.join("recorder"), record.clone()) });
+    let solver = record.solver(config.ocp.build().unwrap(), config.sqp_settings()).unwrap();
+    let mut plant = Rk4Plant::at_rest(&config.ocp.params, config.plant_step, &scenario.trajectory.start()).unwrap();
+    let log = fly(&config, &scenario, solver, &mut plant, |_, _| {}).unwrap();
+    let failed: Vec<usize> =
+        log.steps.iter().enumerate().filter(|(_, s)| s.status == StepStatus::Failed).map(|(i, _)| i).collect();
+    assert!(!failed.is_empty(), "one QP iteration does not solve the QP");
+    assert_eq!(log.recorder.as_ref().unwrap().written, failed);
+    for &k in &failed {
+        let path = file(&scratch.0, k);
+        let instance = Instance::load(&path).unwrap();
+        let recorded = instance.recorded.clone().unwrap();
+        assert_eq!(recorded["status"], Value::from("failed"));
+        let error = recorded["error"].as_str().unwrap().to_owned();
+        let replay = solve(&spec, &instance, "step", &SolveOverrides::default()).expect_err("the replay fails too");
+        assert_eq!(replay.to_string(), format!("step: {error}"), "step {k}");
+    }
+}
