@@ -64,8 +64,9 @@ impl FaultKind {
 pub enum Fallback {
     /// The next input of the last valid plan.
     LastPlan,
-    /// Hover, after [`FaultPlan::hover_after`] periods (or when the last
-    /// plan had no finite input).
+    /// Hover, after [`FaultPlan::hover_after`] periods in a row. (Within
+    /// them, a last plan without a finite input already gives hover: the
+    /// controller's own fallback.)
     Hover,
 }
 
