@@ -15,7 +15,8 @@ use kestrel_app::benchmark::{ConstrainedOcpConfig, QuadrotorOcpConfig};
 use kestrel_app::instance::Instance;
 use kestrel_app::models::quadrotor;
 use kestrel_app::report::{self, Summary};
-use kestrel_app::sim::scenario::{self, PlantKind, Scenario};
+use kestrel_app::sim::governor::GovernorSettings;
+use kestrel_app::sim::scenario::{self, OcpVariant, PlantKind, Scenario};
 use kestrel_app::sim::{ClosedLoopConfig, EstimatorKind, SolverMode, build_plant, fly};
 use kestrel_app::spec::BenchmarkSpec;
 
@@ -98,17 +99,32 @@ enum Command {
         #[arg(long, value_enum, default_value_t = QpKind::Riccati)]
         qp: QpKind,
         /// Wall-clock budget of each SQP solve in ms: a step that spends it
-        /// flies the best iterate so far and is counted (default: none).
-        #[arg(long)]
+        /// flies the best iterate so far and is counted in the "time limit"
+        /// column; default: the scenario file's `sqp_budget_ms`, else none.
+        #[arg(long, visible_alias = "time-budget-ms")]
         sqp_budget_ms: Option<f64>,
+        /// SQP iterations per step: a step that reaches the limit flies its
+        /// last iterate and is counted in the "it. limit" column; default:
+        /// the scenario file's `sqp_max_iter`, else the spec's.
+        #[arg(long)]
+        max_iter: Option<usize>,
         /// Which OCP the controller solves (the constrained variant's runs
-        /// go to out/<scenario>-constrained-<solver>-<plant>/).
-        #[arg(long, value_enum, default_value_t = OcpKind::Nominal)]
-        ocp: OcpKind,
+        /// go to out/<scenario>-constrained-<solver>-<plant>/); default: the
+        /// scenario file's `ocp`, else nominal.
+        #[arg(long, value_enum)]
+        ocp: Option<OcpKind>,
         /// Hessian of the controller's QPs (as for `solve`; RTI steps use
-        /// Gauss-Newton unless it is `exact`).
-        #[arg(long, value_enum, default_value_t = HessianKind::Adaptive)]
-        hessian: HessianKind,
+        /// Gauss-Newton unless it is `exact`); default: the scenario file's
+        /// `hessian`, else adaptive.
+        #[arg(long, value_enum)]
+        hessian: Option<HessianKind>,
+        /// Reference governor: `on` slows the reference's clock when the
+        /// vehicle cannot keep up, so that it flies the whole path as fast as
+        /// it can instead of cutting corners (the run lasts until the slowed
+        /// clock reaches the end, at most 4 times as long); default: the
+        /// scenario file's `governor`, else off.
+        #[arg(long, value_enum)]
+        governor: Option<OnOff>,
         /// Disturbance estimator: `ekf` estimates the external force and
         /// torque from the measured state and gives the OCP the estimate
         /// at every step; default: the scenario file's `estimator`, else none.
@@ -181,6 +197,12 @@ impl EstimatorArg {
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum OnOff {
+    On,
+    Off,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
 enum SolverKind {
     Sqp,
     Rti,
@@ -214,6 +236,14 @@ enum HessianKind {
 }
 
 impl HessianKind {
+    fn of(approximation: HessianApproximation) -> Self {
+        match approximation {
+            HessianApproximation::GaussNewton => Self::GaussNewton,
+            HessianApproximation::Exact => Self::Exact,
+            HessianApproximation::Adaptive => Self::Adaptive,
+        }
+    }
+
     fn approximation(self) -> HessianApproximation {
         match self {
             Self::GaussNewton => HessianApproximation::GaussNewton,
@@ -307,22 +337,26 @@ fn run(cli: Cli) -> Result<(), String> {
             no_plots,
             qp,
             sqp_budget_ms,
+            max_iter,
             ocp,
             hessian,
+            governor,
             estimator,
         } => {
-            let sqp_budget = match sqp_budget_ms {
-                Some(ms) if ms.is_finite() && ms > 0.0 && ms < 1e9 => Some(Duration::from_secs_f64(ms * 1e-3)),
-                Some(ms) => return Err(format!("--sqp-budget-ms must be a positive number of milliseconds, got {ms}")),
-                None => None,
-            };
+            let sqp_budget =
+                sqp_budget_ms.map(scenario::sqp_budget).transpose().map_err(|e| format!("--sqp-budget-ms {e}"))?;
+            if max_iter == Some(0) {
+                return Err("--max-iter must be at least 1".into());
+            }
             let options = RunOptions {
                 qp,
                 plots: !no_plots,
                 announce: true,
                 sqp_budget,
+                max_iter,
                 ocp,
                 hessian,
+                governor: governor.map(|g| g == OnOff::On),
                 estimator: estimator.map(EstimatorArg::kind),
             };
             let (spec, scenarios, file_solver) =
@@ -339,6 +373,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 if let Some(p) = plant {
                     sc.plant = p;
                 }
+                let ocp = options.ocp_of(&sc);
                 let dir = match &out {
                     Some(d) if several => d.join(run_dir_name(&sc, mode, ocp)),
                     Some(d) => d.clone(),
@@ -476,14 +511,30 @@ struct RunOptions {
     plots: bool,
     /// Say on stderr what was written.
     announce: bool,
-    /// Wall-clock budget of each SQP solve.
+    /// Wall-clock budget of each SQP solve (`None`: the scenario's, else none).
     sqp_budget: Option<Duration>,
-    /// Which OCP the controller solves.
-    ocp: OcpKind,
-    /// The Hessian of its QPs.
-    hessian: HessianKind,
+    /// SQP iteration limit (`None`: the scenario's, else the spec's).
+    max_iter: Option<usize>,
+    /// Which OCP the controller solves (`None`: the scenario's, else nominal).
+    ocp: Option<OcpKind>,
+    /// The Hessian of its QPs (`None`: the scenario's, else adaptive).
+    hessian: Option<HessianKind>,
+    /// The reference governor (`None`: the scenario's, else off).
+    governor: Option<bool>,
     /// The disturbance estimator (`None`: the scenario's, else none).
     estimator: Option<EstimatorKind>,
+}
+
+impl RunOptions {
+    /// The OCP of `sc`: the command line's, else the scenario file's, else nominal.
+    fn ocp_of(&self, sc: &Scenario) -> OcpKind {
+        self.ocp
+            .or(sc.settings.ocp.map(|v| match v {
+                OcpVariant::Nominal => OcpKind::Nominal,
+                OcpVariant::Constrained => OcpKind::Constrained,
+            }))
+            .unwrap_or(OcpKind::Nominal)
+    }
 }
 
 /// Flies one scenario (progress bar on stderr), writes the CSV log and the
@@ -495,10 +546,20 @@ fn fly_and_write(
     options: &RunOptions,
     dir: Option<&Path>,
 ) -> Result<Summary, String> {
-    let RunOptions { qp, plots, announce, sqp_budget, ocp: ocp_kind, hessian, estimator } = *options;
+    let RunOptions { qp, plots, announce, sqp_budget, max_iter, ocp: _, hessian, governor, estimator } = *options;
+    // The command line wins over the scenario file, which wins over the defaults.
+    let ocp_kind = options.ocp_of(sc);
+    let hessian = hessian.or(sc.settings.hessian.map(HessianKind::of)).unwrap_or(HessianKind::Adaptive);
     let estimator = estimator.or(sc.estimator).unwrap_or_default();
-    let mut config =
-        ClosedLoopConfig { sqp_time_limit: sqp_budget, estimator, ..ClosedLoopConfig::from_spec(spec, mode) };
+    let base = ClosedLoopConfig::from_spec(spec, mode);
+    let config = ClosedLoopConfig {
+        sqp_time_limit: sqp_budget.or(sc.settings.sqp_budget),
+        sqp_max_iter: max_iter.or(sc.settings.sqp_max_iter).unwrap_or(base.sqp_max_iter),
+        governor: governor.or(sc.settings.governor).unwrap_or(false).then(GovernorSettings::default),
+        estimator,
+        ..base
+    };
+    let mut config = config;
     if ocp_kind == OcpKind::Constrained {
         config.constrained =
             Some(ConstrainedOcpConfig { base: config.ocp.clone(), ..ConstrainedOcpConfig::from_spec(spec)? });
@@ -510,7 +571,8 @@ fn fly_and_write(
     .map_err(|e| e.to_string())?;
     let settings = SqpSettings { hessian: hessian.approximation(), ..config.sqp_settings() };
     let solver = qp.solver(ocp, settings, true)?;
-    let bar = ProgressBar::new((sc.duration / config.control_period).round() as u64);
+    let stretch = config.governor.map_or(1.0, |g| g.max_stretch);
+    let bar = ProgressBar::new((stretch * sc.duration / config.control_period).round() as u64);
     bar.set_style(
         ProgressStyle::with_template("{prefix:>24} [{bar:30}] {pos}/{len} steps {elapsed_precise} eta {eta}")
             .map_err(|e| e.to_string())?
@@ -562,6 +624,12 @@ fn print_tables(summaries: &[Summary]) {
     let phases = report::rti_phase_table(summaries);
     if !phases.is_empty() {
         println!("{phases}");
+    }
+    let governor = report::governor_table(summaries);
+    if !governor.is_empty() {
+        println!(
+            "Reference governor: the reference's clock slowed where the vehicle could not keep up; the run lasted until it reached the end of the scenario (at most the cap). Path distance: to the nearest point of the whole path.\n\n{governor}"
+        );
     }
     let constraints = report::constraint_table(summaries);
     if !constraints.is_empty() {
@@ -616,8 +684,10 @@ fn bench(
             plots,
             announce: false,
             sqp_budget: None,
-            ocp: OcpKind::Nominal,
-            hessian: HessianKind::Adaptive,
+            max_iter: None,
+            ocp: Some(OcpKind::Nominal),
+            hessian: Some(HessianKind::Adaptive),
+            governor: Some(false),
             estimator: None,
         };
         summaries.push(fly_and_write(spec, sc, *mode, &options, dir.as_deref())?);

@@ -194,6 +194,44 @@ pub struct Summary {
     /// The constrained variant's rows over the run, when it flew it.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub constraints: Option<crate::sim::closed_loop::ConstraintActivity>,
+    /// Distance to the nearest point of the whole path curve, whatever the
+    /// time (m): how far the vehicle was off the path rather than behind
+    /// the clock.
+    pub path_distance_m: PathDistance,
+    /// What the reference governor did, when the run had one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub governor: Option<GovernorSummary>,
+}
+
+/// Distance to the path over a run (m), over the samples with a finite state.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct PathDistance {
+    /// Largest.
+    pub max: f64,
+    /// Root mean square.
+    pub rmse: f64,
+}
+
+/// The reference governor over a run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct GovernorSummary {
+    /// The governed clock reached the end of the scenario (the whole path
+    /// was flown) before the cap.
+    pub completed: bool,
+    /// Real time the governed clock took to the end of the scenario over the
+    /// scenario's duration (with `completed = false`: the run's length over
+    /// it, a lower bound).
+    pub time_stretch: f64,
+    /// The scenario's duration (s).
+    pub nominal_duration_s: f64,
+    /// The governed clock at the end of the run (s).
+    pub final_clock_s: f64,
+    /// The longest the run could last (s).
+    pub cap_s: f64,
+    /// Slowest clock rate of the run.
+    pub min_rate: f64,
+    /// Samples at which the clock ran slower than real time.
+    pub slowed_samples: usize,
 }
 
 impl Summary {
@@ -277,8 +315,62 @@ impl Summary {
             min_altitude_m: min_z,
             trackable: !lost && !flipped,
             constraints: log.constraints,
+            path_distance_m: path_distance(&log.path_distance),
+            governor: log.governor.as_ref().map(|g| {
+                let end = log.samples.last().map_or(0.0, |s| s.t);
+                GovernorSummary {
+                    completed: g.completed_at.is_some(),
+                    time_stretch: g.completed_at.unwrap_or(end) / g.nominal_duration,
+                    nominal_duration_s: g.nominal_duration,
+                    final_clock_s: log.samples.last().map_or(0.0, |s| s.s),
+                    cap_s: g.cap,
+                    min_rate: log.samples.iter().map(|s| s.s_rate).fold(1.0, f64::min),
+                    slowed_samples: log.samples.iter().filter(|s| s.s_rate < 1.0).count(),
+                }
+            }),
         }
     }
+}
+
+fn path_distance(d: &[f64]) -> PathDistance {
+    let finite: Vec<f64> = d.iter().copied().filter(|v| v.is_finite()).collect();
+    if finite.is_empty() {
+        return PathDistance::default();
+    }
+    PathDistance {
+        max: finite.iter().copied().fold(0.0, f64::max),
+        rmse: (finite.iter().map(|v| v * v).sum::<f64>() / finite.len() as f64).sqrt(),
+    }
+}
+
+/// The reference governor per run (empty when no run had one): how much
+/// longer the path took, how far off the path the vehicle was.
+#[must_use]
+pub fn governor_table(summaries: &[Summary]) -> String {
+    let mut out = String::from(
+        "| scenario | solver | plant | path done | time stretch | governed clock / duration (s) | run cap (s) | slowest rate | path distance max / RMSE (mm) |\n|---|---|---|---|---:|---|---:|---:|---|\n",
+    );
+    let mut any = false;
+    for s in summaries {
+        if let Some(g) = &s.governor {
+            any = true;
+            out += &format!(
+                "| {} | {} | {} | {} | {:.3} | {:.2} / {:.2} | {:.2} | {:.3} | {:.1} / {:.1} |\n",
+                s.scenario,
+                s.solver,
+                s.plant,
+                if g.completed { "yes" } else { "no: stopped at the cap" },
+                g.time_stretch,
+                g.final_clock_s,
+                g.nominal_duration_s,
+                g.cap_s,
+                g.min_rate,
+                s.path_distance_m.max * 1e3,
+                s.path_distance_m.rmse * 1e3,
+            );
+        }
+    }
+    if any { out } else { String::new() }
 }
 
 /// Header of [`markdown_table`].
@@ -384,7 +476,7 @@ pub fn constraint_table(summaries: &[Summary]) -> String {
 }
 
 /// Columns of the CSV log, in order.
-pub const CSV_COLUMNS: [&str; 59] = [
+pub const CSV_COLUMNS: [&str; 62] = [
     "t",
     "px",
     "py",
@@ -441,6 +533,9 @@ pub const CSV_COLUMNS: [&str; 59] = [
     "ex",
     "ey",
     "ez",
+    "s",
+    "s_rate",
+    "path_distance",
     "scenario",
     "solver",
     "solver_error",
@@ -509,6 +604,11 @@ struct CsvRow<'a> {
     ex: f64,
     ey: f64,
     ez: f64,
+    /// The reference's clock and its rate (`t` and 1 without a governor).
+    s: f64,
+    s_rate: f64,
+    /// Distance to the nearest point of the path (m).
+    path_distance: f64,
     scenario: &'a str,
     solver: SolverMode,
     /// Why the step failed: the solver's error or why the measurement was
@@ -583,6 +683,9 @@ impl<'a> CsvRow<'a> {
             ex: e[0],
             ey: e[1],
             ez: e[2],
+            s: s.s,
+            s_rate: s.s_rate,
+            path_distance: log.path_distance.get(index).copied().unwrap_or(f64::NAN),
             scenario: &log.scenario,
             solver: log.mode,
             solver_error: log

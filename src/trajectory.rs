@@ -277,6 +277,62 @@ impl Trajectory {
     }
 }
 
+/// The curve of a trajectory as a polyline, for the distance of a point to
+/// the *path* (the nearest point of the whole curve), whatever the time.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PathCurve {
+    points: Vec<Vector3<f64>>,
+}
+
+/// Time step (s) of [`PathCurve::of`]: at the benchmark's fastest reference
+/// (8 m/s) a chord of 8 mm on a 1 m circle is 8 µm off the arc.
+pub const PATH_SAMPLE_STEP: f64 = 1e-3;
+
+/// Most points of one [`PathCurve`]: longer trajectories are sampled more
+/// coarsely.
+pub const MAX_PATH_POINTS: usize = 100_000;
+
+impl PathCurve {
+    /// Samples `traj` every [`PATH_SAMPLE_STEP`] over `[0, duration]` (at
+    /// most [`MAX_PATH_POINTS`] points), dropping repeated points (hovers).
+    #[must_use]
+    pub fn of(traj: &Trajectory) -> Self {
+        let duration = traj.duration();
+        let n = ((duration / PATH_SAMPLE_STEP).ceil() as usize).clamp(1, MAX_PATH_POINTS - 1);
+        let mut points: Vec<Vector3<f64>> = Vec::with_capacity(n + 1);
+        for i in 0..=n {
+            let r = traj.sample(duration * i as f64 / n as f64).r;
+            if points.last().is_none_or(|last| (r - last).norm() > 1e-12) {
+                points.push(r);
+            }
+        }
+        Self { points }
+    }
+
+    /// The polyline's vertices.
+    #[must_use]
+    pub fn points(&self) -> &[Vector3<f64>] {
+        &self.points
+    }
+
+    /// Distance from `p` to the nearest point of the curve (NaN for a
+    /// non-finite `p`).
+    #[must_use]
+    pub fn distance(&self, p: &Vector3<f64>) -> f64 {
+        if !p.iter().all(|v| v.is_finite()) {
+            return f64::NAN;
+        }
+        let mut best = (p - self.points[0]).norm_squared();
+        for w in self.points.windows(2) {
+            let d = w[1] - w[0];
+            let len2 = d.norm_squared();
+            let tau = if len2 > 0.0 { ((p - w[0]).dot(&d) / len2).clamp(0.0, 1.0) } else { 0.0 };
+            best = best.min((p - (w[0] + d * tau)).norm_squared());
+        }
+        best.sqrt()
+    }
+}
+
 /// `p0 + (p1 - p0) s(t / T)` and its velocity, `tau` clamped to `[0, 1]`.
 fn quintic_segment(p0: &Vector3<f64>, p1: &Vector3<f64>, duration: f64, t: f64) -> RefPoint {
     let d = p1 - p0;
@@ -440,6 +496,28 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn path_distance_is_to_the_curve_not_to_the_clock() {
+        let c = circle();
+        let path = PathCurve::of(&Trajectory::AscendCircle(c.clone()));
+        // On the circle at any angle, whatever the time: distance 0.
+        for beta in [0.3_f64, 2.0, 4.5] {
+            let p = c.center + c.radius * Vector3::new(beta.cos(), beta.sin(), 0.0);
+            assert!(path.distance(&p) < 1e-5, "beta {beta}: {}", path.distance(&p));
+        }
+        // At the centre: one radius; above the centre by h: sqrt(r^2 + h^2).
+        assert!((path.distance(&c.center) - c.radius).abs() < 1e-5);
+        let above = c.center + Vector3::new(0.0, 0.0, 0.5);
+        assert!((path.distance(&above) - (1.0_f64 + 0.25).sqrt()).abs() < 1e-5);
+        // The ascent is part of the path: its midpoint, and beside it.
+        let mid = 0.5 * (c.start + c.top());
+        assert!(path.distance(&mid) < 1e-9);
+        assert!((path.distance(&(mid + Vector3::new(0.0, 0.2, 0.0))) - 0.2).abs() < 1e-9);
+        assert!(path.distance(&Vector3::new(f64::NAN, 0.0, 0.0)).is_nan());
+        // The hovers add no repeated vertices.
+        assert!(path.points().windows(2).all(|w| (w[1] - w[0]).norm() > 0.0));
     }
 
     #[test]

@@ -22,12 +22,15 @@ use crate::benchmark::{
 use crate::models::quadrotor;
 use crate::sim::SimError;
 use crate::sim::estimator::{ESTIMATED, EstimatorKind, QuadrotorEkf, quadrotor_ekf_settings};
+use crate::sim::governor::{Governor, GovernorSettings, PlanStress};
 use crate::sim::plant::{Input, Plant, Rk4Plant, State, rest_state, tilt_cosine};
 use crate::sim::scenario::Scenario;
 use crate::spec::BenchmarkSpec;
+use crate::trajectory::{PathCurve, Trajectory};
 use kestrel::control::{ControlError, Controller, ControllerSettings, Mode};
 use kestrel::qp::riccati::RiccatiSettings;
 use kestrel::sqp::{SqpSettings, SqpStatus};
+use serde::Serialize;
 
 /// How the controller solves each OCP.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
@@ -91,6 +94,9 @@ pub struct ClosedLoopConfig {
     /// The constrained variant, when the solver's OCP is it: each step's plan
     /// is then checked for active rows and soft violations ([`RunLog::constraints`]).
     pub constrained: Option<crate::benchmark::ConstrainedOcpConfig>,
+    /// The reference governor, when the reference clock may slow down
+    /// ([`crate::sim::governor`]); `None`: the reference runs on real time.
+    pub governor: Option<GovernorSettings>,
 }
 
 /// Default [`ClosedLoopConfig::max_steps`]: one hour at 100 Hz, about 150 MB
@@ -121,6 +127,7 @@ impl ClosedLoopConfig {
             max_steps: DEFAULT_MAX_STEPS,
             estimator: EstimatorKind::None,
             constrained: None,
+            governor: None,
         }
     }
 
@@ -213,6 +220,12 @@ pub struct Sample {
     pub v_ref: Vector3<f64>,
     /// Reference attitude `(qw, qx, qy, qz)`.
     pub q_ref: Vector4<f64>,
+    /// The reference's clock: the time of the trajectory the reference is
+    /// sampled at (`t` unless a governor slowed it).
+    pub s: f64,
+    /// The rate of the reference's clock, `ds/dt` (1 unless a governor
+    /// slowed it); `v_ref` is scaled by it.
+    pub s_rate: f64,
 }
 
 impl Sample {
@@ -315,6 +328,25 @@ pub struct RunLog {
     /// How often the constrained variant's rows were active in the plans,
     /// when the run flew it ([`ClosedLoopConfig::constrained`]).
     pub constraints: Option<ConstraintActivity>,
+    /// Distance of each sample's position to the nearest point of the whole
+    /// path curve (m), whatever the time ([`PathCurve`]); NaN for a
+    /// non-finite state.
+    pub path_distance: Vec<f64>,
+    /// What the reference governor did, when the run had one.
+    pub governor: Option<GovernorRecord>,
+}
+
+/// The reference governor over a run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct GovernorRecord {
+    /// Its tuning.
+    pub settings: GovernorSettings,
+    /// The scenario's duration (s): where the governed clock has to get.
+    pub nominal_duration: f64,
+    /// Real time (s) at which the governed clock reached it, if it did.
+    pub completed_at: Option<f64>,
+    /// The longest the run could last (s): `max_stretch` times the duration.
+    pub cap: f64,
 }
 
 /// The constrained variant's rows over a run: steps whose plan had each kind
@@ -376,6 +408,8 @@ pub fn fly(
     let dt = config.control_period;
     let h = solver.ocp().step();
     let m = config.control_steps(scenario.duration)?;
+    let mut governor = config.governor.map(Governor::new);
+    let m_cap = governed_step_cap(config, m)?;
     // The anchor samples the reference on the control grid, t + k h = (i + k ratio) dt,
     // when h is a multiple of dt; the same here, so that the numbers are the same to the bit.
     let ratio = (h / dt).round();
@@ -403,14 +437,17 @@ pub fn fly(
     controller.reset(&rest_state(&x_start.fixed_rows::<3>(0).into_owned()), &hover).map_err(controller_error)?;
     let mut references = benchmark_references(hover[quadrotor::input::FZ]).map_err(controller_error)?;
 
-    let mut samples = Vec::with_capacity(m + 1);
-    let mut steps = Vec::with_capacity(m);
-    let sample_at = |i: usize, x: State| {
+    let mut samples = Vec::with_capacity(m_cap + 1);
+    let mut steps = Vec::with_capacity(m_cap);
+    let sample_at = |i: usize, x: State, governor: Option<&Governor>| {
         let t = time_at(i, 0);
-        let (r_ref, v_ref, q_ref) = reference_point(traj, t);
-        Sample { t, x, r_ref, v_ref, q_ref }
+        let (s, s_rate) = governor.map_or((t, 1.0), |g| (g.clock(t), g.rate()));
+        let (r_ref, v_ref, q_ref) = reference_point(traj, s);
+        Sample { t, x, r_ref, v_ref: v_ref * s_rate, q_ref, s, s_rate }
     };
-    samples.push(sample_at(0, x_start));
+    samples.push(sample_at(0, x_start, governor.as_ref()));
+    let mut completed_at = None;
+    let base_signal = reference_signal(traj);
     let mut diverged = false;
     let mut errors = Vec::new();
     // The estimator sees the same measurement as the controller and the
@@ -427,13 +464,25 @@ pub fn fly(
     let mut estimator_rejections = 0;
     let mut activity = config.constrained.as_ref().map(|_| ConstraintActivity::default());
 
-    for i in 0..m {
+    for i in 0..m_cap {
         let mut x = plant.measurement();
         // Within tolerance (e.g. a sensor's round-off) the quaternion is
         // normalised; farther, the step fails before the solver sees it.
         let measured = normalise_attitude(x.as_mut_slice());
         let ocp = controller.begin_step().map_err(controller_error)?;
-        references.fill(ocp, |k| time_at(i, k), reference_signal(traj)).map_err(controller_error)?;
+        match &governor {
+            None => references.fill(ocp, |k| time_at(i, k), reference_signal(traj)),
+            Some(g) => references.fill(
+                ocp,
+                |k| g.clock_ahead(time_at(i, k), k as f64 * h),
+                |s, out: &mut [f64]| {
+                    base_signal(s, out);
+                    // The velocity channels, scaled by the clock's rate.
+                    out[3..6].iter_mut().for_each(|v| *v *= g.rate());
+                },
+            ),
+        }
+        .map_err(controller_error)?;
         let estimate = match ekf.as_mut() {
             None => None,
             Some(ekf) => {
@@ -524,16 +573,43 @@ pub fn fly(
         });
         u_prev = Some(u);
 
+        if let Some(g) = governor.as_mut() {
+            let stress = if status == StepStatus::Failed {
+                PlanStress::FAILED
+            } else {
+                let solver = controller.solver();
+                let rotors = (&config.inverse_mixer, config.f_max);
+                plan_stress(traj, g, solver.states(), solver.inputs(), rotors, |k| (time_at(i, k), k as f64 * h))
+            };
+            g.advance(&stress, dt);
+        }
+
         plant.advance(&u, dt, &scenario.disturbance)?;
-        let sample = sample_at(i + 1, plant.state());
+        let sample = sample_at(i + 1, plant.state(), governor.as_ref());
         let err = sample.position_error().norm();
+        // With a governor the run ends when its clock has covered the scenario
+        // (with lag 0 at the same step as without one).
+        let clock_done = governor.is_some() && sample.s >= (m as f64 - 0.5) * dt;
         samples.push(sample);
-        on_step(i + 1, m);
+        on_step(i + 1, if governor.is_some() { m_cap } else { m });
         if !(err.is_finite() && err <= config.divergence_threshold) {
             diverged = true;
             break;
         }
+        if clock_done {
+            completed_at = Some(time_at(i + 1, 0));
+            break;
+        }
     }
+    let path = PathCurve::of(traj);
+    let path_distance =
+        samples.iter().map(|s| path.distance(&s.x.fixed_rows::<3>(quadrotor::state::PX).into_owned())).collect();
+    let governor = config.governor.map(|settings| GovernorRecord {
+        settings,
+        nominal_duration: m as f64 * dt,
+        completed_at,
+        cap: m_cap as f64 * dt,
+    });
     Ok(RunLog {
         scenario: scenario.name.clone(),
         mode: config.mode,
@@ -552,7 +628,52 @@ pub fn fly(
         estimator: config.estimator,
         estimator_rejections,
         constraints: activity,
+        path_distance,
+        governor,
     })
+}
+
+/// The most control steps of a run with `m` nominal steps: `m` without a
+/// governor, `max_stretch` times as many (within
+/// [`ClosedLoopConfig::max_steps`]) with one.
+///
+/// # Errors
+/// [`SimError::Config`] for invalid governor settings.
+fn governed_step_cap(config: &ClosedLoopConfig, m: usize) -> Result<usize, SimError> {
+    let Some(settings) = &config.governor else { return Ok(m) };
+    settings.validate().map_err(SimError::Config)?;
+    let cap = (m as f64 * settings.max_stretch).ceil().min(config.max_steps as f64);
+    // In range: at most max_steps, a usize.
+    Ok((cap as usize).max(m))
+}
+
+/// The governor's stress of a plan ([`PlanStress`]): `node(k)` gives node
+/// `k`'s real time and its offset from the step's time; `rotors` is the
+/// inverse mixer and `F_max`. A NaN anywhere in the plan gives NaN (the
+/// worst).
+fn plan_stress(
+    traj: &Trajectory,
+    governor: &Governor,
+    states: &[State],
+    inputs: &[Input],
+    rotors: (&Matrix4<f64>, f64),
+    node: impl Fn(usize) -> (f64, f64),
+) -> PlanStress {
+    let worst = |acc: f64, v: f64| if acc.is_nan() || v.is_nan() { f64::NAN } else { acc.max(v) };
+    let mut error = 0.0_f64;
+    for (k, x) in states.iter().enumerate() {
+        let (t, ahead) = node(k);
+        let r_ref = traj.sample(governor.clock_ahead(t, ahead)).r;
+        error = worst(error, (x.fixed_rows::<3>(quadrotor::state::PX) - r_ref).norm());
+    }
+    let (mixer, f_max) = rotors;
+    let mut rotor_use = 0.0_f64;
+    for u in inputs {
+        let f = mixer * Vector4::from(*u);
+        rotor_use = worst(rotor_use, f.max() / f_max);
+        rotor_use = worst(rotor_use, 1.0 - f.min() / f_max);
+    }
+    PlanStress { error, rotor_use }
 }
 
 /// Keeps the error of step `i` in `errors` unless [`MAX_KEPT_ERRORS`] are

@@ -12,6 +12,7 @@
 
 pub mod closed_loop;
 pub mod estimator;
+pub mod governor;
 pub mod physics;
 pub mod plant;
 pub mod scenario;
@@ -23,7 +24,7 @@ pub use closed_loop::{
 pub use estimator::EstimatorKind;
 pub use physics::{PhysicsPlant, PhysicsSettings};
 pub use plant::{Disturbance, Plant, Rk4Plant};
-pub use scenario::{PlantKind, Scenario, ScenarioError};
+pub use scenario::{OcpVariant, PlantKind, RunSettings, Scenario, ScenarioError};
 
 /// Errors of a closed-loop run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -7,8 +7,10 @@
 //! and OCP), a trajectory of it, the plant, a disturbance and a duration.
 
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use kestrel::nalgebra::Vector3;
+use kestrel::sqp::HessianApproximation;
 use serde::Deserialize;
 
 use crate::sim::closed_loop::SolverMode;
@@ -71,6 +73,62 @@ pub struct Scenario {
     /// The disturbance estimator a scenario file asks for (`estimator =
     /// "none" | "ekf"`; the command line wins), `None` if it names none.
     pub estimator: Option<EstimatorKind>,
+    /// The controller settings a scenario file asks for (the command line
+    /// wins); all `None` for a built-in scenario.
+    pub settings: RunSettings,
+}
+
+/// Which OCP the controller solves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OcpVariant {
+    /// The benchmark OCP.
+    Nominal,
+    /// Its constrained variant (`data/benchmark/constrained.toml`).
+    Constrained,
+}
+
+/// Controller settings of a scenario file, each `None` when the file does
+/// not set it: keys `ocp`, `hessian`, `governor`, `sqp_max_iter`,
+/// `sqp_budget_ms`.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RunSettings {
+    /// `ocp = "nominal" | "constrained"`.
+    pub ocp: Option<OcpVariant>,
+    /// `hessian = "gauss-newton" | "exact" | "adaptive"`.
+    pub hessian: Option<HessianApproximation>,
+    /// `governor = "on" | "off"`: whether the reference clock may slow down
+    /// ([`crate::sim::governor`]).
+    pub governor: Option<bool>,
+    /// `sqp_max_iter`: the SQP iteration limit of each step (>= 1).
+    pub sqp_max_iter: Option<usize>,
+    /// `sqp_budget_ms`: the wall-clock budget of each SQP solve (ms, > 0).
+    pub sqp_budget: Option<Duration>,
+}
+
+/// Parses `on` / `off` (the `governor` key and `--governor`).
+///
+/// # Errors
+/// A message naming the accepted values.
+pub fn parse_on_off(value: &str) -> Result<bool, String> {
+    match value {
+        "on" => Ok(true),
+        "off" => Ok(false),
+        other => Err(format!("unknown value `{other}` (known: on, off)")),
+    }
+}
+
+/// Checks an SQP time budget in milliseconds (`--sqp-budget-ms`, the
+/// `sqp_budget_ms` key).
+///
+/// # Errors
+/// A message for a budget that is not a positive number of milliseconds.
+pub fn sqp_budget(ms: f64) -> Result<Duration, String> {
+    if ms.is_finite() && ms > 0.0 && ms < 1e9 {
+        Ok(Duration::from_secs_f64(ms * 1e-3))
+    } else {
+        Err(format!("must be a positive number of milliseconds, got {ms}"))
+    }
 }
 
 /// Errors in finding or reading a scenario.
@@ -171,6 +229,7 @@ impl Scenario {
                         plant: PlantKind::Rk4,
                         wind_fraction: Some(f),
                         estimator: None,
+                        settings: RunSettings::default(),
                     })
                     .collect())
             }
@@ -182,6 +241,7 @@ impl Scenario {
                 plant: PlantKind::Rk4,
                 wind_fraction: None,
                 estimator: None,
+                settings: RunSettings::default(),
             }]),
         }
     }
@@ -223,6 +283,11 @@ struct RawScenario {
     estimator: Option<String>,
     duration: Option<f64>,
     disturbance: Option<RawDisturbance>,
+    ocp: Option<String>,
+    hessian: Option<String>,
+    governor: Option<String>,
+    sqp_max_iter: Option<i64>,
+    sqp_budget_ms: Option<f64>,
 }
 
 fn default_plant() -> String {
@@ -304,6 +369,7 @@ impl ScenarioFile {
                     plant,
                     wind_fraction: d.fraction.filter(|_| d.kind == "constant"),
                     estimator: None,
+                    settings: RunSettings::default(),
                 }]
             }
         };
@@ -314,10 +380,12 @@ impl ScenarioFile {
         }
         let estimator =
             raw.estimator.as_deref().map(EstimatorKind::parse).transpose().map_err(|e| invalid("estimator", e))?;
+        let settings = parse_settings(&raw, origin)?;
         let single = scenarios.len() == 1;
         for s in &mut scenarios {
             s.plant = plant;
             s.estimator = estimator;
+            s.settings = settings;
             if let Some(duration) = raw.duration {
                 s.duration = duration;
             }
@@ -327,6 +395,37 @@ impl ScenarioFile {
         }
         Ok(Self { spec, scenarios, solver })
     }
+}
+
+/// The controller keys of a scenario file, each error naming its key.
+fn parse_settings(raw: &RawScenario, origin: &str) -> Result<RunSettings, ScenarioError> {
+    let invalid = |key: &str, reason: String| ScenarioError::Invalid { origin: origin.into(), key: key.into(), reason };
+    let ocp = match raw.ocp.as_deref() {
+        None => None,
+        Some("nominal") => Some(OcpVariant::Nominal),
+        Some("constrained") => Some(OcpVariant::Constrained),
+        Some(other) => return Err(invalid("ocp", format!("unknown OCP `{other}` (known: nominal, constrained)"))),
+    };
+    let hessian = match raw.hessian.as_deref() {
+        None => None,
+        Some("gauss-newton") => Some(HessianApproximation::GaussNewton),
+        Some("exact") => Some(HessianApproximation::Exact),
+        Some("adaptive") => Some(HessianApproximation::Adaptive),
+        Some(other) => {
+            return Err(invalid(
+                "hessian",
+                format!("unknown Hessian `{other}` (known: gauss-newton, exact, adaptive)"),
+            ));
+        }
+    };
+    let governor = raw.governor.as_deref().map(parse_on_off).transpose().map_err(|e| invalid("governor", e))?;
+    let sqp_max_iter = match raw.sqp_max_iter {
+        None => None,
+        Some(n) if n >= 1 => Some(usize::try_from(n).map_err(|_| invalid("sqp_max_iter", format!("too large: {n}")))?),
+        Some(n) => return Err(invalid("sqp_max_iter", format!("must be at least 1, got {n}"))),
+    };
+    let sqp_budget = raw.sqp_budget_ms.map(sqp_budget).transpose().map_err(|e| invalid("sqp_budget_ms", e))?;
+    Ok(RunSettings { ocp, hessian, governor, sqp_max_iter, sqp_budget })
 }
 
 fn parse_disturbance(d: &RawDisturbance, spec: &BenchmarkSpec, origin: &str) -> Result<Disturbance, ScenarioError> {
