@@ -2,8 +2,9 @@
 //! DejaVu Sans (`assets/fonts/`), so that no system font is needed:
 //! position, velocity, attitude (roll/pitch/yaw) and body rates against
 //! the reference over time, inputs with rotor thrusts, the 3-D path with its
-//! top view, the solve-time histogram, and with an estimator the estimated
-//! disturbance against the true one.
+//! top view, the solve-time histogram, with an estimator the estimated
+//! disturbance against the true one, and with a reference governor its clock
+//! and the distance to the path.
 
 use std::error::Error;
 use std::ops::Range;
@@ -175,6 +176,39 @@ fn write_all_inner(log: &RunLog, dir: &Path) -> PlotResult<Vec<PathBuf>> {
         });
         png(&out("disturbance.png"), SIZE_TIME, |root| {
             time_figure(root, &format!("Disturbance and its estimate: {title}"), &tu, &panels)
+        })?;
+    }
+
+    // The governed clock against real time, and how far off the path (not
+    // behind the clock) the vehicle was.
+    if let Some(g) = &log.governor {
+        let panels = vec![
+            Panel {
+                label: "clock s (s)".into(),
+                series: vec![
+                    ("governed clock", ACTUAL, log.samples.iter().map(|s| s.s).collect()),
+                    ("reference", REFERENCE, t.clone()),
+                    ("end of the scenario", EXTRA, vec![g.nominal_duration; t.len()]),
+                ],
+            },
+            Panel {
+                label: "rate ds/dt".into(),
+                series: vec![("ds/dt", ACTUAL, log.samples.iter().map(|s| s.s_rate).collect())],
+            },
+            Panel {
+                label: "distance (mm)".into(),
+                series: vec![
+                    ("to the path", ACTUAL, log.path_distance.iter().map(|d| d * 1e3).collect()),
+                    (
+                        "to the governed point",
+                        EXTRA2,
+                        log.samples.iter().map(|s| s.position_error().norm() * 1e3).collect(),
+                    ),
+                ],
+            },
+        ];
+        png(&out("governor.png"), SIZE_TIME, |root| {
+            time_figure(root, &format!("Reference governor: {title}"), &t, &panels)
         })?;
     }
 
