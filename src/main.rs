@@ -625,6 +625,11 @@ fn print_tables(summaries: &[Summary]) {
     if !phases.is_empty() {
         println!("{phases}");
     }
+    if summaries.iter().any(|s| s.lost && s.governor.is_none()) {
+        println!(
+            "A run was lost: the vehicle could not keep up with the reference's clock. With `--governor on` the clock slows instead, so that the vehicle follows the whole path as fast as it can.\n"
+        );
+    }
     let governor = report::governor_table(summaries);
     if !governor.is_empty() {
         println!(
