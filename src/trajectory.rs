@@ -282,7 +282,13 @@ impl Trajectory {
 #[derive(Debug, Clone, PartialEq)]
 pub struct PathCurve {
     points: Vec<Vector3<f64>>,
+    /// Bounding sphere `(centre, radius)` of each run of [`CHUNK`] segments,
+    /// so that a query skips the runs that cannot hold the nearest point.
+    chunks: Vec<(Vector3<f64>, f64)>,
 }
+
+/// Segments per bounding sphere of a [`PathCurve`].
+const CHUNK: usize = 64;
 
 /// Time step (s) of [`PathCurve::of`]: at the benchmark's fastest reference
 /// (8 m/s) a chord of 8 mm on a 1 m circle is 8 µm off the arc.
@@ -306,7 +312,16 @@ impl PathCurve {
                 points.push(r);
             }
         }
-        Self { points }
+        let chunks = (0..points.len().saturating_sub(1).max(1))
+            .step_by(CHUNK)
+            .map(|start| {
+                let run = &points[start..(start + CHUNK + 1).min(points.len())];
+                let centre = run.iter().sum::<Vector3<f64>>() / run.len() as f64;
+                let radius = run.iter().map(|p| (p - centre).norm()).fold(0.0, f64::max);
+                (centre, radius)
+            })
+            .collect();
+        Self { points, chunks }
     }
 
     /// The polyline's vertices.
@@ -322,14 +337,31 @@ impl PathCurve {
         if !p.iter().all(|v| v.is_finite()) {
             return f64::NAN;
         }
-        let mut best = (p - self.points[0]).norm_squared();
-        for w in self.points.windows(2) {
-            let d = w[1] - w[0];
-            let len2 = d.norm_squared();
-            let tau = if len2 > 0.0 { ((p - w[0]).dot(&d) / len2).clamp(0.0, 1.0) } else { 0.0 };
-            best = best.min((p - (w[0] + d * tau)).norm_squared());
+        let chunk_distance = |c: usize| {
+            let run = &self.points[c * CHUNK..(c * CHUNK + CHUNK + 1).min(self.points.len())];
+            let mut best = (p - run[0]).norm_squared();
+            for w in run.windows(2) {
+                let d = w[1] - w[0];
+                let len2 = d.norm_squared();
+                let tau = if len2 > 0.0 { ((p - w[0]).dot(&d) / len2).clamp(0.0, 1.0) } else { 0.0 };
+                best = best.min((p - (w[0] + d * tau)).norm_squared());
+            }
+            best.sqrt()
+        };
+        // Lower bound of each run: distance to its sphere. The run with the
+        // smallest bound first, then only the runs that could beat it.
+        let bound = |c: usize| {
+            let (centre, radius) = &self.chunks[c];
+            ((p - centre).norm() - radius).max(0.0)
+        };
+        let first = (0..self.chunks.len()).min_by(|&a, &b| bound(a).total_cmp(&bound(b))).unwrap_or(0);
+        let mut best = chunk_distance(first);
+        for c in 0..self.chunks.len() {
+            if c != first && bound(c) < best {
+                best = best.min(chunk_distance(c));
+            }
         }
-        best.sqrt()
+        best
     }
 }
 
@@ -516,6 +548,22 @@ mod tests {
         assert!(path.distance(&mid) < 1e-9);
         assert!((path.distance(&(mid + Vector3::new(0.0, 0.2, 0.0))) - 0.2).abs() < 1e-9);
         assert!(path.distance(&Vector3::new(f64::NAN, 0.0, 0.0)).is_nan());
+        // The same as the nearest of all segments, brute force.
+        let brute = |p: &Vector3<f64>| {
+            path.points()
+                .windows(2)
+                .map(|w| {
+                    let d = w[1] - w[0];
+                    let tau = ((p - w[0]).dot(&d) / d.norm_squared()).clamp(0.0, 1.0);
+                    (p - (w[0] + d * tau)).norm()
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        for i in 0..200 {
+            let a = f64::from(i) * 0.37;
+            let p = Vector3::new(1.5 * a.cos(), 1.3 * (1.7 * a).sin(), 1.0 + 0.8 * (0.3 * a).sin());
+            assert!((path.distance(&p) - brute(&p)).abs() < 1e-12, "at {p:?}");
+        }
         // The hovers add no repeated vertices.
         assert!(path.points().windows(2).all(|w| (w[1] - w[0]).norm() > 0.0));
     }
