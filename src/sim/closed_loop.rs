@@ -10,7 +10,11 @@
 //! * RTI: [`prepare`](kestrel::sqp::Solver::prepare) then
 //!   [`feedback`](kestrel::sqp::Solver::feedback) each step; SQP:
 //!   [`solve`](kestrel::sqp::Solver::solve) to the spec's tolerance;
-//! * `u_0`, clipped to the input box, is held for one control period.
+//! * `u_0`, clipped to the input box, is held for one control period;
+//! * with a reference governor ([`ClosedLoopConfig::governor`],
+//!   [`crate::sim::governor`]) the reference is sampled at the governed clock
+//!   instead of `t`, and the run lasts until that clock reaches the
+//!   scenario's duration (at most `max_stretch` times as long).
 
 use std::time::Instant;
 
