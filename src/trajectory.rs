@@ -277,6 +277,94 @@ impl Trajectory {
     }
 }
 
+/// The curve of a trajectory as a polyline, for the distance of a point to
+/// the *path* (the nearest point of the whole curve), whatever the time.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PathCurve {
+    points: Vec<Vector3<f64>>,
+    /// Bounding sphere `(centre, radius)` of each run of [`CHUNK`] segments,
+    /// so that a query skips the runs that cannot hold the nearest point.
+    chunks: Vec<(Vector3<f64>, f64)>,
+}
+
+/// Segments per bounding sphere of a [`PathCurve`].
+const CHUNK: usize = 64;
+
+/// Time step (s) of [`PathCurve::of`]: at the benchmark's fastest reference
+/// (8 m/s) a chord of 8 mm on a 1 m circle is 8 µm off the arc.
+pub const PATH_SAMPLE_STEP: f64 = 1e-3;
+
+/// Most points of one [`PathCurve`]: longer trajectories are sampled more
+/// coarsely.
+pub const MAX_PATH_POINTS: usize = 100_000;
+
+impl PathCurve {
+    /// Samples `traj` every [`PATH_SAMPLE_STEP`] over `[0, duration]` (at
+    /// most [`MAX_PATH_POINTS`] points), dropping repeated points (hovers).
+    #[must_use]
+    pub fn of(traj: &Trajectory) -> Self {
+        let duration = traj.duration();
+        let n = ((duration / PATH_SAMPLE_STEP).ceil() as usize).clamp(1, MAX_PATH_POINTS - 1);
+        let mut points: Vec<Vector3<f64>> = Vec::with_capacity(n + 1);
+        for i in 0..=n {
+            let r = traj.sample(duration * i as f64 / n as f64).r;
+            if points.last().is_none_or(|last| (r - last).norm() > 1e-12) {
+                points.push(r);
+            }
+        }
+        let chunks = (0..points.len().saturating_sub(1).max(1))
+            .step_by(CHUNK)
+            .map(|start| {
+                let run = &points[start..(start + CHUNK + 1).min(points.len())];
+                let centre = run.iter().sum::<Vector3<f64>>() / run.len() as f64;
+                let radius = run.iter().map(|p| (p - centre).norm()).fold(0.0, f64::max);
+                (centre, radius)
+            })
+            .collect();
+        Self { points, chunks }
+    }
+
+    /// The polyline's vertices.
+    #[must_use]
+    pub fn points(&self) -> &[Vector3<f64>] {
+        &self.points
+    }
+
+    /// Distance from `p` to the nearest point of the curve (NaN for a
+    /// non-finite `p`).
+    #[must_use]
+    pub fn distance(&self, p: &Vector3<f64>) -> f64 {
+        if !p.iter().all(|v| v.is_finite()) {
+            return f64::NAN;
+        }
+        let chunk_distance = |c: usize| {
+            let run = &self.points[c * CHUNK..(c * CHUNK + CHUNK + 1).min(self.points.len())];
+            let mut best = (p - run[0]).norm_squared();
+            for w in run.windows(2) {
+                let d = w[1] - w[0];
+                let len2 = d.norm_squared();
+                let tau = if len2 > 0.0 { ((p - w[0]).dot(&d) / len2).clamp(0.0, 1.0) } else { 0.0 };
+                best = best.min((p - (w[0] + d * tau)).norm_squared());
+            }
+            best.sqrt()
+        };
+        // Lower bound of each run: distance to its sphere. The run with the
+        // smallest bound first, then only the runs that could beat it.
+        let bound = |c: usize| {
+            let (centre, radius) = &self.chunks[c];
+            ((p - centre).norm() - radius).max(0.0)
+        };
+        let first = (0..self.chunks.len()).min_by(|&a, &b| bound(a).total_cmp(&bound(b))).unwrap_or(0);
+        let mut best = chunk_distance(first);
+        for c in 0..self.chunks.len() {
+            if c != first && bound(c) < best {
+                best = best.min(chunk_distance(c));
+            }
+        }
+        best
+    }
+}
+
 /// `p0 + (p1 - p0) s(t / T)` and its velocity, `tau` clamped to `[0, 1]`.
 fn quintic_segment(p0: &Vector3<f64>, p1: &Vector3<f64>, duration: f64, t: f64) -> RefPoint {
     let d = p1 - p0;
@@ -440,6 +528,44 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn path_distance_is_to_the_curve_not_to_the_clock() {
+        let c = circle();
+        let path = PathCurve::of(&Trajectory::AscendCircle(c.clone()));
+        // On the circle at any angle, whatever the time: distance 0.
+        for beta in [0.3_f64, 2.0, 4.5] {
+            let p = c.center + c.radius * Vector3::new(beta.cos(), beta.sin(), 0.0);
+            assert!(path.distance(&p) < 1e-5, "beta {beta}: {}", path.distance(&p));
+        }
+        // At the centre: one radius; above the centre by h: sqrt(r^2 + h^2).
+        assert!((path.distance(&c.center) - c.radius).abs() < 1e-5);
+        let above = c.center + Vector3::new(0.0, 0.0, 0.5);
+        assert!((path.distance(&above) - (1.0_f64 + 0.25).sqrt()).abs() < 1e-5);
+        // The ascent is part of the path: its midpoint, and beside it.
+        let mid = 0.5 * (c.start + c.top());
+        assert!(path.distance(&mid) < 1e-9);
+        assert!((path.distance(&(mid + Vector3::new(0.0, 0.2, 0.0))) - 0.2).abs() < 1e-9);
+        assert!(path.distance(&Vector3::new(f64::NAN, 0.0, 0.0)).is_nan());
+        // The same as the nearest of all segments, brute force.
+        let brute = |p: &Vector3<f64>| {
+            path.points()
+                .windows(2)
+                .map(|w| {
+                    let d = w[1] - w[0];
+                    let tau = ((p - w[0]).dot(&d) / d.norm_squared()).clamp(0.0, 1.0);
+                    (p - (w[0] + d * tau)).norm()
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        for i in 0..200 {
+            let a = f64::from(i) * 0.37;
+            let p = Vector3::new(1.5 * a.cos(), 1.3 * (1.7 * a).sin(), 1.0 + 0.8 * (0.3 * a).sin());
+            assert!((path.distance(&p) - brute(&p)).abs() < 1e-12, "at {p:?}");
+        }
+        // The hovers add no repeated vertices.
+        assert!(path.points().windows(2).all(|w| (w[1] - w[0]).norm() > 0.0));
     }
 
     #[test]
