@@ -211,10 +211,20 @@ struct Rows {
     weight_u: Vec<f64>,
     /// Per-row right-hand side that enters the gradient through `c`.
     grad: Vec<f64>,
+    /// The nonzero coefficients of each general row `[C D][g, :]`, as
+    /// indices into `[x; u]` (below `NX` for x) and values: row `r` holds
+    /// `coef_len[r]` entries from `r * coef_width`. Refreshed with the
+    /// bounds at every solve. The rotor rows touch only u and the tilt row
+    /// two quaternion components, so the dense products (`Q += w c c'` over
+    /// all of x) were mostly multiplications by zero.
+    coef_idx: Vec<usize>,
+    coef_val: Vec<f64>,
+    coef_len: Vec<usize>,
+    coef_width: usize,
 }
 
 impl Rows {
-    fn new(kind: Vec<Row>, soft: Vec<Option<usize>>) -> Self {
+    fn new(kind: Vec<Row>, soft: Vec<Option<usize>>, coef_width: usize) -> Self {
         let m = kind.len();
         let zeros = || vec![0.0; m];
         Self {
@@ -267,7 +277,18 @@ impl Rows {
             weight_l: zeros(),
             weight_u: zeros(),
             grad: zeros(),
+            coef_idx: vec![0; m * coef_width],
+            coef_val: vec![0.0; m * coef_width],
+            coef_len: vec![0; m],
+            coef_width,
         }
+    }
+
+    /// The nonzero coefficients of row `r` (empty unless it is general).
+    fn coefficients(&self, r: usize) -> (&[usize], &[f64]) {
+        let start = r * self.coef_width;
+        let end = start + self.coef_len[r];
+        (&self.coef_idx[start..end], &self.coef_val[start..end])
     }
 
     fn len(&self) -> usize {
@@ -498,7 +519,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                         soft[r] = Some(position);
                     }
                 }
-                Rows::new(kind, soft)
+                Rows::new(kind, soft, NX + NU)
             })
             .collect();
         Self {
@@ -534,8 +555,10 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         &self.settings
     }
 
-    /// Bounds and penalties of every row (shapes checked by the caller).
-    fn load_bounds(&mut self, qp: &OcpQp<NX, NU>) {
+    /// Bounds and penalties of every row (shapes checked by the caller),
+    /// and with `coefficients` the nonzeros of the general rows (a hot
+    /// start's QP has the last one's rows).
+    fn load_bounds(&mut self, qp: &OcpQp<NX, NU>, coefficients: bool) {
         for (k, rows) in self.rows.iter_mut().enumerate() {
             for r in 0..rows.len() {
                 let (lb, ub) = match rows.kind[r] {
@@ -547,6 +570,22 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 rows.ub[r] = ub;
                 rows.has_lb[r] = lb.is_finite();
                 rows.has_ub[r] = ub.is_finite();
+                if let (true, Row::General(g)) = (coefficients, rows.kind[r]) {
+                    let start = r * rows.coef_width;
+                    let mut len = 0;
+                    let d = qp.D.get(k);
+                    let entries = (0..NX)
+                        .map(|j| (j, qp.C[k][(g, j)]))
+                        .chain((0..NU).filter_map(|j| d.map(|d| (NX + j, d[(g, j)]))));
+                    for (j, c) in entries {
+                        if c != 0.0 {
+                            rows.coef_idx[start + len] = j;
+                            rows.coef_val[start + len] = c;
+                            len += 1;
+                        }
+                    }
+                    rows.coef_len[r] = len;
+                }
             }
             if !rows.has_soft {
                 continue;
@@ -571,19 +610,19 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         }
     }
 
-    /// `c'z` of a row of stage `k` at `(x, u)` (`u` is `None` at k = N).
-    fn row_value(qp: &OcpQp<NX, NU>, k: usize, row: Row, x: &SVector<f64, NX>, u: Option<&SVector<f64, NU>>) -> f64 {
-        match row {
+    /// `c'z` of row `r` at `(x, u)` (`u` is `None` at k = N).
+    fn row_value(rows: &Rows, r: usize, x: &SVector<f64, NX>, u: Option<&SVector<f64, NU>>) -> f64 {
+        match rows.kind[r] {
             Row::Input(j) => u.map_or(0.0, |u| u[j]),
             Row::State(i, _) => x[i],
-            Row::General(g) => {
+            Row::General(_) => {
+                let (idx, val) = rows.coefficients(r);
                 let mut v = 0.0;
-                for j in 0..NX {
-                    v += qp.C[k][(g, j)] * x[j];
-                }
-                if let Some(u) = u {
-                    for j in 0..NU {
-                        v += qp.D[k][(g, j)] * u[j];
+                for (&j, &c) in idx.iter().zip(val) {
+                    if j < NX {
+                        v += c * x[j];
+                    } else if let Some(u) = u {
+                        v += c * u[j - NX];
                     }
                 }
                 v
@@ -591,26 +630,18 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         }
     }
 
-    /// Adds `c * w` to the gradients `(gx, gu)` for a row of stage `k`.
-    fn add_row_gradient(
-        qp: &OcpQp<NX, NU>,
-        k: usize,
-        row: Row,
-        w: f64,
-        gx: &mut SVector<f64, NX>,
-        gu: &mut SVector<f64, NU>,
-    ) {
-        match row {
+    /// Adds `c * w` of row `r` to the gradients `(gx, gu)`.
+    fn add_row_gradient(rows: &Rows, r: usize, w: f64, gx: &mut SVector<f64, NX>, gu: &mut SVector<f64, NU>) {
+        match rows.kind[r] {
             Row::Input(j) => gu[j] += w,
             Row::State(i, _) => gx[i] += w,
-            Row::General(g) => {
-                for j in 0..NX {
-                    gx[j] += qp.C[k][(g, j)] * w;
-                }
-                // Terminal rows (k = N) have no D.
-                if let Some(d) = qp.D.get(k) {
-                    for j in 0..NU {
-                        gu[j] += d[(g, j)] * w;
+            Row::General(_) => {
+                let (idx, val) = rows.coefficients(r);
+                for (&j, &c) in idx.iter().zip(val) {
+                    if j < NX {
+                        gx[j] += c * w;
+                    } else {
+                        gu[j - NX] += c * w;
                     }
                 }
             }
@@ -635,7 +666,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             let u = (k < n).then(|| &self.u[k]);
             let rows = &mut self.rows[k];
             for r in 0..rows.len() {
-                let v = Self::row_value(qp, k, rows.kind[r], &self.x[k], u);
+                let v = Self::row_value(rows, r, &self.x[k], u);
                 rows.value[r] = v;
                 let (s_l, s_u) = if rows.has_soft { (rows.s_l[r], rows.s_u[r]) } else { (0.0, 0.0) };
                 if rows.has_lb[r] {
@@ -687,7 +718,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             let rows = &self.rows[k];
             for r in 0..rows.len() {
                 let w = rows.lam_u[r] - rows.lam_l[r];
-                Self::add_row_gradient(qp, k, rows.kind[r], w, &mut gx, &mut gu);
+                Self::add_row_gradient(rows, r, w, &mut gx, &mut gu);
             }
             // x_0 is fixed: its stationarity is absorbed by the x0 multiplier.
             if k > 0 {
@@ -769,7 +800,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         }
         let terminal = &mut self.factors[n];
         terminal.P.copy_from(&qp.Q[n]);
-        Self::add_barrier_hessian(qp, n, &self.rows[n], &mut terminal.P, None, None);
+        Self::add_barrier_hessian(&self.rows[n], &mut terminal.P, None, None);
         for k in (0..n).rev() {
             let (head, tail) = self.factors.split_at_mut(k + 1);
             let (f, next) = (&mut head[k], &tail[0]);
@@ -778,7 +809,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             f.P.copy_from(&qp.Q[k]);
             f.Rux.copy_from(&qp.S[k]);
             f.L.copy_from(&qp.R[k]);
-            Self::add_barrier_hessian(qp, k, &self.rows[k], &mut f.P, Some(&mut f.Rux), Some(&mut f.L));
+            Self::add_barrier_hessian(&self.rows[k], &mut f.P, Some(&mut f.Rux), Some(&mut f.L));
             // Products with A or B on the right skip their structural zeros
             // (most of the quadrotor's RK4 sensitivity is zero or identity).
             gemm_sparse_right(&mut self.pa, &next.P, &qp.A[k], false);
@@ -838,8 +869,6 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     /// Adds `c diag(weight) c'` of the rows of stage `k` to its Hessian blocks.
     fn add_barrier_hessian(
-        qp: &OcpQp<NX, NU>,
-        k: usize,
         rows: &Rows,
         Q: &mut SMatrix<f64, NX, NX>,
         mut S: Option<&mut SMatrix<f64, NU, NX>>,
@@ -860,20 +889,26 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                     }
                 }
                 Row::State(i, _) => Q[(i, i)] += w,
-                Row::General(g) => {
-                    let c = &qp.C[k];
-                    for a in 0..NX {
-                        for b in 0..NX {
-                            Q[(a, b)] += w * c[(g, a)] * c[(g, b)];
-                        }
-                    }
-                    if let (Some(S), Some(R), Some(d)) = (S.as_deref_mut(), R.as_deref_mut(), qp.D.get(k)) {
-                        for a in 0..NU {
-                            for b in 0..NX {
-                                S[(a, b)] += w * d[(g, a)] * c[(g, b)];
-                            }
-                            for b in 0..NU {
-                                R[(a, b)] += w * d[(g, a)] * d[(g, b)];
+                Row::General(_) => {
+                    // Only the nonzero coefficients: `w c c'` in the blocks
+                    // of [x; u] that they touch, in the order of the dense
+                    // loops (the same sums, without the zero terms).
+                    let (idx, val) = rows.coefficients(r);
+                    for (&a, &ca) in idx.iter().zip(val) {
+                        for (&b, &cb) in idx.iter().zip(val) {
+                            match (a < NX, b < NX) {
+                                (true, true) => Q[(a, b)] += w * ca * cb,
+                                (false, true) => {
+                                    if let Some(S) = S.as_deref_mut() {
+                                        S[(a - NX, b)] += w * ca * cb;
+                                    }
+                                }
+                                (false, false) => {
+                                    if let Some(R) = R.as_deref_mut() {
+                                        R[(a - NX, b - NX)] += w * ca * cb;
+                                    }
+                                }
+                                (true, false) => {}
                             }
                         }
                     }
@@ -920,7 +955,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                     w += g;
                 }
                 rows.grad[r] = w;
-                Self::add_row_gradient(qp, k, rows.kind[r], w, &mut gx, &mut gu);
+                Self::add_row_gradient(rows, r, w, &mut gx, &mut gu);
             }
             self.factors[k].gx = gx;
             self.factors[k].gu = gu;
@@ -950,7 +985,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             let u = (k < n).then(|| &self.du[k]);
             let rows = &mut self.rows[k];
             for r in 0..rows.len() {
-                let dv = Self::row_value(qp, k, rows.kind[r], &self.dx[k], u);
+                let dv = Self::row_value(rows, r, &self.dx[k], u);
                 let (mut ds_l, mut ds_u) = (0.0, 0.0);
                 if rows.has_soft {
                     if rows.soft_l[r] {
@@ -1045,18 +1080,18 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// Warm start from the previous QP's solution: in an SQP or RTI loop the
     /// previous step has been applied, so the new step starts at zero; the
     /// multipliers and the active set carry over.
-    fn initialize_warm(&mut self, qp: &OcpQp<NX, NU>) {
+    fn initialize_warm(&mut self) {
         self.x.iter_mut().for_each(|v| v.fill(0.0));
         self.u.iter_mut().for_each(|v| v.fill(0.0));
         self.primal_zero = true;
-        self.lift_off_boundary(qp);
+        self.lift_off_boundary();
     }
 
     /// Slacks from the current primal point and multipliers from the last
     /// solution, lifted off the boundary by `warm_start_floor` (relative),
     /// so the iteration starts well-centred but close to the previous
     /// optimum.
-    fn lift_off_boundary(&mut self, qp: &OcpQp<NX, NU>) {
+    fn lift_off_boundary(&mut self) {
         let n = self.dims.n;
         let floor = self.settings.warm_start_floor;
         let thr = self.settings.min_initial_slack;
@@ -1065,7 +1100,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             let u = (k < n).then(|| &self.u[k]);
             let rows = &mut self.rows[k];
             for r in 0..rows.len() {
-                let v = Self::row_value(qp, k, rows.kind[r], &self.x[k], u);
+                let v = Self::row_value(rows, r, &self.x[k], u);
                 let width = rows.ub[r] - rows.lb[r];
                 let t_floor = floor * if width.is_finite() { width.min(thr / floor) } else { thr / floor };
                 // Penalised slacks carry over (they are not deltas).
@@ -1151,7 +1186,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             let u = (k < n).then(|| &self.u[k]);
             let rows = &mut self.rows[k];
             for r in 0..rows.len() {
-                let v = Self::row_value(qp, k, rows.kind[r], &self.x[k], u);
+                let v = Self::row_value(rows, r, &self.x[k], u);
                 if rows.has_lb[r] {
                     rows.t_l[r] = v - rows.lb[r];
                     if !rows.soft_l[r] {
@@ -1474,7 +1509,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             let ddu = (k < n).then(|| self.factors[k].K * ddx);
             let rows = &mut self.rows[k];
             for r in 0..rows.len() {
-                let dv = Self::row_value(qp, k, rows.kind[r], &ddx, ddu.as_ref());
+                let dv = Self::row_value(rows, r, &ddx, ddu.as_ref());
                 // The slacks' share of the response (0 on hard sides).
                 let (mut ds_l, mut ds_u) = (0.0, 0.0);
                 if rows.has_soft && rows.soft_l[r] {
@@ -1550,7 +1585,7 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
             qp.check_values()?;
         }
         self.factorizations = 0;
-        self.load_bounds(qp);
+        self.load_bounds(qp, !(self.hot && self.warm));
         self.check_bound_order()?;
         if self.settings.warm_start && self.warm && self.hot {
             self.warm = false;
@@ -1561,10 +1596,10 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
             // Go on from where the roll-out got to, lifted off the boundary
             // as a warm start is.
             self.warm = true;
-            self.lift_off_boundary(qp);
+            self.lift_off_boundary();
         } else if self.settings.warm_start && self.warm {
             self.factorized = false;
-            self.initialize_warm(qp);
+            self.initialize_warm();
         } else {
             self.factorized = false;
             self.initialize(qp)?;
