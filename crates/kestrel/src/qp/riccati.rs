@@ -62,9 +62,18 @@ pub struct RiccatiSettings {
     /// Start from the previous solution (multipliers, active set) when the
     /// previous solve succeeded.
     pub warm_start: bool,
-    /// How far (relative) warm-started slacks and multipliers are lifted
-    /// off the boundary.
+    /// How far (relative) warm-started slacks and multipliers of input
+    /// bounds are lifted off the boundary.
     pub warm_start_floor: f64,
+    /// The smallest complementarity of a warm start on state bounds and
+    /// general rows: a multiplier is lifted to at least `warm_start_mu / t`
+    /// (its slack keeps the usual floor), a penalised slack to at least
+    /// `warm_start_mu / ν` and its multiplier `ν` likewise. Lifting every
+    /// multiplier by `warm_start_floor` times the largest one (which a soft
+    /// row's L1 penalty sets) started far from the previous optimum: on the
+    /// constrained benchmark 3-4 iterations per warm-started QP, 1 with
+    /// this.
+    pub warm_start_mu: f64,
 }
 
 impl RiccatiSettings {
@@ -82,6 +91,7 @@ impl RiccatiSettings {
             ("min_initial_slack", self.min_initial_slack),
             ("regularization", self.regularization),
             ("warm_start_floor", self.warm_start_floor),
+            ("warm_start_mu", self.warm_start_mu),
         ];
         for (field, value) in positive {
             if !(value.is_finite() && value > 0.0) {
@@ -123,6 +133,7 @@ impl Default for RiccatiSettings {
             regularization: 1e-10,
             warm_start: true,
             warm_start_floor: 1e-3,
+            warm_start_mu: 1e-8,
         }
     }
 }
@@ -1088,12 +1099,14 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// Slacks from the current primal point and multipliers from the last
-    /// solution, lifted off the boundary by `warm_start_floor` (relative),
-    /// so the iteration starts well-centred but close to the previous
-    /// optimum.
+    /// solution, lifted off the boundary (input bounds by
+    /// `warm_start_floor`, relative; other rows to the complementarity
+    /// `warm_start_mu`), so the iteration starts inside but close to the
+    /// previous optimum.
     fn lift_off_boundary(&mut self) {
         let n = self.dims.n;
         let floor = self.settings.warm_start_floor;
+        let mu_w = self.settings.warm_start_mu;
         let thr = self.settings.min_initial_slack;
         let lam_scale = self.max_multiplier().max(1e-8);
         for k in 0..=n {
@@ -1103,23 +1116,50 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 let v = Self::row_value(rows, r, &self.x[k], u);
                 let width = rows.ub[r] - rows.lb[r];
                 let t_floor = floor * if width.is_finite() { width.min(thr / floor) } else { thr / floor };
-                // Penalised slacks carry over (they are not deltas).
+                if let Row::Input(_) = rows.kind[r] {
+                    // Input boxes keep the relative lift: on the nominal
+                    // OCP (input boxes only) the complementarity target
+                    // took more iterations with an infeasible reference
+                    // (RTI 6.0 QP iterations per step against 5.1).
+                    if rows.has_soft && rows.soft_l[r] {
+                        rows.s_l[r] = rows.s_l[r].max(t_floor);
+                        rows.nu_l[r] = rows.nu_l[r].max(floor * lam_scale);
+                    }
+                    if rows.has_soft && rows.soft_u[r] {
+                        rows.s_u[r] = rows.s_u[r].max(t_floor);
+                        rows.nu_u[r] = rows.nu_u[r].max(floor * lam_scale);
+                    }
+                    let (s_l, s_u) = if rows.has_soft { (rows.s_l[r], rows.s_u[r]) } else { (0.0, 0.0) };
+                    if rows.has_lb[r] {
+                        rows.t_l[r] = (v - rows.lb[r] + s_l).max(t_floor);
+                        rows.lam_l[r] = rows.lam_l[r].max(floor * lam_scale);
+                    }
+                    if rows.has_ub[r] {
+                        rows.t_u[r] = (rows.ub[r] - v + s_u).max(t_floor);
+                        rows.lam_u[r] = rows.lam_u[r].max(floor * lam_scale);
+                    }
+                    continue;
+                }
+                // Penalised slacks carry over (they are not deltas); the
+                // slack of an inactive soft side sits at 0 with ν at its L1
+                // penalty, and a fixed floor there (Z s, with Z = 1e4)
+                // would start the slack's stationarity far off.
                 if rows.has_soft && rows.soft_l[r] {
-                    rows.s_l[r] = rows.s_l[r].max(t_floor);
-                    rows.nu_l[r] = rows.nu_l[r].max(floor * lam_scale);
+                    rows.s_l[r] = rows.s_l[r].max(t_floor.min(mu_w / rows.nu_l[r]));
+                    rows.nu_l[r] = rows.nu_l[r].max(mu_w / rows.s_l[r]);
                 }
                 if rows.has_soft && rows.soft_u[r] {
-                    rows.s_u[r] = rows.s_u[r].max(t_floor);
-                    rows.nu_u[r] = rows.nu_u[r].max(floor * lam_scale);
+                    rows.s_u[r] = rows.s_u[r].max(t_floor.min(mu_w / rows.nu_u[r]));
+                    rows.nu_u[r] = rows.nu_u[r].max(mu_w / rows.s_u[r]);
                 }
                 let (s_l, s_u) = if rows.has_soft { (rows.s_l[r], rows.s_u[r]) } else { (0.0, 0.0) };
                 if rows.has_lb[r] {
                     rows.t_l[r] = (v - rows.lb[r] + s_l).max(t_floor);
-                    rows.lam_l[r] = rows.lam_l[r].max(floor * lam_scale);
+                    rows.lam_l[r] = rows.lam_l[r].max(mu_w / rows.t_l[r]);
                 }
                 if rows.has_ub[r] {
                     rows.t_u[r] = (rows.ub[r] - v + s_u).max(t_floor);
-                    rows.lam_u[r] = rows.lam_u[r].max(floor * lam_scale);
+                    rows.lam_u[r] = rows.lam_u[r].max(mu_w / rows.t_u[r]);
                 }
             }
         }
