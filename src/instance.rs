@@ -272,6 +272,13 @@ pub struct RiccatiRecord {
     pub regularization: f64,
     pub warm_start: bool,
     pub warm_start_floor: f64,
+    /// Absent in files written before it existed: the engine's default.
+    #[serde(default = "default_warm_start_mu")]
+    pub warm_start_mu: f64,
+}
+
+fn default_warm_start_mu() -> f64 {
+    RiccatiSettings::default().warm_start_mu
 }
 
 impl From<&RiccatiSettings> for RiccatiRecord {
@@ -286,6 +293,7 @@ impl From<&RiccatiSettings> for RiccatiRecord {
             regularization: s.regularization,
             warm_start: s.warm_start,
             warm_start_floor: s.warm_start_floor,
+            warm_start_mu: s.warm_start_mu,
         }
     }
 }
@@ -302,6 +310,7 @@ impl From<&RiccatiRecord> for RiccatiSettings {
             regularization: r.regularization,
             warm_start: r.warm_start,
             warm_start_floor: r.warm_start_floor,
+            warm_start_mu: r.warm_start_mu,
         }
     }
 }
