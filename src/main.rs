@@ -181,19 +181,8 @@ enum Command {
         /// Physics plant only: first-order motor lag with this time constant (s).
         #[arg(long)]
         motor_time_constant: Option<f64>,
-        /// Output folder (default out/sweep-<scenario>-<solver>-<plant>/, or
-        /// the next free one).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Write the sweep summary as JSON here too.
-        #[arg(long)]
-        json: Option<PathBuf>,
-        /// Skip the PNG plots.
-        #[arg(long)]
-        no_plots: bool,
-        /// Replace the files of an earlier sweep in a non-empty --out folder.
-        #[arg(long)]
-        force: bool,
+        #[command(flatten)]
+        output: Output,
     },
     /// Fly the line under a constant wind along x at each fraction of the
     /// weight, with and without the disturbance estimator, beside the acados
@@ -212,19 +201,8 @@ enum Command {
         /// Worker threads (default: the available cores).
         #[arg(long)]
         threads: Option<usize>,
-        /// Output folder (default out/wind-sweep-<solver>-<plant>/, or the
-        /// next free one).
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Write the sweep (every run's summary) as JSON here too.
-        #[arg(long)]
-        json: Option<PathBuf>,
-        /// Skip the PNG plot.
-        #[arg(long)]
-        no_plots: bool,
-        /// Replace the files of an earlier sweep in a non-empty --out folder.
-        #[arg(long)]
-        force: bool,
+        #[command(flatten)]
+        output: Output,
     },
     /// Fly every built-in scenario with both solvers and print one summary
     /// table (Markdown).
@@ -491,10 +469,7 @@ fn run(cli: Cli) -> Result<(), String> {
             initial_offset,
             sensor_noise,
             motor_time_constant,
-            out,
-            json,
-            no_plots,
-            force,
+            output,
         } => {
             let ranges = Randomisation {
                 wind_max,
@@ -512,18 +487,13 @@ fn run(cli: Cli) -> Result<(), String> {
                 estimator: estimator.map(EstimatorArg::kind),
                 threads,
                 motor_time_constant,
-                output: Output { out, json, plots: !no_plots, force },
+                output,
             };
             monte_carlo_sweep(&spec, &scenario, &ranges, request)
         }
-        Command::WindSweep { solver, plant, fractions, threads, out, json, no_plots, force } => wind_sweep_command(
-            &spec,
-            solver.mode(),
-            plant.kind(),
-            &fractions,
-            threads,
-            Output { out, json, plots: !no_plots, force },
-        ),
+        Command::WindSweep { solver, plant, fractions, threads, output } => {
+            wind_sweep_command(&spec, solver.mode(), plant.kind(), &fractions, threads, output)
+        }
         Command::Bench { json, only, solvers, plants, out, no_plots, force, qp } => {
             let plants: Vec<PlantKind> = if plants.is_empty() {
                 vec![PlantKind::Rk4, PlantKind::Physics]
@@ -949,10 +919,20 @@ fn solve(spec: &BenchmarkSpec, path: &Path, options: SolveOptions, out: Option<&
 const SWEEP_SENSOR_NOISE: [f64; 4] = [1e-3, 1e-2, 1e-3, 1e-2];
 
 /// Where a sweep writes.
+#[derive(clap::Args)]
 struct Output {
+    /// Output folder (default out/<sweep>-<scenario>-<solver>-<plant>/, or
+    /// the next free one).
+    #[arg(long)]
     out: Option<PathBuf>,
+    /// Write the sweep's summary as JSON here too.
+    #[arg(long)]
     json: Option<PathBuf>,
-    plots: bool,
+    /// Skip the PNG plots.
+    #[arg(long)]
+    no_plots: bool,
+    /// Replace the files of an earlier sweep in a non-empty --out folder.
+    #[arg(long)]
     force: bool,
 }
 
@@ -1047,7 +1027,7 @@ fn monte_carlo_sweep(
     let json = serde_json::to_string_pretty(&summary).map_err(|e| e.to_string())?;
     write_text(&dir.join("summary.json"), &json)?;
     let mut written = 2;
-    if request.output.plots {
+    if !request.output.no_plots {
         written += sweep::plot::write_monte_carlo(&runs, &label, &dir)?.len();
     }
     if let Some(file) = &request.output.json {
@@ -1083,7 +1063,7 @@ fn wind_sweep_command(
     write_text(&dir.join("wind_sweep.json"), &json)?;
     write_text(&dir.join("wind_sweep.md"), &table)?;
     let mut written = 2;
-    if output.plots {
+    if !output.no_plots {
         sweep::plot::write_wind_sweep(&points, &label, &dir)?;
         written += 1;
     }
