@@ -105,6 +105,32 @@ fn the_estimator_absorbs_mass_and_inertia_error() {
     assert!(failures.is_empty(), "{failures:#?}");
 }
 
+/// A rotor that gives 20 % less thrust than commanded (physics plant): the
+/// controller's mixer is wrong, which the estimator sees as a force and a
+/// torque.
+#[test]
+fn the_estimator_absorbs_a_weak_rotor() {
+    let spec = BenchmarkSpec::builtin();
+    let weak = PhysicsSettings { rotor_efficiency: [0.8, 1.0, 1.0, 1.0], ..PhysicsSettings::default() };
+    for name in ["line", "circle"] {
+        let (off, on) = off_and_on(&spec, &builtin(&spec, name), (SolverMode::Rti, PlantKind::Physics, &weak), None);
+        println!(
+            "weak rotor, {name}: max e {:.4} / {:.4} m, final e {:.4} / {:.4} m, lost {} / {} (without / with the estimator)",
+            off.max_error_m,
+            on.max_error_m,
+            off.final_error_m,
+            on.final_error_m,
+            off.lost || off.flipped,
+            on.lost || on.flipped
+        );
+        assert!(!on.lost && !on.flipped && on.final_error_m <= 0.01, "{name}: {on:?}");
+    }
+    let bad = PhysicsSettings { rotor_efficiency: [f64::NAN, 1.0, 1.0, 1.0], ..PhysicsSettings::default() };
+    let line = builtin(&spec, "line");
+    let error = fly_one(&spec, &line, &flight(SolverMode::Rti, PlantKind::Physics, EstimatorKind::None, &bad), None);
+    assert!(error.unwrap_err().contains("rotor_efficiency"));
+}
+
 #[test]
 fn with_the_estimator_gusts_cost_at_most_half_the_error() {
     let spec = BenchmarkSpec::builtin();

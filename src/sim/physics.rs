@@ -36,6 +36,10 @@ pub struct PhysicsSettings {
     /// Half extents of the vehicle's box collider (m); its bottom face is at
     /// the body origin, so that the origin rests at `z = 0` on the ground.
     pub half_extents: [f64; 3],
+    /// Per rotor: the thrust it gives over the thrust commanded (1 = as
+    /// commanded; 0.8 = a rotor 20 % weaker than the controller thinks),
+    /// applied before the clip to `[0, F_max]`.
+    pub rotor_efficiency: [f64; 4],
 }
 
 impl Default for PhysicsSettings {
@@ -46,6 +50,7 @@ impl Default for PhysicsSettings {
             noise_seed: 1,
             friction: 0.8,
             half_extents: [0.045, 0.045, 0.005],
+            rotor_efficiency: [1.0; 4],
         }
     }
 }
@@ -118,6 +123,12 @@ impl PhysicsPlant {
                 return Err(SimError::Config(format!("motor_time_constant must be positive, got {tau}")));
             }
         }
+        if !settings.rotor_efficiency.iter().all(|e| e.is_finite() && *e >= 0.0) {
+            return Err(SimError::Config(format!(
+                "rotor_efficiency must be finite and >= 0, got {:?}",
+                settings.rotor_efficiency
+            )));
+        }
         if position.z < -1e-9 {
             return Err(SimError::Config(format!("start below the ground (z = {})", position.z)));
         }
@@ -184,7 +195,8 @@ impl PhysicsPlant {
     #[must_use]
     pub fn commanded_thrusts(&self, u: &Input) -> [f64; 4] {
         let f = self.inverse_mixer * Vector4::new(u[0], u[1], u[2], u[3]);
-        [0, 1, 2, 3].map(|i| f[i].clamp(0.0, self.f_max * self.rotor_limit[i]))
+        let efficiency = self.settings.rotor_efficiency;
+        [0, 1, 2, 3].map(|i| (efficiency[i] * f[i]).clamp(0.0, self.f_max * self.rotor_limit[i]))
     }
 
     /// A standard normal sample (xorshift64* + Box-Muller; no dependency).
