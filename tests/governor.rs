@@ -13,8 +13,6 @@
 //! - the scenario-file keys `ocp`, `hessian`, `governor`, `sqp_max_iter`,
 //!   `sqp_budget_ms`, and `kestrel track --governor`.
 
-use std::path::PathBuf;
-use std::process::Command;
 use std::time::Duration;
 
 use kestrel::qp::riccati::RiccatiSettings;
@@ -26,6 +24,9 @@ use kestrel_app::sim::governor::GovernorSettings;
 use kestrel_app::sim::scenario::{OcpVariant, PlantKind, Scenario, ScenarioFile};
 use kestrel_app::sim::{ClosedLoopConfig, RunLog, SolverMode, StepStatus, build_plant, fly};
 use kestrel_app::spec::BenchmarkSpec;
+
+mod scratch;
+use scratch::{Scratch, kestrel};
 
 /// Flies a built-in scenario as `kestrel track` does (Riccati engine with
 /// its real-time tolerances, adaptive Hessian).
@@ -207,27 +208,6 @@ fn scenario_keys_for_the_controller_and_their_errors() {
     assert_eq!(settings.sqp_budget, Some(Duration::from_micros(2500)));
     let none = parse("trajectory = \"line\"\n").unwrap().scenarios[0].settings;
     assert_eq!(none, Default::default());
-}
-
-struct Scratch(PathBuf);
-
-impl Scratch {
-    fn new(test: &str) -> Self {
-        let dir = std::env::temp_dir().join(format!("kestrel-governor-{test}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        Self(dir)
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-fn kestrel(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_kestrel")).args(args).output().expect("the kestrel binary runs")
 }
 
 /// `track --governor on` on the infeasible circle: the governor table, its

@@ -17,23 +17,8 @@ use kestrel_app::sim::scenario::Scenario;
 use kestrel_app::sim::{ClosedLoopConfig, RunLog, SolverMode, StepStatus, fly};
 use kestrel_app::spec::BenchmarkSpec;
 
-/// A scratch directory for one test, removed when dropped.
-struct Scratch(PathBuf);
-
-impl Scratch {
-    fn new(test: &str) -> Self {
-        let dir = std::env::temp_dir().join(format!("kestrel-recorder-{}-{test}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        Self(dir)
-    }
-}
-
-impl Drop for Scratch {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
+mod scratch;
+use scratch::Scratch;
 
 /// Flies `steps` periods of the line with the recorder on.
 fn fly_recorded(

@@ -2,22 +2,12 @@
 //! the threads, the wind sweep shows the estimator removing the wind's
 //! offset, and both commands write what they say and refuse bad input.
 
-use std::path::PathBuf;
-use std::process::{Command, Output};
-
 use kestrel_app::sim::{EstimatorKind, PlantKind, Scenario, SolverMode};
 use kestrel_app::spec::BenchmarkSpec;
 use kestrel_app::sweep::{self, FlightSettings, MonteCarloPlan, Randomisation};
 
-fn kestrel(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_kestrel")).args(args).output().expect("the kestrel binary runs")
-}
-
-fn scratch(test: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("kestrel-sweep-{}-{test}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
-}
+mod scratch;
+use scratch::{Scratch, kestrel};
 
 #[test]
 fn a_monte_carlo_sweep_depends_on_its_seed_not_on_its_threads() {
@@ -84,8 +74,8 @@ fn the_wind_sweep_shows_the_estimator_removing_the_offset() {
 
 #[test]
 fn the_sweep_commands_write_their_files_and_refuse_bad_input() {
-    let dir = scratch("files");
-    let out = dir.join("mc");
+    let dir = Scratch::new("files");
+    let out = dir.path("mc");
     let run = kestrel(&["sweep", "line", "--runs", "3", "--seed", "2", "--no-plots", "--out", out.to_str().unwrap()]);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let stdout = String::from_utf8_lossy(&run.stdout);
@@ -97,7 +87,7 @@ fn the_sweep_commands_write_their_files_and_refuse_bad_input() {
     assert_eq!(summary["runs"], 3);
     assert_eq!(summary["seed"], 2);
 
-    let wind = dir.join("wind");
+    let wind = dir.path("wind");
     let run = kestrel(&["wind-sweep", "--fractions", "0.3", "--out", wind.to_str().unwrap()]);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     for file in ["wind_sweep.json", "wind_sweep.md", "wind_sweep.png"] {
@@ -116,5 +106,4 @@ fn the_sweep_commands_write_their_files_and_refuse_bad_input() {
         let stderr = String::from_utf8_lossy(&run.stderr);
         assert!(!run.status.success() && stderr.contains(wanted), "{args:?}: {stderr}");
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
