@@ -15,7 +15,7 @@ use kestrel_app::models::quadrotor;
 use kestrel_app::report::{self, Summary};
 use kestrel_app::sim::governor::GovernorSettings;
 use kestrel_app::sim::scenario::{self, OcpVariant, PlantKind, Scenario};
-use kestrel_app::sim::{ClosedLoopConfig, EstimatorKind, SolverMode, build_plant, fly};
+use kestrel_app::sim::{ClosedLoopConfig, EstimatorKind, SolverMode, build_scenario_plant, fly};
 use kestrel_app::sim::{faults, recorder};
 use kestrel_app::spec::BenchmarkSpec;
 use kestrel_app::sweep::{self, FlightSettings, MonteCarloHeader, MonteCarloPlan, MonteCarloSummary, Randomisation};
@@ -693,7 +693,7 @@ fn fly_and_write(
             bar.set_position(i as u64);
         }
     };
-    let log = build_plant(sc.plant, &spec.vehicle, &config, &sc.trajectory.start())
+    let log = build_scenario_plant(sc, &spec.vehicle, &config)
         .and_then(|mut plant| fly(&config, sc, solver, plant.as_mut(), progress))
         .map_err(|e| format!("{}: {e}", sc.name))?;
     bar.finish_and_clear();
@@ -1006,7 +1006,11 @@ fn monte_carlo_sweep(
         request.plant.unwrap_or(base.plant),
         request.estimator.or(base.estimator).unwrap_or_default(),
     );
-    flight.physics.motor_time_constant = request.motor_time_constant;
+    // The file's [physics] is the base; the command line's lag wins.
+    flight.physics = base.physics.clone();
+    if request.motor_time_constant.is_some() {
+        flight.physics.motor_time_constant = request.motor_time_constant;
+    }
     ClosedLoopConfig::from_spec(&spec, flight.mode)
         .control_steps(base.duration)
         .map_err(|e| format!("{}: {e}", base.name))?;

@@ -19,6 +19,11 @@
 //! (`[m g, 0, 0, 0]`), clipped to the input bounds. The next valid solution
 //! ends the outage.
 //!
+//! Random measurement faults (`[faults.random]`): every control period
+//! after the first that has no listed fault gets one with probability
+//! `rate`, of a kind drawn uniformly from `kinds`, from a generator seeded
+//! with `seed`: the same seed gives the same faults.
+//!
 //! Plant fault (`[faults.rotor]`, physics plant only): from time `from`,
 //! rotor `rotor` (1..4) gives at most `fraction` of its full thrust.
 
@@ -47,7 +52,17 @@ pub enum FaultKind {
 }
 
 impl FaultKind {
-    /// The scenario key that injects it.
+    /// Its name in `[faults.random] kinds`.
+    #[must_use]
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::NanMeasurement => "nan_measurement",
+            Self::StaleMeasurement => "stale",
+            Self::DroppedPeriod => "dropped_period",
+        }
+    }
+
+    /// The scenario key that injects it at listed times.
     #[must_use]
     pub fn key(self) -> &'static str {
         match self {
@@ -81,6 +96,17 @@ pub struct RotorFault {
     pub from: f64,
 }
 
+/// Measurement faults at random periods (`[faults.random]`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RandomFaults {
+    /// Probability that a period gets a fault, in [0, 1].
+    pub rate: f64,
+    /// Seed of the draws.
+    pub seed: u64,
+    /// The kinds drawn from, uniformly (none twice, at least one).
+    pub kinds: Vec<FaultKind>,
+}
+
 /// The faults a scenario injects (`[faults]` of a scenario file).
 #[derive(Debug, Clone, PartialEq)]
 pub struct FaultPlan {
@@ -95,6 +121,8 @@ pub struct FaultPlan {
     pub hover_after: usize,
     /// The plant fault, if any.
     pub rotor: Option<RotorFault>,
+    /// Measurement faults at random periods, if any.
+    pub random: Option<RandomFaults>,
 }
 
 impl Default for FaultPlan {
@@ -105,6 +133,7 @@ impl Default for FaultPlan {
             dropped_period_at: Vec::new(),
             hover_after: DEFAULT_HOVER_AFTER,
             rotor: None,
+            random: None,
         }
     }
 }
@@ -131,6 +160,20 @@ pub(crate) struct RawFaults {
     dropped_period_at: Vec<f64>,
     hover_after: Option<i64>,
     rotor: Option<RawRotorFault>,
+    random: Option<RawRandomFaults>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct RawRandomFaults {
+    rate: f64,
+    #[serde(default = "default_random_seed")]
+    seed: u64,
+    kinds: Option<Vec<String>>,
+}
+
+fn default_random_seed() -> u64 {
+    1
 }
 
 #[derive(Debug, Deserialize)]
@@ -175,12 +218,45 @@ impl RawFaults {
                 Some(RotorFault { rotor: r.rotor as usize, fraction: r.fraction, from: r.from })
             }
         };
+        let random = match self.random {
+            None => None,
+            Some(r) => {
+                if !(r.rate.is_finite() && (0.0..=1.0).contains(&r.rate)) {
+                    return Err(bad("random.rate", format!("must be a probability in [0, 1], got {}", r.rate)));
+                }
+                let all = [FaultKind::NanMeasurement, FaultKind::StaleMeasurement, FaultKind::DroppedPeriod];
+                let kinds = match r.kinds {
+                    None => all.to_vec(),
+                    Some(names) => {
+                        let mut kinds = Vec::new();
+                        for name in &names {
+                            let kind = all.into_iter().find(|k| k.name() == name).ok_or_else(|| {
+                                bad(
+                                    "random.kinds",
+                                    format!("unknown fault `{name}` (known: nan_measurement, stale, dropped_period)"),
+                                )
+                            })?;
+                            if kinds.contains(&kind) {
+                                return Err(bad("random.kinds", format!("`{name}` is listed twice")));
+                            }
+                            kinds.push(kind);
+                        }
+                        if kinds.is_empty() {
+                            return Err(bad("random.kinds", "lists no fault".into()));
+                        }
+                        kinds
+                    }
+                };
+                Some(RandomFaults { rate: r.rate, seed: r.seed, kinds })
+            }
+        };
         Ok(FaultPlan {
             nan_measurement_at: self.nan_measurement_at,
             stale_at: self.stale_at,
             dropped_period_at: self.dropped_period_at,
             hover_after,
             rotor,
+            random,
         })
     }
 }
@@ -190,6 +266,7 @@ impl FaultPlan {
     #[must_use]
     pub fn has_measurement_faults(&self) -> bool {
         !(self.nan_measurement_at.is_empty() && self.stale_at.is_empty() && self.dropped_period_at.is_empty())
+            || self.random.as_ref().is_some_and(|r| r.rate > 0.0)
     }
 
     /// The fault of each of `steps` control steps of period `dt`: a time
@@ -230,6 +307,21 @@ impl FaultPlan {
                     });
                 }
                 schedule[i] = Some(kind);
+            }
+        }
+        if let Some(random) = &self.random {
+            use rand::{Rng, SeedableRng};
+            let mut rng = rand::rngs::StdRng::seed_from_u64(random.seed);
+            // Step 0 is the first measurement: nothing to repeat, nothing
+            // planned to fall back on.
+            for slot in schedule.iter_mut().skip(1) {
+                // Both draws every period, so that a listed fault does not
+                // shift the random ones after it.
+                let hit = rng.random::<f64>() < random.rate;
+                let kind = random.kinds[rng.random_range(0..random.kinds.len())];
+                if hit && slot.is_none() {
+                    *slot = Some(kind);
+                }
             }
         }
         Ok(schedule)

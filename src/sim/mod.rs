@@ -59,10 +59,31 @@ pub fn build_plant(
     config: &ClosedLoopConfig,
     start: &kestrel::nalgebra::Vector3<f64>,
 ) -> Result<Box<dyn Plant>, SimError> {
+    build_plant_with(kind, vehicle, config, start, &PhysicsSettings::default())
+}
+
+/// The plant of a scenario: its kind, at rest at the start of its
+/// trajectory, with its `[physics]` settings.
+///
+/// # Errors
+/// As the plants' constructors.
+pub fn build_scenario_plant(
+    scenario: &Scenario,
+    vehicle: &crate::spec::Vehicle,
+    config: &ClosedLoopConfig,
+) -> Result<Box<dyn Plant>, SimError> {
+    build_plant_with(scenario.plant, vehicle, config, &scenario.trajectory.start(), &scenario.physics)
+}
+
+fn build_plant_with(
+    kind: PlantKind,
+    vehicle: &crate::spec::Vehicle,
+    config: &ClosedLoopConfig,
+    start: &kestrel::nalgebra::Vector3<f64>,
+    physics: &PhysicsSettings,
+) -> Result<Box<dyn Plant>, SimError> {
     Ok(match kind {
         PlantKind::Rk4 => Box::new(Rk4Plant::at_rest(&config.ocp.params, config.plant_step, start)?),
-        PlantKind::Physics => {
-            Box::new(PhysicsPlant::at_rest(vehicle, config.plant_step, start, PhysicsSettings::default())?)
-        }
+        PlantKind::Physics => Box::new(PhysicsPlant::at_rest(vehicle, config.plant_step, start, physics.clone())?),
     })
 }

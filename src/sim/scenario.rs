@@ -16,6 +16,7 @@ use serde::Deserialize;
 use crate::sim::closed_loop::SolverMode;
 use crate::sim::estimator::EstimatorKind;
 use crate::sim::faults::{FaultPlan, RawFaults};
+use crate::sim::physics::PhysicsSettings;
 use crate::sim::plant::Disturbance;
 use crate::sim::recorder::RecorderSettings;
 use crate::spec::{BenchmarkSpec, SpecError, TomlError, TrajectorySpec, from_toml};
@@ -79,6 +80,9 @@ pub struct Scenario {
     pub faults: Option<FaultPlan>,
     /// The flight recorder's settings (`[recorder]`).
     pub recorder: RecorderSettings,
+    /// The physics plant's effects (`[physics]`: motor lag, sensor noise,
+    /// rotor efficiency, friction); the default for the RK4 plant.
+    pub physics: PhysicsSettings,
     /// The controller settings a scenario file asks for (the command line
     /// wins); all `None` for a built-in scenario.
     pub settings: RunSettings,
@@ -237,6 +241,7 @@ impl Scenario {
                         estimator: None,
                         faults: None,
                         recorder: RecorderSettings::default(),
+                        physics: PhysicsSettings::default(),
                         settings: RunSettings::default(),
                     })
                     .collect())
@@ -251,6 +256,7 @@ impl Scenario {
                 estimator: None,
                 faults: None,
                 recorder: RecorderSettings::default(),
+                physics: PhysicsSettings::default(),
                 settings: RunSettings::default(),
             }]),
         }
@@ -295,11 +301,61 @@ struct RawScenario {
     disturbance: Option<RawDisturbance>,
     faults: Option<RawFaults>,
     recorder: Option<RecorderSettings>,
+    physics: Option<RawPhysics>,
     ocp: Option<String>,
     hessian: Option<String>,
     governor: Option<String>,
     sqp_max_iter: Option<i64>,
     sqp_budget_ms: Option<f64>,
+}
+
+/// `[physics]` as written in a scenario file.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPhysics {
+    motor_time_constant: Option<f64>,
+    sensor_noise: Option<[f64; 4]>,
+    noise_seed: Option<u64>,
+    rotor_efficiency: Option<[f64; 4]>,
+    friction: Option<f64>,
+}
+
+impl RawPhysics {
+    /// The settings, each bad value an error naming its key.
+    fn resolve(&self) -> Result<PhysicsSettings, (&'static str, String)> {
+        let mut settings = PhysicsSettings::default();
+        if let Some(tau) = self.motor_time_constant {
+            if !(tau.is_finite() && tau > 0.0) {
+                return Err(("physics.motor_time_constant", format!("must be a positive time in s, got {tau}")));
+            }
+            settings.motor_time_constant = Some(tau);
+        }
+        if let Some(sigma) = self.sensor_noise {
+            if !sigma.iter().all(|s| s.is_finite() && *s >= 0.0) {
+                return Err((
+                    "physics.sensor_noise",
+                    format!("standard deviations must be finite and >= 0, got {sigma:?}"),
+                ));
+            }
+            settings.sensor_noise = Some(sigma);
+        }
+        if let Some(seed) = self.noise_seed {
+            settings.noise_seed = seed;
+        }
+        if let Some(eff) = self.rotor_efficiency {
+            if !eff.iter().all(|e| e.is_finite() && *e >= 0.0) {
+                return Err(("physics.rotor_efficiency", format!("must be finite and >= 0, got {eff:?}")));
+            }
+            settings.rotor_efficiency = eff;
+        }
+        if let Some(mu) = self.friction {
+            if !(mu.is_finite() && mu >= 0.0) {
+                return Err(("physics.friction", format!("must be finite and >= 0, got {mu}")));
+            }
+            settings.friction = mu;
+        }
+        Ok(settings)
+    }
 }
 
 fn default_plant() -> String {
@@ -383,6 +439,7 @@ impl ScenarioFile {
                     estimator: None,
                     faults: None,
                     recorder: RecorderSettings::default(),
+                    physics: PhysicsSettings::default(),
                     settings: RunSettings::default(),
                 }]
             }
@@ -408,11 +465,22 @@ impl ScenarioFile {
                 Some(plan)
             }
         };
+        let physics = match &raw.physics {
+            None => PhysicsSettings::default(),
+            Some(_) if plant != PlantKind::Physics => {
+                return Err(invalid(
+                    "physics",
+                    format!("needs plant = \"physics\" (the {} plant has no rotors, sensors or contact)", plant.name()),
+                ));
+            }
+            Some(p) => p.resolve().map_err(|(key, reason)| invalid(key, reason))?,
+        };
         let single = scenarios.len() == 1;
         for s in &mut scenarios {
             s.plant = plant;
             s.estimator = estimator;
             s.recorder = raw.recorder.unwrap_or_default();
+            s.physics = physics.clone();
             if let Some(plan) = &faults {
                 // The times against the run's length, here, so that the
                 // error names the file and the key.
