@@ -409,33 +409,21 @@ fn histogram_figure(root: &Root<'_>, title: &str, panels: &[(String, Vec<f64>, R
         }
         let bins = if integer { ((hi - lo).round() as usize + 1).max(1) } else { 50 };
         let (start, width) = if integer { (lo - 0.5, 1.0) } else { (lo, ((hi - lo) / bins as f64).max(1e-6)) };
-        let mut counts = vec![0usize; bins];
-        for v in values.iter().filter(|&&v| v <= hi || integer) {
-            let b = (((v - start) / width).floor().max(0.0) as usize).min(bins - 1);
-            counts[b] += 1;
-        }
         let x_desc =
             if beyond > 0 { format!("{label} ({beyond} steps above {hi:.2} ms not shown)") } else { label.clone() };
-        let top = counts.iter().copied().max().unwrap_or(1).max(1) as f64 * 1.1;
-        let mut chart = ChartBuilder::on(area)
-            .margin(8)
-            .x_label_area_size(34)
-            .y_label_area_size(56)
-            .build_cartesian_2d(start..(start + width * bins as f64), 0.0..top)?;
-        chart
-            .configure_mesh()
-            .x_desc(x_desc.as_str())
-            .y_desc("steps")
-            .y_label_formatter(&|v| format!("{v:.0}"))
-            .label_style((FAMILY, 13))
-            .axis_desc_style((FAMILY, 15))
-            .light_line_style(WHITE.mix(0.0))
-            .draw()?;
-        chart.draw_series(counts.iter().enumerate().map(|(b, &c)| {
-            let x0 = start + b as f64 * width;
-            Rectangle::new([(x0, 0.0), (x0 + width, c as f64)], color.mix(0.8).filled())
-        }))?;
-        if !integer {
+        let bars = Histogram {
+            x_desc: &x_desc,
+            y_desc: "steps",
+            start,
+            width,
+            bins,
+            values: values.iter().copied().filter(|&v| v <= hi || integer),
+            color: *color,
+        };
+        draw_histogram(area, bars, |chart, top| {
+            if integer {
+                return Ok(());
+            }
             for (name, q, c) in [("p50", 50.0, BLACK), ("p99", 99.0, REFERENCE)] {
                 let x = crate::report::percentile(&sorted, q);
                 chart
@@ -450,9 +438,65 @@ fn histogram_figure(root: &Root<'_>, title: &str, panels: &[(String, Vec<f64>, R
                 .background_style(WHITE.mix(0.85))
                 .border_style(BLACK.mix(0.4))
                 .draw()?;
-        }
+            Ok(())
+        })?;
     }
     Ok(())
+}
+
+/// A histogram panel's chart, for what is drawn over the bars.
+pub(crate) type HistogramChart<'a, 'b> = ChartContext<
+    'a,
+    BitMapBackend<'b>,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// The bars of one histogram panel: `bins` bins of `width` from `start`;
+/// a value outside goes to the nearest end bin, a non-finite one nowhere.
+pub(crate) struct Histogram<'a, I> {
+    pub x_desc: &'a str,
+    pub y_desc: &'a str,
+    pub start: f64,
+    pub width: f64,
+    pub bins: usize,
+    pub values: I,
+    pub color: RGBColor,
+}
+
+/// Draws `bars` into `area` in the house style, then `over(chart, top)`
+/// (markers, legends; `top` is the y range's top).
+pub(crate) fn draw_histogram<'a, 'b, I: Iterator<Item = f64>>(
+    area: &'a Root<'b>,
+    bars: Histogram<'_, I>,
+    over: impl FnOnce(&mut HistogramChart<'a, 'b>, f64) -> PlotResult,
+) -> PlotResult {
+    let Histogram { x_desc, y_desc, start, width, bins, values, color } = bars;
+    let bins = bins.max(1);
+    let mut counts = vec![0usize; bins];
+    for v in values.filter(|v| v.is_finite()) {
+        let b = (((v - start) / width).floor().max(0.0) as usize).min(bins - 1);
+        counts[b] += 1;
+    }
+    let top = counts.iter().copied().max().unwrap_or(1).max(1) as f64 * 1.1;
+    let mut chart = ChartBuilder::on(area)
+        .margin(8)
+        .x_label_area_size(34)
+        .y_label_area_size(56)
+        .build_cartesian_2d(start..(start + width * bins as f64), 0.0..top)?;
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        .y_label_formatter(&|v| if v.fract() == 0.0 { format!("{v:.0}") } else { String::new() })
+        .label_style((FAMILY, 13))
+        .axis_desc_style((FAMILY, 15))
+        .light_line_style(WHITE.mix(0.0))
+        .draw()?;
+    chart.draw_series(counts.iter().enumerate().map(|(b, &c)| {
+        let x0 = start + b as f64 * width;
+        Rectangle::new([(x0, 0.0), (x0 + width, c as f64)], color.mix(0.8).filled())
+    }))?;
+    over(&mut chart, top)
 }
 
 /// ZYX Euler angles (roll, pitch, yaw) in degrees of `q = (qw, qx, qy, qz)`.

@@ -6,7 +6,9 @@ use std::path::{Path, PathBuf};
 use plotters::prelude::*;
 
 use super::{MonteCarloRun, WindPoint};
-use crate::report::plot::{ACTUAL, EXTRA, FAMILY, PlotResult, REFERENCE, Root, padded, png, range_of, register_font};
+use crate::report::plot::{
+    ACTUAL, EXTRA, FAMILY, Histogram, PlotResult, REFERENCE, Root, draw_histogram, padded, png, range_of, register_font,
+};
 
 const SIZE: (u32, u32) = (1100, 900);
 
@@ -59,30 +61,16 @@ fn histograms(root: &Root<'_>, title: &str, panels: &[(&str, Vec<f64>, RGBColor)
         let (lo, hi) = if lo.is_finite() { (lo, hi.max(lo + 1e-9)) } else { (0.0, 1.0) };
         // About two bins per sqrt(run), so that a small sweep is not all gaps.
         let bins = ((2.0 * (values.len() as f64).sqrt()) as usize).clamp(5, 30);
-        let width = (hi - lo) / bins as f64;
-        let mut counts = vec![0usize; bins];
-        for v in values.iter().filter(|v| v.is_finite()) {
-            counts[(((v - lo) / width) as usize).min(bins - 1)] += 1;
-        }
-        let top = counts.iter().copied().max().unwrap_or(1).max(1) as f64 * 1.1;
-        let mut chart = ChartBuilder::on(area)
-            .margin(8)
-            .x_label_area_size(34)
-            .y_label_area_size(56)
-            .build_cartesian_2d(lo..hi, 0.0..top)?;
-        chart
-            .configure_mesh()
-            .x_desc(*label)
-            .y_desc("runs")
-            .y_label_formatter(&|v| if v.fract() == 0.0 { format!("{v:.0}") } else { String::new() })
-            .label_style((FAMILY, 13))
-            .axis_desc_style((FAMILY, 15))
-            .light_line_style(WHITE.mix(0.0))
-            .draw()?;
-        chart.draw_series(counts.iter().enumerate().map(|(b, &c)| {
-            let x0 = lo + b as f64 * width;
-            Rectangle::new([(x0, 0.0), (x0 + width, c as f64)], color.mix(0.8).filled())
-        }))?;
+        let bars = Histogram {
+            x_desc: label,
+            y_desc: "runs",
+            start: lo,
+            width: (hi - lo) / bins as f64,
+            bins,
+            values: values.iter().copied(),
+            color: *color,
+        };
+        draw_histogram(area, bars, |_, _| Ok(()))?;
     }
     Ok(())
 }
