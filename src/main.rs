@@ -15,7 +15,7 @@ use kestrel_app::models::quadrotor;
 use kestrel_app::report::{self, Summary};
 use kestrel_app::sim::governor::GovernorSettings;
 use kestrel_app::sim::scenario::{self, OcpVariant, PlantKind, Scenario};
-use kestrel_app::sim::{ClosedLoopConfig, EstimatorKind, SolverMode, build_scenario_plant, fly};
+use kestrel_app::sim::{ClosedLoopConfig, EstimatorKind, PhysicsSettings, SolverMode, build_scenario_plant, fly};
 use kestrel_app::sim::{faults, recorder};
 use kestrel_app::spec::BenchmarkSpec;
 use kestrel_app::sweep::{self, FlightSettings, MonteCarloHeader, MonteCarloPlan, MonteCarloSummary, Randomisation};
@@ -174,13 +174,8 @@ enum Command {
         /// Radius of the initial position offset (m).
         #[arg(long, default_value_t = 0.1)]
         initial_offset: f64,
-        /// Physics plant only: measurement noise with standard deviations
-        /// 1 mm, 1 cm/s, 1 mrad and 10 mrad/s.
-        #[arg(long)]
-        sensor_noise: bool,
-        /// Physics plant only: first-order motor lag with this time constant (s).
-        #[arg(long)]
-        motor_time_constant: Option<f64>,
+        #[command(flatten)]
+        effects: PlantEffects,
         #[command(flatten)]
         output: Output,
     },
@@ -201,6 +196,8 @@ enum Command {
         /// Worker threads (default: the available cores).
         #[arg(long)]
         threads: Option<usize>,
+        #[command(flatten)]
+        effects: PlantEffects,
         #[command(flatten)]
         output: Output,
     },
@@ -467,8 +464,7 @@ fn run(cli: Cli) -> Result<(), String> {
             mass_error,
             inertia_error,
             initial_offset,
-            sensor_noise,
-            motor_time_constant,
+            effects,
             output,
         } => {
             let ranges = Randomisation {
@@ -476,7 +472,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 mass_error,
                 inertia_error,
                 initial_offset,
-                sensor_noise: sensor_noise.then_some(SWEEP_SENSOR_NOISE),
+                sensor_noise: effects.sensor_noise.then_some(SWEEP_SENSOR_NOISE),
             };
             ranges.validate()?;
             let request = SweepRequest {
@@ -486,13 +482,14 @@ fn run(cli: Cli) -> Result<(), String> {
                 plant: plant.map(PlantArg::kind),
                 estimator: estimator.map(EstimatorArg::kind),
                 threads,
-                motor_time_constant,
+                motor_time_constant: effects.motor_time_constant,
                 output,
             };
             monte_carlo_sweep(&spec, &scenario, &ranges, request)
         }
-        Command::WindSweep { solver, plant, fractions, threads, output } => {
-            wind_sweep_command(&spec, solver.mode(), plant.kind(), &fractions, threads, output)
+        Command::WindSweep { solver, plant, fractions, threads, effects, output } => {
+            let physics = effects.settings(plant.kind())?;
+            wind_sweep_command(&spec, solver.mode(), plant.kind(), &physics, &fractions, threads, output)
         }
         Command::Bench { json, only, solvers, plants, out, no_plots, force, qp } => {
             let plants: Vec<PlantKind> = if plants.is_empty() {
@@ -918,6 +915,36 @@ fn solve(spec: &BenchmarkSpec, path: &Path, options: SolveOptions, out: Option<&
 /// position (m), velocity (m/s), attitude (rad) and rates (rad/s).
 const SWEEP_SENSOR_NOISE: [f64; 4] = [1e-3, 1e-2, 1e-3, 1e-2];
 
+/// The physics plant's effects a sweep can switch on.
+#[derive(clap::Args, Debug, Clone, Copy)]
+struct PlantEffects {
+    /// Physics plant only: measurement noise with standard deviations
+    /// 1 mm, 1 cm/s, 1 mrad and 10 mrad/s.
+    #[arg(long)]
+    sensor_noise: bool,
+    /// Physics plant only: first-order motor lag with this time constant (s).
+    #[arg(long)]
+    motor_time_constant: Option<f64>,
+}
+
+impl PlantEffects {
+    /// The physics settings with these effects; an error if any is asked
+    /// of a plant that has none.
+    fn settings(self, plant: PlantKind) -> Result<PhysicsSettings, String> {
+        if plant != PlantKind::Physics && (self.sensor_noise || self.motor_time_constant.is_some()) {
+            return Err(format!(
+                "--sensor-noise and --motor-time-constant need --plant physics (the {} plant has neither)",
+                plant.name()
+            ));
+        }
+        Ok(PhysicsSettings {
+            sensor_noise: self.sensor_noise.then_some(SWEEP_SENSOR_NOISE),
+            motor_time_constant: self.motor_time_constant,
+            ..PhysicsSettings::default()
+        })
+    }
+}
+
 /// Where a sweep writes.
 #[derive(clap::Args)]
 struct Output {
@@ -1006,6 +1033,12 @@ fn monte_carlo_sweep(
         request.plant.unwrap_or(base.plant),
         request.estimator.or(base.estimator).unwrap_or_default(),
     );
+    if flight.plant != PlantKind::Physics && (ranges.sensor_noise.is_some() || request.motor_time_constant.is_some()) {
+        return Err(format!(
+            "--sensor-noise and --motor-time-constant need --plant physics (the {} plant has neither)",
+            flight.plant.name()
+        ));
+    }
     // The file's [physics] is the base; the command line's lag wins.
     flight.physics = base.physics.clone();
     if request.motor_time_constant.is_some() {
@@ -1045,6 +1078,7 @@ fn wind_sweep_command(
     spec: &BenchmarkSpec,
     mode: SolverMode,
     plant: PlantKind,
+    physics: &PhysicsSettings,
     fractions: &[f64],
     threads: Option<usize>,
     output: Output,
@@ -1059,7 +1093,7 @@ fn wind_sweep_command(
     let label = format!("{mode} {}", plant.name());
     let dir = output.prepare(&format!("wind-sweep-{mode}-{}", plant.name()))?;
     let bar = sweep_bar(2 * winds.len(), format!("wind sweep {label}"))?;
-    let points = sweep::wind_sweep(spec, &winds, mode, plant, threads, || bar.inc(1));
+    let points = sweep::wind_sweep(spec, &winds, mode, plant, physics, threads, || bar.inc(1));
     bar.finish_and_clear();
     let table = sweep::wind_table(&points);
     println!("Constant wind along x on the line, {label}; lost = error above the loss threshold or flipped\n\n{table}");

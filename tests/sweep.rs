@@ -55,7 +55,7 @@ fn the_wind_sweep_shows_the_estimator_removing_the_offset() {
     let fractions = [0.05, 0.1, 0.2, 0.3, 0.5, 1.0, 1.5, 1.9];
     let winds: Vec<Scenario> =
         fractions.iter().flat_map(|&f| Scenario::builtin(&spec, "wind", Some(f)).unwrap()).collect();
-    let points = sweep::wind_sweep(&spec, &winds, SolverMode::Rti, PlantKind::Rk4, 2, || {});
+    let points = sweep::wind_sweep(&spec, &winds, SolverMode::Rti, PlantKind::Rk4, &Default::default(), 2, || {});
     println!("{}", sweep::wind_table(&points));
     for p in &points {
         let (nominal, ekf) = (p.nominal.as_ref().unwrap(), p.estimated.as_ref().unwrap());
@@ -105,5 +105,21 @@ fn the_sweep_commands_write_their_files_and_refuse_bad_input() {
         let run = kestrel(&args);
         let stderr = String::from_utf8_lossy(&run.stderr);
         assert!(!run.status.success() && stderr.contains(wanted), "{args:?}: {stderr}");
+    }
+}
+
+/// The physics plant's effects on a plant without them are refused, by
+/// both sweeps, with a message that says which flag needs which plant.
+#[test]
+fn plant_effects_need_the_physics_plant() {
+    for args in [
+        &["wind-sweep", "--plant", "rk4", "--motor-time-constant", "0.01", "--no-plots"][..],
+        &["wind-sweep", "--sensor-noise", "--no-plots"][..],
+        &["sweep", "line", "--runs", "1", "--sensor-noise", "--no-plots"][..],
+    ] {
+        let out = kestrel(args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        assert!(stderr.contains("need --plant physics"), "{args:?}: {stderr}");
     }
 }

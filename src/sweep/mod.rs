@@ -534,6 +534,7 @@ pub fn wind_sweep(
     winds: &[Scenario],
     mode: SolverMode,
     plant: PlantKind,
+    physics: &PhysicsSettings,
     threads: usize,
     done: impl Fn() + Sync,
 ) -> Vec<WindPoint> {
@@ -542,7 +543,8 @@ pub fn wind_sweep(
         winds.len() * 2,
         threads,
         |j| {
-            let flight = FlightSettings::new(mode, plant, estimators[j % 2]);
+            let flight =
+                FlightSettings { physics: physics.clone(), ..FlightSettings::new(mode, plant, estimators[j % 2]) };
             fly_one(spec, &winds[j / 2], &flight, None)
         },
         done,
