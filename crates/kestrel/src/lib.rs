@@ -35,6 +35,8 @@
 //!   parameters (e.g. a disturbance) of any model;
 //! - [`control`]: what a control loop needs around the solver (references by
 //!   name, warm start, input clipping, fallback on a failed step);
+//! - [`warm_start`]: reading and restoring the state a solve starts from
+//!   (multipliers, the QP engine's warm start), for bit-exact replays;
 //! - [`verify`]: finite-difference, integration-order and bad-input checks
 //!   that any generated model can run in its own tests.
 //!
@@ -55,6 +57,7 @@ pub mod ocp;
 pub mod qp;
 pub mod sqp;
 pub mod verify;
+pub mod warm_start;
 
 pub use nalgebra;
 

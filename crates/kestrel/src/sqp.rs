@@ -27,6 +27,7 @@ use crate::ocp::{CostScratch, Ocp, OcpError, check_finite};
 use crate::qp::clarabel::{ClarabelQp, ClarabelSettings};
 use crate::qp::riccati::{RiccatiQp, RiccatiSettings};
 use crate::qp::{OcpQp, OcpQpSolution, QpError, QpSolver, QpStats, SoftRow};
+use crate::warm_start::{WarmStart, WarmStartError, check_rows, copy_rows};
 
 /// Which Hessian of the Lagrangian the QP subproblems use.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -1514,5 +1515,98 @@ where
         let i0 = k.saturating_add(whole).min(len - 1);
         let i1 = k.saturating_add(whole + 1).min(len - 1);
         nodes[k] = nodes[i0] * (1.0 - frac) + nodes[i1] * frac;
+    }
+}
+
+/// Reading and restoring the state a solve starts from ([`crate::warm_start`]).
+impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Solver<M, NX, NU, NP> {
+    /// The state the next [`Solver::solve`] or RTI step starts from besides
+    /// the OCP data and the settings: the iterate, its multipliers and the
+    /// QP engine's warm start. Allocates; [`Solver::warm_start_into`] reuses
+    /// a buffer.
+    ///
+    /// # Errors
+    /// As [`Solver::warm_start_into`].
+    pub fn warm_start(&self) -> Result<WarmStart, WarmStartError> {
+        let mut out = WarmStart::default();
+        self.warm_start_into(&mut out)?;
+        Ok(out)
+    }
+
+    /// [`Solver::warm_start`] into `out`, reusing its memory: once `out`
+    /// has this solver's shapes (after the first call), it allocates
+    /// nothing.
+    ///
+    /// # Errors
+    /// [`WarmStartError::Prepared`] between [`Solver::prepare`] and
+    /// [`Solver::feedback`]; [`WarmStartError::Engine`] when the QP engine
+    /// cannot export its state (Clarabel once it updates its data in
+    /// place). `out` is unspecified then.
+    pub fn warm_start_into(&self, out: &mut WarmStart) -> Result<(), WarmStartError> {
+        if self.prepared {
+            return Err(WarmStartError::Prepared);
+        }
+        self.engine.warm_start_into(&mut out.qp)?;
+        copy_rows(&mut out.x, self.x.iter().map(|v| v.as_slice()));
+        copy_rows(&mut out.u, self.u.iter().map(|v| v.as_slice()));
+        let (m, w) = (&self.mult, &mut out.multipliers);
+        copy_rows(&mut w.pi, m.pi.iter().map(|v| v.as_slice()));
+        copy_rows(&mut w.lam_lbu, m.lam_lbu.iter().map(|v| v.as_slice()));
+        copy_rows(&mut w.lam_ubu, m.lam_ubu.iter().map(|v| v.as_slice()));
+        copy_rows(&mut w.lam_lbx, m.lam_lbx.iter().map(|v| v.as_slice()));
+        copy_rows(&mut w.lam_ubx, m.lam_ubx.iter().map(|v| v.as_slice()));
+        copy_rows(&mut w.lam_lg, m.lam_lg.iter().map(|v| v.as_slice()));
+        copy_rows(&mut w.lam_ug, m.lam_ug.iter().map(|v| v.as_slice()));
+        copy_rows(&mut w.lam_sl, m.lam_sl.iter().map(|v| v.as_slice()));
+        copy_rows(&mut w.lam_su, m.lam_su.iter().map(|v| v.as_slice()));
+        Ok(())
+    }
+
+    /// Restores a state read by [`Solver::warm_start`] (from this solver or
+    /// another one with the same OCP dimensions and QP engine): the next
+    /// solve or RTI step then computes what it would have computed after
+    /// the read, given the same OCP data and settings. Forgets a
+    /// preparation. Allocates nothing.
+    ///
+    /// # Errors
+    /// [`WarmStartError::Dimension`] or [`WarmStartError::NonFinite`]
+    /// naming the field, [`WarmStartError::Engine`] for another engine's
+    /// state; the solver is unchanged then and stays usable.
+    pub fn set_warm_start(&mut self, warm: &WarmStart) -> Result<(), WarmStartError> {
+        let n = self.ocp.horizon();
+        let dims = &self.qp.dims;
+        let (nbx, w) = (dims.idxbx.len(), &warm.multipliers);
+        check_rows("x", &warm.x, n + 1, |_| NX)?;
+        check_rows("u", &warm.u, n, |_| NU)?;
+        check_rows("pi", &w.pi, n, |_| NX)?;
+        check_rows("lam_lbu", &w.lam_lbu, n, |_| NU)?;
+        check_rows("lam_ubu", &w.lam_ubu, n, |_| NU)?;
+        check_rows("lam_lbx", &w.lam_lbx, n + 1, |_| nbx)?;
+        check_rows("lam_ubx", &w.lam_ubx, n + 1, |_| nbx)?;
+        check_rows("lam_lg", &w.lam_lg, n + 1, |k| dims.general_rows(k))?;
+        check_rows("lam_ug", &w.lam_ug, n + 1, |k| dims.general_rows(k))?;
+        check_rows("lam_sl", &w.lam_sl, n + 1, |k| dims.soft_count(k))?;
+        check_rows("lam_su", &w.lam_su, n + 1, |k| dims.soft_count(k))?;
+        // The engine checks its part before it changes anything.
+        self.engine.set_warm_start(&warm.qp)?;
+        let copy = |dst: &mut [f64], src: &[f64]| dst.copy_from_slice(src);
+        self.x.iter_mut().zip(&warm.x).for_each(|(d, s)| copy(d.as_mut_slice(), s));
+        self.u.iter_mut().zip(&warm.u).for_each(|(d, s)| copy(d.as_mut_slice(), s));
+        let m = &mut self.mult;
+        m.pi.iter_mut().zip(&w.pi).for_each(|(d, s)| copy(d.as_mut_slice(), s));
+        m.lam_lbu.iter_mut().zip(&w.lam_lbu).for_each(|(d, s)| copy(d.as_mut_slice(), s));
+        m.lam_ubu.iter_mut().zip(&w.lam_ubu).for_each(|(d, s)| copy(d.as_mut_slice(), s));
+        for (dst, src) in [
+            (&mut m.lam_lbx, &w.lam_lbx),
+            (&mut m.lam_ubx, &w.lam_ubx),
+            (&mut m.lam_lg, &w.lam_lg),
+            (&mut m.lam_ug, &w.lam_ug),
+            (&mut m.lam_sl, &w.lam_sl),
+            (&mut m.lam_su, &w.lam_su),
+        ] {
+            dst.iter_mut().zip(src).for_each(|(d, s)| copy(d.as_mut_slice(), s));
+        }
+        self.invalidate_prepared();
+        Ok(())
     }
 }

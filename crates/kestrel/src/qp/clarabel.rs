@@ -18,6 +18,7 @@ use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, S
 
 use super::{OcpQp, OcpQpSolution, QpError, QpSolver, QpStats, SoftRow};
 use crate::model::all_finite;
+use crate::warm_start::{QpWarmStart, WarmStartError};
 
 /// Settings of the Clarabel engine.
 #[derive(Debug, Clone)]
@@ -491,5 +492,38 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for ClarabelQp<NX, NU> {
 
     fn setups(&self) -> usize {
         self.setups
+    }
+
+    /// Clarabel has no warm start (each QP starts from its own initial
+    /// point), but after its first QP it updates its data in place and
+    /// keeps that QP's scaling (equilibration), internal state that cannot
+    /// be exported: then this fails. It is [`QpWarmStart::Cold`] before the
+    /// first QP, with [`ClarabelSettings::rebuild_every_solve`] and on QPs
+    /// with soft rows (rebuilt every time).
+    fn warm_start_into(&self, out: &mut QpWarmStart) -> Result<(), WarmStartError> {
+        let rebuilds = self.settings.rebuild_every_solve || self.rows.iter().any(|r| !r.soft.is_empty());
+        if self.solver.is_some() && !rebuilds {
+            return Err(WarmStartError::Engine {
+                engine: "clarabel",
+                reason: "updates its data in place and keeps the scaling of its first QP, which cannot be exported (use rebuild_every_solve for repeatable solves)".into(),
+            });
+        }
+        *out = QpWarmStart::Cold;
+        Ok(())
+    }
+
+    /// Accepts [`QpWarmStart::Cold`] only: the next QP builds the solver
+    /// anew, as a new engine's first one does.
+    fn set_warm_start(&mut self, warm: &QpWarmStart) -> Result<(), WarmStartError> {
+        match warm {
+            QpWarmStart::Cold => {
+                self.solver = None;
+                Ok(())
+            }
+            QpWarmStart::Riccati(_) => Err(WarmStartError::Engine {
+                engine: "clarabel",
+                reason: "has no warm start; this one is the Riccati engine's".into(),
+            }),
+        }
     }
 }

@@ -37,6 +37,7 @@ pub mod riccati;
 use nalgebra::{DMatrix, DVector, SMatrix, SVector};
 
 use crate::model::{largest_magnitude, within_magnitude};
+use crate::warm_start::{QpWarmStart, WarmStartError};
 
 /// The largest magnitude of QP data the engines accept: every finite
 /// bound, and the sum of `|entry|` over each data block (a stage's
@@ -695,4 +696,27 @@ pub trait QpSolver<const NX: usize, const NU: usize>: Send {
     /// Withdraws a [`QpSolver::hot_start_next`] hint: the next QP may differ
     /// in more than `x0`.
     fn cancel_hot_start(&mut self) {}
+
+    /// Copies the state the next [`QpSolver::solve`] starts from into `out`
+    /// ([`crate::warm_start`]), reusing its memory. A pending hot start is
+    /// not part of it.
+    ///
+    /// # Errors
+    /// [`WarmStartError::Engine`] when the engine keeps state it cannot
+    /// export (the default, for engines that do not implement it).
+    fn warm_start_into(&self, out: &mut QpWarmStart) -> Result<(), WarmStartError> {
+        let _ = out;
+        Err(WarmStartError::Engine { engine: self.name(), reason: "does not export its warm start".into() })
+    }
+
+    /// Restores a state read by [`QpSolver::warm_start_into`]; withdraws a
+    /// pending hot start.
+    ///
+    /// # Errors
+    /// [`WarmStartError`] for a state of another engine, wrong dimensions or
+    /// non-finite values; the engine is unchanged then.
+    fn set_warm_start(&mut self, warm: &QpWarmStart) -> Result<(), WarmStartError> {
+        let _ = warm;
+        Err(WarmStartError::Engine { engine: self.name(), reason: "does not restore a warm start".into() })
+    }
 }

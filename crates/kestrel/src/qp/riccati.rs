@@ -40,6 +40,7 @@
 use nalgebra::{DVector, SMatrix, SVector};
 
 use super::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver, QpStats, SoftRow, check_block};
+use crate::warm_start::{QpWarmStart, RiccatiWarmStart, WarmStartError, check_rows, copy_rows};
 
 /// Settings of the Riccati interior-point engine.
 #[derive(Debug, Clone, PartialEq)]
@@ -1679,5 +1680,82 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
 
     fn cancel_hot_start(&mut self) {
         self.hot = false;
+    }
+
+    fn warm_start_into(&self, out: &mut QpWarmStart) -> Result<(), WarmStartError> {
+        self.export_warm_start(out);
+        Ok(())
+    }
+
+    fn set_warm_start(&mut self, warm: &QpWarmStart) -> Result<(), WarmStartError> {
+        self.restore_warm_start(warm)
+    }
+}
+
+/// Reading and restoring the warm start ([`crate::warm_start`]).
+impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
+    /// Copies what the next solve starts from into `out`, reusing its
+    /// memory: [`QpWarmStart::Cold`] when that solve starts cold (no
+    /// successful last solve, or [`RiccatiSettings::warm_start`] off),
+    /// else the last solution's dynamics multipliers and each row's slacks
+    /// and multipliers. A warm-started solve sets the primal step to zero
+    /// and recomputes every other quantity, so that is all it reads. A
+    /// pending hot start ([`QpSolver::hot_start_next`]) is not included.
+    pub fn export_warm_start(&self, out: &mut QpWarmStart) {
+        if !(self.settings.warm_start && self.warm) {
+            *out = QpWarmStart::Cold;
+            return;
+        }
+        if !matches!(out, QpWarmStart::Riccati(_)) {
+            *out = QpWarmStart::Riccati(RiccatiWarmStart::default());
+        }
+        let QpWarmStart::Riccati(w) = out else { return };
+        copy_rows(&mut w.pi, self.pi.iter().map(|v| v.as_slice()));
+        let rows = &self.rows;
+        copy_rows(&mut w.t_l, rows.iter().map(|r| r.t_l.as_slice()));
+        copy_rows(&mut w.t_u, rows.iter().map(|r| r.t_u.as_slice()));
+        copy_rows(&mut w.lam_l, rows.iter().map(|r| r.lam_l.as_slice()));
+        copy_rows(&mut w.lam_u, rows.iter().map(|r| r.lam_u.as_slice()));
+        copy_rows(&mut w.s_l, rows.iter().map(|r| r.s_l.as_slice()));
+        copy_rows(&mut w.s_u, rows.iter().map(|r| r.s_u.as_slice()));
+        copy_rows(&mut w.nu_l, rows.iter().map(|r| r.nu_l.as_slice()));
+        copy_rows(&mut w.nu_u, rows.iter().map(|r| r.nu_u.as_slice()));
+    }
+
+    /// Restores a state of [`RiccatiQp::export_warm_start`]: the next solve
+    /// then starts as the one after the export would have (cold for
+    /// [`QpWarmStart::Cold`]). Withdraws a pending hot start.
+    ///
+    /// # Errors
+    /// [`WarmStartError`] for another engine's state, a wrong number of
+    /// stages or rows, or a non-finite value; the engine is unchanged then.
+    pub fn restore_warm_start(&mut self, warm: &QpWarmStart) -> Result<(), WarmStartError> {
+        let w = match warm {
+            QpWarmStart::Cold => {
+                (self.warm, self.hot, self.factorized) = (false, false, false);
+                return Ok(());
+            }
+            QpWarmStart::Riccati(w) => w,
+        };
+        let n = self.dims.n;
+        check_rows("pi", &w.pi, n, |_| NX)?;
+        for (what, field) in w.fields() {
+            check_rows(what, field, n + 1, |k| self.rows[k].len())?;
+        }
+        for (k, v) in self.pi.iter_mut().enumerate() {
+            v.as_mut_slice().copy_from_slice(&w.pi[k]);
+        }
+        for (k, rows) in self.rows.iter_mut().enumerate() {
+            rows.t_l.copy_from_slice(&w.t_l[k]);
+            rows.t_u.copy_from_slice(&w.t_u[k]);
+            rows.lam_l.copy_from_slice(&w.lam_l[k]);
+            rows.lam_u.copy_from_slice(&w.lam_u[k]);
+            rows.s_l.copy_from_slice(&w.s_l[k]);
+            rows.s_u.copy_from_slice(&w.s_u[k]);
+            rows.nu_l.copy_from_slice(&w.nu_l[k]);
+            rows.nu_u.copy_from_slice(&w.nu_u[k]);
+        }
+        (self.warm, self.hot, self.factorized) = (true, false, false);
+        Ok(())
     }
 }
