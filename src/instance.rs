@@ -8,6 +8,7 @@ use kestrel::nalgebra::SVector;
 use kestrel::ocp::{OcpError, SoftPenalty};
 use kestrel::qp::riccati::RiccatiSettings;
 use kestrel::sqp::{HessianApproximation, SolveReport, SqpSettings, SqpStatus};
+use kestrel::warm_start::{Multipliers, QpWarmStart, RiccatiWarmStart, WarmStart};
 use serde::{Deserialize, Serialize};
 
 use crate::benchmark::{ConstrainedOcpConfig, QuadrotorOcpConfig};
@@ -191,6 +192,145 @@ pub struct Instance {
     /// from and what the flight's solve did), not used.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub recorded: Option<serde_json::Value>,
+    /// The solver state the recorded solve started from besides `X_init`
+    /// and `U_init` (the SQP multipliers, the QP engine's warm start);
+    /// needs both. Without it the solve starts from zero multipliers and a
+    /// cold QP.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub warm_start: Option<WarmStartRecord>,
+}
+
+/// [`WarmStart`] as a file holds it: all of it but the iterate, which is
+/// the instance's `X_init` and `U_init`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct WarmStartRecord {
+    /// The SQP multipliers.
+    pub multipliers: MultipliersRecord,
+    /// The QP engine's warm start.
+    pub qp: QpWarmStartRecord,
+    /// RTI: the `x̂` the OCP held when the step's preparation ran (the last
+    /// step's measurement), which the preparation's residuals use; the
+    /// feedback then gets `x0`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub x0_prepare: Option<Vec<f64>>,
+}
+
+/// [`Multipliers`], field by field (rows per stage).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(missing_docs)] // the fields of Multipliers
+pub struct MultipliersRecord {
+    pub pi: Vec<Vec<f64>>,
+    pub lam_lbu: Vec<Vec<f64>>,
+    pub lam_ubu: Vec<Vec<f64>>,
+    pub lam_lbx: Vec<Vec<f64>>,
+    pub lam_ubx: Vec<Vec<f64>>,
+    pub lam_lg: Vec<Vec<f64>>,
+    pub lam_ug: Vec<Vec<f64>>,
+    pub lam_sl: Vec<Vec<f64>>,
+    pub lam_su: Vec<Vec<f64>>,
+}
+
+/// [`QpWarmStart`], tagged by `engine`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "engine", rename_all = "lowercase")]
+pub enum QpWarmStartRecord {
+    /// The engine's next solve started cold.
+    Cold,
+    /// The Riccati engine's last solution.
+    Riccati(RiccatiWarmStartRecord),
+}
+
+/// [`RiccatiWarmStart`], field by field (rows per stage).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[allow(missing_docs)] // the fields of RiccatiWarmStart
+pub struct RiccatiWarmStartRecord {
+    pub pi: Vec<Vec<f64>>,
+    pub t_l: Vec<Vec<f64>>,
+    pub t_u: Vec<Vec<f64>>,
+    pub lam_l: Vec<Vec<f64>>,
+    pub lam_u: Vec<Vec<f64>>,
+    pub s_l: Vec<Vec<f64>>,
+    pub s_u: Vec<Vec<f64>>,
+    pub nu_l: Vec<Vec<f64>>,
+    pub nu_u: Vec<Vec<f64>>,
+}
+
+impl WarmStartRecord {
+    /// The record of `warm` (its iterate left out) and, for RTI, the `x̂`
+    /// of the preparation.
+    #[must_use]
+    pub fn of(warm: &WarmStart, x0_prepare: Option<&[f64]>) -> Self {
+        let m = &warm.multipliers;
+        Self {
+            multipliers: MultipliersRecord {
+                pi: m.pi.clone(),
+                lam_lbu: m.lam_lbu.clone(),
+                lam_ubu: m.lam_ubu.clone(),
+                lam_lbx: m.lam_lbx.clone(),
+                lam_ubx: m.lam_ubx.clone(),
+                lam_lg: m.lam_lg.clone(),
+                lam_ug: m.lam_ug.clone(),
+                lam_sl: m.lam_sl.clone(),
+                lam_su: m.lam_su.clone(),
+            },
+            qp: match &warm.qp {
+                QpWarmStart::Cold => QpWarmStartRecord::Cold,
+                QpWarmStart::Riccati(r) => QpWarmStartRecord::Riccati(RiccatiWarmStartRecord {
+                    pi: r.pi.clone(),
+                    t_l: r.t_l.clone(),
+                    t_u: r.t_u.clone(),
+                    lam_l: r.lam_l.clone(),
+                    lam_u: r.lam_u.clone(),
+                    s_l: r.s_l.clone(),
+                    s_u: r.s_u.clone(),
+                    nu_l: r.nu_l.clone(),
+                    nu_u: r.nu_u.clone(),
+                }),
+            },
+            x0_prepare: x0_prepare.map(<[f64]>::to_vec),
+        }
+    }
+
+    /// The runtime's warm start with the iterate `(x, u)`; the QP engine's
+    /// part is left cold with `qp_cold` (a replay on another engine than
+    /// the recorded one).
+    #[must_use]
+    pub fn warm_start(&self, x: &[Vec<f64>], u: &[Vec<f64>], qp_cold: bool) -> WarmStart {
+        let m = &self.multipliers;
+        WarmStart {
+            x: x.to_vec(),
+            u: u.to_vec(),
+            multipliers: Multipliers {
+                pi: m.pi.clone(),
+                lam_lbu: m.lam_lbu.clone(),
+                lam_ubu: m.lam_ubu.clone(),
+                lam_lbx: m.lam_lbx.clone(),
+                lam_ubx: m.lam_ubx.clone(),
+                lam_lg: m.lam_lg.clone(),
+                lam_ug: m.lam_ug.clone(),
+                lam_sl: m.lam_sl.clone(),
+                lam_su: m.lam_su.clone(),
+            },
+            qp: match &self.qp {
+                _ if qp_cold => QpWarmStart::Cold,
+                QpWarmStartRecord::Cold => QpWarmStart::Cold,
+                QpWarmStartRecord::Riccati(r) => QpWarmStart::Riccati(RiccatiWarmStart {
+                    pi: r.pi.clone(),
+                    t_l: r.t_l.clone(),
+                    t_u: r.t_u.clone(),
+                    lam_l: r.lam_l.clone(),
+                    lam_u: r.lam_u.clone(),
+                    s_l: r.s_l.clone(),
+                    s_u: r.s_u.clone(),
+                    nu_l: r.nu_l.clone(),
+                    nu_u: r.nu_u.clone(),
+                }),
+            },
+        }
+    }
 }
 
 /// How the OCP of an instance is solved: SQP to convergence or one RTI step.
@@ -732,6 +872,27 @@ pub fn solve(
                 reason: "missing: `U_init` needs `X_init`".into(),
             });
         }
+    }
+    if let Some(warm) = &instance.warm_start {
+        let (Some(xs), Some(us)) = (&instance.x_init, &instance.u_init) else {
+            return Err(InstanceError::Field {
+                path: origin.to_owned(),
+                field: "warm_start".into(),
+                reason: "needs `X_init` and `U_init` (its iterate)".into(),
+            });
+        };
+        // Another engine than the recorded one starts its QPs cold.
+        let qp_cold = overrides.qp.as_ref().is_some_and(|qp| Some(qp) != file.map(|f| &f.qp));
+        solver.set_warm_start(&warm.warm_start(xs, us, qp_cold)).map_err(|e| InstanceError::Field {
+            path: origin.to_owned(),
+            field: "warm_start".into(),
+            reason: e.to_string(),
+        })?;
+    }
+    // RTI: the preparation sees the x̂ the OCP held when it ran in flight.
+    let x0_prepare = instance.warm_start.as_ref().and_then(|w| w.x0_prepare.as_deref());
+    if let (SolveMode::Rti, Some(x0)) = (settings.mode, x0_prepare) {
+        solver.ocp_mut().set_x0(x0).map_err(field("warm_start.x0_prepare"))?;
     }
     let report = match settings.mode {
         SolveMode::Sqp => solver.solve(),

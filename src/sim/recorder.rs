@@ -8,30 +8,34 @@
 //! bounds, parameters per stage, `x0`, the constrained variant's numbers),
 //! the settings (mode, SQP settings and tolerances, Hessian, QP engine and
 //! its settings), the initial guess (`X_init`, `U_init`: the shifted plan
-//! the step started from) and what the flight's solve returned (`X`, `U`,
-//! `status`, `recorded`).
+//! the step started from), the rest of the solver state the step started
+//! from (`warm_start`: the SQP multipliers carried over by the shift, the
+//! Riccati engine's warm start, and for RTI the `x̂` its preparation saw;
+//! [`kestrel::warm_start`]) and what the flight's solve returned (`X`, `U`,
+//! `cost`, `kkt_residual`, `status`, `recorded`).
 //!
-//! What replays bit for bit: the runtime keeps two things a file cannot
-//! hold, the SQP multipliers carried over by the shift and the Riccati
-//! engine's warm start (its last solution); neither can be read nor set
-//! through the solver's API. A replay starts from zero multipliers and a
-//! cold QP, so it is the same solve exactly when the flight's step was one
-//! too: the first step of a run, or every step with
-//! [`RecorderConfig::exact_replay`] (the loop then resets the multipliers
-//! before each solve and the engine must be built without warm start,
-//! which costs QP iterations). `recorded.reproducible` says which. A step
-//! stopped by its time budget is written with `max_iter` = the iteration
-//! at which it stopped and no time limit: the replay reaches the same
-//! iterate and reports `max_iterations`. An RTI step replays exactly only
-//! with `exact_replay` (no speculative QP and no hot start then).
+//! The state is read just before the step's solve (SQP) or before its
+//! preparation (RTI: the step is prepare then feedback, and the replay
+//! makes the same two calls), into a buffer allocated at the first step;
+//! the replay restores it, so a warm-started step repeats bit for bit like
+//! the first one. `recorded.reproducible` says so; it is false only where
+//! the state could not be read: with the Clarabel engine after its first
+//! QP (it keeps the scaling of that QP, which it cannot export; its steps
+//! then replay from the same guess and multipliers to round-off), or a
+//! non-finite state. A step stopped by its time budget is written with
+//! `max_iter` = the iteration at which it stopped and no time limit: the
+//! replay reaches the same iterate and reports `max_iterations`.
+//! [`RecorderConfig::exact_replay`] is no longer needed for exact replays;
+//! it still flies every step cold (zero multipliers, no QP warm start).
 
 use std::path::PathBuf;
 
 use kestrel::nalgebra::SVector;
+use kestrel::warm_start::{WarmStart, WarmStartError};
 use serde_json::json;
 
 use crate::benchmark::ConstrainedOcpConfig;
-use crate::instance::{ConstrainedRecord, Instance, QpRecord, SolveMode, SolveSettings};
+use crate::instance::{ConstrainedRecord, Instance, QpRecord, SolveMode, SolveSettings, WarmStartRecord};
 use crate::models::quadrotor;
 
 /// Most files one run writes by default.
@@ -70,8 +74,10 @@ pub struct RecorderConfig {
     /// The QP engine and settings the run's solver was built with (the
     /// solver does not tell).
     pub qp: QpRecord,
-    /// Reset the multipliers before each solve, so that every recorded
-    /// step replays bit for bit; needs a QP engine without warm start.
+    /// Reset the multipliers before each solve and (by the caller's
+    /// choice of engine settings) run the QP engine without warm start:
+    /// every solve starts cold. Replays are exact without it; this is for
+    /// flights that must not depend on the last step's state.
     pub exact_replay: bool,
 }
 
@@ -136,8 +142,12 @@ pub struct Recorder {
     config: RecorderConfig,
     xs: Vec<SVector<f64, { quadrotor::NX }>>,
     us: Vec<SVector<f64, { quadrotor::NU }>>,
-    /// Solves started so far.
-    solves: usize,
+    /// The rest of the solver state the current step starts from, read
+    /// into a buffer allocated at the first step, or why it could not be.
+    warm: WarmStart,
+    warm_error: Option<WarmStartError>,
+    /// The OCP's x̂ when the step began (what an RTI preparation sees).
+    x0_prepare: Vec<f64>,
     stats: RecorderStats,
 }
 
@@ -146,7 +156,15 @@ impl Recorder {
     #[must_use]
     pub fn new(config: RecorderConfig, n: usize) -> Self {
         let stats = RecorderStats { dir: config.dir.clone(), ..RecorderStats::default() };
-        Self { xs: vec![SVector::zeros(); n + 1], us: vec![SVector::zeros(); n], config, solves: 0, stats }
+        Self {
+            xs: vec![SVector::zeros(); n + 1],
+            us: vec![SVector::zeros(); n],
+            config,
+            warm: WarmStart::default(),
+            warm_error: None,
+            x0_prepare: vec![0.0; quadrotor::NX],
+            stats,
+        }
     }
 
     /// The settings.
@@ -156,15 +174,18 @@ impl Recorder {
     }
 
     /// Keeps the solver's iterate, the initial guess of the solve that
-    /// follows; with exact replay, sets it again to reset the multipliers.
+    /// follows, and the rest of the state it starts from; with exact
+    /// replay, sets the iterate again first to reset the multipliers. Call
+    /// it before the step's solve or, for RTI, before its preparation.
     pub fn before_solve(&mut self, solver: &mut quadrotor::Solver) {
-        self.solves += 1;
         self.xs.copy_from_slice(solver.states());
         self.us.copy_from_slice(solver.inputs());
         if self.config.exact_replay {
             // A non-finite iterate is refused; the solve then fails as it would.
             let _ = solver.set_initial_guess(&self.xs, &self.us);
         }
+        self.x0_prepare.copy_from_slice(solver.ocp().x0().as_slice());
+        self.warm_error = solver.warm_start_into(&mut self.warm).err();
     }
 
     /// After the solve begun by [`Recorder::before_solve`]: writes the file
@@ -178,15 +199,12 @@ impl Recorder {
         x0: &[f64],
         outcome: Option<StepOutcome<'_>>,
     ) {
-        // The run's first solve starts from the cold start's zero
-        // multipliers and a QP engine that has not solved yet.
-        let first = self.solves == 1;
         let Some(outcome) = outcome else { return };
         if self.stats.written.len() + self.stats.write_errors.len() >= self.config.cap {
             self.stats.not_written += 1;
             return;
         }
-        let instance = self.instance(solver, mode, constrained, x0, &outcome, first);
+        let instance = self.instance(solver, mode, constrained, x0, &outcome);
         let file = self.config.dir.join(format!("step-{}.json", outcome.step));
         let written = std::fs::create_dir_all(&self.config.dir)
             .and_then(|()| {
@@ -213,7 +231,6 @@ impl Recorder {
         constrained: Option<&ConstrainedOcpConfig>,
         x0: &[f64],
         outcome: &StepOutcome<'_>,
-        first: bool,
     ) -> Instance {
         let ocp = solver.ocp();
         let n = ocp.horizon();
@@ -231,7 +248,17 @@ impl Recorder {
                 (rows(l.as_slice()), rows(u.as_slice()))
             }
         };
-        let reproducible = first || self.config.exact_replay;
+        // A state a file cannot hold (non-finite) is left out: the replay
+        // then starts cold.
+        let warm_start = match (&self.warm_error, self.warm.is_finite()) {
+            (None, true) => Some(WarmStartRecord::of(&self.warm, (mode == SolveMode::Rti).then_some(&self.x0_prepare))),
+            _ => None,
+        };
+        let reproducible = warm_start.is_some();
+        let why_not = match &self.warm_error {
+            Some(e) => format!("the solver state it started from could not be read ({e})"),
+            None => "the solver state it started from is not finite".to_owned(),
+        };
         Instance {
             x0: x0.to_vec(),
             yref: (0..n).map(|k| rows(ocp.yref(k).as_slice())).collect(),
@@ -245,6 +272,7 @@ impl Recorder {
             x: Some(solver.states().iter().map(|x| rows(x.as_slice())).collect()),
             u: Some(solver.inputs().iter().map(|u| rows(u.as_slice())).collect()),
             cost: Some(solver.cost()).filter(|c| c.is_finite()),
+            kkt_residual: Some(solver.residuals().max()).filter(|r| r.is_finite()).map(|r| json!(r)),
             status: Some(json!(outcome.status)),
             sqp_iterations: Some(json!(outcome.sqp_iterations)),
             qp_iterations: Some(json!(outcome.qp_iterations)),
@@ -262,12 +290,13 @@ impl Recorder {
                 "error": outcome.error,
                 "reproducible": reproducible,
                 "note": if reproducible {
-                    "the step started from zero multipliers and a cold QP: `kestrel solve` on this file repeats it bit for bit"
+                    "the file holds the solver state the step started from (`warm_start`): `kestrel solve` on it repeats the step bit for bit".to_owned()
                 } else {
-                    "the step started from the multipliers and the QP warm start of the previous step, which a file cannot hold: `kestrel solve` solves the same problem from the same guess but cold (see [recorder] exact_replay)"
+                    format!("{why_not}: `kestrel solve` solves the same problem from the same guess, with zero multipliers and a cold QP")
                 },
                 "time_limit_ms": solver.settings().time_limit.map(|d| d.as_secs_f64() * 1e3),
             })),
+            warm_start,
             ..Instance::default()
         }
     }

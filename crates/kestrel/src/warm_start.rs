@@ -116,7 +116,8 @@ impl WarmStart {
     pub fn is_finite(&self) -> bool {
         let m = &self.multipliers;
         let mut all = vec_rows_finite(&self.x) && vec_rows_finite(&self.u);
-        for rows in [&m.pi, &m.lam_lbu, &m.lam_ubu, &m.lam_lbx, &m.lam_ubx, &m.lam_lg, &m.lam_ug, &m.lam_sl, &m.lam_su] {
+        for rows in [&m.pi, &m.lam_lbu, &m.lam_ubu, &m.lam_lbx, &m.lam_ubx, &m.lam_lg, &m.lam_ug, &m.lam_sl, &m.lam_su]
+        {
             all &= vec_rows_finite(rows);
         }
         if let QpWarmStart::Riccati(r) = &self.qp {
