@@ -239,6 +239,44 @@ fn failed_rti_steps_replay_to_the_same_error() {
     }
 }
 
+/// RTI warm-started as the loop flies it (multipliers, the Riccati warm
+/// start, the speculative QP of prepare and the hot-started feedback) on
+/// the infeasible reference with a QP engine allowed five iterations: the
+/// QPs that need more fail, among them steps right after a successful one,
+/// which start from its QP solution. Each file replays (prepare, then
+/// feedback) to the same error, through the library and `kestrel solve`.
+#[test]
+fn warm_started_failed_rti_steps_replay_to_the_same_error() {
+    let scratch = Scratch::new("rti-warm");
+    let riccati = RiccatiSettings { max_iter: 5, ..RiccatiSettings::realtime() };
+    let log = fly_with(&scratch.0, "infeasible", SolverMode::Rti, 60, riccati, false, |_| {});
+    let failed: Vec<usize> =
+        log.steps.iter().enumerate().filter(|(_, s)| s.status == StepStatus::Failed).map(|(i, _)| i).collect();
+    let stats = log.recorder.as_ref().unwrap();
+    assert_eq!(stats.written, failed[..failed.len().min(20)].to_vec());
+    let spec = BenchmarkSpec::builtin();
+    let mut warm = 0;
+    for &k in &stats.written {
+        let path = file(&scratch.0, k);
+        let instance = Instance::load(&path).unwrap();
+        let recorded = instance.recorded.clone().unwrap();
+        assert_eq!(recorded["reproducible"], Value::Bool(true), "step {k}");
+        warm += usize::from(qp_warm(&instance));
+        assert!(instance.warm_start.as_ref().unwrap().x0_prepare.is_some(), "step {k}: the preparation's x̂");
+        let error = recorded["error"].as_str().unwrap().to_owned();
+        let replay = solve(&spec, &instance, "step", &SolveOverrides::default()).expect_err("the replay fails too");
+        assert_eq!(replay.to_string(), format!("step: {error}"), "step {k}");
+    }
+    assert!(warm > 0, "some failed steps started from the last step's QP solution");
+    let k = *stats.written.iter().find(|&&k| qp_warm(&Instance::load(&file(&scratch.0, k)).unwrap())).unwrap();
+    let path = file(&scratch.0, k);
+    let run = Command::new(env!("CARGO_BIN_EXE_kestrel")).args(["solve", path.to_str().unwrap()]).output().unwrap();
+    assert!(!run.status.success(), "the binary's replay fails too");
+    let recorded: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(stderr.contains(recorded["recorded"]["error"].as_str().unwrap()), "{stderr}");
+}
+
 /// A quadrotor solver for the benchmark OCP with the real-time Riccati
 /// engine (warm start and hot start on), at hover 0.3 m off the origin.
 fn benchmark_solver() -> quadrotor::Solver {
