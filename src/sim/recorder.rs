@@ -20,9 +20,9 @@
 //! the replay restores it, so a warm-started step repeats bit for bit like
 //! the first one. `recorded.reproducible` says so; it is false only where
 //! the state could not be read: with the Clarabel engine after its first
-//! QP (it keeps the scaling of that QP, which it cannot export; its steps
-//! then replay from the same guess and multipliers to round-off), or a
-//! non-finite state. A step stopped by its time budget is written with
+//! QP (it keeps the scaling of that QP, which it cannot export), or a
+//! non-finite state; such a file has no `warm_start` and solves from the
+//! same guess with zero multipliers and a new engine. A step stopped by its time budget is written with
 //! `max_iter` = the iteration at which it stopped and no time limit: the
 //! replay reaches the same iterate and reports `max_iterations`.
 //! [`RecorderConfig::exact_replay`] is no longer needed for exact replays;
