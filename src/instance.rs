@@ -233,6 +233,8 @@ pub struct MultipliersRecord {
 }
 
 /// [`QpWarmStart`], tagged by `engine`.
+// One value per file: its size on the stack does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "engine", rename_all = "lowercase")]
 pub enum QpWarmStartRecord {

@@ -69,6 +69,9 @@ pub struct Multipliers {
 }
 
 /// What a QP engine carries into its next solve.
+// One value per buffer, kept and reused: its size on the stack does not
+// matter, and a box would only add an indirection to every access.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, Default, PartialEq)]
 pub enum QpWarmStart {
     /// Nothing: the next solve starts cold (no earlier solve, a failed
