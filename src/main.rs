@@ -36,7 +36,8 @@ enum Command {
     Solve {
         /// Instance file: x0, yref, yref_e and optional W_diag, W_e_diag, lbu,
         /// ubu, step, N; a flight recorder's file also carries the
-        /// parameters, settings and initial guess, and solves as recorded.
+        /// parameters, settings, initial guess and the solver state the step
+        /// started from (multipliers, QP warm start), and solves as recorded.
         instance: PathBuf,
         /// SQP to convergence, or one RTI iteration from the hover guess
         /// (default: the file's `settings.mode`, else sqp).
