@@ -181,6 +181,11 @@ enum Command {
         /// Physics plant only: first-order motor lag with this time constant (s).
         #[arg(long)]
         motor_time_constant: Option<f64>,
+        /// The motor lag the estimator assumes (s; give it the motors' time
+        /// constant when it is known, e.g. that of --motor-time-constant);
+        /// default: the scenario file's `motor_time_constant`, else none.
+        #[arg(long)]
+        estimator_motor_time_constant: Option<f64>,
         #[command(flatten)]
         output: Output,
     },
@@ -469,6 +474,7 @@ fn run(cli: Cli) -> Result<(), String> {
             initial_offset,
             sensor_noise,
             motor_time_constant,
+            estimator_motor_time_constant,
             output,
         } => {
             let ranges = Randomisation {
@@ -487,6 +493,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 estimator: estimator.map(EstimatorArg::kind),
                 threads,
                 motor_time_constant,
+                estimator_motor_time_constant,
                 output,
             };
             monte_carlo_sweep(&spec, &scenario, &ranges, request)
@@ -962,6 +969,7 @@ struct SweepRequest {
     estimator: Option<EstimatorKind>,
     threads: Option<usize>,
     motor_time_constant: Option<f64>,
+    estimator_motor_time_constant: Option<f64>,
     output: Output,
 }
 
@@ -994,8 +1002,8 @@ fn monte_carlo_sweep(
         return Err("--runs must be at least 1".into());
     }
     let threads = threads_of(request.threads)?;
-    let (spec, scenarios, file_solver) = scenario::resolve(spec, scenario_name, None).map_err(|e| e.to_string())?;
-    let [base] = scenarios.as_slice() else {
+    let (spec, mut scenarios, file_solver) = scenario::resolve(spec, scenario_name, None).map_err(|e| e.to_string())?;
+    let [base] = scenarios.as_mut_slice() else {
         return Err(format!(
             "{scenario_name} is {} runs (one per wind fraction); a sweep draws its own wind: sweep `line` or a scenario file",
             scenarios.len()
@@ -1007,6 +1015,13 @@ fn monte_carlo_sweep(
         request.estimator.or(base.estimator).unwrap_or_default(),
     );
     flight.physics.motor_time_constant = request.motor_time_constant;
+    if let Some(tau) = request.estimator_motor_time_constant {
+        if !(tau.is_finite() && tau > 0.0) {
+            return Err(format!("--estimator-motor-time-constant must be positive, got {tau}"));
+        }
+        base.settings.motor_time_constant = Some(tau);
+    }
+    let base = &*base;
     ClosedLoopConfig::from_spec(&spec, flight.mode)
         .control_steps(base.duration)
         .map_err(|e| format!("{}: {e}", base.name))?;

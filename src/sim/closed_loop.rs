@@ -30,7 +30,7 @@ use crate::benchmark::{
 };
 use crate::models::quadrotor;
 use crate::sim::SimError;
-use crate::sim::estimator::{ESTIMATED, EstimatorKind, QuadrotorEkf, quadrotor_ekf_settings};
+use crate::sim::estimator::{ESTIMATED, EstimatorKind, ground_contact, held_in_contact, quadrotor_ekf};
 use crate::sim::faults::{Delivery, Fallback, FaultInjector, FaultKind, RotorFault};
 use crate::sim::governor::{Governor, GovernorSettings, PlanStress};
 use crate::sim::plant::{Input, Plant, Rk4Plant, State, rest_state, tilt_cosine};
@@ -102,6 +102,11 @@ pub struct ClosedLoopConfig {
     pub max_steps: usize,
     /// Whether the disturbance is estimated and fed to the OCP.
     pub estimator: EstimatorKind,
+    /// The first-order motor lag (s) the estimator assumes between the
+    /// command and the thrust (`None`: the scenario's
+    /// [`RunSettings::motor_time_constant`](crate::sim::scenario::RunSettings),
+    /// else none).
+    pub motor_time_constant: Option<f64>,
     /// The constrained variant, when the solver's OCP is it: each step's plan
     /// is then checked for active rows and soft violations ([`RunLog::constraints`]).
     pub constrained: Option<crate::benchmark::ConstrainedOcpConfig>,
@@ -139,6 +144,7 @@ impl ClosedLoopConfig {
             f_max: spec.vehicle.f_max(),
             max_steps: DEFAULT_MAX_STEPS,
             estimator: EstimatorKind::None,
+            motor_time_constant: None,
             constrained: None,
             recorder: None,
             governor: None,
@@ -478,11 +484,19 @@ pub fn fly(
     // the OCP's nominal parameters (no disturbance).
     let mut ekf = match config.estimator {
         EstimatorKind::None => None,
-        EstimatorKind::Ekf => Some(
-            QuadrotorEkf::new(&quadrotor_ekf_settings(), &checked, &config.ocp.params.into())
-                .map_err(|e| SimError::Controller(e.to_string()))?,
-        ),
+        EstimatorKind::Ekf => {
+            let tau = config.motor_time_constant.or(scenario.settings.motor_time_constant);
+            Some(
+                quadrotor_ekf(&checked, &config.ocp.params.into(), tau, &hover)
+                    .map_err(|e| SimError::Controller(e.to_string()))?,
+            )
+        }
     };
+    // The physics plant has a ground; its footprint is its collider's.
+    let ground_footprint = (scenario.plant == crate::sim::PlantKind::Physics).then(|| {
+        let [hx, hy, _] = crate::sim::PhysicsSettings::default().half_extents;
+        hx.max(hy)
+    });
     let mut u_prev: Option<Input> = None;
     let mut estimator_rejections = 0;
     let mut activity = config.constrained.as_ref().map(|_| ConstraintActivity::default());
@@ -538,6 +552,11 @@ pub fn fly(
                 if fault.is_some() {
                     // No new measurement: the filter only predicts (the fault is counted as such).
                 } else if measured.is_ok() {
+                    // A ground the model does not have: hold the disturbance while touching it.
+                    if let Some(half_width) = ground_footprint {
+                        let held = held_in_contact(ground_contact(&x, half_width));
+                        estimator_rejections += usize::from(ekf.hold_parameters(&held).is_err());
+                    }
                     estimator_rejections += usize::from(ekf.update(x.as_slice()).is_err());
                 } else {
                     estimator_rejections += 1;

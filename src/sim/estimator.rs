@@ -1,9 +1,25 @@
 //! The disturbance estimator of the closed loop: [`kestrel::estimate::Ekf`]
 //! on the quadrotor with the world force `f_ext` and the body torque
 //! `tau_ext` as random-walk parameters, from the full measured state.
+//!
+//! **Motor lag.** When the motors' thrust follows the command through a
+//! first-order lag (the physics plant's `motor_time_constant`), a filter that
+//! predicts with the command sees the missing thrust of every manoeuvre as
+//! a force and feeds it to the OCP, which then fights a force that is not
+//! there; from a 20 ms lag on this was enough to lose the vehicle. The lag
+//! is known to the controller side (the time constant is a setting,
+//! `motor_time_constant` of a scenario file or the command line, and the
+//! commands are the filter's own inputs), so [`quadrotor_ekf`] gives the
+//! filter that lag: it predicts with the commanded input through it
+//! ([`EkfSettings::input_time_constant`]), starting at hover. This was
+//! chosen over modelling the lag in the OCP (four thrust states), which
+//! would change the generated model, its kernels and every consumer of its
+//! 13 states; the OCP still plans as if thrust followed the command, which
+//! the feedback tolerates at these lags (the nominal controller flies them).
 
 use crate::models::quadrotor::{self, Quadrotor, param, state};
-use kestrel::estimate::{Ekf, EkfSettings};
+use kestrel::estimate::{Ekf, EkfSettings, EstimateError};
+use kestrel::nalgebra::SVector;
 
 /// Whether and how the closed loop estimates the disturbance.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -82,4 +98,57 @@ pub fn quadrotor_ekf_settings() -> EkfSettings {
     s.parameter_noise = vec![0.5, 0.5, 0.5, 1e-4, 1e-4, 1e-4];
     s.initial_parameter_std = vec![0.3, 0.3, 0.3, 1e-4, 1e-4, 1e-4];
     s
+}
+
+/// The closed loop's filter: [`quadrotor_ekf_settings`] at the state `x0`
+/// and parameters `p0`, with the motor lag `motor_time_constant` (s) between
+/// command and thrust if there is one; the motors start at `hover` (at rest
+/// on the ground their thrust is then taken to carry the weight, so that the
+/// filter sees no disturbance in the resting vehicle).
+///
+/// # Errors
+/// As [`Ekf::new`] (e.g. a time constant that is not positive).
+pub fn quadrotor_ekf(
+    x0: &SVector<f64, { quadrotor::NX }>,
+    p0: &SVector<f64, { quadrotor::NP }>,
+    motor_time_constant: Option<f64>,
+    hover: &SVector<f64, { quadrotor::NU }>,
+) -> Result<QuadrotorEkf, EstimateError> {
+    let settings = EkfSettings { input_time_constant: motor_time_constant, ..quadrotor_ekf_settings() };
+    let mut ekf = QuadrotorEkf::new(&settings, x0, p0)?;
+    ekf.set_acting_input(hover)?;
+    Ok(ekf)
+}
+
+/// How close to the ground (m) the vehicle's lowest point must be for
+/// [`ground_contact`]: three standard deviations of the physics plant's
+/// sensor noise in height (1 mm), so that a vehicle resting on the ground
+/// reads as in contact.
+pub const CONTACT_TOLERANCE: f64 = 3e-3;
+
+/// Whether the vehicle in state `x` may touch the ground `z = 0`: the
+/// lowest corner of its footprint, a square of half-width `half_width` (m)
+/// around the body origin at the bottom of the frame, tilted with the
+/// attitude, is within [`CONTACT_TOLERANCE`] of the ground.
+#[must_use]
+pub fn ground_contact(x: &SVector<f64, { quadrotor::NX }>, half_width: f64) -> bool {
+    let (qw, qx, qy, qz) = (x[state::QW], x[state::QX], x[state::QY], x[state::QZ]);
+    // The world z components of the body x and y axes (third row of R).
+    let r31 = 2.0 * (qx * qz - qw * qy);
+    let r32 = 2.0 * (qy * qz + qw * qx);
+    x[state::PZ] - half_width * (r31.abs() + r32.abs()) <= CONTACT_TOLERANCE
+}
+
+/// The estimated parameters ([`ESTIMATED`]) the filter holds while the
+/// vehicle touches the ground: all of them. The contact's normal force,
+/// friction and torques are not in the model; estimated, they wind up
+/// against the controller (the normal force reads as lift, so the
+/// controller cuts thrust, which raises the normal force; a commanded
+/// torque the ground resists reads as an opposing torque), and the estimate
+/// carried to lift-off flips the vehicle. Held, the OCP keeps the estimate
+/// from before the contact (at the start: none) and the filter learns the
+/// disturbance once the vehicle is off the ground.
+#[must_use]
+pub fn held_in_contact(contact: bool) -> [bool; 6] {
+    [contact; 6]
 }

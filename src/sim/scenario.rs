@@ -110,6 +110,10 @@ pub struct RunSettings {
     pub sqp_max_iter: Option<usize>,
     /// `sqp_budget_ms`: the wall-clock budget of each SQP solve (ms, > 0).
     pub sqp_budget: Option<Duration>,
+    /// `motor_time_constant`: the first-order motor lag (s, > 0) the
+    /// controller side assumes; the estimator predicts with the commanded
+    /// input through it ([`crate::sim::estimator`]).
+    pub motor_time_constant: Option<f64>,
 }
 
 /// Parses `on` / `off` (the `governor` key and `--governor`).
@@ -300,6 +304,7 @@ struct RawScenario {
     governor: Option<String>,
     sqp_max_iter: Option<i64>,
     sqp_budget_ms: Option<f64>,
+    motor_time_constant: Option<f64>,
 }
 
 fn default_plant() -> String {
@@ -461,7 +466,13 @@ fn parse_settings(raw: &RawScenario, origin: &str) -> Result<RunSettings, Scenar
         Some(n) => return Err(invalid("sqp_max_iter", format!("must be at least 1, got {n}"))),
     };
     let sqp_budget = raw.sqp_budget_ms.map(sqp_budget).transpose().map_err(|e| invalid("sqp_budget_ms", e))?;
-    Ok(RunSettings { ocp, hessian, governor, sqp_max_iter, sqp_budget })
+    let motor_time_constant = match raw.motor_time_constant {
+        Some(tau) if !(tau.is_finite() && tau > 0.0) => {
+            return Err(invalid("motor_time_constant", format!("must be positive, got {tau}")));
+        }
+        tau => tau,
+    };
+    Ok(RunSettings { ocp, hessian, governor, sqp_max_iter, sqp_budget, motor_time_constant })
 }
 
 fn parse_disturbance(d: &RawDisturbance, spec: &BenchmarkSpec, origin: &str) -> Result<Disturbance, ScenarioError> {

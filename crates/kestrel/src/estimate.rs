@@ -17,6 +17,25 @@
 //! allocates. A rejected call (bad measurement, non-finite input, a kernel
 //! failure) leaves the filter as it was.
 //!
+//! **Actuator lag.** With [`EkfSettings::input_time_constant`] `τ` the input
+//! acting on the model is not the commanded one but follows it through a
+//! first-order lag, `u_a' = (u − u_a) / τ` (e.g. motors whose thrust lags
+//! the command). A filter that predicts with the command sees the lag as a
+//! model error and puts it into `d`, where the controller then fights it.
+//! The lag is known (the commands are the filter's own inputs and `τ` is a
+//! setting), so the filter carries `u_a` as a deterministic input state
+//! rather than estimating it: each prediction holds the mean of `u_a` over
+//! the step, `u + (u_a − u) (τ/h)(1 − e^{−h/τ})` (exact for the first-order
+//! lag of a held command), and then advances `u_a ← u + (u_a − u) e^{−h/τ}`.
+//! This keeps `[x; d]` and its kernels as they are; modelling the lag in
+//! the OCP as well would need new thrust states in the generated model.
+//!
+//! **Held parameters.** [`Ekf::hold_parameters`] keeps chosen entries of
+//! `d` out of the measurement updates (a Schmidt, "consider", update: their
+//! estimate and variance stay, their correlation with the rest is updated
+//! consistently), e.g. while a force the model does not have (a ground
+//! contact) would otherwise be taken for a disturbance.
+//!
 //! ```ignore
 //! let settings = EkfSettings::new::<NX, NP>(vec![param::FEXT_X, param::FEXT_Y, param::FEXT_Z]);
 //! let mut ekf = Ekf::<Quadrotor, NX, NU, NP>::new(&settings, &x0, &Quadrotor::default_parameters())?;
@@ -75,6 +94,10 @@ pub struct EkfSettings {
     pub initial_state_std: Vec<f64>,
     /// Initial standard deviation of each estimated parameter.
     pub initial_parameter_std: Vec<f64>,
+    /// Time constant (s) of a first-order lag between the commanded input
+    /// and the one acting on the model, see the [module docs](self);
+    /// `None`: the input acts at once.
+    pub input_time_constant: Option<f64>,
 }
 
 impl EkfSettings {
@@ -91,6 +114,7 @@ impl EkfSettings {
             measurement_noise: vec![1.0; NX],
             initial_state_std: vec![1.0; NX],
             initial_parameter_std: vec![1.0; nd],
+            input_time_constant: None,
         }
     }
 
@@ -129,6 +153,11 @@ impl EkfSettings {
                 return bad(format!("{what} has the entry {v}; each must be {need}"));
             }
         }
+        if let Some(tau) = self.input_time_constant {
+            if !(tau.is_finite() && tau > 0.0) {
+                return bad(format!("input_time_constant is {tau}; it must be finite and positive"));
+            }
+        }
         Ok(())
     }
 }
@@ -149,6 +178,13 @@ pub struct Ekf<M, const NX: usize, const NU: usize, const NP: usize> {
     p: SVector<f64, NP>,
     cov: DMatrix<f64>,
     innovation: DVector<f64>,
+    /// The lag of the input, [`EkfSettings::input_time_constant`].
+    input_lag: Option<f64>,
+    /// The input acting on the model under that lag (`None` until the first
+    /// prediction or [`Ekf::set_acting_input`]).
+    acting: Option<SVector<f64, NU>>,
+    /// Per estimated parameter: kept out of the updates.
+    held: Vec<bool>,
     // Scratch, sized once.
     sens: StepSensitivities<NX, NU>,
     psens: ParameterSensitivities<NX, NP>,
@@ -198,6 +234,9 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
             p: *p0,
             cov: DMatrix::zeros(n, n),
             innovation: DVector::zeros(m),
+            input_lag: settings.input_time_constant,
+            acting: None,
+            held: vec![false; nd],
             sens: StepSensitivities::default(),
             psens: ParameterSensitivities::default(),
             phi_t: DMatrix::zeros(n, n),
@@ -239,19 +278,35 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
         check_inputs(x0, &SVector::<f64, NU>::zeros(), p0)?;
         self.x = *x0;
         self.p = *p0;
+        self.input_lag = settings.input_time_constant;
+        self.acting = None;
         self.reset_covariance(settings);
         Ok(())
     }
 
     /// The time update over one step of length `h` with the input `u`
-    /// held: `x ← F(x, u, p, h)`, `d` unchanged, `P ← Φ P Φᵀ + Q h`.
+    /// commanded and held: `x ← F(x, u, p, h)`, `d` unchanged, `P ← Φ P Φᵀ +
+    /// Q h`. With an input lag the model gets the mean acting input over the
+    /// step instead of `u`, and the acting input moves towards `u` (module
+    /// docs); before the first prediction it is taken to be `u` unless
+    /// [`Ekf::set_acting_input`] said otherwise.
     ///
     /// # Errors
     /// [`EstimateError::Model`] for a non-finite `u`, a bad `h` or a kernel
     /// failure; the filter is unchanged then.
     pub fn predict(&mut self, u: &SVector<f64, NU>, h: f64) -> Result<(), EstimateError> {
-        self.kernels.rk4_sensitivities_into(&self.x, u, &self.p, h, &mut self.sens)?;
-        self.kernels.rk4_parameter_sensitivities_into(&self.x, u, &self.p, h, &mut self.psens)?;
+        let (mean, acting_next) = match self.input_lag {
+            None => (*u, None),
+            Some(tau) => {
+                let acting = self.acting.unwrap_or(*u);
+                let decay = (-h / tau).exp();
+                // The mean of e^{-t/τ} over [0, h]; h is checked by the kernel below.
+                let mean_decay = if h > 0.0 { (tau / h) * (1.0 - decay) } else { 1.0 };
+                (u + (acting - u) * mean_decay, Some(u + (acting - u) * decay))
+            }
+        };
+        self.kernels.rk4_sensitivities_into(&self.x, &mean, &self.p, h, &mut self.sens)?;
+        self.kernels.rk4_parameter_sensitivities_into(&self.x, &mean, &self.p, h, &mut self.psens)?;
         // Φᵀ, with Φ = [A, dF/dd; 0, I]; P ← Φ (P Φᵀ) as (Φᵀ)ᵀ (P Φᵀ).
         let n = self.phi_t.nrows();
         self.phi_t.fill(0.0);
@@ -273,7 +328,50 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
         }
         std::mem::swap(&mut self.cov, &mut self.cov_next);
         self.x = self.sens.x_next;
+        if acting_next.is_some() {
+            self.acting = acting_next;
+        }
         Ok(())
+    }
+
+    /// Keeps the estimated parameters with `held[c]` (in the order of
+    /// [`EkfSettings::estimated`]) out of the following measurement updates
+    /// until called again (module docs); the prediction still lets their
+    /// variance grow.
+    ///
+    /// # Errors
+    /// [`EstimateError::Settings`] if `held` does not have one entry per
+    /// estimated parameter; the filter is unchanged then.
+    pub fn hold_parameters(&mut self, held: &[bool]) -> Result<(), EstimateError> {
+        if held.len() != self.held.len() {
+            return Err(EstimateError::Settings(format!(
+                "hold_parameters: {} entries for {} estimated parameters",
+                held.len(),
+                self.held.len()
+            )));
+        }
+        self.held.copy_from_slice(held);
+        Ok(())
+    }
+
+    /// Sets the input acting on the model under the lag of
+    /// [`EkfSettings::input_time_constant`] (e.g. the motors' thrust at the
+    /// start); without a lag it is kept but not used.
+    ///
+    /// # Errors
+    /// [`EstimateError::Model`] for a non-finite entry; the filter is
+    /// unchanged then.
+    pub fn set_acting_input(&mut self, u: &SVector<f64, NU>) -> Result<(), EstimateError> {
+        check_inputs(&self.x, u, &self.p)?;
+        self.acting = Some(*u);
+        Ok(())
+    }
+
+    /// The input acting on the model under the lag, if the filter has one
+    /// (`None` without a lag or before the first prediction).
+    #[must_use]
+    pub fn acting_input(&self) -> Option<&SVector<f64, NU>> {
+        self.input_lag.and(self.acting.as_ref())
     }
 
     /// The measurement update with `y`, the measured rows of the state in
@@ -321,8 +419,24 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
         for j in 0..n {
             self.delta[j] = self.kt.column(j).dot(&self.innovation);
         }
+        // A held parameter's row of K is zero: no correction, and its rows of
+        // P − K H P stay P's; its columns are updated as usual, and the rows
+        // are their transpose (the Joseph form with that gain, which is the
+        // optimal one on the free entries).
+        for (c, _) in self.held.iter().enumerate().filter(|(_, h)| **h) {
+            self.kt.column_mut(NX + c).fill(0.0);
+            self.delta[NX + c] = 0.0;
+        }
         self.cov_next.copy_from(&self.cov);
         gemm_tr_into(&mut self.cov_next, -1.0, &self.kt, &self.hp, 1.0);
+        for (c, _) in self.held.iter().enumerate().filter(|(_, h)| **h) {
+            let i = NX + c;
+            for j in 0..n {
+                if j < NX || !self.held[j - NX] {
+                    self.cov_next[(i, j)] = self.cov_next[(j, i)];
+                }
+            }
+        }
         symmetrize(&mut self.cov_next);
         if first_non_finite(self.cov_next.as_slice()).is_some() || first_non_finite(self.delta.as_slice()).is_some() {
             return Err(EstimateError::NonFiniteEstimate);
@@ -358,12 +472,13 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
                 value: y[index],
             }));
         }
-        let x = self.x;
+        let (x, acting) = (self.x, self.acting);
         self.saved.copy_from(&self.cov);
         self.predict(u, h)?;
         if let Err(e) = self.update(y) {
             // Undo the prediction, so that a failed step changes nothing.
             self.x = x;
+            self.acting = acting;
             self.cov.copy_from(&self.saved);
             return Err(e);
         }
