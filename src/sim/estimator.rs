@@ -100,9 +100,19 @@ pub fn quadrotor_ekf_settings() -> EkfSettings {
     s
 }
 
+/// The torque random walk (N m/√s) of [`quadrotor_ekf`] when the motors
+/// lag. With a 30 ms lag the attitude loop has little phase margin left, and
+/// a torque estimate that follows the rotational dynamics (1e-4, the
+/// default, or 1e-5) made it oscillate and flip on light, low-inertia draws
+/// of `kestrel sweep line --plant physics --motor-time-constant 0.03`
+/// (README); this one keeps the torque estimate to slow offsets, at the cost
+/// of absorbing a torque disturbance (e.g. a weak rotor) slowly.
+pub const LAGGED_TORQUE_WALK: f64 = 1e-6;
+
 /// The closed loop's filter: [`quadrotor_ekf_settings`] at the state `x0`
 /// and parameters `p0`, with the motor lag `motor_time_constant` (s) between
-/// command and thrust if there is one; the motors start at `hover` (at rest
+/// command and thrust if there is one (then with the torque walk
+/// [`LAGGED_TORQUE_WALK`]); the motors start at `hover` (at rest
 /// on the ground their thrust is then taken to carry the weight, so that the
 /// filter sees no disturbance in the resting vehicle).
 ///
@@ -114,7 +124,10 @@ pub fn quadrotor_ekf(
     motor_time_constant: Option<f64>,
     hover: &SVector<f64, { quadrotor::NU }>,
 ) -> Result<QuadrotorEkf, EstimateError> {
-    let settings = EkfSettings { input_time_constant: motor_time_constant, ..quadrotor_ekf_settings() };
+    let mut settings = EkfSettings { input_time_constant: motor_time_constant, ..quadrotor_ekf_settings() };
+    if motor_time_constant.is_some() {
+        settings.parameter_noise[3..].fill(LAGGED_TORQUE_WALK);
+    }
     let mut ekf = QuadrotorEkf::new(&settings, x0, p0)?;
     ekf.set_acting_input(hover)?;
     Ok(ekf)
