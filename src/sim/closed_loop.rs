@@ -482,12 +482,12 @@ pub fn fly(
     // The estimator sees the same measurement as the controller and the
     // input held over the last period; it starts at the initial state with
     // the OCP's nominal parameters (no disturbance).
+    let estimator_lag = config.motor_time_constant.or(scenario.settings.motor_time_constant);
     let mut ekf = match config.estimator {
         EstimatorKind::None => None,
         EstimatorKind::Ekf => {
-            let tau = config.motor_time_constant.or(scenario.settings.motor_time_constant);
             Some(
-                quadrotor_ekf(&checked, &config.ocp.params.into(), tau, &hover)
+                quadrotor_ekf(&checked, &config.ocp.params.into(), estimator_lag, &hover)
                     .map_err(|e| SimError::Controller(e.to_string()))?,
             )
         }
@@ -554,7 +554,7 @@ pub fn fly(
                 } else if measured.is_ok() {
                     // A ground the model does not have: hold the disturbance while touching it.
                     if let Some(half_width) = ground_footprint {
-                        let held = held_in_contact(ground_contact(&x, half_width));
+                        let held = held_in_contact(ground_contact(&x, half_width), estimator_lag.is_some());
                         estimator_rejections += usize::from(ekf.hold_parameters(&held).is_err());
                     }
                     estimator_rejections += usize::from(ekf.update(x.as_slice()).is_err());

@@ -153,15 +153,19 @@ pub fn ground_contact(x: &SVector<f64, { quadrotor::NX }>, half_width: f64) -> b
 }
 
 /// The estimated parameters ([`ESTIMATED`]) the filter holds while the
-/// vehicle touches the ground: all of them. The contact's normal force,
+/// vehicle touches the ground (`contact`), when the filter models a motor
+/// lag (`lagged`): then all of them, else none. The contact's normal force,
 /// friction and torques are not in the model; estimated, they wind up
 /// against the controller (the normal force reads as lift, so the
-/// controller cuts thrust, which raises the normal force; a commanded
-/// torque the ground resists reads as an opposing torque), and the estimate
-/// carried to lift-off flips the vehicle. Held, the OCP keeps the estimate
-/// from before the contact (at the start: none) and the filter learns the
-/// disturbance once the vehicle is off the ground.
+/// controller cuts thrust, which raises the normal force), and with a
+/// lagging thrust the estimate carried to lift-off flipped light vehicles
+/// (2 of 6 runs of the lagged sweep in the README). Without a lag the hold
+/// is off: there it cost the runs that start on the ground under wind more
+/// than it gave (`kestrel track wind --plant physics --estimator ekf
+/// --wind-fraction 0.3`: max error 0.096 m held against 0.026 m, and
+/// 1.0 m g flipped either way), since the filter learns the wind while the
+/// vehicle slides before lift-off.
 #[must_use]
-pub fn held_in_contact(contact: bool) -> [bool; 6] {
-    [contact; 6]
+pub fn held_in_contact(contact: bool, lagged: bool) -> [bool; 6] {
+    [contact && lagged; 6]
 }
