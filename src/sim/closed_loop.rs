@@ -485,12 +485,10 @@ pub fn fly(
     let estimator_lag = config.motor_time_constant.or(scenario.settings.motor_time_constant);
     let mut ekf = match config.estimator {
         EstimatorKind::None => None,
-        EstimatorKind::Ekf => {
-            Some(
-                quadrotor_ekf(&checked, &config.ocp.params.into(), estimator_lag, &hover)
-                    .map_err(|e| SimError::Controller(e.to_string()))?,
-            )
-        }
+        EstimatorKind::Ekf => Some(
+            quadrotor_ekf(&checked, &config.ocp.params.into(), estimator_lag, &hover)
+                .map_err(|e| SimError::Controller(e.to_string()))?,
+        ),
     };
     // The physics plant has a ground; its footprint is its collider's.
     let ground_footprint = (scenario.plant == crate::sim::PlantKind::Physics).then(|| {
