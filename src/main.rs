@@ -484,13 +484,16 @@ fn run(cli: Cli) -> Result<(), String> {
                 estimator: estimator.map(EstimatorArg::kind),
                 threads,
                 motor_time_constant: effects.motor_time_constant,
+                estimator_motor_time_constant: effects.estimator_motor_time_constant,
                 output,
             };
             monte_carlo_sweep(&spec, &scenario, &ranges, request)
         }
         Command::WindSweep { solver, plant, fractions, threads, effects, output } => {
             let physics = effects.settings(plant.kind())?;
-            wind_sweep_command(&spec, solver.mode(), plant.kind(), &physics, &fractions, threads, output)
+            let estimator_lag = effects.estimator_motor_time_constant.map(positive_time_constant).transpose()?;
+            let flight = WindSweepFlight { mode: solver.mode(), plant: plant.kind(), physics, estimator_lag };
+            wind_sweep_command(&spec, &flight, &fractions, threads, output)
         }
         Command::Bench { json, only, solvers, plants, out, no_plots, force, qp } => {
             let plants: Vec<PlantKind> = if plants.is_empty() {
@@ -926,6 +929,19 @@ struct PlantEffects {
     /// Physics plant only: first-order motor lag with this time constant (s).
     #[arg(long)]
     motor_time_constant: Option<f64>,
+    /// The motor lag the estimator assumes (s; give it the motors' time
+    /// constant when it is known, e.g. that of --motor-time-constant);
+    /// default: the scenario file's `motor_time_constant`, else none.
+    #[arg(long)]
+    estimator_motor_time_constant: Option<f64>,
+}
+
+fn positive_time_constant(tau: f64) -> Result<f64, String> {
+    if tau.is_finite() && tau > 0.0 {
+        Ok(tau)
+    } else {
+        Err(format!("--estimator-motor-time-constant must be positive, got {tau}"))
+    }
 }
 
 impl PlantEffects {
@@ -990,6 +1006,7 @@ struct SweepRequest {
     estimator: Option<EstimatorKind>,
     threads: Option<usize>,
     motor_time_constant: Option<f64>,
+    estimator_motor_time_constant: Option<f64>,
     output: Output,
 }
 
@@ -1022,8 +1039,8 @@ fn monte_carlo_sweep(
         return Err("--runs must be at least 1".into());
     }
     let threads = threads_of(request.threads)?;
-    let (spec, scenarios, file_solver) = scenario::resolve(spec, scenario_name, None).map_err(|e| e.to_string())?;
-    let [base] = scenarios.as_slice() else {
+    let (spec, mut scenarios, file_solver) = scenario::resolve(spec, scenario_name, None).map_err(|e| e.to_string())?;
+    let [base] = scenarios.as_mut_slice() else {
         return Err(format!(
             "{scenario_name} is {} runs (one per wind fraction); a sweep draws its own wind: sweep `line` or a scenario file",
             scenarios.len()
@@ -1045,6 +1062,10 @@ fn monte_carlo_sweep(
     if request.motor_time_constant.is_some() {
         flight.physics.motor_time_constant = request.motor_time_constant;
     }
+    if let Some(tau) = request.estimator_motor_time_constant {
+        base.settings.motor_time_constant = Some(positive_time_constant(tau)?);
+    }
+    let base = &*base;
     ClosedLoopConfig::from_spec(&spec, flight.mode)
         .control_steps(base.duration)
         .map_err(|e| format!("{}: {e}", base.name))?;
@@ -1075,11 +1096,18 @@ fn monte_carlo_sweep(
     Ok(())
 }
 
-fn wind_sweep_command(
-    spec: &BenchmarkSpec,
+/// How `kestrel wind-sweep` flies each wind.
+struct WindSweepFlight {
     mode: SolverMode,
     plant: PlantKind,
-    physics: &PhysicsSettings,
+    physics: PhysicsSettings,
+    /// The motor lag the estimator assumes (s).
+    estimator_lag: Option<f64>,
+}
+
+fn wind_sweep_command(
+    spec: &BenchmarkSpec,
+    flight: &WindSweepFlight,
     fractions: &[f64],
     threads: Option<usize>,
     output: Output,
@@ -1091,10 +1119,14 @@ fn wind_sweep_command(
     for f in fractions {
         winds.extend(Scenario::builtin(spec, "wind", Some(f)).map_err(|e| e.to_string())?);
     }
+    for w in &mut winds {
+        w.settings.motor_time_constant = flight.estimator_lag;
+    }
+    let (mode, plant) = (flight.mode, flight.plant);
     let label = format!("{mode} {}", plant.name());
     let dir = output.prepare(&format!("wind-sweep-{mode}-{}", plant.name()))?;
     let bar = sweep_bar(2 * winds.len(), format!("wind sweep {label}"))?;
-    let points = sweep::wind_sweep(spec, &winds, mode, plant, physics, threads, || bar.inc(1));
+    let points = sweep::wind_sweep(spec, &winds, mode, plant, &flight.physics, threads, || bar.inc(1));
     bar.finish_and_clear();
     let table = sweep::wind_table(&points);
     println!("Constant wind along x on the line, {label}; lost = error above the loss threshold or flipped\n\n{table}");
