@@ -138,6 +138,46 @@ impl Default for RiccatiSettings {
     }
 }
 
+/// Which compiled variant of the interior-point iteration a [`RiccatiQp`]
+/// runs. Both compute the same iterates: the AVX2 variant is the same code
+/// compiled for wider vector registers (4 doubles instead of 2), and FMA
+/// fuses the multiply-adds of the factorisation's matrix products (one
+/// rounding instead of two, so its iterates differ from the baseline's at
+/// round-off level).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RiccatiKernel {
+    /// The target's baseline instruction set (SSE2 on x86-64).
+    Baseline,
+    /// x86-64 with AVX2 and FMA, chosen at run time when the CPU has both.
+    Avx2Fma,
+}
+
+impl RiccatiKernel {
+    /// The environment variable that forces the baseline variant (value
+    /// `baseline`), e.g. to measure it on a CPU with AVX2.
+    pub const ENV: &'static str = "KESTREL_RICCATI_KERNEL";
+
+    /// The fastest variant this CPU runs, unless [`Self::ENV`] is
+    /// `baseline`.
+    #[must_use]
+    pub fn detect() -> Self {
+        let forced_baseline = std::env::var_os(Self::ENV).is_some_and(|v| v == "baseline");
+        if !forced_baseline && Self::Avx2Fma.is_available() { Self::Avx2Fma } else { Self::Baseline }
+    }
+
+    /// Whether this CPU can run the variant.
+    #[must_use]
+    pub fn is_available(self) -> bool {
+        match self {
+            Self::Baseline => true,
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2Fma => is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"),
+            #[cfg(not(target_arch = "x86_64"))]
+            Self::Avx2Fma => false,
+        }
+    }
+}
+
 /// What one inequality row of a stage constrains.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Row {
@@ -324,11 +364,13 @@ const MAX_STEP_FRACTION: f64 = 1.0 - 1e-10;
 
 /// `max` that keeps NaN (`f64::max` drops it, and a NaN residual must
 /// never pass a tolerance test).
+#[inline(always)]
 fn max_nan(a: f64, b: f64) -> f64 {
     if a.is_nan() || b.is_nan() { f64::NAN } else { a.max(b) }
 }
 
 /// The largest absolute entry, NaN if there is one.
+#[inline(always)]
 fn amax_nan(values: &[f64]) -> f64 {
     values.iter().fold(0.0, |m, v| max_nan(m, v.abs()))
 }
@@ -411,9 +453,13 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     /// Whether the primal iterate is all zeros (a warm start's first
     /// iteration), so the products with it can be skipped.
     primal_zero: bool,
+    /// The compiled variant that [`QpSolver::solve`] runs, chosen once at
+    /// construction (no per-call detection).
+    kernel: RiccatiKernel,
 }
 
 /// Cholesky factorisation in place of a small SPD matrix; `false` if not PD.
+#[inline(always)]
 fn cholesky_in_place<const N: usize>(m: &mut SMatrix<f64, N, N>) -> bool {
     for j in 0..N {
         let mut d = m[(j, j)];
@@ -442,8 +488,8 @@ fn cholesky_in_place<const N: usize>(m: &mut SMatrix<f64, N, N>) -> bool {
 /// `c = a b` (or `c += a b` with `accumulate`), skipping zero entries of
 /// `b`. Column-major loops over contiguous columns of `a`, so the inner
 /// loop vectorises.
-#[inline]
-fn gemm_sparse_right<const M: usize, const K: usize, const N: usize>(
+#[inline(always)]
+fn gemm_sparse_right<const FMA: bool, const M: usize, const K: usize, const N: usize>(
     c: &mut SMatrix<f64, M, N>,
     a: &SMatrix<f64, M, K>,
     b: &SMatrix<f64, K, N>,
@@ -462,7 +508,7 @@ fn gemm_sparse_right<const M: usize, const K: usize, const N: usize>(
             if bkj != 0.0 {
                 let ak = &a[k * M..(k + 1) * M];
                 for (acc, a) in acc.iter_mut().zip(ak) {
-                    *acc += a * bkj;
+                    *acc = if FMA { a.mul_add(bkj, *acc) } else { *acc + a * bkj };
                 }
             }
         }
@@ -471,6 +517,7 @@ fn gemm_sparse_right<const M: usize, const K: usize, const N: usize>(
 }
 
 /// Solves `L Y = B` for `Y` in place, `L` lower triangular.
+#[inline(always)]
 fn forward_substitute<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, b: &mut SMatrix<f64, N, C>) {
     for c in 0..C {
         for i in 0..N {
@@ -484,6 +531,7 @@ fn forward_substitute<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, b:
 }
 
 /// Solves `L' X = Y` for `X` in place, `L` lower triangular.
+#[inline(always)]
 fn backward_substitute<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, b: &mut SMatrix<f64, N, C>) {
     for c in 0..C {
         for i in (0..N).rev() {
@@ -497,6 +545,7 @@ fn backward_substitute<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, b
 }
 
 /// Solves `L L' X = B` for `X` in place.
+#[inline(always)]
 fn cholesky_solve<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, b: &mut SMatrix<f64, N, C>) {
     forward_substitute(l, b);
     backward_substitute(l, b);
@@ -556,8 +605,28 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             factorized: false,
             factorizations: 0,
             primal_zero: false,
+            kernel: RiccatiKernel::detect(),
             dims,
         }
+    }
+
+    /// The compiled variant the solves run ([`RiccatiKernel::detect`] at
+    /// construction).
+    #[must_use]
+    pub fn kernel(&self) -> RiccatiKernel {
+        self.kernel
+    }
+
+    /// Runs the solves with `kernel` instead of the detected one.
+    ///
+    /// # Errors
+    /// [`QpError::Setup`] when this CPU cannot run `kernel`.
+    pub fn set_kernel(&mut self, kernel: RiccatiKernel) -> Result<(), QpError> {
+        if !kernel.is_available() {
+            return Err(QpError::Setup(format!("this CPU cannot run the {kernel:?} Riccati kernel")));
+        }
+        self.kernel = kernel;
+        Ok(())
     }
 
     /// The settings.
@@ -569,6 +638,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// Bounds and penalties of every row (shapes checked by the caller),
     /// and with `coefficients` the nonzeros of the general rows (a hot
     /// start's QP has the last one's rows).
+    #[inline(always)]
     fn load_bounds(&mut self, qp: &OcpQp<NX, NU>, coefficients: bool) {
         for (k, rows) in self.rows.iter_mut().enumerate() {
             for r in 0..rows.len() {
@@ -622,6 +692,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// `c'z` of row `r` at `(x, u)` (`u` is `None` at k = N).
+    #[inline(always)]
     fn row_value(rows: &Rows, r: usize, x: &SVector<f64, NX>, u: Option<&SVector<f64, NU>>) -> f64 {
         match rows.kind[r] {
             Row::Input(j) => u.map_or(0.0, |u| u[j]),
@@ -642,6 +713,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// Adds `c * w` of row `r` to the gradients `(gx, gu)`.
+    #[inline(always)]
     fn add_row_gradient(rows: &Rows, r: usize, w: f64, gx: &mut SVector<f64, NX>, gu: &mut SVector<f64, NU>) {
         match rows.kind[r] {
             Row::Input(j) => gu[j] += w,
@@ -660,6 +732,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// Constraint values, primal residuals and the dynamics residuals.
+    #[inline(always)]
     fn primal_residuals(&mut self, qp: &OcpQp<NX, NU>) -> f64 {
         let n = self.dims.n;
         // x_0 is pinned to x0 by the direction, so after a damped step it
@@ -694,6 +767,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// The cost gradients `H z + g` at the iterate.
+    #[inline(always)]
     fn cost_gradients(&mut self, qp: &OcpQp<NX, NU>) {
         let n = self.dims.n;
         if self.primal_zero {
@@ -713,6 +787,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     /// Stationarity residual of the full KKT system (inf-norm), from the
     /// cost gradients of [`Self::cost_gradients`].
+    #[inline(always)]
     fn stationarity(&self, qp: &OcpQp<NX, NU>) -> f64 {
         let n = self.dims.n;
         let mut worst = 0.0f64;
@@ -742,12 +817,14 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         worst
     }
 
+    #[inline(always)]
     fn mean_complementarity(&self) -> f64 {
         self.complementarity_after(0.0)
     }
 
     /// Refreshes the stationarity residuals of the penalised slacks,
     /// `z + Z s − λ − ν`, and returns their largest magnitude.
+    #[inline(always)]
     fn slack_stationarity(&mut self) -> f64 {
         let mut worst = 0.0f64;
         for rows in self.rows.iter_mut().filter(|rows| rows.any_soft()) {
@@ -766,6 +843,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// The largest multiplier of any row or slack (unbounded sides hold 0).
+    #[inline(always)]
     fn max_multiplier(&self) -> f64 {
         let mut max = 0.0f64;
         for rows in &self.rows {
@@ -777,7 +855,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// Backward Riccati factorisation of the barrier-augmented LQR.
-    fn factorize(&mut self, qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
+    #[inline(always)]
+    fn factorize<const FMA: bool>(&mut self, qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
         let n = self.dims.n;
         self.factorized = false;
         self.factorizations += 1;
@@ -823,13 +902,13 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             Self::add_barrier_hessian(&self.rows[k], &mut f.P, Some(&mut f.Rux), Some(&mut f.L));
             // Products with A or B on the right skip their structural zeros
             // (most of the quadrotor's RK4 sensitivity is zero or identity).
-            gemm_sparse_right(&mut self.pa, &next.P, &qp.A[k], false);
-            gemm_sparse_right(&mut self.pb, &next.P, &qp.B[k], false);
+            gemm_sparse_right::<FMA, _, _, _>(&mut self.pa, &next.P, &qp.A[k], false);
+            gemm_sparse_right::<FMA, _, _, _>(&mut self.pb, &next.P, &qp.B[k], false);
             self.pa_t.tr_copy_from(&self.pa);
             self.pb_t.tr_copy_from(&self.pb);
-            gemm_sparse_right(&mut f.L, &self.pb_t, &qp.B[k], true); // Ruu = R̃ + B'PB
-            gemm_sparse_right(&mut f.Rux, &self.pb_t, &qp.A[k], true); // Rux = S̃ + B'PA
-            gemm_sparse_right(&mut f.P, &self.pa_t, &qp.A[k], true); // Q̃ + A'PA
+            gemm_sparse_right::<FMA, _, _, _>(&mut f.L, &self.pb_t, &qp.B[k], true); // Ruu = R̃ + B'PB
+            gemm_sparse_right::<FMA, _, _, _>(&mut f.Rux, &self.pb_t, &qp.A[k], true); // Rux = S̃ + B'PA
+            gemm_sparse_right::<FMA, _, _, _>(&mut f.P, &self.pa_t, &qp.A[k], true); // Q̃ + A'PA
             let ruu = f.L;
             if !cholesky_in_place(&mut f.L) {
                 // Round-off in P (barrier weights near their cap cancel in
@@ -879,6 +958,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// Adds `c diag(weight) c'` of the rows of stage `k` to its Hessian blocks.
+    #[inline(always)]
     fn add_barrier_hessian(
         rows: &Rows,
         Q: &mut SMatrix<f64, NX, NX>,
@@ -932,6 +1012,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// `rc_l`, `rc_u`, using the current factorisation and the cost
     /// gradients of [`Self::cost_gradients`]; writes the search
     /// direction into `dx, du, pi_new, dt_*, dlam_*`.
+    #[inline(always)]
     fn solve_direction(&mut self, qp: &OcpQp<NX, NU>) {
         let n = self.dims.n;
         // Gradients of the LQR: H z + g + c(λ_u − λ_l) − c[(rc_u + λ_u r_u)/t_u − (rc_l + λ_l r_l)/t_l].
@@ -1024,6 +1105,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     /// Largest step in (0, `cap`] that keeps slacks and multipliers
     /// non-negative.
+    #[inline(always)]
     fn max_step(&self, cap: f64) -> f64 {
         let mut alpha = cap;
         let mut limit = |v: f64, dv: f64| {
@@ -1059,6 +1141,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         alpha
     }
 
+    #[inline(always)]
     fn complementarity_after(&self, alpha: f64) -> f64 {
         let (mut sum, mut m) = (0.0, 0usize);
         for rows in &self.rows {
@@ -1091,6 +1174,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// Warm start from the previous QP's solution: in an SQP or RTI loop the
     /// previous step has been applied, so the new step starts at zero; the
     /// multipliers and the active set carry over.
+    #[inline(always)]
     fn initialize_warm(&mut self) {
         self.x.iter_mut().for_each(|v| v.fill(0.0));
         self.u.iter_mut().for_each(|v| v.fill(0.0));
@@ -1103,6 +1187,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// `warm_start_floor`, relative; other rows to the complementarity
     /// `warm_start_mu`), so the iteration starts inside but close to the
     /// previous optimum.
+    #[inline(always)]
     fn lift_off_boundary(&mut self) {
         let n = self.dims.n;
         let floor = self.settings.warm_start_floor;
@@ -1167,7 +1252,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     /// Starting point: the LQR solution without inequalities, its slacks
     /// shifted into the interior, multipliers on the central path.
-    fn initialize(&mut self, qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
+    #[inline(always)]
+    fn initialize<const FMA: bool>(&mut self, qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
         let n = self.dims.n;
         self.x.iter_mut().for_each(|v| v.fill(0.0));
         self.u.iter_mut().for_each(|v| v.fill(0.0));
@@ -1198,7 +1284,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             }
         }
         self.primal_residuals(qp);
-        self.factorize(qp)?;
+        self.factorize::<FMA>(qp)?;
         for rows in &mut self.rows {
             rows.r_l.fill(0.0);
             rows.r_u.fill(0.0);
@@ -1294,6 +1380,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         Ok(())
     }
 
+    #[inline(always)]
     fn write_solution(&self, qp: &OcpQp<NX, NU>, sol: &mut OcpQpSolution<NX, NU>) {
         sol.x.copy_from_slice(&self.x);
         sol.u.copy_from_slice(&self.u);
@@ -1335,6 +1422,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     /// Primal, stationarity and complementarity residuals of the iterate
     /// (also refreshes the primal residual vectors).
+    #[inline(always)]
     fn residuals(&mut self, qp: &OcpQp<NX, NU>) -> Residuals {
         let primal = self.primal_residuals(qp);
         self.cost_gradients(qp);
@@ -1356,6 +1444,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// Whether the iterate solves the QP to the tolerances, strictly inside
     /// the cone (a residual test alone passes a point with a zero or
     /// negative slack or multiplier).
+    #[inline(always)]
     fn converged(&mut self, qp: &OcpQp<NX, NU>) -> bool {
         let residuals = self.residuals(qp);
         self.accepts(&residuals, 1.0)
@@ -1363,6 +1452,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     /// The one acceptance test: residuals within `slack` times the
     /// tolerances, and every bounded slack and multiplier strictly positive.
+    #[inline(always)]
     fn accepts(&self, r: &Residuals, slack: f64) -> bool {
         let s = &self.settings;
         r.primal <= slack * s.tol_eq
@@ -1373,6 +1463,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     /// Whether every inequality row bounds an input (no state bounds, no
     /// general rows with a finite side).
+    #[inline(always)]
     fn only_input_bounds(&self) -> bool {
         self.rows.iter().all(|rows| {
             (0..rows.len()).all(|r| matches!(rows.kind[r], Row::Input(_)) || !(rows.has_lb[r] || rows.has_ub[r]))
@@ -1380,6 +1471,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// Every slack and multiplier of a bounded side is positive (NaN is not).
+    #[inline(always)]
     fn strictly_interior(&self) -> bool {
         self.rows.iter().all(|rows| {
             (0..rows.len()).all(|r| {
@@ -1393,7 +1485,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// Interior-point iterations from the current starting point.
-    fn iterate(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Result<QpStats, QpError> {
+    #[inline(always)]
+    fn iterate<const FMA: bool>(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Result<QpStats, QpError> {
         let s = self.settings.clone();
         for iteration in 0..=s.max_iter {
             let residuals = self.residuals(qp);
@@ -1421,7 +1514,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 }
                 return Err(QpError::Infeasible);
             }
-            if let Err(e) = self.factorize(qp) {
+            if let Err(e) = self.factorize::<FMA>(qp) {
                 // Past the point where the barrier conditioning allows more
                 // progress: accept a nearly converged iterate (Clarabel's
                 // "almost solved"), otherwise report the failure.
@@ -1489,6 +1582,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// Moves the iterate by `alpha` times the direction.
+    #[inline(always)]
     fn take_step(&mut self, alpha: f64) {
         self.primal_zero = false;
         let n = self.dims.n;
@@ -1538,6 +1632,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// step, and any push would block a common step length); the full
     /// convergence test then decides. Returns `None` when it fails (the
     /// iterate has moved).
+    #[inline(always)]
     fn hot_step(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Option<QpStats> {
         if !self.factorized {
             return None;
@@ -1589,24 +1684,27 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         None
     }
 
-    fn check_bound_order(&self) -> Result<(), QpError> {
-        for rows in &self.rows {
-            for r in 0..rows.len() {
-                if rows.lb[r] > rows.ub[r] {
-                    return Err(QpError::Infeasible);
-                }
-            }
-        }
-        Ok(())
-    }
-}
-
-impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
-    fn name(&self) -> &'static str {
-        "riccati"
+    /// [`QpSolver::solve`] compiled for AVX2 and FMA: the whole solve is
+    /// inlined below here, so LLVM compiles the tree with 4-wide vectors.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn solve_avx2_fma(
+        &mut self,
+        qp: &OcpQp<NX, NU>,
+        solution: &mut OcpQpSolution<NX, NU>,
+    ) -> Result<QpStats, QpError> {
+        self.solve_inline::<true>(qp, solution)
     }
 
-    fn solve(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Result<QpStats, QpError> {
+    /// The solve; `FMA` fuses the multiply-adds of the factorisation (only
+    /// from a function compiled with the `fma` feature, else `mul_add` is a
+    /// library call).
+    #[inline(always)]
+    fn solve_inline<const FMA: bool>(
+        &mut self,
+        qp: &OcpQp<NX, NU>,
+        solution: &mut OcpQpSolution<NX, NU>,
+    ) -> Result<QpStats, QpError> {
         if let Some(e) = &self.settings_error {
             return Err(QpError::Setup(e.clone()));
         }
@@ -1642,21 +1740,49 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
             self.initialize_warm();
         } else {
             self.factorized = false;
-            self.initialize(qp)?;
+            self.initialize::<FMA>(qp)?;
         }
         let started_warm = self.settings.warm_start && self.warm;
         self.warm = false;
         self.hot = false;
-        match self.iterate(qp, solution) {
+        match self.iterate::<FMA>(qp, solution) {
             Err(first) if started_warm => {
                 // A warm or hot start next to a very different QP (a sudden
                 // disturbance, an infeasible reference) can stall; the cold
                 // start is the robust fallback before reporting failure.
-                self.initialize(qp)?;
-                self.iterate(qp, solution).map_err(|_| first)
+                self.initialize::<FMA>(qp)?;
+                self.iterate::<FMA>(qp, solution).map_err(|_| first)
             }
             result => result,
         }
+    }
+
+    #[inline(always)]
+    fn check_bound_order(&self) -> Result<(), QpError> {
+        for rows in &self.rows {
+            for r in 0..rows.len() {
+                if rows.lb[r] > rows.ub[r] {
+                    return Err(QpError::Infeasible);
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
+    fn name(&self) -> &'static str {
+        "riccati"
+    }
+
+    fn solve(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Result<QpStats, QpError> {
+        #[cfg(target_arch = "x86_64")]
+        if self.kernel == RiccatiKernel::Avx2Fma {
+            // SAFETY: `kernel` is `Avx2Fma` only after `is_available` saw
+            // both CPU features (in `detect` or `set_kernel`).
+            return unsafe { self.solve_avx2_fma(qp, solution) };
+        }
+        self.solve_inline::<false>(qp, solution)
     }
 
     fn setups(&self) -> usize {
