@@ -436,6 +436,11 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     /// parts), shared by the residuals and both directions of an iteration.
     gx_cost: Vec<SVector<f64, NX>>,
     gu_cost: Vec<SVector<f64, NU>>,
+    /// Nonzero patterns of `A` and `B` per stage, and `A'`, found once per
+    /// QP (a hot start keeps the last QP's).
+    a_pattern: Vec<Pattern>,
+    b_pattern: Vec<Pattern>,
+    a_t: Vec<SMatrix<f64, NX, NX>>,
     /// Scratch for `P A` and `P B` in the factorisation.
     pa: SMatrix<f64, NX, NX>,
     pb: SMatrix<f64, NX, NU>,
@@ -485,34 +490,111 @@ fn cholesky_in_place<const N: usize>(m: &mut SMatrix<f64, N, N>) -> bool {
     true
 }
 
-/// `c = a b` (or `c += a b` with `accumulate`), skipping zero entries of
-/// `b`. Column-major loops over contiguous columns of `a`, so the inner
-/// loop vectorises.
+/// `c + a b`, fused (one rounding) with `FMA`.
 #[inline(always)]
-fn gemm_sparse_right<const FMA: bool, const M: usize, const K: usize, const N: usize>(
+fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
+    if FMA { a.mul_add(b, c) } else { c + a * b }
+}
+
+/// The nonzero pattern of a `K × N` matrix, column by column: the rows of
+/// column `j` are `idx[j * K..j * K + len[j]]`. Found once per QP, so the
+/// factorisation's products with `A` and `B` (most of the quadrotor's RK4
+/// sensitivity is zero) skip the zeros without testing every entry.
+#[derive(Debug, Clone, Default)]
+struct Pattern {
+    idx: Vec<u8>,
+    len: Vec<u8>,
+    rows: usize,
+}
+
+impl Pattern {
+    fn new(rows: usize, cols: usize) -> Self {
+        Self { idx: vec![0; rows * cols], len: vec![0; cols], rows }
+    }
+
+    #[inline(always)]
+    fn find<const K: usize, const N: usize>(&mut self, b: &SMatrix<f64, K, N>) {
+        let b = b.as_slice();
+        for j in 0..N {
+            let mut len = 0;
+            for k in 0..K {
+                if b[j * K + k] != 0.0 {
+                    self.idx[j * K + len] = k as u8;
+                    len += 1;
+                }
+            }
+            self.len[j] = len as u8;
+        }
+    }
+
+    #[inline(always)]
+    fn column(&self, j: usize) -> &[u8] {
+        &self.idx[j * self.rows..j * self.rows + usize::from(self.len[j])]
+    }
+}
+
+/// `c = a b` (or `c += a b` with `accumulate`), skipping the zeros of `b`
+/// (given by `pattern`). Column-major loops over contiguous columns of `a`,
+/// accumulated in registers, so the inner loop vectorises.
+#[inline(always)]
+fn gemm_pattern<const FMA: bool, const M: usize, const K: usize, const N: usize>(
     c: &mut SMatrix<f64, M, N>,
     a: &SMatrix<f64, M, K>,
     b: &SMatrix<f64, K, N>,
+    pattern: &Pattern,
     accumulate: bool,
 ) {
     let (c, a, b) = (c.as_mut_slice(), a.as_slice(), b.as_slice());
     for j in 0..N {
         let cj = &mut c[j * M..(j + 1) * M];
-        // The column accumulates in registers, not through memory.
         let mut acc = [0.0f64; M];
         if accumulate {
             acc.copy_from_slice(cj);
         }
-        for k in 0..K {
+        for &k in pattern.column(j) {
+            let k = usize::from(k);
             let bkj = b[j * K + k];
-            if bkj != 0.0 {
-                let ak = &a[k * M..(k + 1) * M];
-                for (acc, a) in acc.iter_mut().zip(ak) {
-                    *acc = if FMA { a.mul_add(bkj, *acc) } else { *acc + a * bkj };
-                }
+            let ak = &a[k * M..(k + 1) * M];
+            for (acc, a) in acc.iter_mut().zip(ak) {
+                *acc = madd::<FMA>(*a, bkj, *acc);
             }
         }
         cj.copy_from_slice(&acc);
+    }
+}
+
+/// `y += a x`, column by column (contiguous columns: the inner loop
+/// vectorises, unlike nalgebra's product, which is not inlined here).
+#[inline(always)]
+fn gemv_acc<const FMA: bool, const M: usize, const N: usize>(
+    y: &mut SVector<f64, M>,
+    a: &SMatrix<f64, M, N>,
+    x: &SVector<f64, N>,
+) {
+    let a = a.as_slice();
+    let y = y.as_mut_slice();
+    for j in 0..N {
+        let xj = x[j];
+        for (y, a) in y.iter_mut().zip(&a[j * M..(j + 1) * M]) {
+            *y = madd::<FMA>(*a, xj, *y);
+        }
+    }
+}
+
+/// `y += a' x`: dot products with the columns of `a`.
+#[inline(always)]
+fn gemv_tr_acc<const FMA: bool, const M: usize, const N: usize>(
+    y: &mut SVector<f64, N>,
+    a: &SMatrix<f64, M, N>,
+    x: &SVector<f64, M>,
+) {
+    let a = a.as_slice();
+    for j in 0..N {
+        let mut s = 0.0;
+        for (a, x) in a[j * M..(j + 1) * M].iter().zip(x.iter()) {
+            s = madd::<FMA>(*a, *x, s);
+        }
+        y[j] += s;
     }
 }
 
@@ -596,6 +678,9 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             r_dyn: vec![SVector::zeros(); n],
             gx_cost: vec![SVector::zeros(); n + 1],
             gu_cost: vec![SVector::zeros(); n],
+            a_pattern: vec![Pattern::new(NX, NX); n],
+            b_pattern: vec![Pattern::new(NX, NU); n],
+            a_t: vec![SMatrix::zeros(); n],
             pa: SMatrix::zeros(),
             pb: SMatrix::zeros(),
             pa_t: SMatrix::zeros(),
@@ -733,7 +818,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     /// Constraint values, primal residuals and the dynamics residuals.
     #[inline(always)]
-    fn primal_residuals(&mut self, qp: &OcpQp<NX, NU>) -> f64 {
+    fn primal_residuals<const FMA: bool>(&mut self, qp: &OcpQp<NX, NU>) -> f64 {
         let n = self.dims.n;
         // x_0 is pinned to x0 by the direction, so after a damped step it
         // can still be off.
@@ -742,7 +827,10 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             self.r_dyn[k] = if self.primal_zero {
                 qp.b[k]
             } else {
-                qp.A[k] * self.x[k] + qp.B[k] * self.u[k] + qp.b[k] - self.x[k + 1]
+                let mut r = qp.b[k];
+                gemv_acc::<FMA, _, _>(&mut r, &qp.A[k], &self.x[k]);
+                gemv_acc::<FMA, _, _>(&mut r, &qp.B[k], &self.u[k]);
+                r - self.x[k + 1]
             };
             worst = max_nan(worst, amax_nan(self.r_dyn[k].as_slice()));
         }
@@ -768,7 +856,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     /// The cost gradients `H z + g` at the iterate.
     #[inline(always)]
-    fn cost_gradients(&mut self, qp: &OcpQp<NX, NU>) {
+    fn cost_gradients<const FMA: bool>(&mut self, qp: &OcpQp<NX, NU>) {
         let n = self.dims.n;
         if self.primal_zero {
             self.gx_cost.copy_from_slice(&qp.q);
@@ -776,10 +864,14 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             return;
         }
         for k in 0..=n {
-            let mut gx = qp.Q[k] * self.x[k] + qp.q[k];
+            let mut gx = qp.q[k];
+            gemv_acc::<FMA, _, _>(&mut gx, &qp.Q[k], &self.x[k]);
             if k < n {
-                gx += qp.S[k].tr_mul(&self.u[k]);
-                self.gu_cost[k] = qp.R[k] * self.u[k] + qp.S[k] * self.x[k] + qp.r[k];
+                gemv_tr_acc::<FMA, _, _>(&mut gx, &qp.S[k], &self.u[k]);
+                let mut gu = qp.r[k];
+                gemv_acc::<FMA, _, _>(&mut gu, &qp.R[k], &self.u[k]);
+                gemv_acc::<FMA, _, _>(&mut gu, &qp.S[k], &self.x[k]);
+                self.gu_cost[k] = gu;
             }
             self.gx_cost[k] = gx;
         }
@@ -788,15 +880,16 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// Stationarity residual of the full KKT system (inf-norm), from the
     /// cost gradients of [`Self::cost_gradients`].
     #[inline(always)]
-    fn stationarity(&self, qp: &OcpQp<NX, NU>) -> f64 {
+    fn stationarity<const FMA: bool>(&self, qp: &OcpQp<NX, NU>) -> f64 {
         let n = self.dims.n;
         let mut worst = 0.0f64;
         for k in 0..=n {
             let mut gx = self.gx_cost[k];
             let mut gu = SVector::<f64, NU>::zeros();
             if k < n {
-                gx += qp.A[k].tr_mul(&self.pi[k]);
-                gu = self.gu_cost[k] + qp.B[k].tr_mul(&self.pi[k]);
+                gemv_acc::<FMA, _, _>(&mut gx, &self.a_t[k], &self.pi[k]);
+                gu = self.gu_cost[k];
+                gemv_tr_acc::<FMA, _, _>(&mut gu, &qp.B[k], &self.pi[k]);
             }
             if k > 0 {
                 gx -= self.pi[k - 1];
@@ -902,13 +995,14 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             Self::add_barrier_hessian(&self.rows[k], &mut f.P, Some(&mut f.Rux), Some(&mut f.L));
             // Products with A or B on the right skip their structural zeros
             // (most of the quadrotor's RK4 sensitivity is zero or identity).
-            gemm_sparse_right::<FMA, _, _, _>(&mut self.pa, &next.P, &qp.A[k], false);
-            gemm_sparse_right::<FMA, _, _, _>(&mut self.pb, &next.P, &qp.B[k], false);
+            let (a_nz, b_nz) = (&self.a_pattern[k], &self.b_pattern[k]);
+            gemm_pattern::<FMA, _, _, _>(&mut self.pa, &next.P, &qp.A[k], a_nz, false);
+            gemm_pattern::<FMA, _, _, _>(&mut self.pb, &next.P, &qp.B[k], b_nz, false);
             self.pa_t.tr_copy_from(&self.pa);
             self.pb_t.tr_copy_from(&self.pb);
-            gemm_sparse_right::<FMA, _, _, _>(&mut f.L, &self.pb_t, &qp.B[k], true); // Ruu = R̃ + B'PB
-            gemm_sparse_right::<FMA, _, _, _>(&mut f.Rux, &self.pb_t, &qp.A[k], true); // Rux = S̃ + B'PA
-            gemm_sparse_right::<FMA, _, _, _>(&mut f.P, &self.pa_t, &qp.A[k], true); // Q̃ + A'PA
+            gemm_pattern::<FMA, _, _, _>(&mut f.L, &self.pb_t, &qp.B[k], b_nz, true); // Ruu = R̃ + B'PB
+            gemm_pattern::<FMA, _, _, _>(&mut f.Rux, &self.pb_t, &qp.A[k], a_nz, true); // Rux = S̃ + B'PA
+            gemm_pattern::<FMA, _, _, _>(&mut f.P, &self.pa_t, &qp.A[k], a_nz, true); // Q̃ + A'PA
             let ruu = f.L;
             if !cholesky_in_place(&mut f.L) {
                 // Round-off in P (barrier weights near their cap cancel in
@@ -1013,7 +1107,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// gradients of [`Self::cost_gradients`]; writes the search
     /// direction into `dx, du, pi_new, dt_*, dlam_*`.
     #[inline(always)]
-    fn solve_direction(&mut self, qp: &OcpQp<NX, NU>) {
+    fn solve_direction<const FMA: bool>(&mut self, qp: &OcpQp<NX, NU>) {
         let n = self.dims.n;
         // Gradients of the LQR: H z + g + c(λ_u − λ_l) − c[(rc_u + λ_u r_u)/t_u − (rc_l + λ_l r_l)/t_l].
         for k in 0..=n {
@@ -1057,20 +1151,32 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         for k in (0..n).rev() {
             let (head, tail) = self.factors.split_at_mut(k + 1);
             let (f, next) = (&mut head[k], &tail[0]);
-            let v = next.P * self.r_dyn[k] + next.p;
-            let mut kff = SMatrix::<f64, NU, 1>::from(f.gu + qp.B[k].tr_mul(&v));
+            let mut v = next.p;
+            gemv_acc::<FMA, _, _>(&mut v, &next.P, &self.r_dyn[k]);
+            let mut kff = f.gu;
+            gemv_tr_acc::<FMA, _, _>(&mut kff, &qp.B[k], &v);
             cholesky_solve(&f.L, &mut kff);
             f.kff = -kff;
-            f.p = f.gx + qp.A[k].tr_mul(&v) + f.Rux.tr_mul(&f.kff);
+            let mut p = f.gx;
+            gemv_acc::<FMA, _, _>(&mut p, &self.a_t[k], &v);
+            gemv_tr_acc::<FMA, _, _>(&mut p, &f.Rux, &f.kff);
+            f.p = p;
         }
         // Forward roll-out; x_0 is fixed, so dx_0 = x0 − x_0.
         self.dx[0] = qp.x0 - self.x[0];
         for k in 0..n {
             let f = &self.factors[k];
-            self.du[k] = f.K * self.dx[k] + f.kff;
-            self.dx[k + 1] = qp.A[k] * self.dx[k] + qp.B[k] * self.du[k] + self.r_dyn[k];
+            let mut du = f.kff;
+            gemv_acc::<FMA, _, _>(&mut du, &f.K, &self.dx[k]);
+            self.du[k] = du;
+            let mut dx = self.r_dyn[k];
+            gemv_acc::<FMA, _, _>(&mut dx, &qp.A[k], &self.dx[k]);
+            gemv_acc::<FMA, _, _>(&mut dx, &qp.B[k], &du);
+            self.dx[k + 1] = dx;
             let next = &self.factors[k + 1];
-            self.pi_new[k] = next.P * self.dx[k + 1] + next.p;
+            let mut pi = next.p;
+            gemv_acc::<FMA, _, _>(&mut pi, &next.P, &dx);
+            self.pi_new[k] = pi;
         }
         // Slack and multiplier directions.
         for k in 0..=n {
@@ -1283,14 +1389,14 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 }
             }
         }
-        self.primal_residuals(qp);
+        self.primal_residuals::<FMA>(qp);
         self.factorize::<FMA>(qp)?;
         for rows in &mut self.rows {
             rows.r_l.fill(0.0);
             rows.r_u.fill(0.0);
         }
-        self.cost_gradients(qp);
-        self.solve_direction(qp);
+        self.cost_gradients::<FMA>(qp);
+        self.solve_direction::<FMA>(qp);
         self.primal_zero = false;
         for k in 0..=n {
             self.x[k] += self.dx[k];
@@ -1423,10 +1529,10 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// Primal, stationarity and complementarity residuals of the iterate
     /// (also refreshes the primal residual vectors).
     #[inline(always)]
-    fn residuals(&mut self, qp: &OcpQp<NX, NU>) -> Residuals {
-        let primal = self.primal_residuals(qp);
-        self.cost_gradients(qp);
-        let stat = max_nan(self.stationarity(qp), self.slack_stationarity());
+    fn residuals<const FMA: bool>(&mut self, qp: &OcpQp<NX, NU>) -> Residuals {
+        let primal = self.primal_residuals::<FMA>(qp);
+        self.cost_gradients::<FMA>(qp);
+        let stat = max_nan(self.stationarity::<FMA>(qp), self.slack_stationarity());
         let mu = self.mean_complementarity();
         // Stationarity relative to the size of the gradients and
         // multipliers: unstable dynamics over long horizons make both
@@ -1445,8 +1551,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// the cone (a residual test alone passes a point with a zero or
     /// negative slack or multiplier).
     #[inline(always)]
-    fn converged(&mut self, qp: &OcpQp<NX, NU>) -> bool {
-        let residuals = self.residuals(qp);
+    fn converged<const FMA: bool>(&mut self, qp: &OcpQp<NX, NU>) -> bool {
+        let residuals = self.residuals::<FMA>(qp);
         self.accepts(&residuals, 1.0)
     }
 
@@ -1486,10 +1592,14 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     /// Interior-point iterations from the current starting point.
     #[inline(always)]
-    fn iterate<const FMA: bool>(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Result<QpStats, QpError> {
+    fn iterate<const FMA: bool>(
+        &mut self,
+        qp: &OcpQp<NX, NU>,
+        solution: &mut OcpQpSolution<NX, NU>,
+    ) -> Result<QpStats, QpError> {
         let s = self.settings.clone();
         for iteration in 0..=s.max_iter {
-            let residuals = self.residuals(qp);
+            let residuals = self.residuals::<FMA>(qp);
             let Residuals { primal, stat, mu, .. } = residuals;
             if !(primal.is_finite() && stat.is_finite() && mu.is_finite()) {
                 return Err(QpError::Numerical(format!("non-finite iterate at interior-point iteration {iteration}")));
@@ -1537,7 +1647,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                     }
                 }
             }
-            self.solve_direction(qp);
+            self.solve_direction::<FMA>(qp);
             let alpha_aff = self.max_step(1.0);
             let mu_aff = self.complementarity_after(alpha_aff);
             let sigma = if mu > 0.0 { (mu_aff / mu).powi(3).min(1.0) } else { 0.0 };
@@ -1562,7 +1672,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                     }
                 }
             }
-            self.solve_direction(qp);
+            self.solve_direction::<FMA>(qp);
             // A full step when the boundary is far enough (the linear
             // residuals then vanish), else a fraction of the way to it.
             // The fraction goes to 1 with μ (as in IPOPT): with τ fixed at
@@ -1574,7 +1684,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             let alpha = (fraction * self.max_step(f64::INFINITY)).min(1.0);
             self.take_step(alpha);
         }
-        let primal = self.primal_residuals(qp);
+        let primal = self.primal_residuals::<FMA>(qp);
         if primal > 1e3 * s.tol_eq.max(1e-9) {
             return Err(QpError::Infeasible);
         }
@@ -1633,7 +1743,11 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// convergence test then decides. Returns `None` when it fails (the
     /// iterate has moved).
     #[inline(always)]
-    fn hot_step(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Option<QpStats> {
+    fn hot_step<const FMA: bool>(
+        &mut self,
+        qp: &OcpQp<NX, NU>,
+        solution: &mut OcpQpSolution<NX, NU>,
+    ) -> Option<QpStats> {
         if !self.factorized {
             return None;
         }
@@ -1641,7 +1755,11 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         let keep = 1.0 - self.settings.step_fraction;
         let mut ddx = qp.x0 - self.x[0];
         for k in 0..=n {
-            let ddu = (k < n).then(|| self.factors[k].K * ddx);
+            let ddu = (k < n).then(|| {
+                let mut ddu = SVector::<f64, NU>::zeros();
+                gemv_acc::<FMA, _, _>(&mut ddu, &self.factors[k].K, &ddx);
+                ddu
+            });
             let rows = &mut self.rows[k];
             for r in 0..rows.len() {
                 let dv = Self::row_value(rows, r, &ddx, ddu.as_ref());
@@ -1671,12 +1789,15 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             self.x[k] += ddx;
             if let Some(ddu) = ddu {
                 self.u[k] += ddu;
-                ddx = qp.A[k] * ddx + qp.B[k] * ddu;
-                self.pi[k] += self.factors[k + 1].P * ddx;
+                let mut next = SVector::<f64, NX>::zeros();
+                gemv_acc::<FMA, _, _>(&mut next, &qp.A[k], &ddx);
+                gemv_acc::<FMA, _, _>(&mut next, &qp.B[k], &ddu);
+                ddx = next;
+                gemv_acc::<FMA, _, _>(&mut self.pi[k], &self.factors[k + 1].P, &ddx);
             }
         }
         self.primal_zero = false;
-        if self.converged(qp) {
+        if self.converged::<FMA>(qp) {
             self.write_solution(qp, solution);
             self.warm = true;
             return Some(QpStats { iterations: 1, factorizations: 0, rebuilt: false });
@@ -1721,6 +1842,11 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             check_block("x0", None, &[qp.x0.as_slice()])?;
         } else {
             qp.check_values()?;
+            for k in 0..self.dims.n {
+                self.a_pattern[k].find(&qp.A[k]);
+                self.b_pattern[k].find(&qp.B[k]);
+                self.a_t[k].tr_copy_from(&qp.A[k]);
+            }
         }
         self.factorizations = 0;
         self.load_bounds(qp, !(self.hot && self.warm));
@@ -1728,7 +1854,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         if self.settings.warm_start && self.warm && self.hot {
             self.warm = false;
             self.hot = false;
-            if let Some(stats) = self.hot_step(qp, solution) {
+            if let Some(stats) = self.hot_step::<FMA>(qp, solution) {
                 return Ok(stats);
             }
             // Go on from where the roll-out got to, lifted off the boundary
