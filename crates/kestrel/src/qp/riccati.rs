@@ -139,11 +139,9 @@ impl Default for RiccatiSettings {
 }
 
 /// Which compiled variant of the interior-point iteration a [`RiccatiQp`]
-/// runs. Both compute the same iterates: the AVX2 variant is the same code
-/// compiled for wider vector registers (4 doubles instead of 2), and FMA
-/// fuses the multiply-adds of the factorisation's matrix products (one
-/// rounding instead of two, so its iterates differ from the baseline's at
-/// round-off level).
+/// runs. Both compute the same iterates, rounded alike: the AVX2 variant is
+/// the same code compiled for wider vector registers (4 doubles instead of
+/// 2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RiccatiKernel {
     /// The target's baseline instruction set (SSE2 on x86-64).
@@ -1814,7 +1812,12 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         qp: &OcpQp<NX, NU>,
         solution: &mut OcpQpSolution<NX, NU>,
     ) -> Result<QpStats, QpError> {
-        self.solve_inline::<true>(qp, solution)
+        // Fused multiply-adds (`solve_inline::<true>`) cut more
+        // instructions, but their different rounding sent hard QPs of the
+        // test suite down a longer interior-point path (the iteration limit
+        // on the constrained lemniscate reference): until that is resolved
+        // this build rounds exactly as the baseline one.
+        self.solve_inline::<false>(qp, solution)
     }
 
     /// The solve; `FMA` fuses the multiply-adds of the factorisation (only
