@@ -139,6 +139,44 @@ impl Default for RiccatiSettings {
     }
 }
 
+/// Which compiled variant of the interior-point iteration a [`RiccatiQp`]
+/// runs. Both compute the same iterates, rounded alike: the AVX2 variant is
+/// the same code compiled for wider vector registers (4 doubles instead of
+/// 2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RiccatiKernel {
+    /// The target's baseline instruction set (SSE2 on x86-64).
+    Baseline,
+    /// x86-64 with AVX2 and FMA, chosen at run time when the CPU has both.
+    Avx2Fma,
+}
+
+impl RiccatiKernel {
+    /// The environment variable that forces the baseline variant (value
+    /// `baseline`), e.g. to measure it on a CPU with AVX2.
+    pub const ENV: &'static str = "KESTREL_RICCATI_KERNEL";
+
+    /// The fastest variant this CPU runs, unless [`Self::ENV`] is
+    /// `baseline`.
+    #[must_use]
+    pub fn detect() -> Self {
+        let forced_baseline = std::env::var_os(Self::ENV).is_some_and(|v| v == "baseline");
+        if !forced_baseline && Self::Avx2Fma.is_available() { Self::Avx2Fma } else { Self::Baseline }
+    }
+
+    /// Whether this CPU can run the variant.
+    #[must_use]
+    pub fn is_available(self) -> bool {
+        match self {
+            Self::Baseline => true,
+            #[cfg(target_arch = "x86_64")]
+            Self::Avx2Fma => is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma"),
+            #[cfg(not(target_arch = "x86_64"))]
+            Self::Avx2Fma => false,
+        }
+    }
+}
+
 /// What one inequality row of a stage constrains.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Row {
@@ -325,11 +363,13 @@ const MAX_STEP_FRACTION: f64 = 1.0 - 1e-10;
 
 /// `max` that keeps NaN (`f64::max` drops it, and a NaN residual must
 /// never pass a tolerance test).
+#[inline(always)]
 fn max_nan(a: f64, b: f64) -> f64 {
     if a.is_nan() || b.is_nan() { f64::NAN } else { a.max(b) }
 }
 
 /// The largest absolute entry, NaN if there is one.
+#[inline(always)]
 fn amax_nan(values: &[f64]) -> f64 {
     values.iter().fold(0.0, |m, v| max_nan(m, v.abs()))
 }
@@ -395,6 +435,11 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     /// parts), shared by the residuals and both directions of an iteration.
     gx_cost: Vec<SVector<f64, NX>>,
     gu_cost: Vec<SVector<f64, NU>>,
+    /// Nonzero patterns of `A` and `B` per stage, and `A'`, found once per
+    /// QP (a hot start keeps the last QP's).
+    a_pattern: Vec<Pattern>,
+    b_pattern: Vec<Pattern>,
+    a_t: Vec<SMatrix<f64, NX, NX>>,
     /// Scratch for `P A` and `P B` in the factorisation.
     pa: SMatrix<f64, NX, NX>,
     pb: SMatrix<f64, NX, NU>,
@@ -412,9 +457,13 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     /// Whether the primal iterate is all zeros (a warm start's first
     /// iteration), so the products with it can be skipped.
     primal_zero: bool,
+    /// The compiled variant that [`QpSolver::solve`] runs, chosen once at
+    /// construction (no per-call detection).
+    kernel: RiccatiKernel,
 }
 
 /// Cholesky factorisation in place of a small SPD matrix; `false` if not PD.
+#[inline(always)]
 fn cholesky_in_place<const N: usize>(m: &mut SMatrix<f64, N, N>) -> bool {
     for j in 0..N {
         let mut d = m[(j, j)];
@@ -440,38 +489,116 @@ fn cholesky_in_place<const N: usize>(m: &mut SMatrix<f64, N, N>) -> bool {
     true
 }
 
-/// `c = a b` (or `c += a b` with `accumulate`), skipping zero entries of
-/// `b`. Column-major loops over contiguous columns of `a`, so the inner
-/// loop vectorises.
-#[inline]
-fn gemm_sparse_right<const M: usize, const K: usize, const N: usize>(
+/// `c + a b`, fused (one rounding) with `FMA`.
+#[inline(always)]
+fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
+    if FMA { a.mul_add(b, c) } else { c + a * b }
+}
+
+/// The nonzero pattern of a `K × N` matrix, column by column: the rows of
+/// column `j` are `idx[j * K..j * K + len[j]]`. Found once per QP, so the
+/// factorisation's products with `A` and `B` (most of the quadrotor's RK4
+/// sensitivity is zero) skip the zeros without testing every entry.
+#[derive(Debug, Clone, Default)]
+struct Pattern {
+    idx: Vec<u8>,
+    len: Vec<u8>,
+    rows: usize,
+}
+
+impl Pattern {
+    fn new(rows: usize, cols: usize) -> Self {
+        Self { idx: vec![0; rows * cols], len: vec![0; cols], rows }
+    }
+
+    #[inline(always)]
+    fn find<const K: usize, const N: usize>(&mut self, b: &SMatrix<f64, K, N>) {
+        let b = b.as_slice();
+        for j in 0..N {
+            let mut len = 0;
+            for k in 0..K {
+                if b[j * K + k] != 0.0 {
+                    self.idx[j * K + len] = k as u8;
+                    len += 1;
+                }
+            }
+            self.len[j] = len as u8;
+        }
+    }
+
+    #[inline(always)]
+    fn column(&self, j: usize) -> &[u8] {
+        &self.idx[j * self.rows..j * self.rows + usize::from(self.len[j])]
+    }
+}
+
+/// `c = a b` (or `c += a b` with `accumulate`), skipping the zeros of `b`
+/// (given by `pattern`). Column-major loops over contiguous columns of `a`,
+/// accumulated in registers, so the inner loop vectorises.
+#[inline(always)]
+fn gemm_pattern<const FMA: bool, const M: usize, const K: usize, const N: usize>(
     c: &mut SMatrix<f64, M, N>,
     a: &SMatrix<f64, M, K>,
     b: &SMatrix<f64, K, N>,
+    pattern: &Pattern,
     accumulate: bool,
 ) {
     let (c, a, b) = (c.as_mut_slice(), a.as_slice(), b.as_slice());
     for j in 0..N {
         let cj = &mut c[j * M..(j + 1) * M];
-        // The column accumulates in registers, not through memory.
         let mut acc = [0.0f64; M];
         if accumulate {
             acc.copy_from_slice(cj);
         }
-        for k in 0..K {
+        for &k in pattern.column(j) {
+            let k = usize::from(k);
             let bkj = b[j * K + k];
-            if bkj != 0.0 {
-                let ak = &a[k * M..(k + 1) * M];
-                for (acc, a) in acc.iter_mut().zip(ak) {
-                    *acc += a * bkj;
-                }
+            let ak = &a[k * M..(k + 1) * M];
+            for (acc, a) in acc.iter_mut().zip(ak) {
+                *acc = madd::<FMA>(*a, bkj, *acc);
             }
         }
         cj.copy_from_slice(&acc);
     }
 }
 
+/// `y += a x`, column by column (contiguous columns: the inner loop
+/// vectorises, unlike nalgebra's product, which is not inlined here).
+#[inline(always)]
+fn gemv_acc<const FMA: bool, const M: usize, const N: usize>(
+    y: &mut SVector<f64, M>,
+    a: &SMatrix<f64, M, N>,
+    x: &SVector<f64, N>,
+) {
+    let a = a.as_slice();
+    let y = y.as_mut_slice();
+    for j in 0..N {
+        let xj = x[j];
+        for (y, a) in y.iter_mut().zip(&a[j * M..(j + 1) * M]) {
+            *y = madd::<FMA>(*a, xj, *y);
+        }
+    }
+}
+
+/// `y += a' x`: dot products with the columns of `a`.
+#[inline(always)]
+fn gemv_tr_acc<const FMA: bool, const M: usize, const N: usize>(
+    y: &mut SVector<f64, N>,
+    a: &SMatrix<f64, M, N>,
+    x: &SVector<f64, M>,
+) {
+    let a = a.as_slice();
+    for j in 0..N {
+        let mut s = 0.0;
+        for (a, x) in a[j * M..(j + 1) * M].iter().zip(x.iter()) {
+            s = madd::<FMA>(*a, *x, s);
+        }
+        y[j] += s;
+    }
+}
+
 /// Solves `L Y = B` for `Y` in place, `L` lower triangular.
+#[inline(always)]
 fn forward_substitute<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, b: &mut SMatrix<f64, N, C>) {
     for c in 0..C {
         for i in 0..N {
@@ -485,6 +612,7 @@ fn forward_substitute<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, b:
 }
 
 /// Solves `L' X = Y` for `X` in place, `L` lower triangular.
+#[inline(always)]
 fn backward_substitute<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, b: &mut SMatrix<f64, N, C>) {
     for c in 0..C {
         for i in (0..N).rev() {
@@ -498,6 +626,7 @@ fn backward_substitute<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, b
 }
 
 /// Solves `L L' X = B` for `X` in place.
+#[inline(always)]
 fn cholesky_solve<const N: usize, const C: usize>(l: &SMatrix<f64, N, N>, b: &mut SMatrix<f64, N, C>) {
     forward_substitute(l, b);
     backward_substitute(l, b);
@@ -548,6 +677,9 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             r_dyn: vec![SVector::zeros(); n],
             gx_cost: vec![SVector::zeros(); n + 1],
             gu_cost: vec![SVector::zeros(); n],
+            a_pattern: vec![Pattern::new(NX, NX); n],
+            b_pattern: vec![Pattern::new(NX, NU); n],
+            a_t: vec![SMatrix::zeros(); n],
             pa: SMatrix::zeros(),
             pb: SMatrix::zeros(),
             pa_t: SMatrix::zeros(),
@@ -557,8 +689,28 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             factorized: false,
             factorizations: 0,
             primal_zero: false,
+            kernel: RiccatiKernel::detect(),
             dims,
         }
+    }
+
+    /// The compiled variant the solves run ([`RiccatiKernel::detect`] at
+    /// construction).
+    #[must_use]
+    pub fn kernel(&self) -> RiccatiKernel {
+        self.kernel
+    }
+
+    /// Runs the solves with `kernel` instead of the detected one.
+    ///
+    /// # Errors
+    /// [`QpError::Setup`] when this CPU cannot run `kernel`.
+    pub fn set_kernel(&mut self, kernel: RiccatiKernel) -> Result<(), QpError> {
+        if !kernel.is_available() {
+            return Err(QpError::Setup(format!("this CPU cannot run the {kernel:?} Riccati kernel")));
+        }
+        self.kernel = kernel;
+        Ok(())
     }
 
     /// The settings.
@@ -570,6 +722,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// Bounds and penalties of every row (shapes checked by the caller),
     /// and with `coefficients` the nonzeros of the general rows (a hot
     /// start's QP has the last one's rows).
+    #[inline(always)]
     fn load_bounds(&mut self, qp: &OcpQp<NX, NU>, coefficients: bool) {
         for (k, rows) in self.rows.iter_mut().enumerate() {
             for r in 0..rows.len() {
@@ -623,6 +776,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// `c'z` of row `r` at `(x, u)` (`u` is `None` at k = N).
+    #[inline(always)]
     fn row_value(rows: &Rows, r: usize, x: &SVector<f64, NX>, u: Option<&SVector<f64, NU>>) -> f64 {
         match rows.kind[r] {
             Row::Input(j) => u.map_or(0.0, |u| u[j]),
@@ -643,6 +797,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// Adds `c * w` of row `r` to the gradients `(gx, gu)`.
+    #[inline(always)]
     fn add_row_gradient(rows: &Rows, r: usize, w: f64, gx: &mut SVector<f64, NX>, gu: &mut SVector<f64, NU>) {
         match rows.kind[r] {
             Row::Input(j) => gu[j] += w,
@@ -661,7 +816,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// Constraint values, primal residuals and the dynamics residuals.
-    fn primal_residuals(&mut self, qp: &OcpQp<NX, NU>) -> f64 {
+    #[inline(always)]
+    fn primal_residuals<const FMA: bool>(&mut self, qp: &OcpQp<NX, NU>) -> f64 {
         let n = self.dims.n;
         // x_0 is pinned to x0 by the direction, so after a damped step it
         // can still be off.
@@ -670,7 +826,10 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             self.r_dyn[k] = if self.primal_zero {
                 qp.b[k]
             } else {
-                qp.A[k] * self.x[k] + qp.B[k] * self.u[k] + qp.b[k] - self.x[k + 1]
+                let mut r = qp.b[k];
+                gemv_acc::<FMA, _, _>(&mut r, &qp.A[k], &self.x[k]);
+                gemv_acc::<FMA, _, _>(&mut r, &qp.B[k], &self.u[k]);
+                r - self.x[k + 1]
             };
             worst = max_nan(worst, amax_nan(self.r_dyn[k].as_slice()));
         }
@@ -695,7 +854,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// The cost gradients `H z + g` at the iterate.
-    fn cost_gradients(&mut self, qp: &OcpQp<NX, NU>) {
+    #[inline(always)]
+    fn cost_gradients<const FMA: bool>(&mut self, qp: &OcpQp<NX, NU>) {
         let n = self.dims.n;
         if self.primal_zero {
             self.gx_cost.copy_from_slice(&qp.q);
@@ -703,10 +863,14 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             return;
         }
         for k in 0..=n {
-            let mut gx = qp.Q[k] * self.x[k] + qp.q[k];
+            let mut gx = qp.q[k];
+            gemv_acc::<FMA, _, _>(&mut gx, &qp.Q[k], &self.x[k]);
             if k < n {
-                gx += qp.S[k].tr_mul(&self.u[k]);
-                self.gu_cost[k] = qp.R[k] * self.u[k] + qp.S[k] * self.x[k] + qp.r[k];
+                gemv_tr_acc::<FMA, _, _>(&mut gx, &qp.S[k], &self.u[k]);
+                let mut gu = qp.r[k];
+                gemv_acc::<FMA, _, _>(&mut gu, &qp.R[k], &self.u[k]);
+                gemv_acc::<FMA, _, _>(&mut gu, &qp.S[k], &self.x[k]);
+                self.gu_cost[k] = gu;
             }
             self.gx_cost[k] = gx;
         }
@@ -714,15 +878,17 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     /// Stationarity residual of the full KKT system (inf-norm), from the
     /// cost gradients of [`Self::cost_gradients`].
-    fn stationarity(&self, qp: &OcpQp<NX, NU>) -> f64 {
+    #[inline(always)]
+    fn stationarity<const FMA: bool>(&self, qp: &OcpQp<NX, NU>) -> f64 {
         let n = self.dims.n;
         let mut worst = 0.0f64;
         for k in 0..=n {
             let mut gx = self.gx_cost[k];
             let mut gu = SVector::<f64, NU>::zeros();
             if k < n {
-                gx += qp.A[k].tr_mul(&self.pi[k]);
-                gu = self.gu_cost[k] + qp.B[k].tr_mul(&self.pi[k]);
+                gemv_acc::<FMA, _, _>(&mut gx, &self.a_t[k], &self.pi[k]);
+                gu = self.gu_cost[k];
+                gemv_tr_acc::<FMA, _, _>(&mut gu, &qp.B[k], &self.pi[k]);
             }
             if k > 0 {
                 gx -= self.pi[k - 1];
@@ -743,12 +909,14 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         worst
     }
 
+    #[inline(always)]
     fn mean_complementarity(&self) -> f64 {
         self.complementarity_after(0.0)
     }
 
     /// Refreshes the stationarity residuals of the penalised slacks,
     /// `z + Z s − λ − ν`, and returns their largest magnitude.
+    #[inline(always)]
     fn slack_stationarity(&mut self) -> f64 {
         let mut worst = 0.0f64;
         for rows in self.rows.iter_mut().filter(|rows| rows.any_soft()) {
@@ -767,6 +935,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// The largest multiplier of any row or slack (unbounded sides hold 0).
+    #[inline(always)]
     fn max_multiplier(&self) -> f64 {
         let mut max = 0.0f64;
         for rows in &self.rows {
@@ -778,7 +947,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// Backward Riccati factorisation of the barrier-augmented LQR.
-    fn factorize(&mut self, qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
+    #[inline(always)]
+    fn factorize<const FMA: bool>(&mut self, qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
         let n = self.dims.n;
         self.factorized = false;
         self.factorizations += 1;
@@ -824,13 +994,14 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             Self::add_barrier_hessian(&self.rows[k], &mut f.P, Some(&mut f.Rux), Some(&mut f.L));
             // Products with A or B on the right skip their structural zeros
             // (most of the quadrotor's RK4 sensitivity is zero or identity).
-            gemm_sparse_right(&mut self.pa, &next.P, &qp.A[k], false);
-            gemm_sparse_right(&mut self.pb, &next.P, &qp.B[k], false);
+            let (a_nz, b_nz) = (&self.a_pattern[k], &self.b_pattern[k]);
+            gemm_pattern::<FMA, _, _, _>(&mut self.pa, &next.P, &qp.A[k], a_nz, false);
+            gemm_pattern::<FMA, _, _, _>(&mut self.pb, &next.P, &qp.B[k], b_nz, false);
             self.pa_t.tr_copy_from(&self.pa);
             self.pb_t.tr_copy_from(&self.pb);
-            gemm_sparse_right(&mut f.L, &self.pb_t, &qp.B[k], true); // Ruu = R̃ + B'PB
-            gemm_sparse_right(&mut f.Rux, &self.pb_t, &qp.A[k], true); // Rux = S̃ + B'PA
-            gemm_sparse_right(&mut f.P, &self.pa_t, &qp.A[k], true); // Q̃ + A'PA
+            gemm_pattern::<FMA, _, _, _>(&mut f.L, &self.pb_t, &qp.B[k], b_nz, true); // Ruu = R̃ + B'PB
+            gemm_pattern::<FMA, _, _, _>(&mut f.Rux, &self.pb_t, &qp.A[k], a_nz, true); // Rux = S̃ + B'PA
+            gemm_pattern::<FMA, _, _, _>(&mut f.P, &self.pa_t, &qp.A[k], a_nz, true); // Q̃ + A'PA
             let ruu = f.L;
             if !cholesky_in_place(&mut f.L) {
                 // Round-off in P (barrier weights near their cap cancel in
@@ -880,6 +1051,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// Adds `c diag(weight) c'` of the rows of stage `k` to its Hessian blocks.
+    #[inline(always)]
     fn add_barrier_hessian(
         rows: &Rows,
         Q: &mut SMatrix<f64, NX, NX>,
@@ -933,7 +1105,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// `rc_l`, `rc_u`, using the current factorisation and the cost
     /// gradients of [`Self::cost_gradients`]; writes the search
     /// direction into `dx, du, pi_new, dt_*, dlam_*`.
-    fn solve_direction(&mut self, qp: &OcpQp<NX, NU>) {
+    #[inline(always)]
+    fn solve_direction<const FMA: bool>(&mut self, qp: &OcpQp<NX, NU>) {
         let n = self.dims.n;
         // Gradients of the LQR: H z + g + c(λ_u − λ_l) − c[(rc_u + λ_u r_u)/t_u − (rc_l + λ_l r_l)/t_l].
         for k in 0..=n {
@@ -977,20 +1150,32 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         for k in (0..n).rev() {
             let (head, tail) = self.factors.split_at_mut(k + 1);
             let (f, next) = (&mut head[k], &tail[0]);
-            let v = next.P * self.r_dyn[k] + next.p;
-            let mut kff = SMatrix::<f64, NU, 1>::from(f.gu + qp.B[k].tr_mul(&v));
+            let mut v = next.p;
+            gemv_acc::<FMA, _, _>(&mut v, &next.P, &self.r_dyn[k]);
+            let mut kff = f.gu;
+            gemv_tr_acc::<FMA, _, _>(&mut kff, &qp.B[k], &v);
             cholesky_solve(&f.L, &mut kff);
             f.kff = -kff;
-            f.p = f.gx + qp.A[k].tr_mul(&v) + f.Rux.tr_mul(&f.kff);
+            let mut p = f.gx;
+            gemv_acc::<FMA, _, _>(&mut p, &self.a_t[k], &v);
+            gemv_tr_acc::<FMA, _, _>(&mut p, &f.Rux, &f.kff);
+            f.p = p;
         }
         // Forward roll-out; x_0 is fixed, so dx_0 = x0 − x_0.
         self.dx[0] = qp.x0 - self.x[0];
         for k in 0..n {
             let f = &self.factors[k];
-            self.du[k] = f.K * self.dx[k] + f.kff;
-            self.dx[k + 1] = qp.A[k] * self.dx[k] + qp.B[k] * self.du[k] + self.r_dyn[k];
+            let mut du = f.kff;
+            gemv_acc::<FMA, _, _>(&mut du, &f.K, &self.dx[k]);
+            self.du[k] = du;
+            let mut dx = self.r_dyn[k];
+            gemv_acc::<FMA, _, _>(&mut dx, &qp.A[k], &self.dx[k]);
+            gemv_acc::<FMA, _, _>(&mut dx, &qp.B[k], &du);
+            self.dx[k + 1] = dx;
             let next = &self.factors[k + 1];
-            self.pi_new[k] = next.P * self.dx[k + 1] + next.p;
+            let mut pi = next.p;
+            gemv_acc::<FMA, _, _>(&mut pi, &next.P, &dx);
+            self.pi_new[k] = pi;
         }
         // Slack and multiplier directions.
         for k in 0..=n {
@@ -1025,6 +1210,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     /// Largest step in (0, `cap`] that keeps slacks and multipliers
     /// non-negative.
+    #[inline(always)]
     fn max_step(&self, cap: f64) -> f64 {
         let mut alpha = cap;
         let mut limit = |v: f64, dv: f64| {
@@ -1060,6 +1246,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         alpha
     }
 
+    #[inline(always)]
     fn complementarity_after(&self, alpha: f64) -> f64 {
         let (mut sum, mut m) = (0.0, 0usize);
         for rows in &self.rows {
@@ -1092,6 +1279,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// Warm start from the previous QP's solution: in an SQP or RTI loop the
     /// previous step has been applied, so the new step starts at zero; the
     /// multipliers and the active set carry over.
+    #[inline(always)]
     fn initialize_warm(&mut self) {
         self.x.iter_mut().for_each(|v| v.fill(0.0));
         self.u.iter_mut().for_each(|v| v.fill(0.0));
@@ -1104,6 +1292,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// `warm_start_floor`, relative; other rows to the complementarity
     /// `warm_start_mu`), so the iteration starts inside but close to the
     /// previous optimum.
+    #[inline(always)]
     fn lift_off_boundary(&mut self) {
         let n = self.dims.n;
         let floor = self.settings.warm_start_floor;
@@ -1168,7 +1357,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     /// Starting point: the LQR solution without inequalities, its slacks
     /// shifted into the interior, multipliers on the central path.
-    fn initialize(&mut self, qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
+    #[inline(always)]
+    fn initialize<const FMA: bool>(&mut self, qp: &OcpQp<NX, NU>) -> Result<(), QpError> {
         let n = self.dims.n;
         self.x.iter_mut().for_each(|v| v.fill(0.0));
         self.u.iter_mut().for_each(|v| v.fill(0.0));
@@ -1198,14 +1388,14 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 }
             }
         }
-        self.primal_residuals(qp);
-        self.factorize(qp)?;
+        self.primal_residuals::<FMA>(qp);
+        self.factorize::<FMA>(qp)?;
         for rows in &mut self.rows {
             rows.r_l.fill(0.0);
             rows.r_u.fill(0.0);
         }
-        self.cost_gradients(qp);
-        self.solve_direction(qp);
+        self.cost_gradients::<FMA>(qp);
+        self.solve_direction::<FMA>(qp);
         self.primal_zero = false;
         for k in 0..=n {
             self.x[k] += self.dx[k];
@@ -1295,6 +1485,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         Ok(())
     }
 
+    #[inline(always)]
     fn write_solution(&self, qp: &OcpQp<NX, NU>, sol: &mut OcpQpSolution<NX, NU>) {
         sol.x.copy_from_slice(&self.x);
         sol.u.copy_from_slice(&self.u);
@@ -1336,10 +1527,11 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     /// Primal, stationarity and complementarity residuals of the iterate
     /// (also refreshes the primal residual vectors).
-    fn residuals(&mut self, qp: &OcpQp<NX, NU>) -> Residuals {
-        let primal = self.primal_residuals(qp);
-        self.cost_gradients(qp);
-        let stat = max_nan(self.stationarity(qp), self.slack_stationarity());
+    #[inline(always)]
+    fn residuals<const FMA: bool>(&mut self, qp: &OcpQp<NX, NU>) -> Residuals {
+        let primal = self.primal_residuals::<FMA>(qp);
+        self.cost_gradients::<FMA>(qp);
+        let stat = max_nan(self.stationarity::<FMA>(qp), self.slack_stationarity());
         let mu = self.mean_complementarity();
         // Stationarity relative to the size of the gradients and
         // multipliers: unstable dynamics over long horizons make both
@@ -1357,13 +1549,15 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// Whether the iterate solves the QP to the tolerances, strictly inside
     /// the cone (a residual test alone passes a point with a zero or
     /// negative slack or multiplier).
-    fn converged(&mut self, qp: &OcpQp<NX, NU>) -> bool {
-        let residuals = self.residuals(qp);
+    #[inline(always)]
+    fn converged<const FMA: bool>(&mut self, qp: &OcpQp<NX, NU>) -> bool {
+        let residuals = self.residuals::<FMA>(qp);
         self.accepts(&residuals, 1.0)
     }
 
     /// The one acceptance test: residuals within `slack` times the
     /// tolerances, and every bounded slack and multiplier strictly positive.
+    #[inline(always)]
     fn accepts(&self, r: &Residuals, slack: f64) -> bool {
         let s = &self.settings;
         r.primal <= slack * s.tol_eq
@@ -1374,6 +1568,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     /// Whether every inequality row bounds an input (no state bounds, no
     /// general rows with a finite side).
+    #[inline(always)]
     fn only_input_bounds(&self) -> bool {
         self.rows.iter().all(|rows| {
             (0..rows.len()).all(|r| matches!(rows.kind[r], Row::Input(_)) || !(rows.has_lb[r] || rows.has_ub[r]))
@@ -1381,6 +1576,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// Every slack and multiplier of a bounded side is positive (NaN is not).
+    #[inline(always)]
     fn strictly_interior(&self) -> bool {
         self.rows.iter().all(|rows| {
             (0..rows.len()).all(|r| {
@@ -1394,10 +1590,15 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// Interior-point iterations from the current starting point.
-    fn iterate(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Result<QpStats, QpError> {
+    #[inline(always)]
+    fn iterate<const FMA: bool>(
+        &mut self,
+        qp: &OcpQp<NX, NU>,
+        solution: &mut OcpQpSolution<NX, NU>,
+    ) -> Result<QpStats, QpError> {
         let s = self.settings.clone();
         for iteration in 0..=s.max_iter {
-            let residuals = self.residuals(qp);
+            let residuals = self.residuals::<FMA>(qp);
             let Residuals { primal, stat, mu, .. } = residuals;
             if !(primal.is_finite() && stat.is_finite() && mu.is_finite()) {
                 return Err(QpError::Numerical(format!("non-finite iterate at interior-point iteration {iteration}")));
@@ -1422,7 +1623,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 }
                 return Err(QpError::Infeasible);
             }
-            if let Err(e) = self.factorize(qp) {
+            if let Err(e) = self.factorize::<FMA>(qp) {
                 // Past the point where the barrier conditioning allows more
                 // progress: accept a nearly converged iterate (Clarabel's
                 // "almost solved"), otherwise report the failure.
@@ -1445,7 +1646,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                     }
                 }
             }
-            self.solve_direction(qp);
+            self.solve_direction::<FMA>(qp);
             let alpha_aff = self.max_step(1.0);
             let mu_aff = self.complementarity_after(alpha_aff);
             let sigma = if mu > 0.0 { (mu_aff / mu).powi(3).min(1.0) } else { 0.0 };
@@ -1470,7 +1671,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                     }
                 }
             }
-            self.solve_direction(qp);
+            self.solve_direction::<FMA>(qp);
             // A full step when the boundary is far enough (the linear
             // residuals then vanish), else a fraction of the way to it.
             // The fraction goes to 1 with μ (as in IPOPT): with τ fixed at
@@ -1482,7 +1683,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             let alpha = (fraction * self.max_step(f64::INFINITY)).min(1.0);
             self.take_step(alpha);
         }
-        let primal = self.primal_residuals(qp);
+        let primal = self.primal_residuals::<FMA>(qp);
         if primal > 1e3 * s.tol_eq.max(1e-9) {
             return Err(QpError::Infeasible);
         }
@@ -1490,6 +1691,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     }
 
     /// Moves the iterate by `alpha` times the direction.
+    #[inline(always)]
     fn take_step(&mut self, alpha: f64) {
         self.primal_zero = false;
         let n = self.dims.n;
@@ -1539,7 +1741,12 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// step, and any push would block a common step length); the full
     /// convergence test then decides. Returns `None` when it fails (the
     /// iterate has moved).
-    fn hot_step(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Option<QpStats> {
+    #[inline(always)]
+    fn hot_step<const FMA: bool>(
+        &mut self,
+        qp: &OcpQp<NX, NU>,
+        solution: &mut OcpQpSolution<NX, NU>,
+    ) -> Option<QpStats> {
         if !self.factorized {
             return None;
         }
@@ -1547,7 +1754,11 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         let keep = 1.0 - self.settings.step_fraction;
         let mut ddx = qp.x0 - self.x[0];
         for k in 0..=n {
-            let ddu = (k < n).then(|| self.factors[k].K * ddx);
+            let ddu = (k < n).then(|| {
+                let mut ddu = SVector::<f64, NU>::zeros();
+                gemv_acc::<FMA, _, _>(&mut ddu, &self.factors[k].K, &ddx);
+                ddu
+            });
             let rows = &mut self.rows[k];
             for r in 0..rows.len() {
                 let dv = Self::row_value(rows, r, &ddx, ddu.as_ref());
@@ -1577,12 +1788,15 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             self.x[k] += ddx;
             if let Some(ddu) = ddu {
                 self.u[k] += ddu;
-                ddx = qp.A[k] * ddx + qp.B[k] * ddu;
-                self.pi[k] += self.factors[k + 1].P * ddx;
+                let mut next = SVector::<f64, NX>::zeros();
+                gemv_acc::<FMA, _, _>(&mut next, &qp.A[k], &ddx);
+                gemv_acc::<FMA, _, _>(&mut next, &qp.B[k], &ddu);
+                ddx = next;
+                gemv_acc::<FMA, _, _>(&mut self.pi[k], &self.factors[k + 1].P, &ddx);
             }
         }
         self.primal_zero = false;
-        if self.converged(qp) {
+        if self.converged::<FMA>(qp) {
             self.write_solution(qp, solution);
             self.warm = true;
             return Some(QpStats { iterations: 1, factorizations: 0, rebuilt: false });
@@ -1590,6 +1804,90 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         None
     }
 
+    /// [`QpSolver::solve`] compiled for AVX2 and FMA: the whole solve is
+    /// inlined below here, so LLVM compiles the tree with 4-wide vectors.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn solve_avx2_fma(
+        &mut self,
+        qp: &OcpQp<NX, NU>,
+        solution: &mut OcpQpSolution<NX, NU>,
+    ) -> Result<QpStats, QpError> {
+        // Fused multiply-adds (`solve_inline::<true>`) cut more
+        // instructions, but their different rounding sent hard QPs of the
+        // test suite down a longer interior-point path (the iteration limit
+        // on the constrained lemniscate reference): until that is resolved
+        // this build rounds exactly as the baseline one.
+        self.solve_inline::<false>(qp, solution)
+    }
+
+    /// The solve; `FMA` fuses the multiply-adds of the factorisation (only
+    /// from a function compiled with the `fma` feature, else `mul_add` is a
+    /// library call).
+    #[inline(always)]
+    fn solve_inline<const FMA: bool>(
+        &mut self,
+        qp: &OcpQp<NX, NU>,
+        solution: &mut OcpQpSolution<NX, NU>,
+    ) -> Result<QpStats, QpError> {
+        if let Some(e) = &self.settings_error {
+            return Err(QpError::Setup(e.clone()));
+        }
+        if qp.dims != self.dims {
+            return Err(QpError::Setup(format!(
+                "QP dimensions {:?} differ from the engine's {:?}",
+                qp.dims, self.dims
+            )));
+        }
+        qp.check_shapes()?;
+        solution.check_shapes(&self.dims)?;
+        // A hot start is for the QP checked last time with a new x0.
+        if self.hot && self.warm {
+            check_block("x0", None, &[qp.x0.as_slice()])?;
+        } else {
+            qp.check_values()?;
+            for k in 0..self.dims.n {
+                self.a_pattern[k].find(&qp.A[k]);
+                self.b_pattern[k].find(&qp.B[k]);
+                self.a_t[k].tr_copy_from(&qp.A[k]);
+            }
+        }
+        self.factorizations = 0;
+        self.load_bounds(qp, !(self.hot && self.warm));
+        self.check_bound_order()?;
+        if self.settings.warm_start && self.warm && self.hot {
+            self.warm = false;
+            self.hot = false;
+            if let Some(stats) = self.hot_step::<FMA>(qp, solution) {
+                return Ok(stats);
+            }
+            // Go on from where the roll-out got to, lifted off the boundary
+            // as a warm start is.
+            self.warm = true;
+            self.lift_off_boundary();
+        } else if self.settings.warm_start && self.warm {
+            self.factorized = false;
+            self.initialize_warm();
+        } else {
+            self.factorized = false;
+            self.initialize::<FMA>(qp)?;
+        }
+        let started_warm = self.settings.warm_start && self.warm;
+        self.warm = false;
+        self.hot = false;
+        match self.iterate::<FMA>(qp, solution) {
+            Err(first) if started_warm => {
+                // A warm or hot start next to a very different QP (a sudden
+                // disturbance, an infeasible reference) can stall; the cold
+                // start is the robust fallback before reporting failure.
+                self.initialize::<FMA>(qp)?;
+                self.iterate::<FMA>(qp, solution).map_err(|_| first)
+            }
+            result => result,
+        }
+    }
+
+    #[inline(always)]
     fn check_bound_order(&self) -> Result<(), QpError> {
         for rows in &self.rows {
             for r in 0..rows.len() {
@@ -1608,56 +1906,13 @@ impl<const NX: usize, const NU: usize> QpSolver<NX, NU> for RiccatiQp<NX, NU> {
     }
 
     fn solve(&mut self, qp: &OcpQp<NX, NU>, solution: &mut OcpQpSolution<NX, NU>) -> Result<QpStats, QpError> {
-        if let Some(e) = &self.settings_error {
-            return Err(QpError::Setup(e.clone()));
+        #[cfg(target_arch = "x86_64")]
+        if self.kernel == RiccatiKernel::Avx2Fma {
+            // SAFETY: `kernel` is `Avx2Fma` only after `is_available` saw
+            // both CPU features (in `detect` or `set_kernel`).
+            return unsafe { self.solve_avx2_fma(qp, solution) };
         }
-        if qp.dims != self.dims {
-            return Err(QpError::Setup(format!(
-                "QP dimensions {:?} differ from the engine's {:?}",
-                qp.dims, self.dims
-            )));
-        }
-        qp.check_shapes()?;
-        solution.check_shapes(&self.dims)?;
-        // A hot start is for the QP checked last time with a new x0.
-        if self.hot && self.warm {
-            check_block("x0", None, &[qp.x0.as_slice()])?;
-        } else {
-            qp.check_values()?;
-        }
-        self.factorizations = 0;
-        self.load_bounds(qp, !(self.hot && self.warm));
-        self.check_bound_order()?;
-        if self.settings.warm_start && self.warm && self.hot {
-            self.warm = false;
-            self.hot = false;
-            if let Some(stats) = self.hot_step(qp, solution) {
-                return Ok(stats);
-            }
-            // Go on from where the roll-out got to, lifted off the boundary
-            // as a warm start is.
-            self.warm = true;
-            self.lift_off_boundary();
-        } else if self.settings.warm_start && self.warm {
-            self.factorized = false;
-            self.initialize_warm();
-        } else {
-            self.factorized = false;
-            self.initialize(qp)?;
-        }
-        let started_warm = self.settings.warm_start && self.warm;
-        self.warm = false;
-        self.hot = false;
-        match self.iterate(qp, solution) {
-            Err(first) if started_warm => {
-                // A warm or hot start next to a very different QP (a sudden
-                // disturbance, an infeasible reference) can stall; the cold
-                // start is the robust fallback before reporting failure.
-                self.initialize(qp)?;
-                self.iterate(qp, solution).map_err(|_| first)
-            }
-            result => result,
-        }
+        self.solve_inline::<false>(qp, solution)
     }
 
     fn setups(&self) -> usize {
