@@ -1,9 +1,11 @@
-//! Draws the plot of `bench/acados/run horizon`: time per control step
-//! against the horizon N for kestrel and acados, one line per solver and
-//! mode (median of the per-run p50s), with the range of the per-run p50s as
-//! error bars. Input: the JSON that `bench/acados/horizon.py` writes
-//! (`title`, `x_label`, `y_label`, `series[]` of `label`, `who`, `mode`,
-//! `points` = `[N, p50, p50_min, p50_max]`).
+//! Draws the plots of `bench/acados/run horizon`: a quantity per control
+//! step against the horizon N for kestrel and acados, one line per solver
+//! and mode (solid RTI, dashed SQP). For the time: the median of the per-run
+//! p50s, with the range of the per-run p50s as error bars; for the
+//! instruction counts (`--instructions`, deterministic): one value per N, no
+//! bars. Input: the JSON that `bench/acados/horizon.py` writes (`title`,
+//! `x_label`, `y_label`, `series[]` of `label`, `who`, `mode`, `points` =
+//! `[N, value, low, high]`; `low == high == value` draws no bar).
 //!
 //!     cargo run --release --example horizon_plot -- plot.json horizon.png
 
@@ -75,7 +77,10 @@ fn main() -> Result<(), Box<dyn Error>> {
         });
         // the range of the per-run p50s (plotters' ErrorBar needs a feature this crate does not enable)
         chart.draw_series(
-            s.points.iter().map(|p| PathElement::new(vec![(p[0], p[2]), (p[0], p[3])], color.stroke_width(1))),
+            s.points
+                .iter()
+                .filter(|p| p[3] > p[2])
+                .map(|p| PathElement::new(vec![(p[0], p[2]), (p[0], p[3])], color.stroke_width(1))),
         )?;
         chart.draw_series(s.points.iter().map(|p| Circle::new((p[0], p[1]), 4, color.filled())))?;
     }
