@@ -56,27 +56,33 @@ def run_ratios(d: dict, r: dict) -> list[float]:
     return [k["solve_ms"]["p50"] / a[field]["p50"] for k, a in zip(runs["kestrel"], runs["acados"])]
 
 
-def reusable(js: Path, spec: Path, tag: str, args, system: dict) -> dict | None:
-    """The counts of an earlier `run instructions` at this N (`js`, as this
-    script or `run instructions --spec <N spec> --tag n<N>_ --json js` writes
-    it) if they count the same thing: the same spec file, control steps,
-    scenarios and modes, the same acados wheel, and neither the kestrel binary
-    nor the acados solvers of this N rebuilt since. Instruction counts are
-    deterministic, so those are the same numbers."""
+def reusable(js: Path, spec: Path, tag: str, args, kind: str) -> dict | None:
+    """The results of an earlier run at this N (`js`: `kind` "time" as this
+    script writes it, "instructions" also as `run instructions --spec <N spec>
+    --tag n<N>_ --json js` writes it) if they measured the same thing: the
+    same spec file, scenarios and modes, repeats and screening rounds (time)
+    or control steps (instructions), and neither the kestrel binary nor the
+    acados solvers of this N rebuilt since. For `--resume` after an
+    interruption, and for counting instructions in a separate process."""
     if not js.exists():
         return None
     d = json.loads(js.read_text())
     c = d.get("config", {})
-    same = (d.get("instructions") and c.get("spec_sha256") == hashlib.sha256(spec.read_bytes()).hexdigest()
-            and c.get("ir_steps") == args.ir_steps and c.get("ocps") == ["nominal"]
+    same = (c.get("spec_sha256") == hashlib.sha256(spec.read_bytes()).hexdigest() and c.get("ocps") == ["nominal"]
             and c.get("scenarios") == [x for x in C.S.NOMINAL_SCENARIOS if x in args.only.split(",")]
-            and c.get("modes") == [m for m in ("rti", "sqp") if m in args.modes.split(",")]
-            and d["system"].get("comma_deps_acados") == system.get("comma_deps_acados")
-            and args.example.stat().st_mtime < js.stat().st_mtime)
+            and c.get("modes") == [m for m in ("rti", "sqp") if m in args.modes.split(",")])
+    if kind == "time":
+        same = same and d.get("results") and c.get("repeats") == args.repeats \
+            and c.get("screen_rounds") == args.screen_rounds and args.kestrel.stat().st_mtime < js.stat().st_mtime
+    else:
+        same = same and d.get("instructions") and c.get("ir_steps") == args.ir_steps \
+            and args.example.stat().st_mtime < js.stat().st_mtime
     # the acados solvers at this N not rebuilt since (their generated code unchanged)
     stamps = [p for m in c.get("modes", []) for p in (args.work.resolve() / "build").glob(f"kbench_{tag}{m}_*/.built")]
     same = same and len(stamps) == 6 * len(c["modes"]) and all(p.stat().st_mtime < js.stat().st_mtime
                                                                for p in stamps)
+    if same:
+        C.log(f"horizon: {kind} at this N taken from {js} (measured the same way, binaries not rebuilt since)")
     return d if same else None
 
 
@@ -90,9 +96,11 @@ def main(argv=None) -> int:
     ap.add_argument("--instructions", action="store_true",
                     help="also count instructions per control step at every N (callgrind, both sides)")
     I.add_arguments(ap)
-    ap.add_argument("--reuse-instructions", action="store_true",
-                    help="take an N's counts from .work/horizon/N<N>-instructions.json when they count the same "
-                         "(same spec, --ir-steps, scenarios, modes; binaries not rebuilt since), instead of counting again")
+    ap.add_argument("--ir-horizons", help="the N at which to count instructions (default: every N of --horizons; "
+                    "callgrind is slow at large N)")
+    ap.add_argument("--resume", action="store_true",
+                    help="take an N's results from .work/horizon/N<N>-{time,instructions}.json when they were "
+                         "measured the same way (same spec, options and binaries) instead of measuring again")
     ap.add_argument("--json", type=Path, help="write the results here")
     ap.add_argument("--png", type=Path, help="the time plot (default: next to --json, else .work/horizon.png); "
                     "the instruction plot goes next to it, <name>-instructions.png")
@@ -116,10 +124,12 @@ def main(argv=None) -> int:
     for n in horizons:
         js = keep / f"N{n}-time.json"
         C.log(f"horizon N = {n}: {specs[n]}")
-        with contextlib.redirect_stdout(sys.stderr):     # its own tables go to the log
-            C.main(["--spec", str(specs[n]), *common, "--repeats", str(args.repeats),
-                    "--screen-rounds", str(args.screen_rounds), "--tag", f"n{n}_", "--json", str(js), *rest])
-        d = json.loads(js.read_text())
+        d = reusable(js, specs[n], f"n{n}_", args, "time") if args.resume else None
+        if d is None:
+            with contextlib.redirect_stdout(sys.stderr):     # its own tables go to the log
+                C.main(["--spec", str(specs[n]), *common, "--repeats", str(args.repeats),
+                        "--screen-rounds", str(args.screen_rounds), "--tag", f"n{n}_", "--json", str(js), *rest])
+            d = json.loads(js.read_text())
         system = system or d["system"]
         system.setdefault("loadavg_per_horizon", {})[str(n)] = [d["system"]["loadavg_start"],
                                                                 d["system"]["loadavg_end"]]
@@ -133,14 +143,13 @@ def main(argv=None) -> int:
                            "acados_rmse_norm_m": r["acados_rmse_norm_m"]})
     if args.instructions:
         # after all the clocks: callgrind is slow at large N, and the timed runs should not wait for it
-        for n in horizons:
+        for n in [int(x) for x in (args.ir_horizons or args.horizons).split(",") if x.strip()]:
+            if n not in specs:
+                raise SystemExit(f"--ir-horizons: {n} is not in --horizons")
             js = keep / f"N{n}-instructions.json"
-            d = reusable(js, specs[n], f"n{n}_", args, system) if args.reuse_instructions else None
-            if d is not None:
-                C.log(f"horizon N = {n}: instructions reused from {js} (same spec, steps, scenarios and modes, "
-                      "binaries not rebuilt since)")
-            else:
-                C.log(f"horizon N = {n}: instructions per control step")
+            C.log(f"horizon N = {n}: instructions per control step")
+            d = reusable(js, specs[n], f"n{n}_", args, "instructions") if args.resume else None
+            if d is None:
                 with contextlib.redirect_stdout(sys.stderr):
                     C.main(["--spec", str(specs[n]), *common, "--instructions-only", "--ir-steps",
                             str(args.ir_steps), "--example", str(args.example), "--tag", f"n{n}_",
@@ -232,7 +241,9 @@ def main(argv=None) -> int:
         args.json.write_text(json.dumps({"schema": "kestrel-vs-acados-horizon/2", "system": system,
                                          "horizons": horizons, "repeats": args.repeats,
                                          "screen_rounds": args.screen_rounds,
-                                         "ir_steps": args.ir_steps if with_ir else None, "points": points,
+                                         "ir_steps": args.ir_steps if with_ir else None,
+                                         "ir_horizons": sorted(int(n) for n in system.get("instructions_source", {})),
+                                         "points": points,
                                          "table_markdown": "\n".join(L), "png": str(png),
                                          "png_instructions": str(png_ir) if png_ir else None}, indent=1) + "\n")
         C.log(f"wrote {args.json}")
