@@ -72,6 +72,24 @@ fn the_wind_sweep_shows_the_estimator_removing_the_offset() {
     assert!(at(1.9).nominal.as_ref().unwrap().lost, "without the estimator 1.9 m g is lost");
 }
 
+/// SQP to convergence under the strongest winds the vehicle can fly: with
+/// the estimator 1.5, 1.7 and 1.9 m g are flown to within 5 mm at the end
+/// and never lost; without it 1.7 and 1.9 m g are lost.
+#[test]
+fn sqp_with_the_estimator_flies_the_strongest_winds() {
+    let spec = BenchmarkSpec::builtin();
+    let winds: Vec<Scenario> =
+        [1.5, 1.7, 1.9].iter().flat_map(|&f| Scenario::builtin(&spec, "wind", Some(f)).unwrap()).collect();
+    let points = sweep::wind_sweep(&spec, &winds, SolverMode::Sqp, PlantKind::Rk4, &Default::default(), 2, || {});
+    println!("{}", sweep::wind_table(&points));
+    for p in &points {
+        let (nominal, ekf) = (p.nominal.as_ref().unwrap(), p.estimated.as_ref().unwrap());
+        assert!(!ekf.lost && !ekf.flipped && !ekf.diverged, "{} m g with the estimator: {ekf:?}", p.fraction);
+        assert!(ekf.final_error_m <= 5e-3, "{} m g: final error {} m", p.fraction, ekf.final_error_m);
+        assert_eq!(nominal.lost, p.fraction >= 1.7, "{} m g without the estimator: {nominal:?}", p.fraction);
+    }
+}
+
 #[test]
 fn the_sweep_commands_write_their_files_and_refuse_bad_input() {
     let dir = Scratch::new("files");
