@@ -15,7 +15,9 @@ use kestrel_app::models::quadrotor;
 use kestrel_app::report::{self, Summary};
 use kestrel_app::sim::governor::GovernorSettings;
 use kestrel_app::sim::scenario::{self, OcpVariant, PlantKind, Scenario};
-use kestrel_app::sim::{ClosedLoopConfig, EstimatorKind, PhysicsSettings, SolverMode, build_scenario_plant, fly};
+use kestrel_app::sim::{
+    ClosedLoopConfig, Disturbance, EstimatorKind, PhysicsSettings, SolverMode, build_scenario_plant, fly,
+};
 use kestrel_app::sim::{faults, recorder};
 use kestrel_app::spec::BenchmarkSpec;
 use kestrel_app::sweep::{self, FlightSettings, MonteCarloHeader, MonteCarloPlan, MonteCarloSummary, Randomisation};
@@ -197,6 +199,16 @@ enum Command {
         /// Worker threads (default: the available cores).
         #[arg(long)]
         threads: Option<usize>,
+        /// Which OCP the controller solves: the constrained variant has the
+        /// exact rotor limits, so that the estimator is never told of thrust
+        /// the rotors cannot give.
+        #[arg(long, value_enum, default_value_t = OcpKind::Nominal)]
+        ocp: OcpKind,
+        /// The wind starts at this time (s) instead of at 0: on the physics
+        /// plant, after take-off (the line starts on the ground, where a
+        /// wind above the friction, 0.8 m g, drags the vehicle).
+        #[arg(long)]
+        wind_from: Option<f64>,
         #[command(flatten)]
         effects: PlantEffects,
         #[command(flatten)]
@@ -489,10 +501,20 @@ fn run(cli: Cli) -> Result<(), String> {
             };
             monte_carlo_sweep(&spec, &scenario, &ranges, request)
         }
-        Command::WindSweep { solver, plant, fractions, threads, effects, output } => {
+        Command::WindSweep { solver, plant, fractions, threads, ocp, wind_from, effects, output } => {
             let physics = effects.settings(plant.kind())?;
             let estimator_lag = effects.estimator_motor_time_constant.map(positive_time_constant).transpose()?;
-            let flight = WindSweepFlight { mode: solver.mode(), plant: plant.kind(), physics, estimator_lag };
+            if let Some(t) = wind_from.filter(|t| !(t.is_finite() && *t >= 0.0)) {
+                return Err(format!("--wind-from must be a time >= 0 s, got {t}"));
+            }
+            let flight = WindSweepFlight {
+                mode: solver.mode(),
+                plant: plant.kind(),
+                physics,
+                estimator_lag,
+                wind_from,
+                constrained: ocp == OcpKind::Constrained,
+            };
             wind_sweep_command(&spec, &flight, &fractions, threads, output)
         }
         Command::Bench { json, only, solvers, plants, out, no_plots, force, qp } => {
@@ -1103,6 +1125,10 @@ struct WindSweepFlight {
     physics: PhysicsSettings,
     /// The motor lag the estimator assumes (s).
     estimator_lag: Option<f64>,
+    /// When the wind starts (s; none: at 0).
+    wind_from: Option<f64>,
+    /// Fly the constrained OCP.
+    constrained: bool,
 }
 
 fn wind_sweep_command(
@@ -1121,12 +1147,17 @@ fn wind_sweep_command(
     }
     for w in &mut winds {
         w.settings.motor_time_constant = flight.estimator_lag;
+        if let (Some(start), Disturbance::Constant(force)) = (flight.wind_from, &w.disturbance) {
+            w.disturbance = Disturbance::From { force: *force, start };
+        }
     }
     let (mode, plant) = (flight.mode, flight.plant);
-    let label = format!("{mode} {}", plant.name());
-    let dir = output.prepare(&format!("wind-sweep-{mode}-{}", plant.name()))?;
+    let ocp = if flight.constrained { "-constrained" } else { "" };
+    let label = format!("{mode} {}{}", plant.name(), if flight.constrained { " constrained OCP" } else { "" });
+    let dir = output.prepare(&format!("wind-sweep{ocp}-{mode}-{}", plant.name()))?;
     let bar = sweep_bar(2 * winds.len(), format!("wind sweep {label}"))?;
-    let points = sweep::wind_sweep(spec, &winds, mode, plant, &flight.physics, threads, || bar.inc(1));
+    let points =
+        sweep::wind_sweep(spec, &winds, mode, plant, &flight.physics, flight.constrained, threads, || bar.inc(1));
     bar.finish_and_clear();
     let table = sweep::wind_table(&points);
     println!("Constant wind along x on the line, {label}; lost = error above the loss threshold or flipped\n\n{table}");

@@ -370,6 +370,21 @@ fn gust_profile() {
     assert!((d.max_magnitude() - 5f64.sqrt()).abs() < 1e-15);
 }
 
+/// A constant wind with `start` is zero before it and the force from it on,
+/// from a scenario file too; a negative start is an error naming the key.
+#[test]
+fn wind_from_a_start_time() {
+    let d = Disturbance::From { force: Vector3::new(0.3, 0.0, 0.0), start: 1.0 };
+    assert_eq!(d.force(0.999), Vector3::zeros());
+    assert_eq!(d.force(1.0), Vector3::new(0.3, 0.0, 0.0));
+    assert_eq!(d.max_magnitude(), 0.3);
+    let text = "trajectory = \"line\"\n[disturbance]\nkind = \"constant\"\nforce = [0.3, 0.0, 0.0]\nstart = 1.0\n";
+    let file = ScenarioFile::parse(text, "t.toml", None).unwrap();
+    assert_eq!(file.scenarios[0].disturbance, d);
+    let bad = ScenarioFile::parse(&text.replace("start = 1.0", "start = -1.0"), "t.toml", None).unwrap_err();
+    assert!(bad.to_string().contains("disturbance.start"), "{bad}");
+}
+
 /// The summary JSON has the documented fields; the CSV and the PNGs are written.
 #[test]
 fn report_json_csv_and_plots() {

@@ -55,7 +55,8 @@ fn the_wind_sweep_shows_the_estimator_removing_the_offset() {
     let fractions = [0.05, 0.1, 0.2, 0.3, 0.5, 1.0, 1.5, 1.9];
     let winds: Vec<Scenario> =
         fractions.iter().flat_map(|&f| Scenario::builtin(&spec, "wind", Some(f)).unwrap()).collect();
-    let points = sweep::wind_sweep(&spec, &winds, SolverMode::Rti, PlantKind::Rk4, &Default::default(), 2, || {});
+    let points =
+        sweep::wind_sweep(&spec, &winds, SolverMode::Rti, PlantKind::Rk4, &Default::default(), false, 2, || {});
     println!("{}", sweep::wind_table(&points));
     for p in &points {
         let (nominal, ekf) = (p.nominal.as_ref().unwrap(), p.estimated.as_ref().unwrap());
@@ -80,7 +81,8 @@ fn sqp_with_the_estimator_flies_the_strongest_winds() {
     let spec = BenchmarkSpec::builtin();
     let winds: Vec<Scenario> =
         [1.5, 1.7, 1.9].iter().flat_map(|&f| Scenario::builtin(&spec, "wind", Some(f)).unwrap()).collect();
-    let points = sweep::wind_sweep(&spec, &winds, SolverMode::Sqp, PlantKind::Rk4, &Default::default(), 2, || {});
+    let points =
+        sweep::wind_sweep(&spec, &winds, SolverMode::Sqp, PlantKind::Rk4, &Default::default(), false, 2, || {});
     println!("{}", sweep::wind_table(&points));
     for p in &points {
         let (nominal, ekf) = (p.nominal.as_ref().unwrap(), p.estimated.as_ref().unwrap());
@@ -88,6 +90,39 @@ fn sqp_with_the_estimator_flies_the_strongest_winds() {
         assert!(ekf.final_error_m <= 5e-3, "{} m g: final error {} m", p.fraction, ekf.final_error_m);
         assert_eq!(nominal.lost, p.fraction >= 1.7, "{} m g without the estimator: {nominal:?}", p.fraction);
     }
+}
+
+/// The physics plant (rotors clipped to [0, F_max], ground start) under a
+/// constant wind: with the constrained OCP, whose rotor limits are exact,
+/// the estimator takes the offset away (final error within 5 mm, the
+/// transient at 0.3 m g within 3 cm, 1 m g not lost); with the nominal OCP,
+/// whose input box is looser than the rotors, the filter reads the clipped
+/// thrust as a disturbance and 1 m g is lost.
+#[test]
+fn the_physics_plant_needs_exact_rotor_limits_for_the_estimator() {
+    let spec = BenchmarkSpec::builtin();
+    let winds: Vec<Scenario> =
+        [0.3, 1.0].iter().flat_map(|&f| Scenario::builtin(&spec, "wind", Some(f)).unwrap()).collect();
+    let exact =
+        sweep::wind_sweep(&spec, &winds, SolverMode::Rti, PlantKind::Physics, &Default::default(), true, 2, || {});
+    println!("{}", sweep::wind_table(&exact));
+    for p in &exact {
+        let ekf = p.estimated.as_ref().unwrap();
+        assert!(!ekf.lost && !ekf.flipped, "{} m g with the estimator: {ekf:?}", p.fraction);
+        assert!(ekf.final_error_m <= 5e-3, "{} m g: final error {} m", p.fraction, ekf.final_error_m);
+    }
+    assert!(exact[0].estimated.as_ref().unwrap().max_error_m <= 0.03);
+    let loose = sweep::wind_sweep(
+        &spec,
+        &winds[1..],
+        SolverMode::Rti,
+        PlantKind::Physics,
+        &Default::default(),
+        false,
+        2,
+        || {},
+    );
+    assert!(loose[0].estimated.as_ref().unwrap().lost, "nominal OCP, estimator, 1 m g: {:?}", loose[0].estimated);
 }
 
 #[test]

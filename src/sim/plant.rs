@@ -37,6 +37,14 @@ pub enum Disturbance {
         /// Length of the gust (s, > 0).
         duration: f64,
     },
+    /// No force before `start`, then `force` for the rest of the run (a
+    /// wind that rises after take-off).
+    From {
+        /// Force from `start` on (N).
+        force: Vector3<f64>,
+        /// When it starts (s).
+        start: f64,
+    },
 }
 
 impl Disturbance {
@@ -54,6 +62,13 @@ impl Disturbance {
                     *base
                 }
             }
+            Self::From { force, start } => {
+                if t >= *start {
+                    *force
+                } else {
+                    Vector3::zeros()
+                }
+            }
         }
     }
 
@@ -64,6 +79,7 @@ impl Disturbance {
             Self::None => 0.0,
             Self::Constant(f) => f.norm(),
             Self::Gust { base, peak, .. } => base.norm().max((base + peak).norm()),
+            Self::From { force, .. } => force.norm(),
         }
     }
 }

@@ -587,7 +587,12 @@ fn parse_disturbance(d: &RawDisturbance, spec: &BenchmarkSpec, origin: &str) -> 
             if d.force.is_none() && d.fraction.is_none() {
                 return Err(invalid("force", "kind = \"constant\" needs `force` (N) or `fraction` (m g)".into()));
             }
-            Ok(Disturbance::Constant(force(d.force, d.fraction, "force", "fraction")?))
+            let f = force(d.force, d.fraction, "force", "fraction")?;
+            match d.start {
+                None => Ok(Disturbance::Constant(f)),
+                Some(start) if start.is_finite() && start >= 0.0 => Ok(Disturbance::From { force: f, start }),
+                Some(start) => Err(invalid("start", format!("must be >= 0, got {start}"))),
+            }
         }
         "gust" => {
             let base = force(d.force, d.fraction, "force", "fraction")?;

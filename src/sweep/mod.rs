@@ -29,6 +29,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 
+use crate::benchmark::ConstrainedOcpConfig;
 use crate::models::quadrotor;
 use crate::report::{Summary, percentile};
 use crate::sim::closed_loop::{ClosedLoopConfig, SolverMode, fly};
@@ -154,13 +155,16 @@ pub struct FlightSettings {
     /// The physics plant's effects (motor lag, sensor noise; its noise seed
     /// is a draw's when there is one).
     pub physics: PhysicsSettings,
+    /// Fly the constrained OCP (exact rotor limits) instead of the nominal
+    /// one.
+    pub constrained: bool,
 }
 
 impl FlightSettings {
     /// `mode` on `plant` with `estimator` and an ideal physics plant.
     #[must_use]
     pub fn new(mode: SolverMode, plant: PlantKind, estimator: EstimatorKind) -> Self {
-        Self { mode, plant, estimator, physics: PhysicsSettings::default() }
+        Self { mode, plant, estimator, physics: PhysicsSettings::default(), constrained: false }
     }
 }
 
@@ -176,8 +180,16 @@ pub fn fly_one(
     flight: &FlightSettings,
     draw: Option<&Draw>,
 ) -> Result<Summary, String> {
-    let config = ClosedLoopConfig { estimator: flight.estimator, ..ClosedLoopConfig::from_spec(spec, flight.mode) };
-    let ocp = config.ocp.build().map_err(|e| e.to_string())?;
+    let mut config = ClosedLoopConfig { estimator: flight.estimator, ..ClosedLoopConfig::from_spec(spec, flight.mode) };
+    if flight.constrained {
+        let constrained = ConstrainedOcpConfig::from_spec(spec).map_err(|e| e.to_string())?;
+        config.constrained = Some(ConstrainedOcpConfig { base: config.ocp.clone(), ..constrained });
+    }
+    let ocp = match &config.constrained {
+        None => config.ocp.build(),
+        Some(constrained) => constrained.build(),
+    }
+    .map_err(|e| e.to_string())?;
     let solver = quadrotor::Solver::with_riccati_settings(ocp, config.sqp_settings(), RiccatiSettings::realtime())
         .map_err(|e| e.to_string())?;
     let mut scenario = scenario.clone();
@@ -535,6 +547,7 @@ pub fn wind_sweep(
     mode: SolverMode,
     plant: PlantKind,
     physics: &PhysicsSettings,
+    constrained: bool,
     threads: usize,
     done: impl Fn() + Sync,
 ) -> Vec<WindPoint> {
@@ -543,8 +556,11 @@ pub fn wind_sweep(
         winds.len() * 2,
         threads,
         |j| {
-            let flight =
-                FlightSettings { physics: physics.clone(), ..FlightSettings::new(mode, plant, estimators[j % 2]) };
+            let flight = FlightSettings {
+                physics: physics.clone(),
+                constrained,
+                ..FlightSettings::new(mode, plant, estimators[j % 2])
+            };
             fly_one(spec, &winds[j / 2], &flight, None)
         },
         done,
