@@ -1131,6 +1131,17 @@ struct WindSweepFlight {
     constrained: bool,
 }
 
+impl WindSweepFlight {
+    /// The sweep's flight settings (the estimator is set per run).
+    fn settings(&self) -> FlightSettings {
+        FlightSettings {
+            physics: self.physics.clone(),
+            constrained: self.constrained,
+            ..FlightSettings::new(self.mode, self.plant, EstimatorKind::None)
+        }
+    }
+}
+
 fn wind_sweep_command(
     spec: &BenchmarkSpec,
     flight: &WindSweepFlight,
@@ -1156,8 +1167,7 @@ fn wind_sweep_command(
     let label = format!("{mode} {}{}", plant.name(), if flight.constrained { " constrained OCP" } else { "" });
     let dir = output.prepare(&format!("wind-sweep{ocp}-{mode}-{}", plant.name()))?;
     let bar = sweep_bar(2 * winds.len(), format!("wind sweep {label}"))?;
-    let points =
-        sweep::wind_sweep(spec, &winds, mode, plant, &flight.physics, flight.constrained, threads, || bar.inc(1));
+    let points = sweep::wind_sweep(spec, &winds, &flight.settings(), threads, || bar.inc(1));
     bar.finish_and_clear();
     let table = sweep::wind_table(&points);
     println!("Constant wind along x on the line, {label}; lost = error above the loss threshold or flipped\n\n{table}");

@@ -55,8 +55,13 @@ fn the_wind_sweep_shows_the_estimator_removing_the_offset() {
     let fractions = [0.05, 0.1, 0.2, 0.3, 0.5, 1.0, 1.5, 1.9];
     let winds: Vec<Scenario> =
         fractions.iter().flat_map(|&f| Scenario::builtin(&spec, "wind", Some(f)).unwrap()).collect();
-    let points =
-        sweep::wind_sweep(&spec, &winds, SolverMode::Rti, PlantKind::Rk4, &Default::default(), false, 2, || {});
+    let points = sweep::wind_sweep(
+        &spec,
+        &winds,
+        &FlightSettings::new(SolverMode::Rti, PlantKind::Rk4, EstimatorKind::Ekf),
+        2,
+        || {},
+    );
     println!("{}", sweep::wind_table(&points));
     for p in &points {
         let (nominal, ekf) = (p.nominal.as_ref().unwrap(), p.estimated.as_ref().unwrap());
@@ -81,8 +86,13 @@ fn sqp_with_the_estimator_flies_the_strongest_winds() {
     let spec = BenchmarkSpec::builtin();
     let winds: Vec<Scenario> =
         [1.5, 1.7, 1.9].iter().flat_map(|&f| Scenario::builtin(&spec, "wind", Some(f)).unwrap()).collect();
-    let points =
-        sweep::wind_sweep(&spec, &winds, SolverMode::Sqp, PlantKind::Rk4, &Default::default(), false, 2, || {});
+    let points = sweep::wind_sweep(
+        &spec,
+        &winds,
+        &FlightSettings::new(SolverMode::Sqp, PlantKind::Rk4, EstimatorKind::Ekf),
+        2,
+        || {},
+    );
     println!("{}", sweep::wind_table(&points));
     for p in &points {
         let (nominal, ekf) = (p.nominal.as_ref().unwrap(), p.estimated.as_ref().unwrap());
@@ -103,8 +113,11 @@ fn the_physics_plant_needs_exact_rotor_limits_for_the_estimator() {
     let spec = BenchmarkSpec::builtin();
     let winds: Vec<Scenario> =
         [0.3, 1.0].iter().flat_map(|&f| Scenario::builtin(&spec, "wind", Some(f)).unwrap()).collect();
-    let exact =
-        sweep::wind_sweep(&spec, &winds, SolverMode::Rti, PlantKind::Physics, &Default::default(), true, 2, || {});
+    let exact_limits = FlightSettings {
+        constrained: true,
+        ..FlightSettings::new(SolverMode::Rti, PlantKind::Physics, EstimatorKind::Ekf)
+    };
+    let exact = sweep::wind_sweep(&spec, &winds, &exact_limits, 2, || {});
     println!("{}", sweep::wind_table(&exact));
     for p in &exact {
         let ekf = p.estimated.as_ref().unwrap();
@@ -112,16 +125,8 @@ fn the_physics_plant_needs_exact_rotor_limits_for_the_estimator() {
         assert!(ekf.final_error_m <= 5e-3, "{} m g: final error {} m", p.fraction, ekf.final_error_m);
     }
     assert!(exact[0].estimated.as_ref().unwrap().max_error_m <= 0.03);
-    let loose = sweep::wind_sweep(
-        &spec,
-        &winds[1..],
-        SolverMode::Rti,
-        PlantKind::Physics,
-        &Default::default(),
-        false,
-        2,
-        || {},
-    );
+    let loose =
+        sweep::wind_sweep(&spec, &winds[1..], &FlightSettings { constrained: false, ..exact_limits.clone() }, 2, || {});
     assert!(loose[0].estimated.as_ref().unwrap().lost, "nominal OCP, estimator, 1 m g: {:?}", loose[0].estimated);
 }
 

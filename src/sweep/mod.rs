@@ -539,28 +539,23 @@ pub struct WindPoint {
 }
 
 /// Flies the wind scenarios `winds` (one per fraction, as
-/// [`Scenario::builtin`] makes them) with and without the estimator.
+/// [`Scenario::builtin`] makes them) as `flight` says, each with and
+/// without the estimator (`flight.estimator` is not used).
 #[must_use]
 pub fn wind_sweep(
     spec: &BenchmarkSpec,
     winds: &[Scenario],
-    mode: SolverMode,
-    plant: PlantKind,
-    physics: &PhysicsSettings,
-    constrained: bool,
+    flight: &FlightSettings,
     threads: usize,
     done: impl Fn() + Sync,
 ) -> Vec<WindPoint> {
+    let mode = flight.mode;
     let estimators = [EstimatorKind::None, EstimatorKind::Ekf];
     let mut flown = parallel_map(
         winds.len() * 2,
         threads,
         |j| {
-            let flight = FlightSettings {
-                physics: physics.clone(),
-                constrained,
-                ..FlightSettings::new(mode, plant, estimators[j % 2])
-            };
+            let flight = FlightSettings { estimator: estimators[j % 2], ..flight.clone() };
             fly_one(spec, &winds[j / 2], &flight, None)
         },
         done,
