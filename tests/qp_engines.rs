@@ -314,6 +314,7 @@ fn hot_started_riccati_matches_clarabel_for_a_new_x0() {
     let mut worst = 0.0f64;
     // Per number of general rows: (small changes, solved without factorising).
     let mut hot = [(0usize, 0usize); 3];
+    let mut worst_roll_out_kkt = 0.0f64;
     for case in 0..180 {
         let ng = case % 3;
         let mut qp = random_qp(&mut rng, 5 + case % 20, (case / 3) % 2 == 0, ng);
@@ -332,8 +333,14 @@ fn hot_started_riccati_matches_clarabel_for_a_new_x0() {
                 assert!(all_finite(&a), "case {case}: non-finite hot-started solution");
                 let diff = max_diff(&a, &b);
                 assert!(diff <= 1e-6, "case {case}: hot-started Riccati differs by {diff:e}");
-                assert!(kkt_residual(&qp, &a) <= 1e-6, "case {case}: KKT");
+                let kkt = kkt_residual(&qp, &a);
+                assert!(kkt <= 1e-6, "case {case}: KKT");
                 worst = worst.max(diff);
+                if stats.factorizations == 0 {
+                    // Accepted from the roll-out alone: its residuals must be
+                    // as small as those of a converged solve.
+                    worst_roll_out_kkt = worst_roll_out_kkt.max(kkt);
+                }
                 if change <= 1e-6 {
                     hot[ng].0 += 1;
                     hot[ng].1 += usize::from(stats.factorizations == 0);
@@ -346,8 +353,9 @@ fn hot_started_riccati_matches_clarabel_for_a_new_x0() {
         riccati.solve(&qp, &mut a).unwrap();
     }
     println!(
-        "hot starts: worst |Riccati - Clarabel| {worst:.2e}; small changes without factorisation (solved / tried) by general rows 0, 1, 2: {hot:?}"
+        "hot starts: worst |Riccati - Clarabel| {worst:.2e}; small changes without factorisation (solved / tried) by general rows 0, 1, 2: {hot:?}; worst KKT residual without factorisation {worst_roll_out_kkt:.2e}"
     );
+    assert!(worst_roll_out_kkt <= 1e-9, "a hot start without factorisation left KKT residual {worst_roll_out_kkt:e}");
     let (tried, solved) = hot.iter().fold((0, 0), |(t, s), h| (t + h.0, s + h.1));
     assert!(hot.iter().all(|h| h.0 >= 10 && h.1 * 2 >= h.0), "{hot:?}");
     assert!(solved * 3 >= tried * 2, "only {solved} of {tried} hot starts needed no factorisation");

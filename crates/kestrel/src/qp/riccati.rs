@@ -375,6 +375,7 @@ fn amax_nan(values: &[f64]) -> f64 {
 }
 
 /// Residual norms of an iterate.
+#[derive(Debug, Clone, Copy)]
 struct Residuals {
     primal: f64,
     stat: f64,
@@ -452,6 +453,13 @@ pub struct RiccatiQp<const NX: usize, const NU: usize> {
     /// Whether `factors` and the row weights hold a factorisation of the
     /// current QP (kept after a solve for the hot start).
     factorized: bool,
+    /// The largest barrier weight of the last factorisation, or infinity if
+    /// it had to be regularised: how far the hot start may trust the
+    /// exactness of its response (see [`Self::hot_step`]).
+    factor_weight: f64,
+    /// The residuals of the solution last accepted, which a hot start's
+    /// response keeps up to round-off.
+    accepted: Option<Residuals>,
     /// Factorisations in the current solve.
     factorizations: usize,
     /// Whether the primal iterate is all zeros (a warm start's first
@@ -687,6 +695,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             warm: false,
             hot: false,
             factorized: false,
+            factor_weight: f64::INFINITY,
+            accepted: None,
             factorizations: 0,
             primal_zero: false,
             kernel: RiccatiKernel::detect(),
@@ -952,12 +962,15 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         let n = self.dims.n;
         self.factorized = false;
         self.factorizations += 1;
+        let mut largest_weight = 0.0f64;
         for rows in &mut self.rows {
             for r in 0..rows.len() {
                 // A slack that reached zero would give an infinite weight; a
                 // huge finite one fixes the row just as well.
                 rows.weight_l[r] = if rows.has_lb[r] { (rows.lam_l[r] / rows.t_l[r]).min(MAX_WEIGHT) } else { 0.0 };
                 rows.weight_u[r] = if rows.has_ub[r] { (rows.lam_u[r] / rows.t_u[r]).min(MAX_WEIGHT) } else { 0.0 };
+                // A soft row's Hessian weight is at most its barrier weight.
+                largest_weight = max_nan(largest_weight, max_nan(rows.weight_l[r], rows.weight_u[r]));
             }
             if rows.any_soft() {
                 rows.hess_l.copy_from_slice(&rows.weight_l);
@@ -1031,6 +1044,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 if !factored {
                     return Err(QpError::NotConvex { stage: k });
                 }
+                largest_weight = f64::INFINITY;
             }
             // V = L^-1 Rux; P = Q̃ + A'PA − V'V; K = −L^-T V.
             f.K.copy_from(&f.Rux);
@@ -1047,6 +1061,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             f.K.neg_mut();
         }
         self.factorized = true;
+        self.factor_weight = largest_weight;
         Ok(())
     }
 
@@ -1546,15 +1561,6 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         Residuals { primal, stat, mu, stat_scale }
     }
 
-    /// Whether the iterate solves the QP to the tolerances, strictly inside
-    /// the cone (a residual test alone passes a point with a zero or
-    /// negative slack or multiplier).
-    #[inline(always)]
-    fn converged<const FMA: bool>(&mut self, qp: &OcpQp<NX, NU>) -> bool {
-        let residuals = self.residuals::<FMA>(qp);
-        self.accepts(&residuals, 1.0)
-    }
-
     /// The one acceptance test: residuals within `slack` times the
     /// tolerances, and every bounded slack and multiplier strictly positive.
     #[inline(always)]
@@ -1597,6 +1603,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         solution: &mut OcpQpSolution<NX, NU>,
     ) -> Result<QpStats, QpError> {
         let s = self.settings.clone();
+        self.accepted = None;
         for iteration in 0..=s.max_iter {
             let residuals = self.residuals::<FMA>(qp);
             let Residuals { primal, stat, mu, .. } = residuals;
@@ -1606,6 +1613,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             if self.accepts(&residuals, 1.0) {
                 self.write_solution(qp, solution);
                 self.warm = true;
+                self.accepted = Some(residuals);
                 return Ok(QpStats { iterations: iteration, factorizations: self.factorizations, rebuilt: false });
             }
             if iteration == s.max_iter {
@@ -1738,9 +1746,17 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// stationarity of that system exactly. Slacks and multipliers that the
     /// response would push through zero keep a fraction `1 − τ` of their
     /// value instead (those of inactive rows sit next to zero after the last
-    /// step, and any push would block a common step length); the full
-    /// convergence test then decides. Returns `None` when it fails (the
-    /// iterate has moved).
+    /// step, and any push would block a common step length). Returns `None`
+    /// when the result does not pass the convergence test (the iterate has
+    /// moved).
+    ///
+    /// Because the response keeps the linear residuals (dynamics, rows,
+    /// stationarity) of the accepted solution, only the complementarity
+    /// and the interior need checking, unless one of these held back the
+    /// response, or round-off could break that exactness: a regularised
+    /// factorisation, or barrier weights so large that `ε w |Δ|` reaches a
+    /// hundredth of the stationarity tolerance (cancellation in `P`). Then
+    /// the full convergence test decides.
     #[inline(always)]
     fn hot_step<const FMA: bool>(
         &mut self,
@@ -1752,13 +1768,30 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         }
         let n = self.dims.n;
         let keep = 1.0 - self.settings.step_fraction;
+        // `value + delta`, or the fraction `keep` of `value` if that is more.
+        let mut held = false;
+        let mut damp = |value: f64, delta: f64| {
+            let moved = value + delta;
+            let floor = keep * value;
+            if moved >= floor {
+                moved
+            } else {
+                held = true;
+                floor
+            }
+        };
         let mut ddx = qp.x0 - self.x[0];
+        let mut response = 0.0f64;
         for k in 0..=n {
             let ddu = (k < n).then(|| {
                 let mut ddu = SVector::<f64, NU>::zeros();
                 gemv_acc::<FMA, _, _>(&mut ddu, &self.factors[k].K, &ddx);
                 ddu
             });
+            response = max_nan(response, amax_nan(ddx.as_slice()));
+            if let Some(ddu) = &ddu {
+                response = max_nan(response, amax_nan(ddu.as_slice()));
+            }
             let rows = &mut self.rows[k];
             for r in 0..rows.len() {
                 let dv = Self::row_value(rows, r, &ddx, ddu.as_ref());
@@ -1766,23 +1799,23 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 let (mut ds_l, mut ds_u) = (0.0, 0.0);
                 if rows.has_soft && rows.soft_l[r] {
                     ds_l = -rows.weight_l[r] * dv / rows.den_l[r];
-                    rows.nu_l[r] = (rows.nu_l[r] - rows.ws_l[r] * ds_l).max(keep * rows.nu_l[r]);
-                    rows.s_l[r] = (rows.s_l[r] + ds_l).max(keep * rows.s_l[r]);
+                    rows.nu_l[r] = damp(rows.nu_l[r], -rows.ws_l[r] * ds_l);
+                    rows.s_l[r] = damp(rows.s_l[r], ds_l);
                 }
                 if rows.has_soft && rows.soft_u[r] {
                     ds_u = rows.weight_u[r] * dv / rows.den_u[r];
-                    rows.nu_u[r] = (rows.nu_u[r] - rows.ws_u[r] * ds_u).max(keep * rows.nu_u[r]);
-                    rows.s_u[r] = (rows.s_u[r] + ds_u).max(keep * rows.s_u[r]);
+                    rows.nu_u[r] = damp(rows.nu_u[r], -rows.ws_u[r] * ds_u);
+                    rows.s_u[r] = damp(rows.s_u[r], ds_u);
                 }
                 if rows.has_lb[r] {
                     let dt = dv + ds_l;
-                    rows.t_l[r] = (rows.t_l[r] + dt).max(keep * rows.t_l[r]);
-                    rows.lam_l[r] = (rows.lam_l[r] - rows.weight_l[r] * dt).max(keep * rows.lam_l[r]);
+                    rows.t_l[r] = damp(rows.t_l[r], dt);
+                    rows.lam_l[r] = damp(rows.lam_l[r], -rows.weight_l[r] * dt);
                 }
                 if rows.has_ub[r] {
                     let dt = -dv + ds_u;
-                    rows.t_u[r] = (rows.t_u[r] + dt).max(keep * rows.t_u[r]);
-                    rows.lam_u[r] = (rows.lam_u[r] - rows.weight_u[r] * dt).max(keep * rows.lam_u[r]);
+                    rows.t_u[r] = damp(rows.t_u[r], dt);
+                    rows.lam_u[r] = damp(rows.lam_u[r], -rows.weight_u[r] * dt);
                 }
             }
             self.x[k] += ddx;
@@ -1796,12 +1829,24 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             }
         }
         self.primal_zero = false;
-        if self.converged::<FMA>(qp) {
-            self.write_solution(qp, solution);
-            self.warm = true;
-            return Some(QpStats { iterations: 1, factorizations: 0, rebuilt: false });
-        }
-        None
+        let exact = !held
+            && response.is_finite()
+            && f64::EPSILON * self.factor_weight * (1.0 + response) <= 1e-2 * self.settings.tol_stat;
+        let accepted = match self.accepted {
+            Some(last) if exact => {
+                let residuals = Residuals { mu: self.mean_complementarity(), ..last };
+                self.accepts(&residuals, 1.0).then_some(residuals)
+            }
+            _ => {
+                let residuals = self.residuals::<FMA>(qp);
+                self.accepts(&residuals, 1.0).then_some(residuals)
+            }
+        };
+        self.accepted = accepted;
+        accepted?;
+        self.write_solution(qp, solution);
+        self.warm = true;
+        Some(QpStats { iterations: 1, factorizations: 0, rebuilt: false })
     }
 
     /// [`QpSolver::solve`] compiled for AVX2 and FMA: the whole solve is
