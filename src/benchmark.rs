@@ -317,6 +317,21 @@ pub struct PlanActivity {
     pub floor: bool,
 }
 
+/// A tilt limit that is not an angle strictly between 0 and 180 degrees.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+#[error("the tilt limit must be an angle in (0, 180) degrees, got {0}")]
+pub struct TiltLimitError(pub f64);
+
+impl TiltLimitError {
+    /// `tilt_max_deg` if it is an angle in (0, 180) degrees (NaN is not).
+    ///
+    /// # Errors
+    /// [`TiltLimitError`] otherwise.
+    pub fn check(tilt_max_deg: f64) -> Result<f64, Self> {
+        if tilt_max_deg > 0.0 && tilt_max_deg < 180.0 { Ok(tilt_max_deg) } else { Err(Self(tilt_max_deg)) }
+    }
+}
+
 /// The constrained variant of the benchmark OCP: the nominal problem with
 /// the exact rotor limits `0 <= (M^-1 u)_i <= F_max` as hard linear rows
 /// instead of the rotor box, a soft tilt limit (the model's `tilt` row) and
@@ -378,6 +393,18 @@ impl ConstrainedOcpConfig {
             z_min,
             floor_penalty: lower(&parsed.floor),
         })
+    }
+
+    /// This variant with the tilt limit at `tilt_max_deg` instead of
+    /// `constrained.toml`'s (the penalties stay): holding a horizontal
+    /// force `F` takes a steady tilt of `atan(F / m g)`, 60 degrees at
+    /// 1.73 m g, so a stronger wind needs a wider limit.
+    ///
+    /// # Errors
+    /// [`TiltLimitError`] unless `0 < tilt_max_deg < 180` (NaN included).
+    pub fn with_tilt_max_deg(self, tilt_max_deg: f64) -> Result<Self, TiltLimitError> {
+        let deg = TiltLimitError::check(tilt_max_deg)?;
+        Ok(Self { tilt_cos: deg.to_radians().cos(), ..self })
     }
 
     /// The constrained OCP as the model file declares it

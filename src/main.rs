@@ -138,6 +138,11 @@ enum Command {
         /// at every step; default: the scenario file's `estimator`, else none.
         #[arg(long, value_enum)]
         estimator: Option<EstimatorArg>,
+        /// The constrained OCP's tilt limit in degrees, for this flight
+        /// only (default: constrained.toml's 60). Holding a horizontal force
+        /// F takes a steady tilt of atan(F / m g): 60 degrees at 1.73 m g.
+        #[arg(long)]
+        tilt_max_deg: Option<f64>,
     },
     /// Monte Carlo: fly one scenario many times under randomised wind, mass
     /// and inertia error, initial offset (and with --sensor-noise, noise on
@@ -209,6 +214,11 @@ enum Command {
         /// wind above the friction, 0.8 m g, drags the vehicle).
         #[arg(long)]
         wind_from: Option<f64>,
+        /// The constrained OCP's tilt limit in degrees, for this flight
+        /// only (default: constrained.toml's 60). Holding a horizontal force
+        /// F takes a steady tilt of atan(F / m g): 60 degrees at 1.73 m g.
+        #[arg(long)]
+        tilt_max_deg: Option<f64>,
         #[command(flatten)]
         effects: PlantEffects,
         #[command(flatten)]
@@ -395,6 +405,7 @@ fn run(cli: Cli) -> Result<(), String> {
             hessian,
             governor,
             estimator,
+            tilt_max_deg,
         } => {
             let sqp_budget =
                 sqp_budget_ms.map(scenario::sqp_budget).transpose().map_err(|e| format!("--sqp-budget-ms {e}"))?;
@@ -411,6 +422,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 hessian,
                 governor: governor.map(|g| g == OnOff::On),
                 estimator: estimator.map(EstimatorArg::kind),
+                tilt_max_deg: tilt_max_deg.map(tilt_limit).transpose()?,
             };
             let (spec, scenarios, file_solver) =
                 scenario::resolve(&spec, &scenario, wind_fraction).map_err(|e| e.to_string())?;
@@ -434,6 +446,9 @@ fn run(cli: Cli) -> Result<(), String> {
                     ));
                 }
                 let ocp = options.ocp_of(&sc);
+                if options.tilt_max_deg.is_some() && ocp != OcpKind::Constrained {
+                    return Err(format!("{}: --tilt-max-deg needs the constrained OCP (--ocp constrained)", sc.name));
+                }
                 let dir = match &out {
                     Some(d) if several => d.join(run_dir_name(&sc, mode, ocp)),
                     Some(d) => d.clone(),
@@ -501,11 +516,15 @@ fn run(cli: Cli) -> Result<(), String> {
             };
             monte_carlo_sweep(&spec, &scenario, &ranges, request)
         }
-        Command::WindSweep { solver, plant, fractions, threads, ocp, wind_from, effects, output } => {
+        Command::WindSweep { solver, plant, fractions, threads, ocp, wind_from, tilt_max_deg, effects, output } => {
             let physics = effects.settings(plant.kind())?;
             let estimator_lag = effects.estimator_motor_time_constant.map(positive_time_constant).transpose()?;
             if let Some(t) = wind_from.filter(|t| !(t.is_finite() && *t >= 0.0)) {
                 return Err(format!("--wind-from must be a time >= 0 s, got {t}"));
+            }
+            let tilt_max_deg = tilt_max_deg.map(tilt_limit).transpose()?;
+            if tilt_max_deg.is_some() && ocp != OcpKind::Constrained {
+                return Err("--tilt-max-deg needs the constrained OCP (--ocp constrained)".into());
             }
             let flight = WindSweepFlight {
                 mode: solver.mode(),
@@ -514,6 +533,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 estimator_lag,
                 wind_from,
                 constrained: ocp == OcpKind::Constrained,
+                tilt_max_deg,
             };
             wind_sweep_command(&spec, &flight, &fractions, threads, output)
         }
@@ -635,6 +655,8 @@ struct RunOptions {
     governor: Option<bool>,
     /// The disturbance estimator (`None`: the scenario's, else none).
     estimator: Option<EstimatorKind>,
+    /// The constrained OCP's tilt limit (deg; `None`: constrained.toml's).
+    tilt_max_deg: Option<f64>,
 }
 
 impl RunOptions {
@@ -658,7 +680,8 @@ fn fly_and_write(
     options: &RunOptions,
     dir: Option<&Path>,
 ) -> Result<Summary, String> {
-    let RunOptions { qp, plots, announce, sqp_budget, max_iter, ocp: _, hessian, governor, estimator } = *options;
+    let RunOptions { qp, plots, announce, sqp_budget, max_iter, ocp: _, hessian, governor, estimator, tilt_max_deg } =
+        *options;
     // The command line wins over the scenario file, which wins over the defaults.
     let ocp_kind = options.ocp_of(sc);
     let hessian = hessian.or(sc.settings.hessian.map(HessianKind::of)).unwrap_or(HessianKind::Adaptive);
@@ -673,8 +696,12 @@ fn fly_and_write(
     };
     let mut config = config;
     if ocp_kind == OcpKind::Constrained {
-        config.constrained =
-            Some(ConstrainedOcpConfig { base: config.ocp.clone(), ..ConstrainedOcpConfig::from_spec(spec)? });
+        let mut constrained =
+            ConstrainedOcpConfig { base: config.ocp.clone(), ..ConstrainedOcpConfig::from_spec(spec)? };
+        if let Some(deg) = tilt_max_deg {
+            constrained = constrained.with_tilt_max_deg(deg).map_err(|e| e.to_string())?;
+        }
+        config.constrained = Some(constrained);
     }
     let ocp = match &config.constrained {
         None => config.ocp.build(),
@@ -848,6 +875,7 @@ fn bench(
             hessian: Some(HessianKind::Adaptive),
             governor: Some(false),
             estimator: None,
+            tilt_max_deg: None,
         };
         summaries.push(fly_and_write(spec, sc, *mode, &options, dir.as_deref())?);
     }
@@ -1118,6 +1146,11 @@ fn monte_carlo_sweep(
     Ok(())
 }
 
+/// `--tilt-max-deg D` checked: an angle in (0, 180) degrees.
+fn tilt_limit(deg: f64) -> Result<f64, String> {
+    kestrel_app::benchmark::TiltLimitError::check(deg).map_err(|e| format!("--tilt-max-deg: {e}"))
+}
+
 /// How `kestrel wind-sweep` flies each wind.
 struct WindSweepFlight {
     mode: SolverMode,
@@ -1129,6 +1162,8 @@ struct WindSweepFlight {
     wind_from: Option<f64>,
     /// Fly the constrained OCP.
     constrained: bool,
+    /// Its tilt limit (deg; none: constrained.toml's).
+    tilt_max_deg: Option<f64>,
 }
 
 impl WindSweepFlight {
@@ -1137,6 +1172,7 @@ impl WindSweepFlight {
         FlightSettings {
             physics: self.physics.clone(),
             constrained: self.constrained,
+            tilt_max_deg: self.tilt_max_deg,
             ..FlightSettings::new(self.mode, self.plant, EstimatorKind::None)
         }
     }

@@ -181,3 +181,42 @@ fn plant_effects_need_the_physics_plant() {
         assert!(stderr.contains("need --plant physics"), "{args:?}: {stderr}");
     }
 }
+
+/// `--tilt-max-deg` changes the constrained OCP's tilt row for that flight
+/// only; the built-in problem keeps constrained.toml's 60 degrees, and a
+/// limit that is not an angle in (0, 180) degrees is refused by name.
+#[test]
+fn the_tilt_limit_override_is_checked_and_leaves_the_benchmark_alone() {
+    use kestrel_app::benchmark::{ConstrainedOcpConfig, TiltLimitError};
+    let spec = BenchmarkSpec::builtin();
+    let benchmark = ConstrainedOcpConfig::from_spec(&spec).unwrap();
+    assert!((benchmark.tilt_cos - 60f64.to_radians().cos()).abs() < 1e-15);
+    let wide = benchmark.clone().with_tilt_max_deg(75.0).unwrap();
+    assert!((wide.tilt_cos - 75f64.to_radians().cos()).abs() < 1e-15);
+    assert_eq!(ConstrainedOcpConfig { tilt_cos: benchmark.tilt_cos, ..wide }, benchmark);
+    for bad in [f64::NAN, 0.0, -10.0, 180.0, 200.0, f64::INFINITY] {
+        let err = benchmark.clone().with_tilt_max_deg(bad).unwrap_err();
+        assert!(matches!(err, TiltLimitError(v) if v.to_bits() == bad.to_bits()), "{bad}: {err}");
+    }
+    // A flight with the override but the nominal OCP is refused, not flown
+    // with the limit silently ignored.
+    let line = Scenario::builtin(&spec, "line", None).unwrap().remove(0);
+    let flight = FlightSettings {
+        tilt_max_deg: Some(70.0),
+        ..FlightSettings::new(SolverMode::Rti, PlantKind::Rk4, EstimatorKind::None)
+    };
+    assert!(sweep::fly_one(&spec, &line, &flight, None).unwrap_err().contains("constrained"));
+
+    for (args, wanted) in [
+        (&["wind-sweep", "--ocp", "constrained", "--tilt-max-deg", "NaN", "--no-plots"][..], "(0, 180)"),
+        (&["wind-sweep", "--ocp", "constrained", "--tilt-max-deg", "0", "--no-plots"][..], "(0, 180)"),
+        (&["wind-sweep", "--ocp", "constrained", "--tilt-max-deg", "180", "--no-plots"][..], "(0, 180)"),
+        (&["wind-sweep", "--tilt-max-deg", "70", "--no-plots"][..], "--ocp constrained"),
+        (&["track", "line", "--tilt-max-deg", "70", "--no-plots"][..], "--ocp constrained"),
+        (&["track", "line", "--ocp", "constrained", "--tilt-max-deg=-5", "--no-plots"][..], "(0, 180)"),
+    ] {
+        let out = kestrel(args);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && stderr.contains(wanted), "{args:?}: {stderr}");
+    }
+}

@@ -158,13 +158,16 @@ pub struct FlightSettings {
     /// Fly the constrained OCP (exact rotor limits) instead of the nominal
     /// one.
     pub constrained: bool,
+    /// The constrained OCP's tilt limit (degrees) instead of
+    /// `constrained.toml`'s 60; only with `constrained`.
+    pub tilt_max_deg: Option<f64>,
 }
 
 impl FlightSettings {
     /// `mode` on `plant` with `estimator` and an ideal physics plant.
     #[must_use]
     pub fn new(mode: SolverMode, plant: PlantKind, estimator: EstimatorKind) -> Self {
-        Self { mode, plant, estimator, physics: PhysicsSettings::default(), constrained: false }
+        Self { mode, plant, estimator, physics: PhysicsSettings::default(), constrained: false, tilt_max_deg: None }
     }
 }
 
@@ -181,9 +184,16 @@ pub fn fly_one(
     draw: Option<&Draw>,
 ) -> Result<Summary, String> {
     let mut config = ClosedLoopConfig { estimator: flight.estimator, ..ClosedLoopConfig::from_spec(spec, flight.mode) };
+    if flight.tilt_max_deg.is_some() && !flight.constrained {
+        return Err("a tilt limit needs the constrained OCP".into());
+    }
     if flight.constrained {
-        let constrained = ConstrainedOcpConfig::from_spec(spec).map_err(|e| e.to_string())?;
-        config.constrained = Some(ConstrainedOcpConfig { base: config.ocp.clone(), ..constrained });
+        let mut constrained =
+            ConstrainedOcpConfig { base: config.ocp.clone(), ..ConstrainedOcpConfig::from_spec(spec)? };
+        if let Some(deg) = flight.tilt_max_deg {
+            constrained = constrained.with_tilt_max_deg(deg).map_err(|e| e.to_string())?;
+        }
+        config.constrained = Some(constrained);
     }
     let ocp = match &config.constrained {
         None => config.ocp.build(),
