@@ -220,3 +220,33 @@ fn the_tilt_limit_override_is_checked_and_leaves_the_benchmark_alone() {
         assert!(!out.status.success() && stderr.contains(wanted), "{args:?}: {stderr}");
     }
 }
+
+/// The wind rising to 1.6 and 1.7 m g after take-off (at 2 s), physics
+/// plant, constrained OCP, RTI with the estimator: the steady tilt
+/// atan(F / m g) is 58 and 59.5 degrees, and the transient that stops the
+/// drift needs more, so constrained.toml's 60-degree limit loses the
+/// vehicle at 1.6 m g where an 80-degree limit (`--tilt-max-deg 80`)
+/// holds it within the loss threshold at 1.7 m g and ends on the line.
+#[test]
+fn a_wider_tilt_limit_holds_a_strong_wind_after_take_off() {
+    use kestrel_app::sim::plant::Disturbance;
+    let spec = BenchmarkSpec::builtin();
+    let after_take_off = |fraction: f64| {
+        let mut wind = Scenario::builtin(&spec, "wind", Some(fraction)).unwrap().remove(0);
+        let Disturbance::Constant(force) = wind.disturbance else { panic!("{:?}", wind.disturbance) };
+        wind.disturbance = Disturbance::From { force, start: 2.0 };
+        wind
+    };
+    let flight = |tilt_max_deg: Option<f64>| FlightSettings {
+        constrained: true,
+        tilt_max_deg,
+        ..FlightSettings::new(SolverMode::Rti, PlantKind::Physics, EstimatorKind::Ekf)
+    };
+    let wide = sweep::fly_one(&spec, &after_take_off(1.7), &flight(Some(80.0)), None).unwrap();
+    println!("1.7 m g, 80 deg: max {} m, final {} m", wide.max_error_m, wide.final_error_m);
+    assert!(!wide.lost && !wide.flipped, "{wide:?}");
+    assert!(wide.final_error_m <= 5e-3, "final error {} m", wide.final_error_m);
+    let benchmark = sweep::fly_one(&spec, &after_take_off(1.6), &flight(None), None).unwrap();
+    println!("1.6 m g, 60 deg: max {} m, final {} m", benchmark.max_error_m, benchmark.final_error_m);
+    assert!(benchmark.lost, "{benchmark:?}");
+}
