@@ -1200,7 +1200,8 @@ fn wind_sweep_command(
     }
     let (mode, plant) = (flight.mode, flight.plant);
     let ocp = if flight.constrained { "-constrained" } else { "" };
-    let label = format!("{mode} {}{}", plant.name(), if flight.constrained { " constrained OCP" } else { "" });
+    let tilt = flight.tilt_max_deg.map_or_else(String::new, |d| format!(", tilt limit {d} deg"));
+    let label = format!("{mode} {}{}{tilt}", plant.name(), if flight.constrained { " constrained OCP" } else { "" });
     let dir = output.prepare(&format!("wind-sweep{ocp}-{mode}-{}", plant.name()))?;
     let bar = sweep_bar(2 * winds.len(), format!("wind sweep {label}"))?;
     let points = sweep::wind_sweep(spec, &winds, &flight.settings(), threads, || bar.inc(1));
