@@ -1815,9 +1815,22 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     ) -> Result<QpStats, QpError> {
         // Fused multiply-adds (`solve_inline::<true>`) cut more
         // instructions, but their different rounding sent hard QPs of the
-        // test suite down a longer interior-point path (the iteration limit
-        // on the constrained lemniscate reference): until that is resolved
-        // this build rounds exactly as the baseline one.
+        // test suite to the iteration limit (the lemniscate reference, a
+        // cold random QP, a soft-row QP): until that is resolved this build
+        // rounds exactly as the baseline one. The cause is not the rounding
+        // but the accuracy floor of the Newton solve: on those QPs primal
+        // and stationarity residuals meet the tolerances while μ is still
+        // above `tol_comp` (1e-13 absolute); the next full step (σ ≈ 1e-10)
+        // puts the slacks of rows with multipliers of 1e2-1e3 at 1e-17-1e-24,
+        // the weights λ/t reach `MAX_WEIGHT`, R + B'PB needs regularising,
+        // and the stationarity residual jumps to 1e-7-1e-5 (tolerances
+        // 6e-9-1.5e-7), after which centring steps of 1e-6 length stall.
+        // The baseline rounding hits the same edge (the cold QP: a blow-up
+        // at iteration 19, converged at 35) and merely recovers in time. Flooring σμ at 0.1 `tol_comp`
+        // fixed the cold QP only: with λ ≈ 350, μ = 1e-14 still asks for
+        // t ≈ 3e-17, below the round-off of a row value of 0.15 (weights
+        // 1e19-1e20). A real fix needs a complementarity test relative to
+        // the multipliers (or the row values) rather than absolute.
         self.solve_inline::<false>(qp, solution)
     }
 
