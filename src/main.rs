@@ -9,7 +9,6 @@ use clap::{Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use kestrel::qp::riccati::RiccatiSettings;
 use kestrel::sqp::{HessianApproximation, SqpSettings, SqpStatus};
-use kestrel_app::benchmark::ConstrainedOcpConfig;
 use kestrel_app::instance::Instance;
 use kestrel_app::models::quadrotor;
 use kestrel_app::report::{self, Summary};
@@ -696,18 +695,9 @@ fn fly_and_write(
     };
     let mut config = config;
     if ocp_kind == OcpKind::Constrained {
-        let mut constrained =
-            ConstrainedOcpConfig { base: config.ocp.clone(), ..ConstrainedOcpConfig::from_spec(spec)? };
-        if let Some(deg) = tilt_max_deg {
-            constrained = constrained.with_tilt_max_deg(deg).map_err(|e| e.to_string())?;
-        }
-        config.constrained = Some(constrained);
+        config.use_constrained(spec, tilt_max_deg)?;
     }
-    let ocp = match &config.constrained {
-        None => config.ocp.build(),
-        Some(constrained) => constrained.build(),
-    }
-    .map_err(|e| e.to_string())?;
+    let ocp = config.build_ocp()?;
     let settings = SqpSettings { hessian: hessian.approximation(), ..config.sqp_settings() };
     let solver = match dir.filter(|_| sc.recorder.cap > 0) {
         None => qp.solver(ocp, settings, true)?,

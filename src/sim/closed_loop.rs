@@ -26,7 +26,8 @@ use std::time::Instant;
 use kestrel::nalgebra::{Matrix4, Vector3, Vector4};
 
 use crate::benchmark::{
-    QuadrotorOcpConfig, benchmark_references, normalise_attitude, reference_point, reference_signal,
+    ConstrainedOcpConfig, QuadrotorOcpConfig, benchmark_references, normalise_attitude, reference_point,
+    reference_signal,
 };
 use crate::models::quadrotor;
 use crate::sim::SimError;
@@ -125,6 +126,33 @@ pub const DEFAULT_MAX_STEPS: usize = 360_000;
 pub const MAX_PLANT_STEPS_PER_CONTROL: usize = 10_000;
 
 impl ClosedLoopConfig {
+    /// Flies the constrained OCP of `spec` around this config's OCP, with
+    /// `tilt_max_deg` as the tilt limit instead of the spec's when given.
+    ///
+    /// # Errors
+    /// The constrained spec's error, or the tilt limit's.
+    pub fn use_constrained(&mut self, spec: &BenchmarkSpec, tilt_max_deg: Option<f64>) -> Result<(), String> {
+        let mut constrained = ConstrainedOcpConfig { base: self.ocp.clone(), ..ConstrainedOcpConfig::from_spec(spec)? };
+        if let Some(deg) = tilt_max_deg {
+            constrained = constrained.with_tilt_max_deg(deg).map_err(|e| e.to_string())?;
+        }
+        self.constrained = Some(constrained);
+        Ok(())
+    }
+
+    /// The OCP this config flies: the constrained one when set, else the
+    /// nominal one.
+    ///
+    /// # Errors
+    /// The OCP's construction error, as text.
+    pub fn build_ocp(&self) -> Result<quadrotor::Ocp, String> {
+        match &self.constrained {
+            None => self.ocp.build(),
+            Some(constrained) => constrained.build(),
+        }
+        .map_err(|e| e.to_string())
+    }
+
     /// The benchmark's closed loop: the OCP, timing and SQP settings of
     /// `spec`, loss at 0.5 m (the anchor's), divergence at 20 m.
     #[must_use]

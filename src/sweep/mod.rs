@@ -29,7 +29,6 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use serde::Serialize;
 
-use crate::benchmark::ConstrainedOcpConfig;
 use crate::models::quadrotor;
 use crate::report::{Summary, percentile};
 use crate::sim::closed_loop::{ClosedLoopConfig, SolverMode, fly};
@@ -188,18 +187,9 @@ pub fn fly_one(
         return Err("a tilt limit needs the constrained OCP".into());
     }
     if flight.constrained {
-        let mut constrained =
-            ConstrainedOcpConfig { base: config.ocp.clone(), ..ConstrainedOcpConfig::from_spec(spec)? };
-        if let Some(deg) = flight.tilt_max_deg {
-            constrained = constrained.with_tilt_max_deg(deg).map_err(|e| e.to_string())?;
-        }
-        config.constrained = Some(constrained);
+        config.use_constrained(spec, flight.tilt_max_deg)?;
     }
-    let ocp = match &config.constrained {
-        None => config.ocp.build(),
-        Some(constrained) => constrained.build(),
-    }
-    .map_err(|e| e.to_string())?;
+    let ocp = config.build_ocp()?;
     let solver = quadrotor::Solver::with_riccati_settings(ocp, config.sqp_settings(), RiccatiSettings::realtime())
         .map_err(|e| e.to_string())?;
     let mut scenario = scenario.clone();
