@@ -1832,16 +1832,11 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         let exact = !held
             && response.is_finite()
             && f64::EPSILON * self.factor_weight * (1.0 + response) <= 1e-2 * self.settings.tol_stat;
-        let accepted = match self.accepted {
-            Some(last) if exact => {
-                let residuals = Residuals { mu: self.mean_complementarity(), ..last };
-                self.accepts(&residuals, 1.0).then_some(residuals)
-            }
-            _ => {
-                let residuals = self.residuals::<FMA>(qp);
-                self.accepts(&residuals, 1.0).then_some(residuals)
-            }
+        let residuals = match self.accepted {
+            Some(last) if exact => Residuals { mu: self.mean_complementarity(), ..last },
+            _ => self.residuals::<FMA>(qp),
         };
+        let accepted = self.accepts(&residuals, 1.0).then_some(residuals);
         self.accepted = accepted;
         accepted?;
         self.write_solution(qp, solution);
@@ -1871,11 +1866,13 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         // and the stationarity residual jumps to 1e-7-1e-5 (tolerances
         // 6e-9-1.5e-7), after which centring steps of 1e-6 length stall.
         // The baseline rounding hits the same edge (the cold QP: a blow-up
-        // at iteration 19, converged at 35) and merely recovers in time. Flooring σμ at 0.1 `tol_comp`
-        // fixed the cold QP only: with λ ≈ 350, μ = 1e-14 still asks for
-        // t ≈ 3e-17, below the round-off of a row value of 0.15 (weights
-        // 1e19-1e20). A real fix needs a complementarity test relative to
-        // the multipliers (or the row values) rather than absolute.
+        // at iteration 19, converged at 35) and merely recovers in time.
+        // Flooring σμ at 0.1 `tol_comp` fixed the cold QP only: with
+        // λ ≈ 350, μ = 1e-14 still asks for t ≈ 3e-17, below the round-off
+        // of a row value of 0.15 (weights 1e19-1e20). A complementarity test
+        // relative to the largest multiplier avoids the edge but left the
+        // constrained lemniscate reference's SQP unconverged (FMA on or
+        // off); a fix must keep the QPs the SQP relies on as tight.
         self.solve_inline::<false>(qp, solution)
     }
 
