@@ -363,6 +363,7 @@ pub(crate) fn all_finite(values: &[f64]) -> bool {
 /// Whether every value is finite and `Σ|v| <= limit` (so that each `|v|`
 /// is too): the sum runs in four lanes and vectorises like
 /// [`all_finite`], and NaN or an infinity makes it fail.
+#[inline(always)]
 pub(crate) fn within_magnitude(values: &[f64], limit: f64) -> bool {
     let mut lanes = [0.0f64; 4];
     let chunks = values.chunks_exact(4);

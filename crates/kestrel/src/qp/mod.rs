@@ -291,6 +291,7 @@ impl<const NX: usize, const NU: usize> OcpQp<NX, NU> {
     /// [`QpError::Numerical`] for non-finite data or a NaN bound,
     /// [`QpError::BadlyScaled`] beyond the limit, naming the block and stage;
     /// [`QpError::Setup`] for a negative penalty.
+    #[inline(always)]
     pub fn check_values(&self) -> Result<(), QpError> {
         let n = self.horizon();
         let data = |what: &str, k: usize, parts: &[&[f64]]| check_block(what, Some(k), parts);
@@ -416,21 +417,31 @@ impl<const NX: usize, const NU: usize> OcpQp<NX, NU> {
 /// [`MAX_MAGNITUDE`]: one vectorised pass, the exact culprit looked for only
 /// when it fails. Used by [`OcpQp::check_values`] and by the hot start's
 /// check of a new x0.
+/// Inlined, so that the pass compiles with the caller's vector width (the
+/// Riccati engine's AVX2 build); the message is built out of line.
+#[inline(always)]
 pub(crate) fn check_block(what: &str, stage: Option<usize>, parts: &[&[f64]]) -> Result<(), QpError> {
     if parts.iter().all(|p| within_magnitude(p, MAX_MAGNITUDE)) {
         return Ok(());
     }
+    Err(block_error(what, stage, parts))
+}
+
+/// What is wrong with a block that [`check_block`] refused.
+#[cold]
+#[inline(never)]
+fn block_error(what: &str, stage: Option<usize>, parts: &[&[f64]]) -> QpError {
     let at = stage.map(|k| format!(" at stage {k}")).unwrap_or_default();
     let magnitude = parts
         .iter()
         .map(|p| largest_magnitude(p))
         .fold(0.0f64, |a, m| if m.is_nan() || a.is_nan() { f64::NAN } else { a.max(m) });
     if magnitude.is_nan() {
-        Err(QpError::Numerical(format!("non-finite {what}{at}")))
+        QpError::Numerical(format!("non-finite {what}{at}"))
     } else {
         // Every entry may be in range while their sum is not: the block as
         // a whole is beyond what the arithmetic can carry.
-        Err(QpError::BadlyScaled { what: format!("{what}{at}"), magnitude, limit: MAX_MAGNITUDE })
+        QpError::BadlyScaled { what: format!("{what}{at}"), magnitude, limit: MAX_MAGNITUDE }
     }
 }
 

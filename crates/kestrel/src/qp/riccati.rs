@@ -521,12 +521,12 @@ impl Pattern {
 
     #[inline(always)]
     fn find<const K: usize, const N: usize>(&mut self, b: &SMatrix<f64, K, N>) {
-        let b = b.as_slice();
-        for j in 0..N {
+        for (j, column) in b.data.0.iter().enumerate() {
+            let idx = &mut self.idx[j * K..(j + 1) * K];
             let mut len = 0;
-            for k in 0..K {
-                if b[j * K + k] != 0.0 {
-                    self.idx[j * K + len] = k as u8;
+            for (k, &v) in column.iter().enumerate() {
+                if v != 0.0 {
+                    idx[len.min(K - 1)] = k as u8;
                     len += 1;
                 }
             }
@@ -551,22 +551,19 @@ fn gemm_pattern<const FMA: bool, const M: usize, const K: usize, const N: usize>
     pattern: &Pattern,
     accumulate: bool,
 ) {
-    let (c, a, b) = (c.as_mut_slice(), a.as_slice(), b.as_slice());
-    for j in 0..N {
-        let cj = &mut c[j * M..(j + 1) * M];
-        let mut acc = [0.0f64; M];
-        if accumulate {
-            acc.copy_from_slice(cj);
-        }
+    // Columns as arrays, and rows clamped below `K` (which they are), so
+    // that the inner loops carry no bounds checks.
+    let (c, a, b) = (&mut c.data.0, &a.data.0, &b.data.0);
+    for (j, (cj, bj)) in c.iter_mut().zip(b).enumerate() {
+        let mut acc = if accumulate { *cj } else { [0.0f64; M] };
         for &k in pattern.column(j) {
-            let k = usize::from(k);
-            let bkj = b[j * K + k];
-            let ak = &a[k * M..(k + 1) * M];
-            for (acc, a) in acc.iter_mut().zip(ak) {
+            let k = usize::from(k).min(K - 1);
+            let bkj = bj[k];
+            for (acc, a) in acc.iter_mut().zip(&a[k]) {
                 *acc = madd::<FMA>(*a, bkj, *acc);
             }
         }
-        cj.copy_from_slice(&acc);
+        *cj = acc;
     }
 }
 
@@ -602,6 +599,48 @@ fn gemv_tr_acc<const FMA: bool, const M: usize, const N: usize>(
             s = madd::<FMA>(*a, *x, s);
         }
         y[j] += s;
+    }
+}
+
+/// `out = m'`; inlined (nalgebra's `tr_copy_from` is a call per matrix).
+#[inline(always)]
+fn transpose_into<const R: usize, const C: usize>(out: &mut SMatrix<f64, C, R>, m: &SMatrix<f64, R, C>) {
+    for (j, column) in m.data.0.iter().enumerate() {
+        for (i, &value) in column.iter().enumerate() {
+            out.data.0[i][j] = value;
+        }
+    }
+}
+
+/// `p -= v' v` with the sums of nalgebra's `p.gemm_tr(-1.0, v, v, 1.0)`
+/// (for up to seven rows; four are summed pairwise, others in order), so
+/// the results are the same, but inlined, so that it compiles with the
+/// caller's vector width, and vectorised along the columns of `p`.
+#[inline(always)]
+fn subtract_gram<const R: usize, const C: usize>(p: &mut SMatrix<f64, C, C>, v: &SMatrix<f64, R, C>) {
+    // Rows of `v`, contiguous.
+    let mut rows = [[0.0f64; C]; R];
+    for (j, column) in v.data.0.iter().enumerate() {
+        for (row, &value) in rows.iter_mut().zip(column) {
+            row[j] = value;
+        }
+    }
+    for (column, scale) in p.data.0.iter_mut().zip(&v.data.0) {
+        let mut dot = [0.0f64; C];
+        if R == 4 {
+            for (i, d) in dot.iter_mut().enumerate() {
+                *d = (rows[0][i] * scale[0] + rows[2][i] * scale[2]) + (rows[1][i] * scale[1] + rows[3][i] * scale[3]);
+            }
+        } else {
+            for (row, &s) in rows.iter().zip(scale) {
+                for (d, &x) in dot.iter_mut().zip(row) {
+                    *d += x * s;
+                }
+            }
+        }
+        for (entry, d) in column.iter_mut().zip(dot) {
+            *entry -= d;
+        }
     }
 }
 
@@ -1010,8 +1049,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             let (a_nz, b_nz) = (&self.a_pattern[k], &self.b_pattern[k]);
             gemm_pattern::<FMA, _, _, _>(&mut self.pa, &next.P, &qp.A[k], a_nz, false);
             gemm_pattern::<FMA, _, _, _>(&mut self.pb, &next.P, &qp.B[k], b_nz, false);
-            self.pa_t.tr_copy_from(&self.pa);
-            self.pb_t.tr_copy_from(&self.pb);
+            transpose_into(&mut self.pa_t, &self.pa);
+            transpose_into(&mut self.pb_t, &self.pb);
             gemm_pattern::<FMA, _, _, _>(&mut f.L, &self.pb_t, &qp.B[k], b_nz, true); // Ruu = R̃ + B'PB
             gemm_pattern::<FMA, _, _, _>(&mut f.Rux, &self.pb_t, &qp.A[k], a_nz, true); // Rux = S̃ + B'PA
             gemm_pattern::<FMA, _, _, _>(&mut f.P, &self.pa_t, &qp.A[k], a_nz, true); // Q̃ + A'PA
@@ -1049,7 +1088,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             // V = L^-1 Rux; P = Q̃ + A'PA − V'V; K = −L^-T V.
             f.K.copy_from(&f.Rux);
             forward_substitute(&f.L, &mut f.K);
-            f.P.gemm_tr(-1.0, &f.K, &f.K, 1.0);
+            subtract_gram(&mut f.P, &f.K);
             for i in 0..NX {
                 for j in 0..i {
                     let mean = 0.5 * (f.P[(i, j)] + f.P[(j, i)]);
@@ -1604,8 +1643,19 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     ) -> Result<QpStats, QpError> {
         let s = self.settings.clone();
         self.accepted = None;
+        // After a full step of an exact Newton solve the linear residuals
+        // (dynamics, rows, stationarity) are zero up to round-off, as after
+        // a hot start's roll-out: then only complementarity and interiority
+        // decide, and the full evaluation runs only if they do not pass.
+        let mut after_full_step: Option<Residuals> = None;
         for iteration in 0..=s.max_iter {
-            let residuals = self.residuals::<FMA>(qp);
+            let residuals = match after_full_step.take() {
+                Some(linear) => {
+                    let candidate = Residuals { mu: self.mean_complementarity(), ..linear };
+                    if self.accepts(&candidate, 1.0) { candidate } else { self.residuals::<FMA>(qp) }
+                }
+                None => self.residuals::<FMA>(qp),
+            };
             let Residuals { primal, stat, mu, .. } = residuals;
             if !(primal.is_finite() && stat.is_finite() && mu.is_finite()) {
                 return Err(QpError::Numerical(format!("non-finite iterate at interior-point iteration {iteration}")));
@@ -1690,12 +1740,44 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             let fraction = s.step_fraction.max(1.0 - mu).min(MAX_STEP_FRACTION);
             let alpha = (fraction * self.max_step(f64::INFINITY)).min(1.0);
             self.take_step(alpha);
+            if alpha == 1.0 {
+                let response = self.primal_step_size();
+                if let Some(round_off) = self.round_off_bound(response) {
+                    after_full_step = Some(Residuals { primal: round_off, stat: round_off, mu, ..residuals });
+                }
+            }
         }
         let primal = self.primal_residuals::<FMA>(qp);
         if primal > 1e3 * s.tol_eq.max(1e-9) {
             return Err(QpError::Infeasible);
         }
         Err(QpError::MaxIterations(s.max_iter))
+    }
+
+    /// The largest entry of the primal direction `dx, du`.
+    #[inline(always)]
+    fn primal_step_size(&self) -> f64 {
+        let n = self.dims.n;
+        let mut size = 0.0f64;
+        for k in 0..=n {
+            size = max_nan(size, amax_nan(self.dx[k].as_slice()));
+            if k < n {
+                size = max_nan(size, amax_nan(self.du[k].as_slice()));
+            }
+        }
+        size
+    }
+
+    /// A bound on the round-off that a move of size `response` through the
+    /// last factorisation leaves in the linear residuals, `ε w (1 + |Δ|)`
+    /// with `w` the largest barrier weight (cancellation in `P`), if it is
+    /// at most a hundredth of both tolerances; `None` if it is not, or the
+    /// factorisation was regularised (then the move is not exact).
+    #[inline(always)]
+    fn round_off_bound(&self, response: f64) -> Option<f64> {
+        let bound = f64::EPSILON * self.factor_weight * (1.0 + response);
+        let limit = 1e-2 * self.settings.tol_stat.min(self.settings.tol_eq);
+        (response.is_finite() && bound <= limit).then_some(bound)
     }
 
     /// Moves the iterate by `alpha` times the direction.
@@ -1829,9 +1911,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             }
         }
         self.primal_zero = false;
-        let exact = !held
-            && response.is_finite()
-            && f64::EPSILON * self.factor_weight * (1.0 + response) <= 1e-2 * self.settings.tol_stat;
+        let exact = !held && self.round_off_bound(response).is_some();
         let residuals = match self.accepted {
             Some(last) if exact => Residuals { mu: self.mean_complementarity(), ..last },
             _ => self.residuals::<FMA>(qp),
@@ -1904,7 +1984,7 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             for k in 0..self.dims.n {
                 self.a_pattern[k].find(&qp.A[k]);
                 self.b_pattern[k].find(&qp.B[k]);
-                self.a_t[k].tr_copy_from(&qp.A[k]);
+                transpose_into(&mut self.a_t[k], &qp.A[k]);
             }
         }
         self.factorizations = 0;
