@@ -11,10 +11,12 @@ use kestrel::Model;
 use kestrel::estimate::EstimateError;
 use kestrel::nalgebra::SVector;
 use kestrel_app::models::quadrotor::{self, Quadrotor, state};
-use kestrel_app::sim::estimator::{QuadrotorEkf, ground_contact, quadrotor_ekf, quadrotor_ekf_settings};
+use kestrel_app::sim::estimator::{
+    QuadrotorEkf, SLIDING_SPEED, ground_contact, held_in_contact, quadrotor_ekf, quadrotor_ekf_settings, sliding,
+};
 use kestrel_app::sim::{EstimatorKind, PhysicsSettings, PlantKind, Scenario, SolverMode};
 use kestrel_app::spec::BenchmarkSpec;
-use kestrel_app::sweep::{Draw, FlightSettings, Randomisation, fly_one};
+use kestrel_app::sweep::{self, Draw, FlightSettings, Randomisation, fly_one};
 
 /// The ranges of `kestrel sweep line --plant physics --sensor-noise
 /// --mass-error 0.3 --inertia-error 0.3 --wind-max 0.3 --initial-offset 0`.
@@ -122,4 +124,47 @@ fn held_parameters_keep_their_estimate_through_updates() {
     // The footprint test: level on the ground, and 1 cm up.
     assert!(ground_contact(&level(0.0), 0.045));
     assert!(!ground_contact(&level(0.01), 0.045));
+}
+
+/// The 0.3 m g wind along x from the ground, physics plant with a 20 ms
+/// motor lag and sensor noise, constrained OCP, the estimator told the lag
+/// (`kestrel wind-sweep --plant physics --ocp constrained --fractions 0.3
+/// --motor-time-constant 0.02 --estimator-motor-time-constant 0.02
+/// --sensor-noise`). The wind drags the vehicle along the ground on one edge
+/// before it lifts off; with the horizontal force held through that slide
+/// the max error was 0.090 m, released while sliding 0.058 m.
+#[test]
+fn a_wind_that_drags_the_vehicle_before_lift_off_is_learnt_while_it_slides() {
+    let spec = BenchmarkSpec::builtin();
+    let mut wind = Scenario::builtin(&spec, "wind", Some(0.3)).unwrap();
+    wind[0].settings.motor_time_constant = Some(0.02);
+    let flight = FlightSettings {
+        constrained: true,
+        physics: PhysicsSettings {
+            motor_time_constant: Some(0.02),
+            sensor_noise: ranges().sensor_noise,
+            ..PhysicsSettings::default()
+        },
+        ..FlightSettings::new(SolverMode::Rti, PlantKind::Physics, EstimatorKind::Ekf)
+    };
+    let points = sweep::wind_sweep(&spec, &wind, &flight, 2, || {});
+    println!("{}", sweep::wind_table(&points));
+    let ekf = points[0].estimated.as_ref().unwrap();
+    assert!(!ekf.lost && !ekf.flipped, "{ekf:?}");
+    assert!(ekf.final_error_m <= 5e-3, "final error {} m", ekf.final_error_m);
+    assert!(ekf.max_error_m <= 0.065, "max error {} m", ekf.max_error_m);
+}
+
+#[test]
+fn a_sliding_vehicle_releases_only_its_horizontal_force() {
+    let mut x = level(0.0);
+    assert!(!sliding(&x));
+    x[state::VY] = 0.9 * SLIDING_SPEED;
+    assert!(!sliding(&x));
+    x[state::VX] = 0.5 * SLIDING_SPEED;
+    assert!(sliding(&x), "the horizontal speed, not one axis, decides");
+    assert_eq!(held_in_contact(true, false, true), [true; 6]);
+    assert_eq!(held_in_contact(true, true, true), [false, false, true, true, true, true]);
+    assert_eq!(held_in_contact(false, true, true), [false; 6]);
+    assert_eq!(held_in_contact(true, true, false), [false; 6]);
 }

@@ -31,7 +31,7 @@ use crate::benchmark::{
 };
 use crate::models::quadrotor;
 use crate::sim::SimError;
-use crate::sim::estimator::{ESTIMATED, EstimatorKind, ground_contact, held_in_contact, quadrotor_ekf};
+use crate::sim::estimator::{ESTIMATED, EstimatorKind, ground_contact, held_in_contact, quadrotor_ekf, sliding};
 use crate::sim::faults::{Delivery, Fallback, FaultInjector, FaultKind, RotorFault};
 use crate::sim::governor::{Governor, GovernorSettings, PlanStress};
 use crate::sim::plant::{Input, Plant, Rk4Plant, State, rest_state, tilt_cosine};
@@ -580,7 +580,8 @@ pub fn fly(
                 } else if measured.is_ok() {
                     // A ground the model does not have: hold the disturbance while touching it.
                     if let Some(half_width) = ground_footprint {
-                        let held = held_in_contact(ground_contact(&x, half_width), estimator_lag.is_some());
+                        let held =
+                            held_in_contact(ground_contact(&x, half_width), sliding(&x), estimator_lag.is_some());
                         estimator_rejections += usize::from(ekf.hold_parameters(&held).is_err());
                     }
                     estimator_rejections += usize::from(ekf.update(x.as_slice()).is_err());

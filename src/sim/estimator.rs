@@ -152,20 +152,55 @@ pub fn ground_contact(x: &SVector<f64, { quadrotor::NX }>, half_width: f64) -> b
     x[state::PZ] - half_width * (r31.abs() + r32.abs()) <= CONTACT_TOLERANCE
 }
 
+/// Horizontal speed (m/s) above which a vehicle touching the ground is
+/// taken to slide ([`sliding`]): ten standard deviations of the sweeps'
+/// velocity noise (1 cm/s per axis), so that neither a vehicle at rest nor
+/// one that only starts to creep reads as sliding. Measured on the lagged
+/// sweep of `tests/motor_lag.rs`: from 0.05 to 0.08 m/s the heavy draw
+/// (mass +28.5 %) at 30 ms was lost (the horizontal force, released while
+/// the contact still carried much of the weight, took friction for a
+/// disturbance); from 0.1 to 0.3 m/s all runs fly, and the 0.3 m g wind's
+/// max error grows with the threshold (0.058 m at 0.1, 0.068 m at 0.3).
+pub const SLIDING_SPEED: f64 = 0.1;
+
+/// Whether the vehicle in state `x` moves horizontally faster than
+/// [`SLIDING_SPEED`] (on the ground: slides or drags an edge).
+#[must_use]
+pub fn sliding(x: &SVector<f64, { quadrotor::NX }>) -> bool {
+    x[state::VX].hypot(x[state::VY]) > SLIDING_SPEED
+}
+
 /// The estimated parameters ([`ESTIMATED`]) the filter holds while the
 /// vehicle touches the ground (`contact`), when the filter models a motor
-/// lag (`lagged`): then all of them, else none. The contact's normal force,
-/// friction and torques are not in the model; estimated, they wind up
-/// against the controller (the normal force reads as lift, so the
-/// controller cuts thrust, which raises the normal force), and with a
-/// lagging thrust the estimate carried to lift-off flipped light vehicles
-/// (2 of 6 runs of the lagged sweep in the README). Without a lag the hold
-/// is off: there it cost the runs that start on the ground under wind more
-/// than it gave (`kestrel track wind --plant physics --estimator ekf
-/// --wind-fraction 0.3`: max error 0.096 m held against 0.026 m, and
-/// 1.0 m g flipped either way), since the filter learns the wind while the
-/// vehicle slides before lift-off.
+/// lag (`lagged`): all of them while it rests, all but the horizontal force
+/// while it slides (`sliding`); without a lag none.
+///
+/// The contact's normal force, friction and torques are not in the model;
+/// estimated, they wind up against the controller (the normal force reads
+/// as lift, so the controller cuts thrust, which raises the normal force;
+/// static friction cancels any horizontal push, which reads as a force
+/// against it), and with a lagging thrust the estimate carried to lift-off
+/// flipped light vehicles (2 of 6 runs of the lagged sweep in the README).
+/// A sliding vehicle is different in the horizontal: kinetic friction is at
+/// most μ times a normal force that vanishes as the rotors take the weight,
+/// so the horizontal acceleration is mostly the disturbance. Held there too,
+/// the filter did not learn a wind that dragged the vehicle along the ground
+/// on one edge before lift-off (`kestrel wind-sweep --plant physics --ocp
+/// constrained --motor-time-constant 0.02 --estimator-motor-time-constant
+/// 0.02 --sensor-noise`: max error 0.090 m at 0.3 m g held, 0.058 m
+/// released while sliding). The vertical force and the torques stay held
+/// while sliding: released as well (measured at a 0.05 m/s threshold), the
+/// normal force read as lift (0.072 m), and the torque of the dragged edge
+/// lost two heavy 30 ms draws of `tests/motor_lag.rs`.
+///
+/// Without a lag the hold is off: there it cost the runs that start on the
+/// ground under wind more than it gave (`kestrel track wind --plant physics
+/// --estimator ekf --wind-fraction 0.3`: max error 0.096 m held against
+/// 0.026 m, and 1.0 m g flipped either way), since the filter learns the
+/// wind while the vehicle slides before lift-off.
 #[must_use]
-pub fn held_in_contact(contact: bool, lagged: bool) -> [bool; 6] {
-    [contact && lagged; 6]
+pub fn held_in_contact(contact: bool, sliding: bool, lagged: bool) -> [bool; 6] {
+    let held = contact && lagged;
+    let horizontal = held && !sliding;
+    [horizontal, horizontal, held, held, held, held]
 }
