@@ -12,6 +12,7 @@ use kestrel::sqp::{HessianApproximation, SqpSettings, SqpStatus};
 use kestrel_app::instance::Instance;
 use kestrel_app::models::quadrotor;
 use kestrel_app::report::{self, Summary};
+use kestrel_app::sim::closed_loop::check_tilt_limit;
 use kestrel_app::sim::governor::GovernorSettings;
 use kestrel_app::sim::scenario::{self, OcpVariant, PlantKind, Scenario};
 use kestrel_app::sim::{
@@ -445,9 +446,8 @@ fn run(cli: Cli) -> Result<(), String> {
                     ));
                 }
                 let ocp = options.ocp_of(&sc);
-                if options.tilt_max_deg.is_some() && ocp != OcpKind::Constrained {
-                    return Err(format!("{}: --tilt-max-deg needs the constrained OCP (--ocp constrained)", sc.name));
-                }
+                check_tilt_limit(ocp == OcpKind::Constrained, options.tilt_max_deg)
+                    .map_err(|e| format!("{}: {e}", sc.name))?;
                 let dir = match &out {
                     Some(d) if several => d.join(run_dir_name(&sc, mode, ocp)),
                     Some(d) => d.clone(),
@@ -522,9 +522,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 return Err(format!("--wind-from must be a time >= 0 s, got {t}"));
             }
             let tilt_max_deg = tilt_max_deg.map(tilt_limit).transpose()?;
-            if tilt_max_deg.is_some() && ocp != OcpKind::Constrained {
-                return Err("--tilt-max-deg needs the constrained OCP (--ocp constrained)".into());
-            }
+            check_tilt_limit(ocp == OcpKind::Constrained, tilt_max_deg)?;
             let flight = WindSweepFlight {
                 mode: solver.mode(),
                 plant: plant.kind(),

@@ -125,6 +125,22 @@ pub const DEFAULT_MAX_STEPS: usize = 360_000;
 /// hours per simulated second (e.g. a 1e-10 s plant step).
 pub const MAX_PLANT_STEPS_PER_CONTROL: usize = 10_000;
 
+/// Checks the rule that a tilt limit (`tilt_max_deg`) needs the constrained
+/// OCP (`constrained`): the nominal OCP has no tilt row, so the limit would
+/// be ignored without a word. `track`, `wind-sweep` and
+/// [`crate::sweep::fly_one`] all ask here, so the rule and its message are
+/// in one place.
+///
+/// # Errors
+/// The message naming both flags, when a limit is given without the
+/// constrained OCP.
+pub fn check_tilt_limit(constrained: bool, tilt_max_deg: Option<f64>) -> Result<(), String> {
+    if tilt_max_deg.is_some() && !constrained {
+        return Err("--tilt-max-deg needs the constrained OCP (--ocp constrained)".into());
+    }
+    Ok(())
+}
+
 impl ClosedLoopConfig {
     /// Flies the constrained OCP of `spec` around this config's OCP, with
     /// `tilt_max_deg` as the tilt limit instead of the spec's when given.

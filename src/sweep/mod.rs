@@ -31,7 +31,7 @@ use serde::Serialize;
 
 use crate::models::quadrotor;
 use crate::report::{Summary, percentile};
-use crate::sim::closed_loop::{ClosedLoopConfig, SolverMode, fly};
+use crate::sim::closed_loop::{ClosedLoopConfig, SolverMode, check_tilt_limit, fly};
 use crate::sim::estimator::EstimatorKind;
 use crate::sim::physics::{PhysicsPlant, PhysicsSettings};
 use crate::sim::plant::{Disturbance, Plant, Rk4Plant};
@@ -183,9 +183,7 @@ pub fn fly_one(
     draw: Option<&Draw>,
 ) -> Result<Summary, String> {
     let mut config = ClosedLoopConfig { estimator: flight.estimator, ..ClosedLoopConfig::from_spec(spec, flight.mode) };
-    if flight.tilt_max_deg.is_some() && !flight.constrained {
-        return Err("a tilt limit needs the constrained OCP".into());
-    }
+    check_tilt_limit(flight.constrained, flight.tilt_max_deg)?;
     if flight.constrained {
         config.use_constrained(spec, flight.tilt_max_deg)?;
     }
