@@ -31,7 +31,7 @@ use crate::benchmark::{
 };
 use crate::models::quadrotor;
 use crate::sim::SimError;
-use crate::sim::estimator::{ESTIMATED, EstimatorKind, ground_contact, held_in_contact, quadrotor_ekf};
+use crate::sim::estimator::{ESTIMATED, EstimatorKind, ground_contact, held_in_contact, quadrotor_ekf, sliding};
 use crate::sim::faults::{Delivery, Fallback, FaultInjector, FaultKind, RotorFault};
 use crate::sim::governor::{Governor, GovernorSettings, PlanStress};
 use crate::sim::plant::{Input, Plant, Rk4Plant, State, rest_state, tilt_cosine};
@@ -124,6 +124,22 @@ pub const DEFAULT_MAX_STEPS: usize = 360_000;
 /// Most plant integration steps per control period: beyond it a run takes
 /// hours per simulated second (e.g. a 1e-10 s plant step).
 pub const MAX_PLANT_STEPS_PER_CONTROL: usize = 10_000;
+
+/// Checks the rule that a tilt limit (`tilt_max_deg`) needs the constrained
+/// OCP (`constrained`): the nominal OCP has no tilt row, so the limit would
+/// be ignored without a word. `track`, `wind-sweep` and
+/// [`crate::sweep::fly_one`] all ask here, so the rule and its message are
+/// in one place.
+///
+/// # Errors
+/// The message naming both flags, when a limit is given without the
+/// constrained OCP.
+pub fn check_tilt_limit(constrained: bool, tilt_max_deg: Option<f64>) -> Result<(), String> {
+    if tilt_max_deg.is_some() && !constrained {
+        return Err("--tilt-max-deg needs the constrained OCP (--ocp constrained)".into());
+    }
+    Ok(())
+}
 
 impl ClosedLoopConfig {
     /// Flies the constrained OCP of `spec` around this config's OCP, with
@@ -580,7 +596,8 @@ pub fn fly(
                 } else if measured.is_ok() {
                     // A ground the model does not have: hold the disturbance while touching it.
                     if let Some(half_width) = ground_footprint {
-                        let held = held_in_contact(ground_contact(&x, half_width), estimator_lag.is_some());
+                        let held =
+                            held_in_contact(ground_contact(&x, half_width), sliding(&x), estimator_lag.is_some());
                         estimator_rejections += usize::from(ekf.hold_parameters(&held).is_err());
                     }
                     estimator_rejections += usize::from(ekf.update(x.as_slice()).is_err());
