@@ -188,166 +188,172 @@ enum Row {
     General(usize),
 }
 
-/// Per-row interior-point state of one stage. Soft fields (`s_*`, `nu_*`
-/// and their directions) stay 0 on hard sides, so the hard formulas need
-/// no branch: `t_l = c'z − lb + s_l`.
-#[derive(Debug, Clone, Default)]
-struct Rows {
-    kind: Vec<Row>,
+/// The interior-point state of one inequality row, kept together so that
+/// the per-row loops walk one array (one bounds check per row, not one per
+/// field). Soft fields (`s_*`, `nu_*` and their directions) stay 0 on hard
+/// sides, so the hard formulas need no branch: `t_l = c'z − lb + s_l`.
+#[derive(Debug, Clone)]
+struct RowState {
+    kind: Row,
     /// Position of the row in the stage's soft vectors, if it is soft.
-    soft: Vec<Option<usize>>,
-    /// Whether any row is soft: the soft parts of every loop run only then,
-    /// so hard stages cost what they did before soft rows existed.
-    has_soft: bool,
+    soft: Option<usize>,
     /// Whether the lower/upper side is soft (soft row, finite bound).
-    soft_l: Vec<bool>,
-    soft_u: Vec<bool>,
+    soft_l: bool,
+    soft_u: bool,
     /// Penalties: L2 `Z` and L1 `z` of each side.
-    big_z_l: Vec<f64>,
-    big_z_u: Vec<f64>,
-    z_l: Vec<f64>,
-    z_u: Vec<f64>,
+    big_z_l: f64,
+    big_z_u: f64,
+    z_l: f64,
+    z_u: f64,
     /// Penalised slacks and the multipliers of `s ≥ 0`.
-    s_l: Vec<f64>,
-    s_u: Vec<f64>,
-    nu_l: Vec<f64>,
-    nu_u: Vec<f64>,
-    ds_l: Vec<f64>,
-    ds_u: Vec<f64>,
-    dnu_l: Vec<f64>,
-    dnu_u: Vec<f64>,
+    s_l: f64,
+    s_u: f64,
+    nu_l: f64,
+    nu_u: f64,
+    ds_l: f64,
+    ds_u: f64,
+    dnu_l: f64,
+    dnu_u: f64,
     /// Slack stationarity `z + Z s − λ − ν`.
-    rs_l: Vec<f64>,
-    rs_u: Vec<f64>,
+    rs_l: f64,
+    rs_u: f64,
     /// Complementarity right-hand sides of `s ν`.
-    rcs_l: Vec<f64>,
-    rcs_u: Vec<f64>,
+    rcs_l: f64,
+    rcs_u: f64,
     /// As of the last factorisation: `ν/s`, the denominator
     /// `Z + ν/s + λ/t`, and the row's effective barrier weight.
-    ws_l: Vec<f64>,
-    ws_u: Vec<f64>,
-    den_l: Vec<f64>,
-    den_u: Vec<f64>,
-    hess_l: Vec<f64>,
-    hess_u: Vec<f64>,
+    ws_l: f64,
+    ws_u: f64,
+    den_l: f64,
+    den_u: f64,
+    hess_l: f64,
+    hess_u: f64,
     /// The part of the slack direction that does not depend on `c'dz`.
-    a_l: Vec<f64>,
-    a_u: Vec<f64>,
-    lb: Vec<f64>,
-    ub: Vec<f64>,
-    has_lb: Vec<bool>,
-    has_ub: Vec<bool>,
-    /// Constraint values `c'z`.
-    value: Vec<f64>,
-    t_l: Vec<f64>,
-    t_u: Vec<f64>,
-    lam_l: Vec<f64>,
-    lam_u: Vec<f64>,
+    a_l: f64,
+    a_u: f64,
+    lb: f64,
+    ub: f64,
+    has_lb: bool,
+    has_ub: bool,
+    /// Constraint value `c'z`.
+    value: f64,
+    t_l: f64,
+    t_u: f64,
+    lam_l: f64,
+    lam_u: f64,
     /// Primal residuals `c'z − lb − t_l` and `ub − c'z − t_u`.
-    r_l: Vec<f64>,
-    r_u: Vec<f64>,
+    r_l: f64,
+    r_u: f64,
     /// Complementarity right-hand sides.
-    rc_l: Vec<f64>,
-    rc_u: Vec<f64>,
-    dt_l: Vec<f64>,
-    dt_u: Vec<f64>,
-    dlam_l: Vec<f64>,
-    dlam_u: Vec<f64>,
+    rc_l: f64,
+    rc_u: f64,
+    dt_l: f64,
+    dt_u: f64,
+    dlam_l: f64,
+    dlam_u: f64,
     /// `λ_l/t_l` and `λ_u/t_u` as of the last factorisation: the barrier's
     /// curvature. Directions use these rather than the current ratios, so
     /// a direction is an exact solve of one linear system even when the
     /// factorisation is reused at a later iterate (the hot start).
-    weight_l: Vec<f64>,
-    weight_u: Vec<f64>,
-    /// Per-row right-hand side that enters the gradient through `c`.
-    grad: Vec<f64>,
-    /// The nonzero coefficients of each general row `[C D][g, :]`, as
-    /// indices into `[x; u]` (below `NX` for x) and values: row `r` holds
-    /// `coef_len[r]` entries from `r * coef_width`. Refreshed with the
-    /// bounds at every solve. The rotor rows touch only u and the tilt row
-    /// two quaternion components, so the dense products (`Q += w c c'` over
+    weight_l: f64,
+    weight_u: f64,
+    /// Right-hand side that enters the gradient through `c`.
+    grad: f64,
+    /// The nonzero coefficients of a general row `[C D][g, :]` as (index
+    /// into `[x; u]`, below `NX` for x; value), refreshed with the bounds
+    /// at every solve; the capacity for all of `[x; u]` is reserved at
+    /// construction. The rotor rows touch only u and the tilt row two
+    /// quaternion components, so the dense products (`Q += w c c'` over
     /// all of x) were mostly multiplications by zero.
-    coef_idx: Vec<usize>,
-    coef_val: Vec<f64>,
-    coef_len: Vec<usize>,
-    coef_width: usize,
+    coef: Vec<(usize, f64)>,
+}
+
+impl RowState {
+    fn new(kind: Row, soft: Option<usize>, coef_width: usize) -> Self {
+        Self {
+            kind,
+            soft,
+            soft_l: false,
+            soft_u: false,
+            big_z_l: 0.0,
+            big_z_u: 0.0,
+            z_l: 0.0,
+            z_u: 0.0,
+            s_l: 0.0,
+            s_u: 0.0,
+            nu_l: 0.0,
+            nu_u: 0.0,
+            ds_l: 0.0,
+            ds_u: 0.0,
+            dnu_l: 0.0,
+            dnu_u: 0.0,
+            rs_l: 0.0,
+            rs_u: 0.0,
+            rcs_l: 0.0,
+            rcs_u: 0.0,
+            ws_l: 0.0,
+            ws_u: 0.0,
+            den_l: 0.0,
+            den_u: 0.0,
+            hess_l: 0.0,
+            hess_u: 0.0,
+            a_l: 0.0,
+            a_u: 0.0,
+            lb: 0.0,
+            ub: 0.0,
+            has_lb: false,
+            has_ub: false,
+            value: 0.0,
+            t_l: 0.0,
+            t_u: 0.0,
+            lam_l: 0.0,
+            lam_u: 0.0,
+            r_l: 0.0,
+            r_u: 0.0,
+            rc_l: 0.0,
+            rc_u: 0.0,
+            dt_l: 0.0,
+            dt_u: 0.0,
+            dlam_l: 0.0,
+            dlam_u: 0.0,
+            weight_l: 0.0,
+            weight_u: 0.0,
+            grad: 0.0,
+            coef: Vec::with_capacity(if matches!(kind, Row::General(_)) { coef_width } else { 0 }),
+        }
+    }
+}
+
+/// The rows of one stage.
+#[derive(Debug, Clone, Default)]
+struct Rows {
+    items: Vec<RowState>,
+    /// Whether any row is soft: the soft parts of every loop run only then,
+    /// so hard stages cost what they did before soft rows existed.
+    has_soft: bool,
 }
 
 impl Rows {
     fn new(kind: Vec<Row>, soft: Vec<Option<usize>>, coef_width: usize) -> Self {
-        let m = kind.len();
-        let zeros = || vec![0.0; m];
         Self {
-            kind,
             has_soft: soft.iter().any(Option::is_some),
-            soft,
-            soft_l: vec![false; m],
-            soft_u: vec![false; m],
-            big_z_l: zeros(),
-            big_z_u: zeros(),
-            z_l: zeros(),
-            z_u: zeros(),
-            s_l: zeros(),
-            s_u: zeros(),
-            nu_l: zeros(),
-            nu_u: zeros(),
-            ds_l: zeros(),
-            ds_u: zeros(),
-            dnu_l: zeros(),
-            dnu_u: zeros(),
-            rs_l: zeros(),
-            rs_u: zeros(),
-            rcs_l: zeros(),
-            rcs_u: zeros(),
-            ws_l: zeros(),
-            ws_u: zeros(),
-            den_l: zeros(),
-            den_u: zeros(),
-            hess_l: zeros(),
-            hess_u: zeros(),
-            a_l: zeros(),
-            a_u: zeros(),
-            lb: zeros(),
-            ub: zeros(),
-            has_lb: vec![false; m],
-            has_ub: vec![false; m],
-            value: zeros(),
-            t_l: zeros(),
-            t_u: zeros(),
-            lam_l: zeros(),
-            lam_u: zeros(),
-            r_l: zeros(),
-            r_u: zeros(),
-            rc_l: zeros(),
-            rc_u: zeros(),
-            dt_l: zeros(),
-            dt_u: zeros(),
-            dlam_l: zeros(),
-            dlam_u: zeros(),
-            weight_l: zeros(),
-            weight_u: zeros(),
-            grad: zeros(),
-            coef_idx: vec![0; m * coef_width],
-            coef_val: vec![0.0; m * coef_width],
-            coef_len: vec![0; m],
-            coef_width,
+            items: kind.into_iter().zip(soft).map(|(kind, soft)| RowState::new(kind, soft, coef_width)).collect(),
         }
     }
 
-    /// The nonzero coefficients of row `r` (empty unless it is general).
-    fn coefficients(&self, r: usize) -> (&[usize], &[f64]) {
-        let start = r * self.coef_width;
-        let end = start + self.coef_len[r];
-        (&self.coef_idx[start..end], &self.coef_val[start..end])
-    }
-
     fn len(&self) -> usize {
-        self.kind.len()
+        self.items.len()
     }
 
     /// Whether any row of the stage is soft.
     fn any_soft(&self) -> bool {
         self.has_soft
+    }
+
+    /// `value` of every row into `out`, which is cleared first.
+    fn collect_into(&self, out: &mut Vec<f64>, value: impl Fn(&RowState) -> f64) {
+        out.clear();
+        out.extend(self.items.iter().map(value));
     }
 }
 
@@ -774,51 +780,44 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     #[inline(always)]
     fn load_bounds(&mut self, qp: &OcpQp<NX, NU>, coefficients: bool) {
         for (k, rows) in self.rows.iter_mut().enumerate() {
-            for r in 0..rows.len() {
-                let (lb, ub) = match rows.kind[r] {
+            for row in rows.items.iter_mut() {
+                let (lb, ub) = match row.kind {
                     Row::Input(j) => (qp.lbu[k][j], qp.ubu[k][j]),
                     Row::State(_, b) => (qp.lbx[k][b], qp.ubx[k][b]),
                     Row::General(g) => (qp.lg[k][g], qp.ug[k][g]),
                 };
-                rows.lb[r] = lb;
-                rows.ub[r] = ub;
-                rows.has_lb[r] = lb.is_finite();
-                rows.has_ub[r] = ub.is_finite();
-                if let (true, Row::General(g)) = (coefficients, rows.kind[r]) {
-                    let start = r * rows.coef_width;
-                    let mut len = 0;
+                row.lb = lb;
+                row.ub = ub;
+                row.has_lb = lb.is_finite();
+                row.has_ub = ub.is_finite();
+                if let (true, Row::General(g)) = (coefficients, row.kind) {
                     let d = qp.D.get(k);
                     let entries = (0..NX)
                         .map(|j| (j, qp.C[k][(g, j)]))
                         .chain((0..NU).filter_map(|j| d.map(|d| (NX + j, d[(g, j)]))));
-                    for (j, c) in entries {
-                        if c != 0.0 {
-                            rows.coef_idx[start + len] = j;
-                            rows.coef_val[start + len] = c;
-                            len += 1;
-                        }
-                    }
-                    rows.coef_len[r] = len;
+                    // Within the capacity reserved at construction: no allocation.
+                    row.coef.clear();
+                    row.coef.extend(entries.filter(|&(_, c)| c != 0.0));
                 }
             }
             if !rows.has_soft {
                 continue;
             }
-            for r in 0..rows.len() {
-                let soft = rows.soft[r];
-                rows.soft_l[r] = soft.is_some() && rows.has_lb[r];
-                rows.soft_u[r] = soft.is_some() && rows.has_ub[r];
+            for row in rows.items.iter_mut() {
+                let soft = row.soft;
+                row.soft_l = soft.is_some() && row.has_lb;
+                row.soft_u = soft.is_some() && row.has_ub;
                 let penalty = |v: &[DVector<f64>]| soft.map_or(0.0, |i| v[k][i]);
-                rows.big_z_l[r] = penalty(&qp.Zl);
-                rows.big_z_u[r] = penalty(&qp.Zu);
-                rows.z_l[r] = penalty(&qp.zl);
-                rows.z_u[r] = penalty(&qp.zu);
+                row.big_z_l = penalty(&qp.Zl);
+                row.big_z_u = penalty(&qp.Zu);
+                row.z_l = penalty(&qp.zl);
+                row.z_u = penalty(&qp.zu);
                 // Hard sides keep zero slack parts, so the common formulas hold.
-                if !rows.soft_l[r] {
-                    (rows.s_l[r], rows.nu_l[r], rows.ds_l[r], rows.dnu_l[r]) = (0.0, 0.0, 0.0, 0.0);
+                if !row.soft_l {
+                    (row.s_l, row.nu_l, row.ds_l, row.dnu_l) = (0.0, 0.0, 0.0, 0.0);
                 }
-                if !rows.soft_u[r] {
-                    (rows.s_u[r], rows.nu_u[r], rows.ds_u[r], rows.dnu_u[r]) = (0.0, 0.0, 0.0, 0.0);
+                if !row.soft_u {
+                    (row.s_u, row.nu_u, row.ds_u, row.dnu_u) = (0.0, 0.0, 0.0, 0.0);
                 }
             }
         }
@@ -826,14 +825,13 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     /// `c'z` of row `r` at `(x, u)` (`u` is `None` at k = N).
     #[inline(always)]
-    fn row_value(rows: &Rows, r: usize, x: &SVector<f64, NX>, u: Option<&SVector<f64, NU>>) -> f64 {
-        match rows.kind[r] {
+    fn row_value(row: &RowState, x: &SVector<f64, NX>, u: Option<&SVector<f64, NU>>) -> f64 {
+        match row.kind {
             Row::Input(j) => u.map_or(0.0, |u| u[j]),
             Row::State(i, _) => x[i],
             Row::General(_) => {
-                let (idx, val) = rows.coefficients(r);
                 let mut v = 0.0;
-                for (&j, &c) in idx.iter().zip(val) {
+                for &(j, c) in &row.coef {
                     if j < NX {
                         v += c * x[j];
                     } else if let Some(u) = u {
@@ -847,13 +845,12 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
 
     /// Adds `c * w` of row `r` to the gradients `(gx, gu)`.
     #[inline(always)]
-    fn add_row_gradient(rows: &Rows, r: usize, w: f64, gx: &mut SVector<f64, NX>, gu: &mut SVector<f64, NU>) {
-        match rows.kind[r] {
+    fn add_row_gradient(row: &RowState, w: f64, gx: &mut SVector<f64, NX>, gu: &mut SVector<f64, NU>) {
+        match row.kind {
             Row::Input(j) => gu[j] += w,
             Row::State(i, _) => gx[i] += w,
             Row::General(_) => {
-                let (idx, val) = rows.coefficients(r);
-                for (&j, &c) in idx.iter().zip(val) {
+                for &(j, c) in &row.coef {
                     if j < NX {
                         gx[j] += c * w;
                     } else {
@@ -885,17 +882,17 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         for k in 0..=n {
             let u = (k < n).then(|| &self.u[k]);
             let rows = &mut self.rows[k];
-            for r in 0..rows.len() {
-                let v = Self::row_value(rows, r, &self.x[k], u);
-                rows.value[r] = v;
-                let (s_l, s_u) = if rows.has_soft { (rows.s_l[r], rows.s_u[r]) } else { (0.0, 0.0) };
-                if rows.has_lb[r] {
-                    rows.r_l[r] = v - rows.lb[r] + s_l - rows.t_l[r];
-                    worst = max_nan(worst, rows.r_l[r].abs());
+            for row in rows.items.iter_mut() {
+                let v = Self::row_value(row, &self.x[k], u);
+                row.value = v;
+                let (s_l, s_u) = if rows.has_soft { (row.s_l, row.s_u) } else { (0.0, 0.0) };
+                if row.has_lb {
+                    row.r_l = v - row.lb + s_l - row.t_l;
+                    worst = max_nan(worst, row.r_l.abs());
                 }
-                if rows.has_ub[r] {
-                    rows.r_u[r] = rows.ub[r] - v + s_u - rows.t_u[r];
-                    worst = max_nan(worst, rows.r_u[r].abs());
+                if row.has_ub {
+                    row.r_u = row.ub - v + s_u - row.t_u;
+                    worst = max_nan(worst, row.r_u.abs());
                 }
             }
         }
@@ -943,9 +940,9 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 gx -= self.pi[k - 1];
             }
             let rows = &self.rows[k];
-            for r in 0..rows.len() {
-                let w = rows.lam_u[r] - rows.lam_l[r];
-                Self::add_row_gradient(rows, r, w, &mut gx, &mut gu);
+            for row in &rows.items {
+                let w = row.lam_u - row.lam_l;
+                Self::add_row_gradient(row, w, &mut gx, &mut gu);
             }
             // x_0 is fixed: its stationarity is absorbed by the x0 multiplier.
             if k > 0 {
@@ -969,14 +966,14 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     fn slack_stationarity(&mut self) -> f64 {
         let mut worst = 0.0f64;
         for rows in self.rows.iter_mut().filter(|rows| rows.any_soft()) {
-            for r in 0..rows.len() {
-                if rows.soft_l[r] {
-                    rows.rs_l[r] = rows.z_l[r] + rows.big_z_l[r] * rows.s_l[r] - rows.lam_l[r] - rows.nu_l[r];
-                    worst = max_nan(worst, rows.rs_l[r].abs());
+            for row in rows.items.iter_mut() {
+                if row.soft_l {
+                    row.rs_l = row.z_l + row.big_z_l * row.s_l - row.lam_l - row.nu_l;
+                    worst = max_nan(worst, row.rs_l.abs());
                 }
-                if rows.soft_u[r] {
-                    rows.rs_u[r] = rows.z_u[r] + rows.big_z_u[r] * rows.s_u[r] - rows.lam_u[r] - rows.nu_u[r];
-                    worst = max_nan(worst, rows.rs_u[r].abs());
+                if row.soft_u {
+                    row.rs_u = row.z_u + row.big_z_u * row.s_u - row.lam_u - row.nu_u;
+                    worst = max_nan(worst, row.rs_u.abs());
                 }
             }
         }
@@ -988,8 +985,11 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     fn max_multiplier(&self) -> f64 {
         let mut max = 0.0f64;
         for rows in &self.rows {
-            for (l, u) in rows.lam_l.iter().zip(&rows.lam_u).chain(rows.nu_l.iter().zip(&rows.nu_u)) {
-                max = max.max(*l).max(*u);
+            for row in &rows.items {
+                max = max.max(row.lam_l).max(row.lam_u);
+            }
+            for row in &rows.items {
+                max = max.max(row.nu_l).max(row.nu_u);
             }
         }
         max
@@ -1003,31 +1003,30 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         self.factorizations += 1;
         let mut largest_weight = 0.0f64;
         for rows in &mut self.rows {
-            for r in 0..rows.len() {
+            for row in rows.items.iter_mut() {
                 // A slack that reached zero would give an infinite weight; a
                 // huge finite one fixes the row just as well.
-                rows.weight_l[r] = if rows.has_lb[r] { (rows.lam_l[r] / rows.t_l[r]).min(MAX_WEIGHT) } else { 0.0 };
-                rows.weight_u[r] = if rows.has_ub[r] { (rows.lam_u[r] / rows.t_u[r]).min(MAX_WEIGHT) } else { 0.0 };
+                row.weight_l = if row.has_lb { (row.lam_l / row.t_l).min(MAX_WEIGHT) } else { 0.0 };
+                row.weight_u = if row.has_ub { (row.lam_u / row.t_u).min(MAX_WEIGHT) } else { 0.0 };
                 // A soft row's Hessian weight is at most its barrier weight.
-                largest_weight = max_nan(largest_weight, max_nan(rows.weight_l[r], rows.weight_u[r]));
+                largest_weight = max_nan(largest_weight, max_nan(row.weight_l, row.weight_u));
             }
             if rows.any_soft() {
-                rows.hess_l.copy_from_slice(&rows.weight_l);
-                rows.hess_u.copy_from_slice(&rows.weight_u);
-                for r in 0..rows.len() {
-                    if rows.soft_l[r] {
-                        let ws = (rows.nu_l[r] / rows.s_l[r]).min(MAX_WEIGHT);
-                        let (w, curvature) = (rows.weight_l[r], rows.big_z_l[r] + ws);
-                        rows.ws_l[r] = ws;
-                        rows.den_l[r] = curvature + w;
-                        rows.hess_l[r] = if w > 0.0 { w * curvature / (curvature + w) } else { 0.0 };
+                for row in rows.items.iter_mut() {
+                    (row.hess_l, row.hess_u) = (row.weight_l, row.weight_u);
+                    if row.soft_l {
+                        let ws = (row.nu_l / row.s_l).min(MAX_WEIGHT);
+                        let (w, curvature) = (row.weight_l, row.big_z_l + ws);
+                        row.ws_l = ws;
+                        row.den_l = curvature + w;
+                        row.hess_l = if w > 0.0 { w * curvature / (curvature + w) } else { 0.0 };
                     }
-                    if rows.soft_u[r] {
-                        let ws = (rows.nu_u[r] / rows.s_u[r]).min(MAX_WEIGHT);
-                        let (w, curvature) = (rows.weight_u[r], rows.big_z_u[r] + ws);
-                        rows.ws_u[r] = ws;
-                        rows.den_u[r] = curvature + w;
-                        rows.hess_u[r] = if w > 0.0 { w * curvature / (curvature + w) } else { 0.0 };
+                    if row.soft_u {
+                        let ws = (row.nu_u / row.s_u).min(MAX_WEIGHT);
+                        let (w, curvature) = (row.weight_u, row.big_z_u + ws);
+                        row.ws_u = ws;
+                        row.den_u = curvature + w;
+                        row.hess_u = if w > 0.0 { w * curvature / (curvature + w) } else { 0.0 };
                     }
                 }
             }
@@ -1112,15 +1111,13 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         mut S: Option<&mut SMatrix<f64, NU, NX>>,
         mut R: Option<&mut SMatrix<f64, NU, NU>>,
     ) {
-        // Soft rows: the effective weight of each row and its slack.
-        let (weight_l, weight_u) =
-            if rows.has_soft { (&rows.hess_l, &rows.hess_u) } else { (&rows.weight_l, &rows.weight_u) };
-        for r in 0..rows.len() {
-            let w = weight_l[r] + weight_u[r];
+        for row in &rows.items {
+            // Soft rows: the effective weight of each row and its slack.
+            let w = if rows.has_soft { row.hess_l + row.hess_u } else { row.weight_l + row.weight_u };
             if w == 0.0 {
                 continue;
             }
-            match rows.kind[r] {
+            match row.kind {
                 Row::Input(j) => {
                     if let Some(R) = R.as_deref_mut() {
                         R[(j, j)] += w;
@@ -1131,9 +1128,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                     // Only the nonzero coefficients: `w c c'` in the blocks
                     // of [x; u] that they touch, in the order of the dense
                     // loops (the same sums, without the zero terms).
-                    let (idx, val) = rows.coefficients(r);
-                    for (&a, &ca) in idx.iter().zip(val) {
-                        for (&b, &cb) in idx.iter().zip(val) {
+                    for &(a, ca) in &row.coef {
+                        for &(b, cb) in &row.coef {
                             match (a < NX, b < NX) {
                                 (true, true) => Q[(a, b)] += w * ca * cb,
                                 (false, true) => {
@@ -1167,34 +1163,34 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             let mut gx = self.gx_cost[k];
             let mut gu = if k < n { self.gu_cost[k] } else { SVector::<f64, NU>::zeros() };
             let rows = &mut self.rows[k];
-            for r in 0..rows.len() {
-                let mut w = rows.lam_u[r] - rows.lam_l[r];
-                if rows.has_ub[r] {
-                    let mut g = rows.rc_u[r] / rows.t_u[r] + rows.weight_u[r] * rows.r_u[r];
-                    if rows.has_soft && rows.soft_u[r] {
+            for row in rows.items.iter_mut() {
+                let mut w = row.lam_u - row.lam_l;
+                if row.has_ub {
+                    let mut g = row.rc_u / row.t_u + row.weight_u * row.r_u;
+                    if rows.has_soft && row.soft_u {
                         // ds_u = (a_u + w_u c'dz) / den_u with a_u = b_u − g;
                         // g + w_u a_u / den_u is formed as
                         // (g (Z_u + ν/s) + w_u b_u) / den_u: on an active
                         // row w_u ≈ den_u, and the direct form cancels.
-                        let b = -rows.rs_u[r] - rows.rcs_u[r] / rows.s_u[r];
-                        rows.a_u[r] = b - g;
-                        let curvature = rows.big_z_u[r] + rows.ws_u[r];
-                        g = (g * curvature + rows.weight_u[r] * b) / rows.den_u[r];
+                        let b = -row.rs_u - row.rcs_u / row.s_u;
+                        row.a_u = b - g;
+                        let curvature = row.big_z_u + row.ws_u;
+                        g = (g * curvature + row.weight_u * b) / row.den_u;
                     }
                     w -= g;
                 }
-                if rows.has_lb[r] {
-                    let mut g = rows.rc_l[r] / rows.t_l[r] + rows.weight_l[r] * rows.r_l[r];
-                    if rows.has_soft && rows.soft_l[r] {
-                        let b = -rows.rs_l[r] - rows.rcs_l[r] / rows.s_l[r];
-                        rows.a_l[r] = b - g;
-                        let curvature = rows.big_z_l[r] + rows.ws_l[r];
-                        g = (g * curvature + rows.weight_l[r] * b) / rows.den_l[r];
+                if row.has_lb {
+                    let mut g = row.rc_l / row.t_l + row.weight_l * row.r_l;
+                    if rows.has_soft && row.soft_l {
+                        let b = -row.rs_l - row.rcs_l / row.s_l;
+                        row.a_l = b - g;
+                        let curvature = row.big_z_l + row.ws_l;
+                        g = (g * curvature + row.weight_l * b) / row.den_l;
                     }
                     w += g;
                 }
-                rows.grad[r] = w;
-                Self::add_row_gradient(rows, r, w, &mut gx, &mut gu);
+                row.grad = w;
+                Self::add_row_gradient(row, w, &mut gx, &mut gu);
             }
             self.factors[k].gx = gx;
             self.factors[k].gu = gu;
@@ -1235,28 +1231,28 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         for k in 0..=n {
             let u = (k < n).then(|| &self.du[k]);
             let rows = &mut self.rows[k];
-            for r in 0..rows.len() {
-                let dv = Self::row_value(rows, r, &self.dx[k], u);
+            for row in rows.items.iter_mut() {
+                let dv = Self::row_value(row, &self.dx[k], u);
                 let (mut ds_l, mut ds_u) = (0.0, 0.0);
                 if rows.has_soft {
-                    if rows.soft_l[r] {
-                        ds_l = (rows.a_l[r] - rows.weight_l[r] * dv) / rows.den_l[r];
-                        rows.ds_l[r] = ds_l;
-                        rows.dnu_l[r] = -rows.rcs_l[r] / rows.s_l[r] - rows.ws_l[r] * ds_l;
+                    if row.soft_l {
+                        ds_l = (row.a_l - row.weight_l * dv) / row.den_l;
+                        row.ds_l = ds_l;
+                        row.dnu_l = -row.rcs_l / row.s_l - row.ws_l * ds_l;
                     }
-                    if rows.soft_u[r] {
-                        ds_u = (rows.a_u[r] + rows.weight_u[r] * dv) / rows.den_u[r];
-                        rows.ds_u[r] = ds_u;
-                        rows.dnu_u[r] = -rows.rcs_u[r] / rows.s_u[r] - rows.ws_u[r] * ds_u;
+                    if row.soft_u {
+                        ds_u = (row.a_u + row.weight_u * dv) / row.den_u;
+                        row.ds_u = ds_u;
+                        row.dnu_u = -row.rcs_u / row.s_u - row.ws_u * ds_u;
                     }
                 }
-                if rows.has_lb[r] {
-                    rows.dt_l[r] = dv + ds_l + rows.r_l[r];
-                    rows.dlam_l[r] = -rows.rc_l[r] / rows.t_l[r] - rows.weight_l[r] * rows.dt_l[r];
+                if row.has_lb {
+                    row.dt_l = dv + ds_l + row.r_l;
+                    row.dlam_l = -row.rc_l / row.t_l - row.weight_l * row.dt_l;
                 }
-                if rows.has_ub[r] {
-                    rows.dt_u[r] = -dv + ds_u + rows.r_u[r];
-                    rows.dlam_u[r] = -rows.rc_u[r] / rows.t_u[r] - rows.weight_u[r] * rows.dt_u[r];
+                if row.has_ub {
+                    row.dt_u = -dv + ds_u + row.r_u;
+                    row.dlam_u = -row.rc_u / row.t_u - row.weight_u * row.dt_u;
                 }
             }
         }
@@ -1274,25 +1270,25 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             }
         };
         for rows in &self.rows {
-            for r in 0..rows.len() {
-                if rows.has_lb[r] {
-                    limit(rows.t_l[r], rows.dt_l[r]);
-                    limit(rows.lam_l[r], rows.dlam_l[r]);
+            for row in &rows.items {
+                if row.has_lb {
+                    limit(row.t_l, row.dt_l);
+                    limit(row.lam_l, row.dlam_l);
                 }
-                if rows.has_ub[r] {
-                    limit(rows.t_u[r], rows.dt_u[r]);
-                    limit(rows.lam_u[r], rows.dlam_u[r]);
+                if row.has_ub {
+                    limit(row.t_u, row.dt_u);
+                    limit(row.lam_u, row.dlam_u);
                 }
             }
             if rows.has_soft {
-                for r in 0..rows.len() {
-                    if rows.soft_l[r] {
-                        limit(rows.s_l[r], rows.ds_l[r]);
-                        limit(rows.nu_l[r], rows.dnu_l[r]);
+                for row in &rows.items {
+                    if row.soft_l {
+                        limit(row.s_l, row.ds_l);
+                        limit(row.nu_l, row.dnu_l);
                     }
-                    if rows.soft_u[r] {
-                        limit(rows.s_u[r], rows.ds_u[r]);
-                        limit(rows.nu_u[r], rows.dnu_u[r]);
+                    if row.soft_u {
+                        limit(row.s_u, row.ds_u);
+                        limit(row.nu_u, row.dnu_u);
                     }
                 }
             }
@@ -1304,24 +1300,24 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     fn complementarity_after(&self, alpha: f64) -> f64 {
         let (mut sum, mut m) = (0.0, 0usize);
         for rows in &self.rows {
-            for r in 0..rows.len() {
-                if rows.has_lb[r] {
-                    sum += (rows.t_l[r] + alpha * rows.dt_l[r]) * (rows.lam_l[r] + alpha * rows.dlam_l[r]);
+            for row in &rows.items {
+                if row.has_lb {
+                    sum += (row.t_l + alpha * row.dt_l) * (row.lam_l + alpha * row.dlam_l);
                     m += 1;
                 }
-                if rows.has_ub[r] {
-                    sum += (rows.t_u[r] + alpha * rows.dt_u[r]) * (rows.lam_u[r] + alpha * rows.dlam_u[r]);
+                if row.has_ub {
+                    sum += (row.t_u + alpha * row.dt_u) * (row.lam_u + alpha * row.dlam_u);
                     m += 1;
                 }
             }
             if rows.has_soft {
-                for r in 0..rows.len() {
-                    if rows.soft_l[r] {
-                        sum += (rows.s_l[r] + alpha * rows.ds_l[r]) * (rows.nu_l[r] + alpha * rows.dnu_l[r]);
+                for row in &rows.items {
+                    if row.soft_l {
+                        sum += (row.s_l + alpha * row.ds_l) * (row.nu_l + alpha * row.dnu_l);
                         m += 1;
                     }
-                    if rows.soft_u[r] {
-                        sum += (rows.s_u[r] + alpha * rows.ds_u[r]) * (rows.nu_u[r] + alpha * rows.dnu_u[r]);
+                    if row.soft_u {
+                        sum += (row.s_u + alpha * row.ds_u) * (row.nu_u + alpha * row.dnu_u);
                         m += 1;
                     }
                 }
@@ -1356,31 +1352,31 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         for k in 0..=n {
             let u = (k < n).then(|| &self.u[k]);
             let rows = &mut self.rows[k];
-            for r in 0..rows.len() {
-                let v = Self::row_value(rows, r, &self.x[k], u);
-                let width = rows.ub[r] - rows.lb[r];
+            for row in rows.items.iter_mut() {
+                let v = Self::row_value(row, &self.x[k], u);
+                let width = row.ub - row.lb;
                 let t_floor = floor * if width.is_finite() { width.min(thr / floor) } else { thr / floor };
-                if let Row::Input(_) = rows.kind[r] {
+                if let Row::Input(_) = row.kind {
                     // Input boxes keep the relative lift: on the nominal
                     // OCP (input boxes only) the complementarity target
                     // took more iterations with an infeasible reference
                     // (RTI 6.0 QP iterations per step against 5.1).
-                    if rows.has_soft && rows.soft_l[r] {
-                        rows.s_l[r] = rows.s_l[r].max(t_floor);
-                        rows.nu_l[r] = rows.nu_l[r].max(floor * lam_scale);
+                    if rows.has_soft && row.soft_l {
+                        row.s_l = row.s_l.max(t_floor);
+                        row.nu_l = row.nu_l.max(floor * lam_scale);
                     }
-                    if rows.has_soft && rows.soft_u[r] {
-                        rows.s_u[r] = rows.s_u[r].max(t_floor);
-                        rows.nu_u[r] = rows.nu_u[r].max(floor * lam_scale);
+                    if rows.has_soft && row.soft_u {
+                        row.s_u = row.s_u.max(t_floor);
+                        row.nu_u = row.nu_u.max(floor * lam_scale);
                     }
-                    let (s_l, s_u) = if rows.has_soft { (rows.s_l[r], rows.s_u[r]) } else { (0.0, 0.0) };
-                    if rows.has_lb[r] {
-                        rows.t_l[r] = (v - rows.lb[r] + s_l).max(t_floor);
-                        rows.lam_l[r] = rows.lam_l[r].max(floor * lam_scale);
+                    let (s_l, s_u) = if rows.has_soft { (row.s_l, row.s_u) } else { (0.0, 0.0) };
+                    if row.has_lb {
+                        row.t_l = (v - row.lb + s_l).max(t_floor);
+                        row.lam_l = row.lam_l.max(floor * lam_scale);
                     }
-                    if rows.has_ub[r] {
-                        rows.t_u[r] = (rows.ub[r] - v + s_u).max(t_floor);
-                        rows.lam_u[r] = rows.lam_u[r].max(floor * lam_scale);
+                    if row.has_ub {
+                        row.t_u = (row.ub - v + s_u).max(t_floor);
+                        row.lam_u = row.lam_u.max(floor * lam_scale);
                     }
                     continue;
                 }
@@ -1388,22 +1384,22 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 // slack of an inactive soft side sits at 0 with ν at its L1
                 // penalty, and a fixed floor there (Z s, with Z = 1e4)
                 // would start the slack's stationarity far off.
-                if rows.has_soft && rows.soft_l[r] {
-                    rows.s_l[r] = rows.s_l[r].max(t_floor.min(mu_w / rows.nu_l[r]));
-                    rows.nu_l[r] = rows.nu_l[r].max(mu_w / rows.s_l[r]);
+                if rows.has_soft && row.soft_l {
+                    row.s_l = row.s_l.max(t_floor.min(mu_w / row.nu_l));
+                    row.nu_l = row.nu_l.max(mu_w / row.s_l);
                 }
-                if rows.has_soft && rows.soft_u[r] {
-                    rows.s_u[r] = rows.s_u[r].max(t_floor.min(mu_w / rows.nu_u[r]));
-                    rows.nu_u[r] = rows.nu_u[r].max(mu_w / rows.s_u[r]);
+                if rows.has_soft && row.soft_u {
+                    row.s_u = row.s_u.max(t_floor.min(mu_w / row.nu_u));
+                    row.nu_u = row.nu_u.max(mu_w / row.s_u);
                 }
-                let (s_l, s_u) = if rows.has_soft { (rows.s_l[r], rows.s_u[r]) } else { (0.0, 0.0) };
-                if rows.has_lb[r] {
-                    rows.t_l[r] = (v - rows.lb[r] + s_l).max(t_floor);
-                    rows.lam_l[r] = rows.lam_l[r].max(mu_w / rows.t_l[r]);
+                let (s_l, s_u) = if rows.has_soft { (row.s_l, row.s_u) } else { (0.0, 0.0) };
+                if row.has_lb {
+                    row.t_l = (v - row.lb + s_l).max(t_floor);
+                    row.lam_l = row.lam_l.max(mu_w / row.t_l);
                 }
-                if rows.has_ub[r] {
-                    rows.t_u[r] = (rows.ub[r] - v + s_u).max(t_floor);
-                    rows.lam_u[r] = rows.lam_u[r].max(mu_w / rows.t_u[r]);
+                if row.has_ub {
+                    row.t_u = (row.ub - v + s_u).max(t_floor);
+                    row.lam_u = row.lam_u.max(mu_w / row.t_u);
                 }
             }
         }
@@ -1419,34 +1415,24 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         self.primal_zero = true;
         self.pi.iter_mut().for_each(|v| v.fill(0.0));
         for rows in &mut self.rows {
-            rows.t_l.fill(1.0);
-            rows.t_u.fill(1.0);
-            rows.lam_l.fill(0.0);
-            rows.lam_u.fill(0.0);
-            rows.r_l.fill(0.0);
-            rows.r_u.fill(0.0);
-            rows.rc_l.fill(0.0);
-            rows.rc_u.fill(0.0);
-            // The penalised slacks do not enter the first (LQR) solve: a
-            // zero barrier weight decouples them.
-            rows.rs_l.fill(0.0);
-            rows.rs_u.fill(0.0);
-            rows.rcs_l.fill(0.0);
-            rows.rcs_u.fill(0.0);
-            for r in 0..rows.len() {
-                if rows.soft_l[r] {
-                    (rows.s_l[r], rows.nu_l[r]) = (1.0, 1.0);
+            for row in rows.items.iter_mut() {
+                (row.t_l, row.t_u, row.lam_l, row.lam_u) = (1.0, 1.0, 0.0, 0.0);
+                (row.r_l, row.r_u, row.rc_l, row.rc_u) = (0.0, 0.0, 0.0, 0.0);
+                // The penalised slacks do not enter the first (LQR) solve: a
+                // zero barrier weight decouples them.
+                (row.rs_l, row.rs_u, row.rcs_l, row.rcs_u) = (0.0, 0.0, 0.0, 0.0);
+                if row.soft_l {
+                    (row.s_l, row.nu_l) = (1.0, 1.0);
                 }
-                if rows.soft_u[r] {
-                    (rows.s_u[r], rows.nu_u[r]) = (1.0, 1.0);
+                if row.soft_u {
+                    (row.s_u, row.nu_u) = (1.0, 1.0);
                 }
             }
         }
         self.primal_residuals::<FMA>(qp);
         self.factorize::<FMA>(qp)?;
-        for rows in &mut self.rows {
-            rows.r_l.fill(0.0);
-            rows.r_u.fill(0.0);
+        for row in self.rows.iter_mut().flat_map(|rows| rows.items.iter_mut()) {
+            (row.r_l, row.r_u) = (0.0, 0.0);
         }
         self.cost_gradients::<FMA>(qp);
         self.solve_direction::<FMA>(qp);
@@ -1470,18 +1456,18 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         for k in 0..=n {
             let u = (k < n).then(|| &self.u[k]);
             let rows = &mut self.rows[k];
-            for r in 0..rows.len() {
-                let v = Self::row_value(rows, r, &self.x[k], u);
-                if rows.has_lb[r] {
-                    rows.t_l[r] = v - rows.lb[r];
-                    if !rows.soft_l[r] {
-                        worst_raw = worst_raw.min(rows.t_l[r]);
+            for row in rows.items.iter_mut() {
+                let v = Self::row_value(row, &self.x[k], u);
+                if row.has_lb {
+                    row.t_l = v - row.lb;
+                    if !row.soft_l {
+                        worst_raw = worst_raw.min(row.t_l);
                     }
                 }
-                if rows.has_ub[r] {
-                    rows.t_u[r] = rows.ub[r] - v;
-                    if !rows.soft_u[r] {
-                        worst_raw = worst_raw.min(rows.t_u[r]);
+                if row.has_ub {
+                    row.t_u = row.ub - v;
+                    if !row.soft_u {
+                        worst_raw = worst_raw.min(row.t_u);
                     }
                 }
             }
@@ -1490,49 +1476,49 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         let thr = self.settings.min_initial_slack;
         let (mut sum, mut m) = (0.0, 0usize);
         for rows in &mut self.rows {
-            for r in 0..rows.len() {
+            for row in rows.items.iter_mut() {
                 // A floor keeps a slack that sits exactly on its bound off
                 // zero; narrow boxes (torques of a few mN m) get a narrow one.
-                let width = rows.ub[r] - rows.lb[r];
+                let width = row.ub - row.lb;
                 let floor = if width.is_finite() { thr.min(0.25 * width).max(1e-12) } else { thr };
-                if rows.soft_l[r] {
-                    let raw = rows.t_l[r];
-                    rows.s_l[r] = (-raw).max(0.0) + floor.max(shift);
-                    rows.t_l[r] = raw + rows.s_l[r];
-                    sum += rows.s_l[r] + rows.t_l[r];
+                if row.soft_l {
+                    let raw = row.t_l;
+                    row.s_l = (-raw).max(0.0) + floor.max(shift);
+                    row.t_l = raw + row.s_l;
+                    sum += row.s_l + row.t_l;
                     m += 2;
-                } else if rows.has_lb[r] {
-                    rows.t_l[r] = (rows.t_l[r] + shift).max(floor);
-                    sum += rows.t_l[r];
+                } else if row.has_lb {
+                    row.t_l = (row.t_l + shift).max(floor);
+                    sum += row.t_l;
                     m += 1;
                 }
-                if rows.soft_u[r] {
-                    let raw = rows.t_u[r];
-                    rows.s_u[r] = (-raw).max(0.0) + floor.max(shift);
-                    rows.t_u[r] = raw + rows.s_u[r];
-                    sum += rows.s_u[r] + rows.t_u[r];
+                if row.soft_u {
+                    let raw = row.t_u;
+                    row.s_u = (-raw).max(0.0) + floor.max(shift);
+                    row.t_u = raw + row.s_u;
+                    sum += row.s_u + row.t_u;
                     m += 2;
-                } else if rows.has_ub[r] {
-                    rows.t_u[r] = (rows.t_u[r] + shift).max(floor);
-                    sum += rows.t_u[r];
+                } else if row.has_ub {
+                    row.t_u = (row.t_u + shift).max(floor);
+                    sum += row.t_u;
                     m += 1;
                 }
             }
         }
         let mu0 = if m == 0 { 1.0 } else { sum / m as f64 };
         for rows in &mut self.rows {
-            for r in 0..rows.len() {
-                if rows.has_lb[r] {
-                    rows.lam_l[r] = mu0 / rows.t_l[r];
+            for row in rows.items.iter_mut() {
+                if row.has_lb {
+                    row.lam_l = mu0 / row.t_l;
                 }
-                if rows.has_ub[r] {
-                    rows.lam_u[r] = mu0 / rows.t_u[r];
+                if row.has_ub {
+                    row.lam_u = mu0 / row.t_u;
                 }
-                if rows.soft_l[r] {
-                    rows.nu_l[r] = mu0 / rows.s_l[r];
+                if row.soft_l {
+                    row.nu_l = mu0 / row.s_l;
                 }
-                if rows.soft_u[r] {
-                    rows.nu_u[r] = mu0 / rows.s_u[r];
+                if row.soft_u {
+                    row.nu_u = mu0 / row.s_u;
                 }
             }
         }
@@ -1545,12 +1531,9 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         sol.u.copy_from_slice(&self.u);
         sol.pi.copy_from_slice(&self.pi);
         for (k, rows) in self.rows.iter().enumerate() {
-            for r in 0..rows.len() {
-                let (l, u) = (
-                    if rows.has_lb[r] { rows.lam_l[r] } else { 0.0 },
-                    if rows.has_ub[r] { rows.lam_u[r] } else { 0.0 },
-                );
-                match rows.kind[r] {
+            for row in &rows.items {
+                let (l, u) = (if row.has_lb { row.lam_l } else { 0.0 }, if row.has_ub { row.lam_u } else { 0.0 });
+                match row.kind {
                     Row::Input(j) => {
                         sol.lam_lbu[k][j] = l;
                         sol.lam_ubu[k][j] = u;
@@ -1568,10 +1551,10 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         }
         if self.dims.has_soft_rows() {
             for (k, rows) in self.rows.iter().enumerate() {
-                for r in 0..rows.len() {
-                    if let Some(i) = rows.soft[r] {
-                        sol.lam_sl[k][i] = rows.nu_l[r];
-                        sol.lam_su[k][i] = rows.nu_u[r];
+                for row in &rows.items {
+                    if let Some(i) = row.soft {
+                        sol.lam_sl[k][i] = row.nu_l;
+                        sol.lam_su[k][i] = row.nu_u;
                     }
                 }
             }
@@ -1615,21 +1598,21 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     /// general rows with a finite side).
     #[inline(always)]
     fn only_input_bounds(&self) -> bool {
-        self.rows.iter().all(|rows| {
-            (0..rows.len()).all(|r| matches!(rows.kind[r], Row::Input(_)) || !(rows.has_lb[r] || rows.has_ub[r]))
-        })
+        self.rows
+            .iter()
+            .all(|rows| rows.items.iter().all(|row| matches!(row.kind, Row::Input(_)) || !(row.has_lb || row.has_ub)))
     }
 
     /// Every slack and multiplier of a bounded side is positive (NaN is not).
     #[inline(always)]
     fn strictly_interior(&self) -> bool {
         self.rows.iter().all(|rows| {
-            (0..rows.len()).all(|r| {
-                (!rows.has_lb[r] || (rows.t_l[r] > 0.0 && rows.lam_l[r] > 0.0))
-                    && (!rows.has_ub[r] || (rows.t_u[r] > 0.0 && rows.lam_u[r] > 0.0))
+            rows.items.iter().all(|row| {
+                (!row.has_lb || (row.t_l > 0.0 && row.lam_l > 0.0))
+                    && (!row.has_ub || (row.t_u > 0.0 && row.lam_u > 0.0))
                     && (!rows.has_soft
-                        || ((!rows.soft_l[r] || (rows.s_l[r] > 0.0 && rows.nu_l[r] > 0.0))
-                            && (!rows.soft_u[r] || (rows.s_u[r] > 0.0 && rows.nu_u[r] > 0.0))))
+                        || ((!row.soft_l || (row.s_l > 0.0 && row.nu_l > 0.0))
+                            && (!row.soft_u || (row.s_u > 0.0 && row.nu_u > 0.0))))
             })
         })
     }
@@ -1693,14 +1676,14 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             }
             // Predictor.
             for rows in &mut self.rows {
-                for r in 0..rows.len() {
-                    rows.rc_l[r] = rows.t_l[r] * rows.lam_l[r];
-                    rows.rc_u[r] = rows.t_u[r] * rows.lam_u[r];
+                for row in rows.items.iter_mut() {
+                    row.rc_l = row.t_l * row.lam_l;
+                    row.rc_u = row.t_u * row.lam_u;
                 }
                 if rows.has_soft {
-                    for r in 0..rows.len() {
-                        rows.rcs_l[r] = rows.s_l[r] * rows.nu_l[r];
-                        rows.rcs_u[r] = rows.s_u[r] * rows.nu_u[r];
+                    for row in rows.items.iter_mut() {
+                        row.rcs_l = row.s_l * row.nu_l;
+                        row.rcs_u = row.s_u * row.nu_u;
                     }
                 }
             }
@@ -1713,19 +1696,15 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             // useful and can make μ cycle: centre instead.
             let (sigma, second_order) = if alpha_aff < 0.1 { (sigma.max(0.5), 0.0) } else { (sigma, 1.0) };
             for rows in &mut self.rows {
-                for r in 0..rows.len() {
-                    rows.rc_l[r] =
-                        rows.t_l[r] * rows.lam_l[r] + second_order * rows.dt_l[r] * rows.dlam_l[r] - sigma * mu;
-                    rows.rc_u[r] =
-                        rows.t_u[r] * rows.lam_u[r] + second_order * rows.dt_u[r] * rows.dlam_u[r] - sigma * mu;
+                for row in rows.items.iter_mut() {
+                    row.rc_l = row.t_l * row.lam_l + second_order * row.dt_l * row.dlam_l - sigma * mu;
+                    row.rc_u = row.t_u * row.lam_u + second_order * row.dt_u * row.dlam_u - sigma * mu;
                 }
                 if rows.any_soft() {
-                    for r in 0..rows.len() {
+                    for row in rows.items.iter_mut() {
                         let centre = |soft: bool| if soft { sigma * mu } else { 0.0 };
-                        rows.rcs_l[r] = rows.s_l[r] * rows.nu_l[r] + second_order * rows.ds_l[r] * rows.dnu_l[r]
-                            - centre(rows.soft_l[r]);
-                        rows.rcs_u[r] = rows.s_u[r] * rows.nu_u[r] + second_order * rows.ds_u[r] * rows.dnu_u[r]
-                            - centre(rows.soft_u[r]);
+                        row.rcs_l = row.s_l * row.nu_l + second_order * row.ds_l * row.dnu_l - centre(row.soft_l);
+                        row.rcs_u = row.s_u * row.nu_u + second_order * row.ds_u * row.dnu_u - centre(row.soft_u);
                     }
                 }
             }
@@ -1794,25 +1773,25 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             }
         }
         for rows in &mut self.rows {
-            for r in 0..rows.len() {
-                if rows.has_lb[r] {
-                    rows.t_l[r] += alpha * rows.dt_l[r];
-                    rows.lam_l[r] += alpha * rows.dlam_l[r];
+            for row in rows.items.iter_mut() {
+                if row.has_lb {
+                    row.t_l += alpha * row.dt_l;
+                    row.lam_l += alpha * row.dlam_l;
                 }
-                if rows.has_ub[r] {
-                    rows.t_u[r] += alpha * rows.dt_u[r];
-                    rows.lam_u[r] += alpha * rows.dlam_u[r];
+                if row.has_ub {
+                    row.t_u += alpha * row.dt_u;
+                    row.lam_u += alpha * row.dlam_u;
                 }
             }
             if rows.has_soft {
-                for r in 0..rows.len() {
-                    if rows.soft_l[r] {
-                        rows.s_l[r] += alpha * rows.ds_l[r];
-                        rows.nu_l[r] += alpha * rows.dnu_l[r];
+                for row in rows.items.iter_mut() {
+                    if row.soft_l {
+                        row.s_l += alpha * row.ds_l;
+                        row.nu_l += alpha * row.dnu_l;
                     }
-                    if rows.soft_u[r] {
-                        rows.s_u[r] += alpha * rows.ds_u[r];
-                        rows.nu_u[r] += alpha * rows.dnu_u[r];
+                    if row.soft_u {
+                        row.s_u += alpha * row.ds_u;
+                        row.nu_u += alpha * row.dnu_u;
                     }
                 }
             }
@@ -1875,29 +1854,29 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
                 response = max_nan(response, amax_nan(ddu.as_slice()));
             }
             let rows = &mut self.rows[k];
-            for r in 0..rows.len() {
-                let dv = Self::row_value(rows, r, &ddx, ddu.as_ref());
+            for row in rows.items.iter_mut() {
+                let dv = Self::row_value(row, &ddx, ddu.as_ref());
                 // The slacks' share of the response (0 on hard sides).
                 let (mut ds_l, mut ds_u) = (0.0, 0.0);
-                if rows.has_soft && rows.soft_l[r] {
-                    ds_l = -rows.weight_l[r] * dv / rows.den_l[r];
-                    rows.nu_l[r] = damp(rows.nu_l[r], -rows.ws_l[r] * ds_l);
-                    rows.s_l[r] = damp(rows.s_l[r], ds_l);
+                if rows.has_soft && row.soft_l {
+                    ds_l = -row.weight_l * dv / row.den_l;
+                    row.nu_l = damp(row.nu_l, -row.ws_l * ds_l);
+                    row.s_l = damp(row.s_l, ds_l);
                 }
-                if rows.has_soft && rows.soft_u[r] {
-                    ds_u = rows.weight_u[r] * dv / rows.den_u[r];
-                    rows.nu_u[r] = damp(rows.nu_u[r], -rows.ws_u[r] * ds_u);
-                    rows.s_u[r] = damp(rows.s_u[r], ds_u);
+                if rows.has_soft && row.soft_u {
+                    ds_u = row.weight_u * dv / row.den_u;
+                    row.nu_u = damp(row.nu_u, -row.ws_u * ds_u);
+                    row.s_u = damp(row.s_u, ds_u);
                 }
-                if rows.has_lb[r] {
+                if row.has_lb {
                     let dt = dv + ds_l;
-                    rows.t_l[r] = damp(rows.t_l[r], dt);
-                    rows.lam_l[r] = damp(rows.lam_l[r], -rows.weight_l[r] * dt);
+                    row.t_l = damp(row.t_l, dt);
+                    row.lam_l = damp(row.lam_l, -row.weight_l * dt);
                 }
-                if rows.has_ub[r] {
+                if row.has_ub {
                     let dt = -dv + ds_u;
-                    rows.t_u[r] = damp(rows.t_u[r], dt);
-                    rows.lam_u[r] = damp(rows.lam_u[r], -rows.weight_u[r] * dt);
+                    row.t_u = damp(row.t_u, dt);
+                    row.lam_u = damp(row.lam_u, -row.weight_u * dt);
                 }
             }
             self.x[k] += ddx;
@@ -2025,8 +2004,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
     #[inline(always)]
     fn check_bound_order(&self) -> Result<(), QpError> {
         for rows in &self.rows {
-            for r in 0..rows.len() {
-                if rows.lb[r] > rows.ub[r] {
+            for row in &rows.items {
+                if row.lb > row.ub {
                     return Err(QpError::Infeasible);
                 }
             }
@@ -2101,15 +2080,21 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         }
         let QpWarmStart::Riccati(w) = out else { return };
         copy_rows(&mut w.pi, self.pi.iter().map(|v| v.as_slice()));
-        let rows = &self.rows;
-        copy_rows(&mut w.t_l, rows.iter().map(|r| r.t_l.as_slice()));
-        copy_rows(&mut w.t_u, rows.iter().map(|r| r.t_u.as_slice()));
-        copy_rows(&mut w.lam_l, rows.iter().map(|r| r.lam_l.as_slice()));
-        copy_rows(&mut w.lam_u, rows.iter().map(|r| r.lam_u.as_slice()));
-        copy_rows(&mut w.s_l, rows.iter().map(|r| r.s_l.as_slice()));
-        copy_rows(&mut w.s_u, rows.iter().map(|r| r.s_u.as_slice()));
-        copy_rows(&mut w.nu_l, rows.iter().map(|r| r.nu_l.as_slice()));
-        copy_rows(&mut w.nu_u, rows.iter().map(|r| r.nu_u.as_slice()));
+        let copy = |dst: &mut Vec<Vec<f64>>, value: fn(&RowState) -> f64| {
+            dst.truncate(self.rows.len());
+            dst.resize_with(self.rows.len(), Vec::new);
+            for (d, rows) in dst.iter_mut().zip(&self.rows) {
+                rows.collect_into(d, value);
+            }
+        };
+        copy(&mut w.t_l, |row| row.t_l);
+        copy(&mut w.t_u, |row| row.t_u);
+        copy(&mut w.lam_l, |row| row.lam_l);
+        copy(&mut w.lam_u, |row| row.lam_u);
+        copy(&mut w.s_l, |row| row.s_l);
+        copy(&mut w.s_u, |row| row.s_u);
+        copy(&mut w.nu_l, |row| row.nu_l);
+        copy(&mut w.nu_u, |row| row.nu_u);
     }
 
     /// Restores a state of [`RiccatiQp::export_warm_start`]: the next solve
@@ -2136,14 +2121,10 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             v.as_mut_slice().copy_from_slice(&w.pi[k]);
         }
         for (k, rows) in self.rows.iter_mut().enumerate() {
-            rows.t_l.copy_from_slice(&w.t_l[k]);
-            rows.t_u.copy_from_slice(&w.t_u[k]);
-            rows.lam_l.copy_from_slice(&w.lam_l[k]);
-            rows.lam_u.copy_from_slice(&w.lam_u[k]);
-            rows.s_l.copy_from_slice(&w.s_l[k]);
-            rows.s_u.copy_from_slice(&w.s_u[k]);
-            rows.nu_l.copy_from_slice(&w.nu_l[k]);
-            rows.nu_u.copy_from_slice(&w.nu_u[k]);
+            for (r, row) in rows.items.iter_mut().enumerate() {
+                (row.t_l, row.t_u, row.lam_l, row.lam_u) = (w.t_l[k][r], w.t_u[k][r], w.lam_l[k][r], w.lam_u[k][r]);
+                (row.s_l, row.s_u, row.nu_l, row.nu_u) = (w.s_l[k][r], w.s_u[k][r], w.nu_l[k][r], w.nu_u[k][r]);
+            }
         }
         (self.warm, self.hot, self.factorized) = (true, false, false);
         Ok(())
