@@ -509,41 +509,54 @@ fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
     if FMA { a.mul_add(b, c) } else { c + a * b }
 }
 
-/// The nonzero pattern of a `K × N` matrix, column by column: the rows of
-/// column `j` are `idx[j * K..j * K + len[j]]`. Found once per QP, so the
-/// factorisation's products with `A` and `B` (most of the quadrotor's RK4
-/// sensitivity is zero) skip the zeros without testing every entry.
+/// The nonzero pattern of a `K × N` matrix, column by column, as bit
+/// masks: bit `k % 64` of word `j * words + k / 64` is set when entry
+/// `(k, j)` is nonzero. Found once per QP, so the factorisation's products
+/// with `A` and `B` (most of the quadrotor's RK4 sensitivity is zero) skip
+/// the zeros without testing every entry. Masks rather than index lists:
+/// for a column of at most 64 rows the scan compiles to vector compares
+/// (about 1.7 instructions per entry against 5 with a branch per entry).
 #[derive(Debug, Clone, Default)]
 struct Pattern {
-    idx: Vec<u8>,
-    len: Vec<u8>,
-    rows: usize,
+    masks: Vec<u64>,
+}
+
+/// Mask words per column of a `K`-row matrix.
+const fn mask_words<const K: usize>() -> usize {
+    if K == 0 { 1 } else { K.div_ceil(64) }
 }
 
 impl Pattern {
-    fn new(rows: usize, cols: usize) -> Self {
-        Self { idx: vec![0; rows * cols], len: vec![0; cols], rows }
+    fn new<const K: usize, const N: usize>() -> Self {
+        Self { masks: vec![0; mask_words::<K>() * N] }
+    }
+
+    /// The masks of column `j` of a `K`-row matrix (`⌈K / 64⌉` words, a
+    /// length known at compile time).
+    #[inline(always)]
+    fn column<const K: usize>(&self, j: usize) -> &[u64] {
+        let words = mask_words::<K>();
+        &self.masks[j * words..(j + 1) * words]
     }
 
     #[inline(always)]
     fn find<const K: usize, const N: usize>(&mut self, b: &SMatrix<f64, K, N>) {
-        for (j, column) in b.data.0.iter().enumerate() {
-            let idx = &mut self.idx[j * K..(j + 1) * K];
-            let mut len = 0;
-            for (k, &v) in column.iter().enumerate() {
-                if v != 0.0 {
-                    idx[len.min(K - 1)] = k as u8;
-                    len += 1;
+        for (column, masks) in b.data.0.iter().zip(self.masks.chunks_exact_mut(mask_words::<K>())) {
+            if K <= 64 {
+                masks[0] = nonzero_mask(column);
+            } else {
+                for (mask, part) in masks.iter_mut().zip(column.chunks(64)) {
+                    *mask = nonzero_mask(part);
                 }
             }
-            self.len[j] = len as u8;
         }
     }
+}
 
-    #[inline(always)]
-    fn column(&self, j: usize) -> &[u8] {
-        &self.idx[j * self.rows..j * self.rows + usize::from(self.len[j])]
-    }
+/// Bit `k` set where `values[k] != 0` (at most 64 values).
+#[inline(always)]
+fn nonzero_mask(values: &[f64]) -> u64 {
+    values.iter().enumerate().fold(0, |mask, (k, &v)| mask | (u64::from(v != 0.0) << k))
 }
 
 /// `c = a b` (or `c += a b` with `accumulate`), skipping the zeros of `b`
@@ -562,11 +575,16 @@ fn gemm_pattern<const FMA: bool, const M: usize, const K: usize, const N: usize>
     let (c, a, b) = (&mut c.data.0, &a.data.0, &b.data.0);
     for (j, (cj, bj)) in c.iter_mut().zip(b).enumerate() {
         let mut acc = if accumulate { *cj } else { [0.0f64; M] };
-        for &k in pattern.column(j) {
-            let k = usize::from(k).min(K - 1);
-            let bkj = bj[k];
-            for (acc, a) in acc.iter_mut().zip(&a[k]) {
-                *acc = madd::<FMA>(*a, bkj, *acc);
+        for (w, &mask) in pattern.column::<K>(j).iter().enumerate() {
+            // The set bits in increasing order: the rows of the nonzeros.
+            let mut rest = mask;
+            while rest != 0 {
+                let k = (64 * w + rest.trailing_zeros() as usize).min(K - 1);
+                rest &= rest - 1;
+                let bkj = bj[k];
+                for (acc, a) in acc.iter_mut().zip(&a[k]) {
+                    *acc = madd::<FMA>(*a, bkj, *acc);
+                }
             }
         }
         *cj = acc;
@@ -730,8 +748,8 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
             r_dyn: vec![SVector::zeros(); n],
             gx_cost: vec![SVector::zeros(); n + 1],
             gu_cost: vec![SVector::zeros(); n],
-            a_pattern: vec![Pattern::new(NX, NX); n],
-            b_pattern: vec![Pattern::new(NX, NU); n],
+            a_pattern: vec![Pattern::new::<NX, NX>(); n],
+            b_pattern: vec![Pattern::new::<NX, NU>(); n],
             a_t: vec![SMatrix::zeros(); n],
             pa: SMatrix::zeros(),
             pb: SMatrix::zeros(),
@@ -2128,5 +2146,44 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         }
         (self.warm, self.hot, self.factorized) = (true, false, false);
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A matrix with about a third of its entries zero (deterministic).
+    fn sparse<const R: usize, const C: usize>(seed: u64) -> SMatrix<f64, R, C> {
+        let mut state = seed;
+        SMatrix::from_fn(|_, _| {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let u = (state >> 11) as f64 / (1u64 << 53) as f64;
+            if u < 0.35 { 0.0 } else { 2.0 * u - 1.3 }
+        })
+    }
+
+    fn check_product<const M: usize, const K: usize, const N: usize>(seed: u64) {
+        let (a, b) = (sparse::<M, K>(seed), sparse::<K, N>(seed + 1));
+        let mut pattern = Pattern::new::<K, N>();
+        pattern.find(&b);
+        let mut c = SMatrix::<f64, M, N>::zeros();
+        gemm_pattern::<false, M, K, N>(&mut c, &a, &b, &pattern, false);
+        let error = (c - a * b).amax();
+        assert!(error <= 1e-12, "K = {K}: sparse product off by {error:e}");
+        let mut accumulated = c;
+        gemm_pattern::<false, M, K, N>(&mut accumulated, &a, &b, &pattern, true);
+        let error = (accumulated - 2.0 * (a * b)).amax();
+        assert!(error <= 1e-12, "K = {K}: accumulated product off by {error:e}");
+    }
+
+    #[test]
+    fn sparse_products_match_dense_ones_below_and_above_64_rows() {
+        check_product::<5, 13, 4>(1);
+        check_product::<13, 13, 13>(2);
+        check_product::<3, 64, 2>(3);
+        // More rows than one mask word holds.
+        check_product::<4, 70, 3>(4);
+        check_product::<2, 129, 2>(5);
     }
 }
