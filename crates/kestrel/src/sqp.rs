@@ -868,8 +868,8 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             let mut gx = qp.q[k];
             if k < n {
                 res.eq = res.eq.max(qp.b[k].amax());
-                gx += qp.A[k].transpose() * m.pi[k];
-                let mut gu = qp.r[k] + qp.B[k].transpose() * m.pi[k] + m.lam_ubu[k] - m.lam_lbu[k];
+                gx += transpose_times(&qp.A[k], &m.pi[k]);
+                let mut gu = qp.r[k] + transpose_times(&qp.B[k], &m.pi[k]) + m.lam_ubu[k] - m.lam_lbu[k];
                 for j in 0..NU {
                     let is_soft = soft.input.contains(&j);
                     bound(qp.lbu[k][j], qp.ubu[k][j], m.lam_lbu[k][j], m.lam_ubu[k][j], is_soft, &mut res);
@@ -1609,4 +1609,19 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         self.invalidate_prepared();
         Ok(())
     }
+}
+
+/// `a' x` without forming `a'`: each entry is the dot product of a column
+/// of `a` with `x`, summed in the order of nalgebra's `a.transpose() * x`
+/// (first product, then each next one added), so the result is the same
+/// to the last bit.
+fn transpose_times<const R: usize, const C: usize>(a: &SMatrix<f64, R, C>, x: &SVector<f64, R>) -> SVector<f64, C> {
+    let x = &x.data.0[0];
+    SVector::from_fn(|c, _| {
+        let column = &a.data.0[c];
+        match (column.split_first(), x.split_first()) {
+            (Some((a0, rest)), Some((x0, xs))) => rest.iter().zip(xs).fold(a0 * x0, |sum, (a, x)| sum + a * x),
+            _ => 0.0,
+        }
+    })
 }
