@@ -266,6 +266,46 @@ pub fn reference_signal(traj: &Trajectory) -> impl Fn(f64, &mut [f64]) + '_ {
     }
 }
 
+/// The hover that holds a vehicle of `mass` (kg) under `gravity` (m/s²)
+/// against the constant world force `f_ext` (N) of the model
+/// (`v' = −g e3 + R(q) [0, 0, fz] / m + f_ext / m`): the thrust
+/// `fz = |m g e3 − f_ext|` and the tilt `q_tilt`, the smallest rotation that
+/// turns the body z axis onto `m g e3 − f_ext` (a yaw is composed after it,
+/// [`tilt_then`]). For `f_ext = 0` it is exactly `(m g, (1, 0, 0, 0))`.
+/// `None` where no upright hover holds the force: the thrust axis would
+/// point level or down, or a value is not finite.
+#[must_use]
+pub fn disturbed_hover(mass: f64, gravity: f64, f_ext: &Vector3<f64>) -> Option<(f64, Vector4<f64>)> {
+    let axis = Vector3::new(-f_ext.x, -f_ext.y, mass * gravity - f_ext.z);
+    let thrust = axis.norm();
+    if !(thrust.is_finite() && axis.z > 0.0) {
+        return None;
+    }
+    if f_ext.x == 0.0 && f_ext.y == 0.0 {
+        return Some((axis.z, Vector4::new(1.0, 0.0, 0.0, 0.0)));
+    }
+    let n = axis / thrust;
+    // (1 + e3·n, e3 × n), normalised: half the angle between e3 and n.
+    let q = Vector4::new(1.0 + n.z, -n.y, n.x, 0.0);
+    Some((thrust, q / q.norm()))
+}
+
+/// The attitude `tilt ⊗ q` (Hamilton product, `(qw, qx, qy, qz)`): `q`, then
+/// the world-frame `tilt`; for `tilt = (1, 0, 0, 0)` exactly `q`.
+#[must_use]
+pub fn tilt_then(tilt: &Vector4<f64>, q: &Vector4<f64>) -> Vector4<f64> {
+    if *tilt == Vector4::new(1.0, 0.0, 0.0, 0.0) {
+        return *q;
+    }
+    let (a, b) = (tilt, q);
+    Vector4::new(
+        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
+    )
+}
+
 /// `data/benchmark/constrained.toml`, the constrained variant of the OCP.
 const CONSTRAINED_TOML: &str = include_str!("../data/benchmark/constrained.toml");
 

@@ -3,7 +3,11 @@
 //!
 //! * the OCP at time `t` gets `x̂ =` the plant state, stage `k` reference at
 //!   `t + k h`: `yref_k = [r_des, v_des, q_des, 0, 0, 0, m g, 0, 0, 0]`,
-//!   terminal `[r_des(t + N h); q_des]`;
+//!   terminal `[r_des(t + N h); q_des]`; with the estimator, the thrust and
+//!   attitude references are instead the hover that balances the current
+//!   estimate of the external force ([`disturbed_hover`]: the estimated
+//!   thrust, and `q_des` tilted onto it), computed after the filter's
+//!   update of the same step;
 //! * the warm start is the previous solution shifted by the control period
 //!   ([`Solver::shift`](kestrel::sqp::Solver::shift)); the first guess is hover
 //!   at the start point;
@@ -26,8 +30,8 @@ use std::time::Instant;
 use kestrel::nalgebra::{Matrix4, Vector3, Vector4};
 
 use crate::benchmark::{
-    ConstrainedOcpConfig, QuadrotorOcpConfig, benchmark_references, normalise_attitude, reference_point,
-    reference_signal,
+    ConstrainedOcpConfig, QuadrotorOcpConfig, benchmark_references, disturbed_hover, normalise_attitude,
+    reference_point, reference_signal, tilt_then,
 };
 use crate::models::quadrotor;
 use crate::sim::SimError;
@@ -509,6 +513,7 @@ pub fn fly(
         .map_err(controller_error)?;
     controller.reset(&rest_state(&x_start.fixed_rows::<3>(0).into_owned()), &hover).map_err(controller_error)?;
     let mut references = benchmark_references(hover[quadrotor::input::FZ]).map_err(controller_error)?;
+    let (mass, gravity) = (config.ocp.params[quadrotor::param::MASS], config.ocp.params[quadrotor::param::GRAVITY]);
 
     let mut samples = Vec::with_capacity(m_cap + 1);
     let mut steps = Vec::with_capacity(m_cap);
@@ -570,19 +575,6 @@ pub fn fly(
         // normalised; farther, the step fails before the solver sees it.
         let measured = normalise_attitude(x.as_mut_slice());
         let ocp = controller.begin_step().map_err(controller_error)?;
-        match &governor {
-            None => references.fill(ocp, |k| time_at(i, k), reference_signal(traj)),
-            Some(g) => references.fill(
-                ocp,
-                |k| g.clock_ahead(time_at(i, k), k as f64 * h),
-                |s, out: &mut [f64]| {
-                    base_signal(s, out);
-                    // The velocity channels, scaled by the clock's rate.
-                    out[3..6].iter_mut().for_each(|v| *v *= g.rate());
-                },
-            ),
-        }
-        .map_err(controller_error)?;
         let estimate = match ekf.as_mut() {
             None => None,
             Some(ekf) => {
@@ -608,6 +600,44 @@ pub fn fly(
                 Some(ESTIMATED.map(|j| ekf.parameters()[j]))
             }
         };
+        // The references, after the estimate: with one, the OCP is asked to
+        // hold the hover that balances the estimated force (thrust and tilt;
+        // with no force exactly the nominal hover), not the level one.
+        let tilt = match estimate.and_then(|d| disturbed_hover(mass, gravity, &Vector3::new(d[0], d[1], d[2]))) {
+            Some((thrust, tilt)) => {
+                references.set_constant("fz", thrust).map_err(controller_error)?;
+                tilt
+            }
+            None => {
+                references.set_constant("fz", hover[quadrotor::input::FZ]).map_err(controller_error)?;
+                Vector4::new(1.0, 0.0, 0.0, 0.0)
+            }
+        };
+        let tilted = |out: &mut [f64]| {
+            let q = tilt_then(&tilt, &Vector4::new(out[6], out[7], out[8], out[9]));
+            out[6..10].copy_from_slice(q.as_slice());
+        };
+        match &governor {
+            None => references.fill(
+                ocp,
+                |k| time_at(i, k),
+                |s, out: &mut [f64]| {
+                    base_signal(s, out);
+                    tilted(out);
+                },
+            ),
+            Some(g) => references.fill(
+                ocp,
+                |k| g.clock_ahead(time_at(i, k), k as f64 * h),
+                |s, out: &mut [f64]| {
+                    base_signal(s, out);
+                    // The velocity channels, scaled by the clock's rate.
+                    out[3..6].iter_mut().for_each(|v| *v *= g.rate());
+                    tilted(out);
+                },
+            ),
+        }
+        .map_err(controller_error)?;
 
         if let Some(r) = recorder.as_mut().filter(|_| !skip) {
             r.before_solve(controller.solver_mut());
