@@ -107,17 +107,17 @@ fn sqp_with_the_estimator_flies_the_strongest_winds() {
 /// the estimator takes the offset away (final error within 5 mm, the
 /// transient at 0.3 m g within 3 cm, 1 m g not lost); with the nominal OCP,
 /// whose input box is looser than the rotors, the filter reads the clipped
-/// thrust as a disturbance and 1 m g is lost.
+/// thrust as a disturbance and 1.2 m g is lost.
 #[test]
 fn the_physics_plant_needs_exact_rotor_limits_for_the_estimator() {
     let spec = BenchmarkSpec::builtin();
     let winds: Vec<Scenario> =
-        [0.3, 1.0].iter().flat_map(|&f| Scenario::builtin(&spec, "wind", Some(f)).unwrap()).collect();
+        [0.3, 1.0, 1.2].iter().flat_map(|&f| Scenario::builtin(&spec, "wind", Some(f)).unwrap()).collect();
     let exact_limits = FlightSettings {
         constrained: true,
         ..FlightSettings::new(SolverMode::Rti, PlantKind::Physics, EstimatorKind::Ekf)
     };
-    let exact = sweep::wind_sweep(&spec, &winds, &exact_limits, 2, || {});
+    let exact = sweep::wind_sweep(&spec, &winds[..2], &exact_limits, 2, || {});
     println!("{}", sweep::wind_table(&exact));
     for p in &exact {
         let ekf = p.estimated.as_ref().unwrap();
@@ -126,8 +126,8 @@ fn the_physics_plant_needs_exact_rotor_limits_for_the_estimator() {
     }
     assert!(exact[0].estimated.as_ref().unwrap().max_error_m <= 0.03);
     let loose =
-        sweep::wind_sweep(&spec, &winds[1..], &FlightSettings { constrained: false, ..exact_limits.clone() }, 2, || {});
-    assert!(loose[0].estimated.as_ref().unwrap().lost, "nominal OCP, estimator, 1 m g: {:?}", loose[0].estimated);
+        sweep::wind_sweep(&spec, &winds[2..], &FlightSettings { constrained: false, ..exact_limits.clone() }, 2, || {});
+    assert!(loose[0].estimated.as_ref().unwrap().lost, "nominal OCP, estimator, 1.2 m g: {:?}", loose[0].estimated);
 }
 
 #[test]
@@ -249,4 +249,33 @@ fn a_wider_tilt_limit_holds_a_strong_wind_after_take_off() {
     let benchmark = sweep::fly_one(&spec, &after_take_off(1.6), &flight(None), None).unwrap();
     println!("1.6 m g, 60 deg: max {} m, final {} m", benchmark.max_error_m, benchmark.final_error_m);
     assert!(benchmark.lost, "{benchmark:?}");
+}
+
+/// The references the closed loop gives the OCP under an estimated force
+/// `f`: the hover that balances it, thrust `|m g e3 − f|` along the tilted
+/// body z axis, composed with the trajectory's yaw; with no force exactly
+/// the nominal hover thrust and attitude.
+#[test]
+fn the_estimated_force_gives_the_hover_that_balances_it() {
+    use kestrel::nalgebra::{Vector3, Vector4};
+    use kestrel_app::benchmark::{disturbed_hover, tilt_then};
+    let (m, g) = (0.027, 9.81);
+    let yaw = Vector4::new(0.3f64.cos(), 0.0, 0.0, 0.3f64.sin());
+    let (thrust, tilt) = disturbed_hover(m, g, &Vector3::zeros()).unwrap();
+    assert_eq!((thrust, tilt), (m * g, Vector4::new(1.0, 0.0, 0.0, 0.0)));
+    assert_eq!(tilt_then(&tilt, &yaw), yaw);
+    let body_z = |q: &Vector4<f64>| {
+        let (w, x, y, z) = (q[0], q[1], q[2], q[3]);
+        Vector3::new(2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
+    };
+    for f in [Vector3::new(1.8 * m * g, 0.0, 0.0), Vector3::new(-0.1, 0.2, 0.05), Vector3::new(0.0, 0.0, -0.1)] {
+        let (thrust, tilt) = disturbed_hover(m, g, &f).unwrap();
+        let q = tilt_then(&tilt, &yaw);
+        assert!((q.norm() - 1.0).abs() < 1e-12, "{q:?}");
+        // Thrust along the body z axis plus the force balances the weight.
+        let balance = body_z(&q) * thrust + f - Vector3::new(0.0, 0.0, m * g);
+        assert!(balance.norm() < 1e-12, "f = {f:?}: {balance:?}");
+    }
+    // No upright hover holds a force that lifts more than the weight.
+    assert_eq!(disturbed_hover(m, g, &Vector3::new(0.0, 0.0, 2.0 * m * g)), None);
 }
