@@ -107,17 +107,17 @@ fn sqp_with_the_estimator_flies_the_strongest_winds() {
 /// the estimator takes the offset away (final error within 5 mm, the
 /// transient at 0.3 m g within 3 cm, 1 m g not lost); with the nominal OCP,
 /// whose input box is looser than the rotors, the filter reads the clipped
-/// thrust as a disturbance and 1.2 m g is lost.
+/// thrust as a disturbance and 1 m g is lost.
 #[test]
 fn the_physics_plant_needs_exact_rotor_limits_for_the_estimator() {
     let spec = BenchmarkSpec::builtin();
     let winds: Vec<Scenario> =
-        [0.3, 1.0, 1.2].iter().flat_map(|&f| Scenario::builtin(&spec, "wind", Some(f)).unwrap()).collect();
+        [0.3, 1.0].iter().flat_map(|&f| Scenario::builtin(&spec, "wind", Some(f)).unwrap()).collect();
     let exact_limits = FlightSettings {
         constrained: true,
         ..FlightSettings::new(SolverMode::Rti, PlantKind::Physics, EstimatorKind::Ekf)
     };
-    let exact = sweep::wind_sweep(&spec, &winds[..2], &exact_limits, 2, || {});
+    let exact = sweep::wind_sweep(&spec, &winds, &exact_limits, 2, || {});
     println!("{}", sweep::wind_table(&exact));
     for p in &exact {
         let ekf = p.estimated.as_ref().unwrap();
@@ -126,8 +126,8 @@ fn the_physics_plant_needs_exact_rotor_limits_for_the_estimator() {
     }
     assert!(exact[0].estimated.as_ref().unwrap().max_error_m <= 0.03);
     let loose =
-        sweep::wind_sweep(&spec, &winds[2..], &FlightSettings { constrained: false, ..exact_limits.clone() }, 2, || {});
-    assert!(loose[0].estimated.as_ref().unwrap().lost, "nominal OCP, estimator, 1.2 m g: {:?}", loose[0].estimated);
+        sweep::wind_sweep(&spec, &winds[1..], &FlightSettings { constrained: false, ..exact_limits.clone() }, 2, || {});
+    assert!(loose[0].estimated.as_ref().unwrap().lost, "nominal OCP, estimator, 1 m g: {:?}", loose[0].estimated);
 }
 
 #[test]

@@ -602,8 +602,15 @@ pub fn fly(
         };
         // The references, after the estimate: with one, the OCP is asked to
         // hold the hover that balances the estimated force (thrust and tilt;
-        // with no force exactly the nominal hover), not the level one.
-        let tilt = match estimate.and_then(|d| disturbed_hover(mass, gravity, &Vector3::new(d[0], d[1], d[2]))) {
+        // with no force exactly the nominal hover), not the level one. Not
+        // while the vehicle may touch the ground, where the estimate also
+        // carries the contact's forces (with the wind from t = 0 at
+        // 1.6 m g that ended 0.9 m off the line instead of on it).
+        let on_ground = ground_footprint.is_some_and(|half_width| measured.is_ok() && ground_contact(&x, half_width));
+        let tilt = match estimate
+            .filter(|_| !on_ground)
+            .and_then(|d| disturbed_hover(mass, gravity, &Vector3::new(d[0], d[1], d[2])))
+        {
             Some((thrust, tilt)) => {
                 references.set_constant("fz", thrust).map_err(controller_error)?;
                 tilt
