@@ -606,20 +606,21 @@ pub fn fly(
         // while the vehicle may touch the ground, where the estimate also
         // carries the contact's forces (with the wind from t = 0 at
         // 1.6 m g that ended 0.9 m off the line instead of on it).
-        let on_ground = ground_footprint.is_some_and(|half_width| measured.is_ok() && ground_contact(&x, half_width));
-        let tilt = match estimate
-            .filter(|_| !on_ground)
-            .and_then(|d| disturbed_hover(mass, gravity, &Vector3::new(d[0], d[1], d[2])))
-        {
-            Some((thrust, tilt)) => {
-                references.set_constant("fz", thrust).map_err(controller_error)?;
-                tilt
-            }
-            None => {
-                references.set_constant("fz", hover[quadrotor::input::FZ]).map_err(controller_error)?;
-                Vector4::new(1.0, 0.0, 0.0, 0.0)
-            }
-        };
+        // Without an estimator the references stay the nominal ones.
+        let mut tilt = Vector4::new(1.0, 0.0, 0.0, 0.0);
+        if let Some(d) = estimate {
+            let on_ground =
+                ground_footprint.is_some_and(|half_width| measured.is_ok() && ground_contact(&x, half_width));
+            let balance = (!on_ground).then(|| disturbed_hover(mass, gravity, &Vector3::new(d[0], d[1], d[2])));
+            let thrust = match balance.flatten() {
+                Some((thrust, q)) => {
+                    tilt = q;
+                    thrust
+                }
+                None => hover[quadrotor::input::FZ],
+            };
+            references.set_constant("fz", thrust).map_err(controller_error)?;
+        }
         let tilted = |out: &mut [f64]| {
             let q = tilt_then(&tilt, &Vector4::new(out[6], out[7], out[8], out[9]));
             out[6..10].copy_from_slice(q.as_slice());
