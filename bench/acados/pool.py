@@ -1,0 +1,61 @@
+"""Pools the runs of several `bench/acados/run --json` files of the same
+commit and machine into one wall-clock table: per row, the median of each
+side's per-run p50s (acados RTI: the timing the harness chose, one call or
+split), the range and median of the per-run ratios (each kestrel run with
+the acados run next to it), the p99 ratio of the medians and the feedback
+ratio.
+
+    python3 bench/acados/pool.py out/wall-r3.json out/wall7.json
+"""
+import json
+import statistics as st
+import sys
+
+
+def main(files):
+    rows = {}
+    commits = set()
+    for path in files:
+        with open(path) as f:
+            d = json.load(f)
+        commits.add(d["system"]["kestrel_commit"])
+        results = {(r["ocp"], r["scenario"], r["mode"]): r for r in d["results"]}
+        for run in d["runs"]:
+            key = (run["ocp"], run["scenario"], run["mode"])
+            r = results[key]
+            split = str(r.get("acados_rti_timing") or "").startswith("split")
+            e = rows.setdefault(key, {"k50": [], "a50": [], "k99": [], "a99": [], "kfb": [], "afb": [],
+                                      "variant": r["acados_variant"],
+                                      "rmse": (r["kestrel_rmse_norm_m"], r["acados_rmse_norm_m"])})
+            for k, a in zip(run["kestrel"], run["acados"]):
+                a_ms = a["split_solve_ms"] if split and a.get("split_solve_ms") else a["solve_ms"]
+                e["k50"].append(k["solve_ms"]["p50"])
+                e["a50"].append(a_ms["p50"])
+                e["k99"].append(k["solve_ms"]["p99"])
+                e["a99"].append(a_ms["p99"])
+                if key[2] == "rti":
+                    e["kfb"].append(k["feedback_ms"]["p50"])
+                    if a.get("feedback_ms"):
+                        e["afb"].append(a["feedback_ms"]["p50"])
+    if len(commits) > 1:
+        sys.exit(f"pool: the files come from different commits {sorted(commits)}")
+    print("| OCP | scenario | mode | ratio p50 | per-run ratios, min-median-max "
+          "| p50 ms kestrel [runs] / acados [runs] | ratio p99 | ratio feedback p50 "
+          "| RMSE mm kestrel / acados | acados QP variant (fastest) |")
+    print("|---|---|---|---:|---|---|---:|---:|---|---|")
+    for key, e in rows.items():
+        k50, a50 = st.median(e["k50"]), st.median(e["a50"])
+        ratios = [k / a for k, a in zip(e["k50"], e["a50"])]
+        p99 = st.median(e["k99"]) / st.median(e["a99"])
+        fb = f"{st.median(e['kfb']) / st.median(e['afb']):.2f}" if e["afb"] else "-"
+        print(f"| {key[0]} | {key[1]} | {key[2].upper()} | {k50 / a50:.2f} "
+              f"| {min(ratios):.2f}-{st.median(ratios):.2f}-{max(ratios):.2f} "
+              f"| {k50:.3f} [{min(e['k50']):.3f}-{max(e['k50']):.3f}] / "
+              f"{a50:.3f} [{min(e['a50']):.3f}-{max(e['a50']):.3f}] | {p99:.2f} | {fb} "
+              f"| {e['rmse'][0] * 1e3:.3f} / {e['rmse'][1] * 1e3:.3f} | {e['variant']} |")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) < 2:
+        sys.exit(__doc__)
+    main(sys.argv[1:])
