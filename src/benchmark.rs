@@ -8,7 +8,7 @@ use crate::models::quadrotor::{self, Quadrotor};
 use crate::spec::BenchmarkSpec;
 use kestrel::Model;
 use kestrel::control::{ControlError, References};
-use kestrel::nalgebra::{Vector3, Vector4};
+use kestrel::nalgebra::{Quaternion, Vector3, Vector4};
 
 use crate::trajectory::Trajectory;
 use kestrel::ocp::OcpError;
@@ -297,13 +297,9 @@ pub fn tilt_then(tilt: &Vector4<f64>, q: &Vector4<f64>) -> Vector4<f64> {
     if *tilt == Vector4::new(1.0, 0.0, 0.0, 0.0) {
         return *q;
     }
-    let (a, b) = (tilt, q);
-    Vector4::new(
-        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
-        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
-        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
-        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
-    )
+    let wxyz = |v: &Vector4<f64>| Quaternion::new(v[0], v[1], v[2], v[3]);
+    let p = wxyz(tilt) * wxyz(q);
+    Vector4::new(p.w, p.i, p.j, p.k)
 }
 
 /// `data/benchmark/constrained.toml`, the constrained variant of the OCP.

@@ -2099,7 +2099,6 @@ impl<const NX: usize, const NU: usize> RiccatiQp<NX, NU> {
         let QpWarmStart::Riccati(w) = out else { return };
         copy_rows(&mut w.pi, self.pi.iter().map(|v| v.as_slice()));
         let copy = |dst: &mut Vec<Vec<f64>>, value: fn(&RowState) -> f64| {
-            dst.truncate(self.rows.len());
             dst.resize_with(self.rows.len(), Vec::new);
             for (d, rows) in dst.iter_mut().zip(&self.rows) {
                 rows.collect_into(d, value);
