@@ -202,6 +202,15 @@ def aggregate(k_runs: list[dict], a_runs: list[dict], mode: str) -> dict:
             out["acados_rti_timing"] = "one call: rti_phase 0"
         out["ratio_p50"], out["ratio_p99"] = k["p50"] / a["p50"], k["p99"] / a["p99"]
         out["ratio_feedback_p50"] = out["kestrel_feedback_ms"]["p50"] / out["acados_feedback_ms"]["p50"]
+    # Each kestrel run with the acados run flown next to it: this VM runs in
+    # phases of seconds to minutes in which all code is ~1.7x slower, and a
+    # pair mostly shares its phase while the two medians need not.
+    split = out.get("acados_rti_timing", "").startswith("split")
+    pairs = [kr["solve_ms"]["p50"] / (ar["split_solve_ms"] if split else ar["solve_ms"])["p50"]
+             for kr, ar in zip(k_runs, a_runs)]
+    out["ratio_p50_pairs"] = pairs
+    out["ratio_p50_of_medians"] = out["ratio_p50"]
+    out["ratio_p50"] = float(np.median(pairs))
     # the timing goals, for reading the table at a glance
     goals = {"ratio_p50_le_1": out["ratio_p50"] <= 1.0, "ratio_p50_le_0.5": out["ratio_p50"] <= 0.5,
              "p99_le_acados": k["p99"] <= a["p99"]}
@@ -220,10 +229,10 @@ def fmt3(d: dict) -> str:
 
 def table(rows: dict) -> str:
     L = ["| OCP | scenario | mode | kestrel ms p50 [range of runs] / p99 / mean | "
-         "acados ms p50 [range of runs] / p99 / mean | ratio p50 | "
+         "acados ms p50 [range of runs] / p99 / mean | ratio p50, median of the pairs [range] | ratio of the p50 medians | "
          "feedback p50 kestrel / acados (ratio) | prepare p50 kestrel / acados | QP it kestrel / acados | "
          "SQP it kestrel / acados | RMSE mm kestrel / acados | acados QP variant |",
-         "|---|---|---|---|---|---:|---|---|---|---|---|---|"]
+         "|---|---|---|---|---|---|---:|---|---|---|---|---|---|"]
     for (ocp, sc, mode), r in rows.items():
         warn = []
         if r["acados_nonzero_status_steps"]:
@@ -239,7 +248,9 @@ def table(rows: dict) -> str:
             pr = f"{r['kestrel_prepare_ms']['p50']:.3f} / {r['acados_prepare_ms']['p50']:.3f}"
         else:
             fb = pr = "-"
-        L.append(f"| {ocp} | {sc} | {mode} | {fmt3(r['kestrel_ms'])} | {fmt3(r['acados_ms'])} | {r['ratio_p50']:.2f} | "
+        L.append(f"| {ocp} | {sc} | {mode} | {fmt3(r['kestrel_ms'])} | {fmt3(r['acados_ms'])} | "
+                 f"{r['ratio_p50']:.2f} [{min(r['ratio_p50_pairs']):.2f}-{max(r['ratio_p50_pairs']):.2f}] | "
+                 f"{r['ratio_p50_of_medians']:.2f} | "
                  f"{fb} | {pr} | {r['kestrel_qp_iterations']:.2f} / {r['acados_qp_iterations']:.2f} | "
                  f"{r['kestrel_sqp_iterations']:.2f} / {r['acados_sqp_iterations']:.2f} | "
                  f"{r['kestrel_rmse_norm_m'] * 1e3:.3f} / {r['acados_rmse_norm_m'] * 1e3:.3f} | "
@@ -433,7 +444,8 @@ def main(argv=None) -> int:
     head = (f"kestrel (--qp {args.qp}, engine {engine}) vs acados (comma-deps-acados {info['comma_deps_acados']}, "
             f"best QP variant per OCP and mode). Times in ms per control step (kestrel: wall clock around its solver calls; "
             f"acados: its time_tot), median over {args.repeats} alternating run(s) of each run's p50 / p99, mean of "
-            f"the means. RTI: acados is the faster of one solve() per step and the split run's prepare + feedback "
+            f"the means. Ratio p50: median over the repeats of kestrel's p50 / acados' p50 in the run next to it. "
+            f"RTI: acados is the faster of one solve() per step and the split run's prepare + feedback "
             f"(marked '(split)'); feedback / prepare = acados rti_phase 2 / 1 of the split run. "
             f"CPU: {info['cpu_model']}, {info['cpus']} CPUs, load {info['loadavg_start'][0]:.2f} -> "
             f"{info['loadavg_end'][0]:.2f}.")
