@@ -211,6 +211,9 @@ def aggregate(k_runs: list[dict], a_runs: list[dict], mode: str) -> dict:
     out["ratio_p50_pairs"] = pairs
     out["ratio_p50_of_medians"] = out["ratio_p50"]
     out["ratio_p50"] = float(np.median(pairs))
+    # the least disturbed run of each side (Python's timeit argues the same way):
+    # both taken in the VM's fast phase when each side had one
+    out["ratio_p50_fastest_runs"] = k["p50_min"] / a["p50_min"]
     # the timing goals, for reading the table at a glance
     goals = {"ratio_p50_le_1": out["ratio_p50"] <= 1.0, "ratio_p50_le_0.5": out["ratio_p50"] <= 0.5,
              "p99_le_acados": k["p99"] <= a["p99"]}
@@ -230,9 +233,10 @@ def fmt3(d: dict) -> str:
 def table(rows: dict) -> str:
     L = ["| OCP | scenario | mode | kestrel ms p50 [range of runs] / p99 / mean | "
          "acados ms p50 [range of runs] / p99 / mean | ratio p50, median of the pairs [range] | ratio of the p50 medians | "
+         "ratio of the fastest runs' p50 | "
          "feedback p50 kestrel / acados (ratio) | prepare p50 kestrel / acados | QP it kestrel / acados | "
          "SQP it kestrel / acados | RMSE mm kestrel / acados | acados QP variant |",
-         "|---|---|---|---|---|---|---:|---|---|---|---|---|---|"]
+         "|---|---|---|---|---|---|---:|---:|---|---|---|---|---|---|"]
     for (ocp, sc, mode), r in rows.items():
         warn = []
         if r["acados_nonzero_status_steps"]:
@@ -250,7 +254,7 @@ def table(rows: dict) -> str:
             fb = pr = "-"
         L.append(f"| {ocp} | {sc} | {mode} | {fmt3(r['kestrel_ms'])} | {fmt3(r['acados_ms'])} | "
                  f"{r['ratio_p50']:.2f} [{min(r['ratio_p50_pairs']):.2f}-{max(r['ratio_p50_pairs']):.2f}] | "
-                 f"{r['ratio_p50_of_medians']:.2f} | "
+                 f"{r['ratio_p50_of_medians']:.2f} | {r['ratio_p50_fastest_runs']:.2f} | "
                  f"{fb} | {pr} | {r['kestrel_qp_iterations']:.2f} / {r['acados_qp_iterations']:.2f} | "
                  f"{r['kestrel_sqp_iterations']:.2f} / {r['acados_sqp_iterations']:.2f} | "
                  f"{r['kestrel_rmse_norm_m'] * 1e3:.3f} / {r['acados_rmse_norm_m'] * 1e3:.3f} | "

@@ -3,7 +3,8 @@ commit and machine into one wall-clock table: per row, the median and range of t
 ratios (each kestrel run's p50 over that of the acados run flown next to
 it, which mostly shares the VM's speed phase), the ratio of the medians of
 each side's per-run p50s (acados RTI: the timing the harness chose, one
-call or split), the p99 ratio of the medians and the feedback ratio.
+call or split), the ratio of each side's fastest run (the least
+disturbed one), the p99 ratio of the medians and the feedback ratio.
 
     python3 bench/acados/pool.py out/wall-r3.json out/wall7.json
 """
@@ -39,10 +40,10 @@ def main(files):
                         e["afb"].append(a["feedback_ms"]["p50"])
     if len(commits) > 1:
         sys.exit(f"pool: the files come from different commits {sorted(commits)}")
-    print("| OCP | scenario | mode | ratio p50, median of the pairs [range] | ratio of the p50 medians "
+    print("| OCP | scenario | mode | ratio p50, median of the pairs [range] | ratio of the p50 medians | ratio of the fastest runs' p50 "
           "| p50 ms kestrel [runs] / acados [runs] | ratio p99 | ratio feedback p50 "
           "| RMSE mm kestrel / acados | acados QP variant (fastest) |")
-    print("|---|---|---|---|---:|---|---:|---:|---|---|")
+    print("|---|---|---|---|---:|---:|---|---:|---:|---|---|")
     for key, e in rows.items():
         k50, a50 = st.median(e["k50"]), st.median(e["a50"])
         ratios = [k / a for k, a in zip(e["k50"], e["a50"])]
@@ -50,6 +51,7 @@ def main(files):
         fb = f"{st.median(e['kfb']) / st.median(e['afb']):.2f}" if e["afb"] else "-"
         print(f"| {key[0]} | {key[1]} | {key[2].upper()} "
               f"| {st.median(ratios):.2f} [{min(ratios):.2f}-{max(ratios):.2f}] | {k50 / a50:.2f} "
+              f"| {min(e['k50']) / min(e['a50']):.2f} "
               f"| {k50:.3f} [{min(e['k50']):.3f}-{max(e['k50']):.3f}] / "
               f"{a50:.3f} [{min(e['a50']):.3f}-{max(e['a50']):.3f}] | {p99:.2f} | {fb} "
               f"| {e['rmse'][0] * 1e3:.3f} / {e['rmse'][1] * 1e3:.3f} | {e['variant']} |")
