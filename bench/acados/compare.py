@@ -314,7 +314,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, help="write the results here")
     ap.add_argument("--only", help="scenarios, comma-separated (line,circle,lemniscate; default all)")
     ap.add_argument("--modes", help="rti,sqp (default both)")
-    ap.add_argument("--repeats", type=int, default=5, help="timed kestrel/acados pairs per scenario and mode (default 5)")
+    ap.add_argument("--repeats", type=int, default=10,
+                    help="timed kestrel/acados pairs per scenario and mode (default 10)")
     ap.add_argument("--screen-rounds", type=int, default=2,
                     help="flights of every acados QP variant per scenario in the screening (default 2)")
     ap.add_argument("--qp", choices=["riccati", "clarabel"], default="riccati", help="kestrel QP engine (default riccati)")
