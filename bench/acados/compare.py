@@ -223,6 +223,34 @@ def aggregate(k_runs: list[dict], a_runs: list[dict], mode: str) -> dict:
     return out
 
 
+def speed_probe_ms() -> float:
+    """The machine's present speed: the fastest of three timings of a fixed
+    pure-Python loop (about 3 ms each). VMs can run in phases of seconds to
+    minutes in which all code is much slower; probes before, between and
+    after a pair's two runs tell whether both ran in the same phase."""
+    best = math.inf
+    for _ in range(3):
+        t = time.perf_counter()
+        x = 0
+        for i in range(100_000):
+            x += i
+        best = min(best, time.perf_counter() - t)
+    return best * 1e3
+
+
+PHASE_SLOW = 1.5   # a probe this much slower than the run's fastest one is in a slow phase
+
+
+def phase_matched(pairs: list[float], probes: list[list[float]], fastest: float) -> dict:
+    """The pairs whose three probes all saw the same phase (all fast or all
+    slow, against the fastest probe of the whole run), and their median
+    ratio."""
+    phases = [{p > PHASE_SLOW * fastest for p in pr} for pr in probes]
+    kept = [r for r, ph in zip(pairs, phases) if len(ph) == 1]
+    return {"phase_matched_pairs": len(kept), "phase_slow_pairs": sum(ph == {True} for ph in phases),
+            "ratio_p50_phase_matched": float(np.median(kept)) if kept else None}
+
+
 def fmt3(d: dict) -> str:
     """p50 (median over runs, [min - max] of the runs' p50) / p99 / mean."""
     if not d:
@@ -230,13 +258,19 @@ def fmt3(d: dict) -> str:
     return f"{d['p50']:.3f} [{d['p50_min']:.3f}-{d['p50_max']:.3f}] / {d['p99']:.3f} / {d['mean']:.3f}"
 
 
+def matched(r: dict) -> str:
+    if r.get("ratio_p50_phase_matched") is None:
+        return "-"
+    return f"{r['ratio_p50_phase_matched']:.2f} ({r['phase_matched_pairs']}, {r['phase_slow_pairs']})"
+
+
 def table(rows: dict) -> str:
     L = ["| OCP | scenario | mode | kestrel ms p50 [range of runs] / p99 / mean | "
          "acados ms p50 [range of runs] / p99 / mean | ratio p50, median of the pairs [range] | ratio of the p50 medians | "
-         "ratio of the fastest runs' p50 | "
+         "ratio of the fastest runs' p50 | ratio p50, pairs in one speed phase (pairs, slow) | "
          "feedback p50 kestrel / acados (ratio) | prepare p50 kestrel / acados | QP it kestrel / acados | "
          "SQP it kestrel / acados | RMSE mm kestrel / acados | acados QP variant |",
-         "|---|---|---|---|---|---|---:|---:|---|---|---|---|---|---|"]
+         "|---|---|---|---|---|---|---:|---:|---|---|---|---|---|---|---|"]
     for (ocp, sc, mode), r in rows.items():
         warn = []
         if r["acados_nonzero_status_steps"]:
@@ -255,6 +289,7 @@ def table(rows: dict) -> str:
         L.append(f"| {ocp} | {sc} | {mode} | {fmt3(r['kestrel_ms'])} | {fmt3(r['acados_ms'])} | "
                  f"{r['ratio_p50']:.2f} [{min(r['ratio_p50_pairs']):.2f}-{max(r['ratio_p50_pairs']):.2f}] | "
                  f"{r['ratio_p50_of_medians']:.2f} | {r['ratio_p50_fastest_runs']:.2f} | "
+                 f"{matched(r)} | "
                  f"{fb} | {pr} | {r['kestrel_qp_iterations']:.2f} / {r['acados_qp_iterations']:.2f} | "
                  f"{r['kestrel_sqp_iterations']:.2f} / {r['acados_sqp_iterations']:.2f} | "
                  f"{r['kestrel_rmse_norm_m'] * 1e3:.3f} / {r['acados_rmse_norm_m'] * 1e3:.3f} | "
@@ -280,7 +315,7 @@ def ir_head(args, info: dict) -> str:
             f"with the default variant's RMSE (within 1 %), 'default' = partial condensing, cond_N = N, BALANCE. "
             f"RTI: acados one solve() per step. Machine-independent up to the instruction set: acados' BLASFEO "
             f"is built for AVX2 (this CPU: {', '.join(k for k, v in info['cpu_flags'].items() if v) or 'none'}), "
-            f"kestrel for baseline x86-64.")
+            f"kestrel's QP engine and generated C for baseline x86-64 with an AVX2 copy each, picked at run time.")
 
 
 def ir_json(ir_rows: dict) -> list[dict]:
@@ -416,7 +451,8 @@ def main(argv=None) -> int:
 
     # 3. timed, alternating runs
     kes = Kestrel(args.kestrel.resolve(), spec.path, args.qp, Path(tempfile.mkdtemp(prefix="kbench-", dir=work)))
-    runs = {(ocp, sc, m): {"kestrel": [], "acados": []} for ocp in ocps for sc in scenarios for m in modes}
+    runs = {(ocp, sc, m): {"kestrel": [], "acados": [], "probes_ms": []}
+            for ocp in ocps for sc in scenarios for m in modes}
     for rep in range(args.repeats):
         for ocp in ocps:
             for sc in scenarios:
@@ -432,8 +468,11 @@ def main(argv=None) -> int:
                         split = loop.fly(s, sc, split=True) if mode == "rti" else None
                         runs[key]["acados"].append(acados_record(r, split))
                     turns = (kestrel_turn, acados_turn) if rep % 2 == 0 else (acados_turn, kestrel_turn)
+                    probes = [speed_probe_ms()]
                     for t in turns:
                         t()
+                        probes.append(speed_probe_ms())
+                    runs[key]["probes_ms"].append(probes)
                     k, a = runs[key]["kestrel"][-1], runs[key]["acados"][-1]
                     log(f"repeat {rep + 1}/{args.repeats} {ocp} {sc} {mode}: kestrel p50 "
                         f"{k['solve_ms']['p50']:.3f} ms, acados p50 {a['solve_ms']['p50']:.3f} ms, RMSE "
@@ -442,6 +481,9 @@ def main(argv=None) -> int:
 
     # 4. output
     rows = {key: aggregate(v["kestrel"], v["acados"], key[2]) for key, v in runs.items()}
+    fastest_probe = min(p for v in runs.values() for probes in v["probes_ms"] for p in probes)
+    for key, v in runs.items():
+        rows[key].update(phase_matched(rows[key]["ratio_p50_pairs"], v["probes_ms"], fastest_probe))
     ir_rows = I.measure(args, spec, cons, ocps, scenarios, modes, tag=args.tag) if args.instructions else None
     info["loadavg_end"] = list(os.getloadavg())
     elapsed = time.time() - t_start

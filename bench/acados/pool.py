@@ -4,13 +4,28 @@ ratios (each kestrel run's p50 over that of the acados run flown next to
 it, which mostly shares the VM's speed phase), the ratio of the medians of
 each side's per-run p50s (acados RTI: the timing the harness chose, one
 call or split), the ratio of each side's fastest run (the least
-disturbed one), the p99 ratio of the medians and the feedback ratio.
+disturbed one), the median ratio of the pairs that ran in one speed phase
+(by the speed probes the harness times around each pair), the p99 ratio of the medians and the feedback ratio.
 
     python3 bench/acados/pool.py out/wall-r3.json out/wall7.json
 """
 import json
 import statistics as st
 import sys
+
+PHASE_SLOW = 1.5   # as in compare.py
+
+
+def matched(ratios, probes, fastest):
+    """The median ratio of the pairs whose speed probes (bench/acados/compare.py)
+    all saw one phase, with the number of such pairs and of those in the slow
+    phase; "-" for runs without probes."""
+    if fastest is None or not all(probes):
+        return "-"
+    phases = [{p > PHASE_SLOW * fastest for p in pr} for pr in probes]
+    kept = [r for r, ph in zip(ratios, phases) if len(ph) == 1]
+    slow = sum(ph == {True} for ph in phases)
+    return f"{st.median(kept):.2f} ({len(kept)}, {slow})" if kept else "- (0)"
 
 
 def main(files):
@@ -28,6 +43,7 @@ def main(files):
             e = rows.setdefault(key, {"k50": [], "a50": [], "k99": [], "a99": [], "kfb": [], "afb": [],
                                       "variant": r["acados_variant"],
                                       "rmse": (r["kestrel_rmse_norm_m"], r["acados_rmse_norm_m"])})
+            e.setdefault("probes", []).extend(run.get("probes_ms") or [[]] * len(run["kestrel"]))
             for k, a in zip(run["kestrel"], run["acados"]):
                 a_ms = a["split_solve_ms"] if split and a.get("split_solve_ms") else a["solve_ms"]
                 e["k50"].append(k["solve_ms"]["p50"])
@@ -38,12 +54,14 @@ def main(files):
                     e["kfb"].append(k["feedback_ms"]["p50"])
                     if a.get("feedback_ms"):
                         e["afb"].append(a["feedback_ms"]["p50"])
+    probes = [p for e in rows.values() for pr in e["probes"] for p in pr]
+    fastest = min(probes) if probes else None
     if len(commits) > 1:
         sys.exit(f"pool: the files come from different commits {sorted(commits)}")
-    print("| OCP | scenario | mode | ratio p50, median of the pairs [range] | ratio of the p50 medians | ratio of the fastest runs' p50 "
+    print("| OCP | scenario | mode | ratio p50, median of the pairs [range] | ratio of the p50 medians | ratio of the fastest runs' p50 | ratio p50, pairs in one speed phase (pairs, slow) "
           "| p50 ms kestrel [runs] / acados [runs] | ratio p99 | ratio feedback p50 "
           "| RMSE mm kestrel / acados | acados QP variant (fastest) |")
-    print("|---|---|---|---|---:|---:|---|---:|---:|---|---|")
+    print("|---|---|---|---|---:|---:|---|---|---:|---:|---|---|")
     for key, e in rows.items():
         k50, a50 = st.median(e["k50"]), st.median(e["a50"])
         ratios = [k / a for k, a in zip(e["k50"], e["a50"])]
@@ -51,7 +69,7 @@ def main(files):
         fb = f"{st.median(e['kfb']) / st.median(e['afb']):.2f}" if e["afb"] else "-"
         print(f"| {key[0]} | {key[1]} | {key[2].upper()} "
               f"| {st.median(ratios):.2f} [{min(ratios):.2f}-{max(ratios):.2f}] | {k50 / a50:.2f} "
-              f"| {min(e['k50']) / min(e['a50']):.2f} "
+              f"| {min(e['k50']) / min(e['a50']):.2f} | {matched(ratios, e['probes'], fastest)} "
               f"| {k50:.3f} [{min(e['k50']):.3f}-{max(e['k50']):.3f}] / "
               f"{a50:.3f} [{min(e['a50']):.3f}-{max(e['a50']):.3f}] | {p99:.2f} | {fb} "
               f"| {e['rmse'][0] * 1e3:.3f} / {e['rmse'][1] * 1e3:.3f} | {e['variant']} |")
