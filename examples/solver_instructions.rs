@@ -86,11 +86,8 @@ fn parse_args() -> Result<Args, String> {
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args = parse_args()?;
-    let spec = match &args.spec {
-        Some(path) => BenchmarkSpec::load(path)?,
-        None => BenchmarkSpec::builtin(),
-    };
-    let (spec, scenarios, _) = resolve(&spec, &args.scenario, None)?;
+    let given = args.spec.as_deref().map(BenchmarkSpec::load).transpose()?;
+    let (spec, scenarios, _) = resolve(given.as_ref(), &args.scenario, None)?;
     let sc = scenarios.first().ok_or("no scenario")?;
     let config = ClosedLoopConfig::from_spec(&spec, args.mode);
     let ocp = if args.constrained {

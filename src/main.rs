@@ -25,7 +25,8 @@ use kestrel_app::sweep::{self, FlightSettings, MonteCarloHeader, MonteCarloPlan,
 #[derive(Parser)]
 #[command(name = "kestrel", version, about = "Code-generated NMPC: solve and fly the quadrotor benchmark")]
 struct Cli {
-    /// Benchmark spec (default: the built-in copy of quadrotor.toml).
+    /// Benchmark spec (default: the built-in copy of quadrotor.toml); scenario files without a `spec` key fly
+    /// with it (one with a `spec` key of its own is refused beside it)
     #[arg(long, global = true)]
     spec: Option<PathBuf>,
     #[command(subcommand)]
@@ -381,10 +382,10 @@ fn main() -> ExitCode {
 }
 
 fn run(cli: Cli) -> Result<(), String> {
-    let spec = match &cli.spec {
-        Some(path) => BenchmarkSpec::load(path).map_err(|e| e.to_string())?,
-        None => BenchmarkSpec::builtin(),
-    };
+    // The spec named on the command line, if any: scenario files without a
+    // `spec` key fly with it too.
+    let given = cli.spec.as_deref().map(BenchmarkSpec::load).transpose().map_err(|e| e.to_string())?;
+    let spec = given.clone().unwrap_or_else(BenchmarkSpec::builtin);
     match cli.command {
         Command::Solve { instance, solver, qp, tol, max_iter, out, ocp, hessian } => {
             solve(&spec, &instance, SolveOptions { kind: solver, qp, tol, max_iter, ocp, hessian }, out.as_deref())
@@ -425,7 +426,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 tilt_max_deg: tilt_max_deg.map(tilt_limit).transpose()?,
             };
             let (spec, scenarios, file_solver) =
-                scenario::resolve(&spec, &scenario, wind_fraction).map_err(|e| e.to_string())?;
+                scenario::resolve(given.as_ref(), &scenario, wind_fraction).map_err(|e| e.to_string())?;
             let mode = solver.map(SolverKind::mode).or(file_solver).unwrap_or(SolverMode::Rti);
             let plant = plant.map(PlantArg::kind);
             let several = scenarios.len() > 1;
@@ -513,7 +514,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 estimator_motor_time_constant: effects.estimator_motor_time_constant,
                 output,
             };
-            monte_carlo_sweep(&spec, &scenario, &ranges, request)
+            monte_carlo_sweep(given.as_ref(), &scenario, &ranges, request)
         }
         Command::WindSweep { solver, plant, fractions, threads, ocp, wind_from, tilt_max_deg, effects, output } => {
             let physics = effects.settings(plant.kind())?;
@@ -1068,7 +1069,7 @@ fn threads_of(threads: Option<usize>) -> Result<usize, String> {
 }
 
 fn monte_carlo_sweep(
-    spec: &BenchmarkSpec,
+    given: Option<&BenchmarkSpec>,
     scenario_name: &str,
     ranges: &Randomisation,
     request: SweepRequest,
@@ -1077,7 +1078,8 @@ fn monte_carlo_sweep(
         return Err("--runs must be at least 1".into());
     }
     let threads = threads_of(request.threads)?;
-    let (spec, mut scenarios, file_solver) = scenario::resolve(spec, scenario_name, None).map_err(|e| e.to_string())?;
+    let (spec, mut scenarios, file_solver) =
+        scenario::resolve(given, scenario_name, None).map_err(|e| e.to_string())?;
     let [base] = scenarios.as_mut_slice() else {
         return Err(format!(
             "{scenario_name} is {} runs (one per wind fraction); a sweep draws its own wind: sweep `line` or a scenario file",

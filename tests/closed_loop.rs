@@ -545,6 +545,21 @@ fn scenario_files_in_the_repo_are_valid() {
 }
 
 #[test]
+fn a_scenario_file_without_a_spec_flies_with_the_command_lines() {
+    let mut given = BenchmarkSpec::builtin();
+    given.ocp.horizon_steps = 10;
+    let text = "name = \"x\"\ntrajectory = \"line\"\n";
+    let file = ScenarioFile::parse_with(text, "x.toml", None, Some(&given)).unwrap();
+    assert_eq!(file.spec, given);
+    assert_eq!(ScenarioFile::parse(text, "x.toml", None).unwrap().spec, BenchmarkSpec::builtin());
+    // A file that names a spec of its own as well is refused, not overridden.
+    let named = format!("spec = \"builtin\"\n{text}");
+    let e = ScenarioFile::parse_with(&named, "x.toml", None, Some(&given)).unwrap_err().to_string();
+    assert!(e.contains("`spec`") && e.contains("--spec") && e.contains("x.toml"), "{e}");
+    assert_eq!(ScenarioFile::parse(&named, "x.toml", None).unwrap().spec, BenchmarkSpec::builtin());
+}
+
+#[test]
 fn scenario_file_errors_name_the_key() {
     let parse = |text: &str| ScenarioFile::parse(text, "test.toml", None).unwrap_err().to_string();
     let e = parse("trajectory = \"line\"\nplnt = \"rk4\"\n");

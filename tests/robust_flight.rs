@@ -133,7 +133,6 @@ fn the_estimator_absorbs_a_weak_rotor() {
 
 #[test]
 fn with_the_estimator_gusts_cost_at_most_half_the_error() {
-    let spec = BenchmarkSpec::builtin();
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios");
     let ideal = PhysicsSettings::default();
     let lagged = lag_and_noise();
@@ -145,7 +144,7 @@ fn with_the_estimator_gusts_cost_at_most_half_the_error() {
     println!("| scenario | solver, plant | RMSE off / on (mm) | ratio | max e off / on (m) |");
     println!("|---|---|---|---:|---|");
     for file in ["circle_gust.toml", "circle_gust_1.0.toml", "circle_gust_1.5.toml"] {
-        let (spec, scenarios, _) = scenario::resolve(&spec, root.join(file).to_str().unwrap(), None).unwrap();
+        let (spec, scenarios, _) = scenario::resolve(None, root.join(file).to_str().unwrap(), None).unwrap();
         for &(label, mode, plant, physics) in &runs {
             let (off, on) = off_and_on(&spec, &scenarios[0], (mode, plant, physics), None);
             let ratio = on.rmse_norm_m / off.rmse_norm_m;

@@ -388,9 +388,21 @@ impl ScenarioFile {
     /// # Errors
     /// Every [`ScenarioError`], naming the key.
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
+        Self::load_with(path, None)
+    }
+
+    /// [`ScenarioFile::load`], where a file without a `spec` key flies with
+    /// `given` (a spec named on the command line) instead of the built-in
+    /// one.
+    ///
+    /// # Errors
+    /// As [`ScenarioFile::load`], and [`ScenarioError::Invalid`] for a file
+    /// that names a spec of its own as well: which one would fly is not
+    /// clear, so neither does.
+    pub fn load_with(path: &Path, given: Option<&BenchmarkSpec>) -> Result<Self, ScenarioError> {
         let text =
             std::fs::read_to_string(path).map_err(|source| ScenarioError::Io { path: path.to_path_buf(), source })?;
-        Self::parse(&text, &path.display().to_string(), path.parent())
+        Self::parse_with(&text, &path.display().to_string(), path.parent(), given)
     }
 
     /// Parses a scenario file's text; `origin` prefixes errors, `dir`
@@ -399,14 +411,37 @@ impl ScenarioFile {
     /// # Errors
     /// As [`ScenarioFile::load`].
     pub fn parse(text: &str, origin: &str, dir: Option<&Path>) -> Result<Self, ScenarioError> {
+        Self::parse_with(text, origin, dir, None)
+    }
+
+    /// [`ScenarioFile::parse`] with the spec of [`ScenarioFile::load_with`].
+    ///
+    /// # Errors
+    /// As [`ScenarioFile::load_with`].
+    pub fn parse_with(
+        text: &str,
+        origin: &str,
+        dir: Option<&Path>,
+        given: Option<&BenchmarkSpec>,
+    ) -> Result<Self, ScenarioError> {
         let raw: RawScenario = from_toml(text).map_err(|TomlError { key, line, column, message }| {
             ScenarioError::Parse { origin: origin.into(), key, line, column, message }
         })?;
         let invalid =
             |key: &str, reason: String| ScenarioError::Invalid { origin: origin.into(), key: key.into(), reason };
-        let spec = match raw.spec.as_deref() {
-            None | Some("builtin") => BenchmarkSpec::builtin(),
-            Some(p) => {
+        let spec = match (raw.spec.as_deref(), given) {
+            (Some(named), Some(_)) => {
+                return Err(invalid(
+                    "spec",
+                    format!(
+                        "the file names the spec `{named}` and the command line gives one too (--spec); \
+                         keep one of the two"
+                    ),
+                ));
+            }
+            (None, Some(given)) => given.clone(),
+            (None | Some("builtin"), None) => BenchmarkSpec::builtin(),
+            (Some(p), None) => {
                 let p = Path::new(p);
                 let full = if p.is_relative() { dir.unwrap_or(Path::new(".")).join(p) } else { p.to_path_buf() };
                 BenchmarkSpec::load(&full)?
@@ -614,23 +649,33 @@ fn parse_disturbance(d: &RawDisturbance, spec: &BenchmarkSpec, origin: &str) -> 
     }
 }
 
-/// Resolves a command-line scenario argument: a trajectory name of `spec`
-/// or a path to a scenario file. Returns the spec to fly with (the file's,
-/// for a file).
+/// Resolves a command-line scenario argument: a trajectory name of the
+/// spec or a path to a scenario file. `given` is the spec named on the
+/// command line (`--spec`), if any: built-in names and files without a
+/// `spec` key fly with it, else with the built-in spec; a file that names
+/// a spec as well is an error. Returns the spec to fly with.
 ///
 /// # Errors
 /// [`ScenarioError::Unknown`] for a name that is neither; the file's errors.
 pub fn resolve(
-    spec: &BenchmarkSpec,
+    given: Option<&BenchmarkSpec>,
     arg: &str,
     wind_fraction: Option<f64>,
 ) -> Result<(BenchmarkSpec, Vec<Scenario>, Option<SolverMode>), ScenarioError> {
+    let builtin;
+    let spec = match given {
+        Some(spec) => spec,
+        None => {
+            builtin = BenchmarkSpec::builtin();
+            &builtin
+        }
+    };
     if spec.trajectory_spec(arg).is_ok() {
         return Ok((spec.clone(), Scenario::builtin(spec, arg, wind_fraction)?, None));
     }
     let path = Path::new(arg);
     if path.extension().is_some_and(|e| e == "toml") || path.is_file() {
-        let file = ScenarioFile::load(path)?;
+        let file = ScenarioFile::load_with(path, given)?;
         if wind_fraction.is_some() {
             return Err(ScenarioError::Invalid {
                 origin: "command line".into(),
