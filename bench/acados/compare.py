@@ -12,7 +12,10 @@ For the nominal OCP (quadrotor.toml) and/or its constrained variant
    first on even repeats and acados first on odd ones, so that machine drift
    hits both;
 4. aggregates per scenario and mode (median over repeats of each run's p50
-   and p99, mean of the means), prints a Markdown table, writes JSON.
+   and p99, mean of the means; the p50 ratio as the median over the pairs,
+   beside the ratio of the medians, of the fastest runs and the median over
+   the pairs that ran in one speed phase by the speed probes timed around
+   each pair), prints a Markdown table, writes JSON.
 """
 from __future__ import annotations
 
@@ -238,7 +241,11 @@ def speed_probe_ms() -> float:
     return best * 1e3
 
 
-PHASE_SLOW = 1.5   # a probe this much slower than the run's fastest one is in a slow phase
+# A probe this much slower than the run's fastest one is in a slow phase. The
+# phases seen on the 2-CPU VMs differ by about 1.7x and fast probes spread up
+# to about 1.45x, so the cut sits between; a machine with milder phases needs
+# a lower one.
+PHASE_SLOW = 1.5
 
 
 def phase_matched(pairs: list[float], probes: list[list[float]], fastest: float) -> dict:
@@ -270,7 +277,7 @@ def table(rows: dict) -> str:
          "ratio of the fastest runs' p50 | ratio p50, pairs in one speed phase (pairs, slow) | "
          "feedback p50 kestrel / acados (ratio) | prepare p50 kestrel / acados | QP it kestrel / acados | "
          "SQP it kestrel / acados | RMSE mm kestrel / acados | acados QP variant |",
-         "|---|---|---|---|---|---|---:|---:|---|---|---|---|---|---|---|"]
+         "|---|---|---|---|---|---:|---:|---:|---|---|---|---|---|---|---|"]
     for (ocp, sc, mode), r in rows.items():
         warn = []
         if r["acados_nonzero_status_steps"]:
@@ -491,7 +498,10 @@ def main(argv=None) -> int:
     head = (f"kestrel (--qp {args.qp}, engine {engine}) vs acados (comma-deps-acados {info['comma_deps_acados']}, "
             f"best QP variant per OCP and mode). Times in ms per control step (kestrel: wall clock around its solver calls; "
             f"acados: its time_tot), median over {args.repeats} alternating run(s) of each run's p50 / p99, mean of "
-            f"the means. Ratio p50: median over the repeats of kestrel's p50 / acados' p50 in the run next to it. "
+            f"the means. Ratio p50: median over the repeats of kestrel's p50 / acados' p50 in the run next to it; "
+            f"beside it the ratio of the medians, of each side's fastest run, and the median over the pairs whose "
+            f"three speed probes (a fixed Python loop timed before, between and after the pair) saw one speed "
+            f"phase, with the number of such pairs and of those in the slow phase. "
             f"RTI: acados is the faster of one solve() per step and the split run's prepare + feedback "
             f"(marked '(split)'); feedback / prepare = acados rti_phase 2 / 1 of the split run. "
             f"CPU: {info['cpu_model']}, {info['cpus']} CPUs, load {info['loadavg_start'][0]:.2f} -> "

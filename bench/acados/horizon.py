@@ -20,6 +20,7 @@ instructions per step against N). Every N's results are kept in
 from __future__ import annotations
 
 import argparse
+import statistics
 import contextlib
 import hashlib
 import json
@@ -135,7 +136,10 @@ def main(argv=None) -> int:
                                                                 d["system"]["loadavg_end"]]
         for r in d["results"]:
             points.append({"N": n, "scenario": r["scenario"], "mode": r["mode"], "kestrel_ms": r["kestrel_ms"],
-                           "acados_ms": r["acados_ms"], "ratio_p50": r["ratio_p50"],
+                           "acados_ms": r["acados_ms"],
+                           # computed here, not read: results written before the
+                           # harness took the pair median meant the ratio of the medians
+                           "ratio_p50": float(statistics.median(run_ratios(d, r))),
                            "ratio_p50_runs": run_ratios(d, r),
                            "acados_variant": r["acados_variant"],
                            "acados_split": r.get("acados_rti_timing", "").startswith("split"),
@@ -190,8 +194,8 @@ def main(argv=None) -> int:
                      f"{ir['ratio']:.2f} | {ir['acados_variant']} |" if ir else " - | - | - | - |")
         L.append(line)
     head = (f"Time per control step against the horizon N (nominal OCP, step unchanged), median over {args.repeats} "
-            f"alternating run(s) of each run's p50, [min-max of the runs' p50]; ratio = kestrel / acados, [min-max "
-            f"of the per-run ratios]; acados at its fastest QP variant for each N. CPU: {system['cpu_model']}, "
+            f"alternating run(s) of each run's p50, [min-max of the runs' p50]; ratio = median of the per-pair ratios "
+            f"kestrel / acados (each kestrel run with the acados run next to it), [min-max of them]; acados at its fastest QP variant for each N. CPU: {system['cpu_model']}, "
             f"{system['cpus']} CPUs, flags " + ", ".join(f"{f} {'yes' if v else 'no'}"
                                                          for f, v in system["cpu_flags"].items())
             + ", load per N " + ", ".join(f"{n}: {v[0][0]:.2f} -> {v[1][0]:.2f}"

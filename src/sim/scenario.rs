@@ -283,7 +283,9 @@ fn check_fraction(f: f64, key: &str, origin: &str) -> Result<(), ScenarioError> 
 /// A scenario file, read and resolved.
 #[derive(Debug, Clone)]
 pub struct ScenarioFile {
-    /// The spec it names (vehicle, OCP, closed-loop timing, trajectories).
+    /// The spec it flies with (vehicle, OCP, closed-loop timing,
+    /// trajectories): the one its `spec` key names, else the one given to
+    /// [`ScenarioFile::load_with`] (`--spec`), else the built-in one.
     pub spec: BenchmarkSpec,
     /// The runs it defines (one; a wind trajectory without a disturbance
     /// table expands as the built-in does).
@@ -435,7 +437,7 @@ impl ScenarioFile {
                     "spec",
                     format!(
                         "the file names the spec `{named}` and the command line gives one too (--spec); \
-                         keep one of the two"
+                         remove the file's `spec` key or drop --spec"
                     ),
                 ));
             }
@@ -651,12 +653,14 @@ fn parse_disturbance(d: &RawDisturbance, spec: &BenchmarkSpec, origin: &str) -> 
 
 /// Resolves a command-line scenario argument: a trajectory name of the
 /// spec or a path to a scenario file. `given` is the spec named on the
-/// command line (`--spec`), if any: built-in names and files without a
-/// `spec` key fly with it, else with the built-in spec; a file that names
-/// a spec as well is an error. Returns the spec to fly with.
+/// command line (`--spec`), if any: the trajectory names are that spec's,
+/// and files without a `spec` key fly with it; without it both use the
+/// built-in spec. Returns the spec to fly with.
 ///
 /// # Errors
-/// [`ScenarioError::Unknown`] for a name that is neither; the file's errors.
+/// [`ScenarioError::Unknown`] for a name that is neither; the file's errors,
+/// among them [`ScenarioError::Invalid`] for a file with a `spec` key of its
+/// own beside `given`.
 pub fn resolve(
     given: Option<&BenchmarkSpec>,
     arg: &str,
