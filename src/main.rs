@@ -279,6 +279,8 @@ enum EstimatorArg {
     None,
     /// Extended Kalman filter of the external force and torque.
     Ekf,
+    /// A diagnostic: the OCP gets the plant's true external force, as a perfect estimator would.
+    Truth,
 }
 
 impl EstimatorArg {
@@ -286,6 +288,7 @@ impl EstimatorArg {
         match self {
             Self::None => EstimatorKind::None,
             Self::Ekf => EstimatorKind::Ekf,
+            Self::Truth => EstimatorKind::Truth,
         }
     }
 }

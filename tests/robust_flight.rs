@@ -7,7 +7,9 @@
 //!   flipped and the final error is within 1 cm;
 //! - gusts on the circle: with the estimator the RMSE is at most half of
 //!   what it is without;
-//! - no disturbance: the estimator leaves the RMSE within 5 %.
+//! - no disturbance: the estimator leaves the RMSE within 5 %;
+//! - the plant's true force fed to the OCP (a perfect estimator) bounds
+//!   what the filter gives.
 //!
 //! Every table is printed (`-- --nocapture`).
 
@@ -181,4 +183,28 @@ fn without_a_disturbance_the_estimator_changes_little() {
             );
         }
     }
+}
+
+#[test]
+fn the_true_force_bounds_what_the_filter_gives_under_wind() {
+    // `EstimatorKind::Truth` hands the OCP the plant's force, as a perfect
+    // estimator would: the filter's transient is at least that one, and both
+    // beat the nominal controller.
+    let spec = BenchmarkSpec::builtin();
+    let wind = Scenario::builtin(&spec, "wind", Some(0.3)).unwrap().remove(0);
+    let ideal = PhysicsSettings::default();
+    let fly = |estimator| fly_one(&spec, &wind, &flight(SolverMode::Rti, PlantKind::Rk4, estimator, &ideal), None);
+    let [none, ekf, truth] = [EstimatorKind::None, EstimatorKind::Ekf, EstimatorKind::Truth].map(|e| fly(e).unwrap());
+    println!(
+        "0.3 m g, RK4 plant, RTI: max e none / ekf / truth {:.4} / {:.4} / {:.4} m, final e {:.2e} / {:.2e} / {:.2e} m",
+        none.max_error_m,
+        ekf.max_error_m,
+        truth.max_error_m,
+        none.final_error_m,
+        ekf.final_error_m,
+        truth.final_error_m
+    );
+    assert!(truth.max_error_m <= ekf.max_error_m, "{truth:?} {ekf:?}");
+    assert!(ekf.max_error_m < 0.5 * none.max_error_m, "{ekf:?} {none:?}");
+    assert!(truth.final_error_m < 1e-3 && !truth.lost, "{truth:?}");
 }

@@ -533,7 +533,7 @@ pub fn fly(
     // the OCP's nominal parameters (no disturbance).
     let estimator_lag = config.motor_time_constant.or(scenario.settings.motor_time_constant);
     let mut ekf = match config.estimator {
-        EstimatorKind::None => None,
+        EstimatorKind::None | EstimatorKind::Truth => None,
         EstimatorKind::Ekf => Some(
             quadrotor_ekf(&checked, &config.ocp.params.into(), estimator_lag, &hover)
                 .map_err(|e| SimError::Controller(e.to_string()))?,
@@ -576,6 +576,14 @@ pub fn fly(
         let measured = normalise_attitude(x.as_mut_slice());
         let ocp = controller.begin_step().map_err(controller_error)?;
         let estimate = match ekf.as_mut() {
+            None if config.estimator == EstimatorKind::Truth => {
+                let f = scenario.disturbance.force(plant.time());
+                let mut p = config.ocp.params;
+                use quadrotor::param::{FEXT_X, FEXT_Y, FEXT_Z};
+                (p[FEXT_X], p[FEXT_Y], p[FEXT_Z]) = (f.x, f.y, f.z);
+                ocp.set_all_parameters(p.as_slice()).map_err(|e| SimError::Controller(e.to_string()))?;
+                Some(ESTIMATED.map(|j| p[j]))
+            }
             None => None,
             Some(ekf) => {
                 // A rejected call leaves the filter as it was: the OCP keeps

@@ -31,19 +31,25 @@ pub enum EstimatorKind {
     /// An extended Kalman filter estimates `f_ext` and `tau_ext`; every
     /// stage of the OCP gets the estimate before each solve.
     Ekf,
+    /// No estimate: every stage of the OCP gets the plant's true external
+    /// force at each step (no torque), as a perfect estimator would. A
+    /// diagnostic, to tell what the estimate costs from what the controller
+    /// does with it; a real vehicle has no such measurement.
+    Truth,
 }
 
 impl EstimatorKind {
-    /// `none` or `ekf`.
+    /// `none`, `ekf` or `truth`.
     #[must_use]
     pub fn name(self) -> &'static str {
         match self {
             Self::None => "none",
             Self::Ekf => "ekf",
+            Self::Truth => "truth",
         }
     }
 
-    /// Parses `none` or `ekf`.
+    /// Parses `none`, `ekf` or `truth`.
     ///
     /// # Errors
     /// A message listing the names.
@@ -51,7 +57,8 @@ impl EstimatorKind {
         match name {
             "none" => Ok(Self::None),
             "ekf" => Ok(Self::Ekf),
-            other => Err(format!("unknown estimator `{other}` (none or ekf)")),
+            "truth" => Ok(Self::Truth),
+            other => Err(format!("unknown estimator `{other}` (none, ekf or truth)")),
         }
     }
 }

@@ -74,7 +74,8 @@ pub struct Scenario {
     /// For wind runs: the force in units of `m g`.
     pub wind_fraction: Option<f64>,
     /// The disturbance estimator a scenario file asks for (`estimator =
-    /// "none" | "ekf"`; the command line wins), `None` if it names none.
+    /// "none" | "ekf" | "truth"`; the command line wins), `None` if it names
+    /// none.
     pub estimator: Option<EstimatorKind>,
     /// Faults to inject (`[faults]` of a scenario file).
     pub faults: Option<FaultPlan>,
