@@ -28,7 +28,7 @@ use kestrel_app::benchmark::{
 use kestrel_app::models::quadrotor::{self, Quadrotor};
 use kestrel_app::sim::plant::{Plant, Rk4Plant, rest_state};
 use kestrel_app::sim::scenario::resolve;
-use kestrel_app::sim::{ClosedLoopConfig, SolverMode};
+use kestrel_app::sim::{ClosedLoopConfig, NodeClock, SolverMode};
 use kestrel_app::spec::BenchmarkSpec;
 
 type QuadController = Controller<Quadrotor, { quadrotor::NX }, { quadrotor::NU }, { quadrotor::NP }>;
@@ -99,11 +99,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let solver = quadrotor::Solver::with_riccati_settings(ocp, config.sqp_settings(), RiccatiSettings::realtime())?;
 
     let dt = config.control_period;
-    let h = solver.ocp().step();
-    let ratio = (h / dt).round();
-    let on_grid = ratio >= 1.0 && (ratio * dt - h).abs() < 1e-12;
-    let time_at =
-        |i: usize, k: usize| if on_grid { (i as f64 + k as f64 * ratio) * dt } else { i as f64 * dt + k as f64 * h };
+    let clock = NodeClock::new(solver.ocp(), dt);
+    let time_at = |i: usize, k: usize| clock.at(i, k);
     let traj = &sc.trajectory;
     let hover = SVector::from(config.ocp.hover_input());
     let mode = match args.mode {

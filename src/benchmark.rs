@@ -35,6 +35,9 @@ pub struct QuadrotorOcpConfig {
     pub horizon: usize,
     /// Shooting interval (s).
     pub step: f64,
+    /// A non-uniform grid: the length of each of the `horizon` intervals
+    /// (s), in place of `step` ([`quadrotor::Ocp::with_steps`]).
+    pub steps: Option<Vec<f64>>,
     /// Stage weight diagonal over `[r, v, q, w, u]`.
     pub w_diag: [f64; NY],
     /// Terminal weight diagonal over `[r, q]`.
@@ -63,6 +66,7 @@ impl QuadrotorOcpConfig {
         Self {
             horizon: spec.ocp.horizon_steps,
             step: spec.ocp.step,
+            steps: spec.ocp.stage_steps.clone(),
             w_diag: spec.ocp.stage_weight_diag(),
             w_e_diag: spec.ocp.terminal_weight_diag(),
             lbu,
@@ -77,9 +81,20 @@ impl QuadrotorOcpConfig {
     /// Any [`OcpError`] from the numbers.
     pub fn build(&self) -> Result<quadrotor::Ocp, OcpError> {
         let ocp = quadrotor::Ocp::new(self.horizon, self.step, &self.params, Vec::new(), 0)?;
-        let mut ocp = self.with_cost(ocp)?;
+        let mut ocp = self.with_cost(self.with_grid(ocp)?)?;
         ocp.set_all_input_bounds(&self.lbu, &self.ubu)?;
         Ok(ocp)
+    }
+
+    /// `ocp` on this problem's non-uniform grid, if it has one.
+    ///
+    /// # Errors
+    /// An [`OcpError`] for a grid of the wrong length or a bad step.
+    pub fn with_grid(&self, ocp: quadrotor::Ocp) -> Result<quadrotor::Ocp, OcpError> {
+        match &self.steps {
+            Some(steps) => ocp.with_steps(steps),
+            None => Ok(ocp),
+        }
     }
 
     /// `ocp` with this problem's cost: the terminal selection and weights
@@ -102,8 +117,9 @@ impl QuadrotorOcpConfig {
     }
 
     /// These numbers with the overrides an instance file carries: its
-    /// horizon (the number of stage references) and, where given, `step`,
-    /// `W_diag`, `W_e_diag`, `lbu`, `ubu`.
+    /// horizon (the number of stage references) and, where given, `step`
+    /// (a uniform grid) or `steps` (a non-uniform one), `W_diag`,
+    /// `W_e_diag`, `lbu`, `ubu`.
     ///
     /// # Errors
     /// [`OcpError::Dimension`] naming the field of the wrong length.
@@ -113,7 +129,10 @@ impl QuadrotorOcpConfig {
         }
         self.horizon = instance.horizon();
         if let Some(step) = instance.step {
-            self.step = step;
+            (self.step, self.steps) = (step, None);
+        }
+        if let Some(steps) = &instance.steps {
+            self.steps = Some(steps.clone());
         }
         if let Some(w) = &instance.w_diag {
             self.w_diag = fixed("W_diag", w)?;
@@ -459,9 +478,14 @@ impl ConstrainedOcpConfig {
             field: "cost",
             reason: "the quadrotor model declares no `tracking` cost".into(),
         })?;
-        let mut ocp =
-            quadrotor::Ocp::from_declaration(base.horizon, base.step, &base.params, &Quadrotor::declaration())?
-                .with_cost(tracking)?;
+        let mut ocp = base
+            .with_grid(quadrotor::Ocp::from_declaration(
+                base.horizon,
+                base.step,
+                &base.params,
+                &Quadrotor::declaration(),
+            )?)?
+            .with_cost(tracking)?;
         ocp.set_weight_diag(&base.w_diag)?;
         ocp.set_terminal_weight_diag(&base.w_e_diag)?;
         for (i, rotor) in ROTOR_ROWS.iter().enumerate() {

@@ -101,6 +101,9 @@ pub struct Instance {
     /// Shooting interval (s).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub step: Option<f64>,
+    /// The interval lengths of a non-uniform grid (s), one per stage.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub steps: Option<Vec<f64>>,
     /// Horizon.
     #[serde(rename = "N", default, skip_serializing_if = "Option::is_none")]
     pub n: Option<usize>,

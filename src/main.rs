@@ -19,7 +19,7 @@ use kestrel_app::sim::{
     ClosedLoopConfig, Disturbance, EstimatorKind, PhysicsSettings, SolverMode, build_scenario_plant, fly,
 };
 use kestrel_app::sim::{faults, recorder};
-use kestrel_app::spec::BenchmarkSpec;
+use kestrel_app::spec::{BenchmarkSpec, parse_stage_steps};
 use kestrel_app::sweep::{self, FlightSettings, MonteCarloHeader, MonteCarloPlan, MonteCarloSummary, Randomisation};
 
 #[derive(Parser)]
@@ -144,6 +144,12 @@ enum Command {
         /// F takes a steady tilt of atan(F / m g): 60 degrees at 1.73 m g.
         #[arg(long)]
         tilt_max_deg: Option<f64>,
+        /// A non-uniform OCP grid in place of the spec's, as interval
+        /// lengths in s, each optionally `COUNTxLENGTH`: `2x0.01,20x0.05` is
+        /// two 10 ms intervals, then twenty of 50 ms (a 1.02 s horizon);
+        /// default: the scenario file's `stage_steps`, else the spec's grid.
+        #[arg(long, value_parser = parse_stage_steps)]
+        stage_steps: Option<Vec<f64>>,
     },
     /// Monte Carlo: fly one scenario many times under randomised wind, mass
     /// and inertia error, initial offset (and with --sensor-noise, noise on
@@ -410,6 +416,7 @@ fn run(cli: Cli) -> Result<(), String> {
             governor,
             estimator,
             tilt_max_deg,
+            stage_steps,
         } => {
             let sqp_budget =
                 sqp_budget_ms.map(scenario::sqp_budget).transpose().map_err(|e| format!("--sqp-budget-ms {e}"))?;
@@ -427,6 +434,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 governor: governor.map(|g| g == OnOff::On),
                 estimator: estimator.map(EstimatorArg::kind),
                 tilt_max_deg: tilt_max_deg.map(tilt_limit).transpose()?,
+                stage_steps,
             };
             let (spec, scenarios, file_solver) =
                 scenario::resolve(given.as_ref(), &scenario, wind_fraction).map_err(|e| e.to_string())?;
@@ -637,7 +645,7 @@ fn write_text(file: &Path, text: &str) -> Result<(), String> {
 }
 
 /// How `fly_and_write` runs and what it writes.
-#[derive(Clone, Copy)]
+#[derive(Clone)]
 struct RunOptions {
     qp: QpKind,
     /// Write the PNG plots (with a folder).
@@ -658,6 +666,8 @@ struct RunOptions {
     estimator: Option<EstimatorKind>,
     /// The constrained OCP's tilt limit (deg; `None`: constrained.toml's).
     tilt_max_deg: Option<f64>,
+    /// A non-uniform OCP grid (`None`: the scenario's, else the spec's).
+    stage_steps: Option<Vec<f64>>,
 }
 
 impl RunOptions {
@@ -681,8 +691,19 @@ fn fly_and_write(
     options: &RunOptions,
     dir: Option<&Path>,
 ) -> Result<Summary, String> {
-    let RunOptions { qp, plots, announce, sqp_budget, max_iter, ocp: _, hessian, governor, estimator, tilt_max_deg } =
-        *options;
+    let RunOptions {
+        qp,
+        plots,
+        announce,
+        sqp_budget,
+        max_iter,
+        ocp: _,
+        hessian,
+        governor,
+        estimator,
+        tilt_max_deg,
+        ..
+    } = options.clone();
     // The command line wins over the scenario file, which wins over the defaults.
     let ocp_kind = options.ocp_of(sc);
     let hessian = hessian.or(sc.settings.hessian.map(HessianKind::of)).unwrap_or(HessianKind::Adaptive);
@@ -696,6 +717,9 @@ fn fly_and_write(
         ..base
     };
     let mut config = config;
+    if let Some(steps) = options.stage_steps.as_ref().or(sc.settings.stage_steps.as_ref()) {
+        config.use_grid(steps);
+    }
     if ocp_kind == OcpKind::Constrained {
         config.use_constrained(spec, tilt_max_deg)?;
     }
@@ -868,6 +892,7 @@ fn bench(
             governor: Some(false),
             estimator: None,
             tilt_max_deg: None,
+            stage_steps: None,
         };
         summaries.push(fly_and_write(spec, sc, *mode, &options, dir.as_deref())?);
     }

@@ -231,6 +231,11 @@ pub struct OcpSpec {
     pub horizon_steps: usize,
     /// Shooting interval (s, > 0).
     pub step: f64,
+    /// A non-uniform grid: the length of each of the `horizon_steps`
+    /// intervals (s, > 0), in place of `step` for the OCP. Not in the
+    /// benchmark; short first intervals resolve fast manoeuvres.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stage_steps: Option<Vec<f64>>,
     /// Integrator of one interval; must be `"rk4"`.
     pub integrator: String,
     /// Stage weight on `r - r_des`.
@@ -286,11 +291,42 @@ impl OcpSpec {
         w
     }
 
-    /// Length of the horizon, `horizon_steps * step` (s).
+    /// Length of the horizon, `horizon_steps * step` (s), or the sum of
+    /// `stage_steps`.
     #[must_use]
     pub fn horizon_time(&self) -> f64 {
-        self.horizon_steps as f64 * self.step
+        match &self.stage_steps {
+            Some(steps) => steps.iter().sum(),
+            None => self.horizon_steps as f64 * self.step,
+        }
     }
+}
+
+/// Parses a shooting grid written as comma-separated interval lengths in
+/// seconds, each optionally repeated as `COUNTxLENGTH`: `"2x0.01,20x0.05"`
+/// is two 10 ms intervals, then twenty of 50 ms (`--stage-steps`, the
+/// scenario files' `stage_steps`).
+///
+/// # Errors
+/// A message naming the part that is not a count and a positive length,
+/// or a grid longer than [`kestrel::ocp::MAX_HORIZON`].
+pub fn parse_stage_steps(text: &str) -> Result<Vec<f64>, String> {
+    let mut steps = Vec::new();
+    for part in text.split(',').map(str::trim) {
+        let (count, length) = match part.split_once('x') {
+            Some((count, length)) => (count.trim().parse::<usize>().ok(), length.trim()),
+            None => (Some(1), part),
+        };
+        let length = length.parse::<f64>().ok().filter(|h| h.is_finite() && *h > 0.0);
+        let (Some(count @ 1..), Some(length)) = (count, length) else {
+            return Err(format!("`{part}` is not an interval length in s or COUNTxLENGTH (e.g. `2x0.01,20x0.05`)"));
+        };
+        if steps.len() + count > kestrel::ocp::MAX_HORIZON {
+            return Err(format!("more than {} intervals", kestrel::ocp::MAX_HORIZON));
+        }
+        steps.extend(std::iter::repeat_n(length, count));
+    }
+    Ok(steps)
 }
 
 /// `[closed_loop]`: controller and plant timing.
@@ -846,6 +882,15 @@ impl RawSpec {
             ));
         }
         c.positive("ocp.step", o.step)?;
+        if let Some(steps) = &o.stage_steps {
+            if steps.len() != o.horizon_steps {
+                return Err(c.invalid(
+                    "ocp.stage_steps",
+                    format!("has {} intervals, ocp.horizon_steps is {}", steps.len(), o.horizon_steps),
+                ));
+            }
+            c.each("ocp.stage_steps", steps, Checker::positive)?;
+        }
         c.equals("ocp.integrator", &o.integrator, "rk4", "one explicit RK4 step per interval")?;
         c.equals("ocp.input_bounds", &o.input_bounds, "rotor-box", "box derived from the rotor limits")?;
         for (key, w) in [

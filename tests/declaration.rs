@@ -143,7 +143,7 @@ fn weights_are_set_by_the_declared_output_names() {
     assert_eq!(ocp.weight(3)[(quadrotor::NX, quadrotor::NX)], 1.0);
     assert_eq!(ocp.terminal_weight()[(6, 6)], 7.0);
     // The Gauss-Newton blocks follow: h W on the diagonal.
-    assert!((ocp.cost_blocks(0).Q[(state::VZ, state::VZ)] - 3.0 * ocp.step()).abs() < 1e-15);
+    assert!((ocp.cost_blocks(0).Q[(state::VZ, state::VZ)] - 3.0 * ocp.step(0)).abs() < 1e-15);
     let err = ocp.set_weight("vw", 1.0).unwrap_err();
     assert!(matches!(&err, OcpError::UnknownName { name, .. } if name == "vw"), "{err:?}");
     assert!(ocp.set_terminal_weight("vx", 1.0).is_err(), "vx is no terminal output");

@@ -196,17 +196,23 @@ fn scenario_keys_for_the_controller_and_their_errors() {
     let e = err("trajectory = \"line\"\nsqp_budget_ms = -2.0\n");
     assert!(e.contains("`sqp_budget_ms`") && e.contains("milliseconds"), "{e}");
 
+    let e = err("trajectory = \"line\"\nstage_steps = \"2x0.01,0x0.05\"\n");
+    assert!(e.contains("`stage_steps`") && e.contains("`0x0.05` is not an interval length"), "{e}");
+    let e = err("trajectory = \"line\"\nstage_steps = \"0.01,-0.05\"\n");
+    assert!(e.contains("`stage_steps`") && e.contains("`-0.05`"), "{e}");
+
     let ok = parse(
-        "trajectory = \"infeasible\"\nocp = \"constrained\"\nhessian = \"exact\"\ngovernor = \"on\"\nsqp_max_iter = 7\nsqp_budget_ms = 2.5\n",
+        "trajectory = \"infeasible\"\nocp = \"constrained\"\nhessian = \"exact\"\ngovernor = \"on\"\nsqp_max_iter = 7\nsqp_budget_ms = 2.5\nstage_steps = \"2x0.01, 0.03\"\n",
     )
     .unwrap();
-    let settings = ok.scenarios[0].settings;
+    let settings = ok.scenarios[0].settings.clone();
+    assert_eq!(settings.stage_steps, Some(vec![0.01, 0.01, 0.03]));
     assert_eq!(settings.ocp, Some(OcpVariant::Constrained));
     assert_eq!(settings.hessian, Some(HessianApproximation::Exact));
     assert_eq!(settings.governor, Some(true));
     assert_eq!(settings.sqp_max_iter, Some(7));
     assert_eq!(settings.sqp_budget, Some(Duration::from_micros(2500)));
-    let none = parse("trajectory = \"line\"\n").unwrap().scenarios[0].settings;
+    let none = parse("trajectory = \"line\"\n").unwrap().scenarios[0].settings.clone();
     assert_eq!(none, Default::default());
 }
 

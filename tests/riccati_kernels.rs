@@ -107,7 +107,7 @@ fn kernels_agree(
     for step in 0..10 {
         x0[0] += 1e-3;
         x0[4] += 2e-3;
-        let h = solvers[0].ocp().step();
+        let h = solvers[0].ocp().step(0);
         let feedback = solvers.each_mut().map(|s| {
             s.shift(h).unwrap();
             s.prepare().unwrap();

@@ -1110,7 +1110,7 @@ fn a_soft_row_makes_an_unreachable_bound_a_price_instead_of_an_infeasible_qp() {
 
 fn independent_kkt(solver: &quadrotor::Solver) -> (f64, f64, Vec<(usize, usize, &'static str)>) {
     let (ocp, xs, us) = (solver.ocp(), solver.states(), solver.inputs());
-    let (n, h) = (ocp.horizon(), ocp.step());
+    let (n, h) = (ocp.horizon(), ocp.step(0));
     let mut kernels = quadrotor::Kernels::new().unwrap();
     let mut defect = (xs[0] - ocp.x0()).amax();
     let mut sens = Vec::with_capacity(n);
@@ -1344,7 +1344,7 @@ fn rti_with_a_tilt_limit_prepares_shifts_and_feeds_back() {
     let mut solver = quadrotor::Solver::with_riccati(ocp, SqpSettings::default()).unwrap();
     cold_start(&mut solver, &instance);
     solver.solve().unwrap();
-    let h = solver.ocp().step();
+    let h = solver.ocp().step(0);
     for _ in 0..20 {
         solver.shift_with_prediction(h).unwrap();
         solver.prepare().unwrap();

@@ -2,7 +2,8 @@
 //! acados anchor's `closed_loop.py` runs it):
 //!
 //! * the OCP at time `t` gets `x̂ =` the plant state, stage `k` reference at
-//!   `t + k h`: `yref_k = [r_des, v_des, q_des, 0, 0, 0, m g, 0, 0, 0]`,
+//!   `t + k h` (at `t + h_0 + ... + h_{k-1}` on a non-uniform grid):
+//!   `yref_k = [r_des, v_des, q_des, 0, 0, 0, m g, 0, 0, 0]`,
 //!   terminal `[r_des(t + N h); q_des]`; with the estimator, the thrust and
 //!   attitude references are instead the hover that balances the current
 //!   estimate of the external force ([`disturbed_hover`]: the estimated
@@ -146,6 +147,14 @@ pub fn check_tilt_limit(constrained: bool, tilt_max_deg: Option<f64>) -> Result<
 }
 
 impl ClosedLoopConfig {
+    /// Flies the OCP on the non-uniform grid `steps` (one length per stage,
+    /// s) instead of the spec's; call it before [`Self::use_constrained`],
+    /// which builds on this config's OCP. The grid is checked when the OCP
+    /// is built.
+    pub fn use_grid(&mut self, steps: &[f64]) {
+        (self.ocp.horizon, self.ocp.steps) = (steps.len(), Some(steps.to_vec()));
+    }
+
     /// Flies the constrained OCP of `spec` around this config's OCP, with
     /// `tilt_max_deg` as the tilt limit instead of the spec's when given.
     ///
@@ -483,17 +492,11 @@ pub fn fly(
     mut on_step: impl FnMut(usize, usize),
 ) -> Result<RunLog, SimError> {
     let dt = config.control_period;
-    let h = solver.ocp().step();
+    let clock = NodeClock::new(solver.ocp(), dt);
     let m = config.control_steps(scenario.duration)?;
     let mut governor = config.governor.map(Governor::new);
     let m_cap = governed_step_cap(config, m)?;
-    // The anchor samples the reference on the control grid, t + k h = (i + k ratio) dt,
-    // when h is a multiple of dt; the same here, so that the numbers are the same to the bit.
-    let ratio = (h / dt).round();
-    let on_grid = ratio >= 1.0 && (ratio * dt - h).abs() < 1e-12;
-    let time_at = |i: usize, k: usize| {
-        if on_grid { (i as f64 + k as f64 * ratio) * dt } else { i as f64 * dt + k as f64 * h }
-    };
+    let time_at = |i: usize, k: usize| clock.at(i, k);
 
     let traj = &scenario.trajectory;
     let hover = Input::from(config.ocp.hover_input());
@@ -644,7 +647,7 @@ pub fn fly(
             ),
             Some(g) => references.fill(
                 ocp,
-                |k| g.clock_ahead(time_at(i, k), k as f64 * h),
+                |k| g.clock_ahead(time_at(i, k), clock.offset(k)),
                 |s, out: &mut [f64]| {
                     base_signal(s, out);
                     // The velocity channels, scaled by the clock's rate.
@@ -780,7 +783,7 @@ pub fn fly(
             } else {
                 let solver = controller.solver();
                 let rotors = (&config.inverse_mixer, config.f_max);
-                plan_stress(traj, g, solver.states(), solver.inputs(), rotors, |k| (time_at(i, k), k as f64 * h))
+                plan_stress(traj, g, solver.states(), solver.inputs(), rotors, |k| (time_at(i, k), clock.offset(k)))
             };
             g.advance(&stress, dt);
         }
@@ -834,6 +837,51 @@ pub fn fly(
         path_distance,
         governor,
     })
+}
+
+/// When each OCP node lies: node `k` of control step `i` is at
+/// `i dt + t_k`. The anchor samples the reference on the control grid,
+/// `(i + k h/dt) dt`, when `h` is a multiple of `dt`; so does this clock
+/// (whenever every node is a whole number of periods from the first), so
+/// that the numbers are the same to the bit. Off that grid a uniform grid's
+/// node times are `k h`, as the anchor computes them.
+#[derive(Debug, Clone)]
+pub struct NodeClock {
+    dt: f64,
+    offsets: Vec<f64>,
+    periods: Option<Vec<f64>>,
+}
+
+impl NodeClock {
+    /// The clock of `ocp`'s grid for the control period `dt`.
+    #[must_use]
+    pub fn new(ocp: &quadrotor::Ocp, dt: f64) -> Self {
+        let n = ocp.horizon();
+        let offsets: Vec<f64> =
+            (0..=n).map(|k| if ocp.is_uniform() { k as f64 * ocp.step(0) } else { ocp.node_time(k) }).collect();
+        let periods: Vec<f64> = offsets.iter().map(|t| (t / dt).round()).collect();
+        let on_grid = (0..n).all(|k| {
+            let h = ocp.step(k);
+            let ratio = (h / dt).round();
+            ratio >= 1.0 && (ratio * dt - h).abs() < 1e-12 && (periods[k] * dt - offsets[k]).abs() < 1e-9
+        });
+        Self { dt, offsets, periods: on_grid.then_some(periods) }
+    }
+
+    /// The time of node `k` of control step `i` (s).
+    #[must_use]
+    pub fn at(&self, i: usize, k: usize) -> f64 {
+        match &self.periods {
+            Some(periods) => (i as f64 + periods[k]) * self.dt,
+            None => i as f64 * self.dt + self.offsets[k],
+        }
+    }
+
+    /// Node `k`'s time from the first node, `t_k` (s).
+    #[must_use]
+    pub fn offset(&self, k: usize) -> f64 {
+        self.offsets[k]
+    }
 }
 
 /// The most control steps of a run with `m` nominal steps: `m` without a

@@ -20,8 +20,8 @@ pub mod recorder;
 pub mod scenario;
 
 pub use closed_loop::{
-    ClosedLoopConfig, DEFAULT_MAX_STEPS, MAX_PLANT_STEPS_PER_CONTROL, RunLog, Sample, SolverMode, StepRecord,
-    StepStatus, fly, fly_rk4,
+    ClosedLoopConfig, DEFAULT_MAX_STEPS, MAX_PLANT_STEPS_PER_CONTROL, NodeClock, RunLog, Sample, SolverMode,
+    StepRecord, StepStatus, fly, fly_rk4,
 };
 pub use estimator::EstimatorKind;
 pub use physics::{PhysicsPlant, PhysicsSettings};

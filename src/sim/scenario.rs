@@ -102,7 +102,7 @@ pub enum OcpVariant {
 /// Controller settings of a scenario file, each `None` when the file does
 /// not set it: keys `ocp`, `hessian`, `governor`, `sqp_max_iter`,
 /// `sqp_budget_ms`.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct RunSettings {
     /// `ocp = "nominal" | "constrained"`.
     pub ocp: Option<OcpVariant>,
@@ -120,6 +120,9 @@ pub struct RunSettings {
     /// motor_time_constant`); the estimator predicts with the commanded
     /// input through it ([`crate::sim::estimator`]).
     pub motor_time_constant: Option<f64>,
+    /// `stage_steps = "2x0.01,20x0.05"`: a non-uniform OCP grid in place of
+    /// the spec's ([`crate::spec::parse_stage_steps`]).
+    pub stage_steps: Option<Vec<f64>>,
 }
 
 /// Parses `on` / `off` (the `governor` key and `--governor`).
@@ -316,6 +319,7 @@ struct RawScenario {
     sqp_max_iter: Option<i64>,
     sqp_budget_ms: Option<f64>,
     estimator_motor_time_constant: Option<f64>,
+    stage_steps: Option<String>,
 }
 
 /// `[physics]` as written in a scenario file.
@@ -533,7 +537,7 @@ impl ScenarioFile {
                 plan.schedule(dt, steps).map_err(|e| invalid(&e.key, e.reason))?;
                 s.faults = Some(plan.clone());
             }
-            s.settings = settings;
+            s.settings = settings.clone();
             if let Some(duration) = raw.duration {
                 s.duration = duration;
             }
@@ -579,7 +583,13 @@ fn parse_settings(raw: &RawScenario, origin: &str) -> Result<RunSettings, Scenar
         }
         tau => tau,
     };
-    Ok(RunSettings { ocp, hessian, governor, sqp_max_iter, sqp_budget, motor_time_constant })
+    let stage_steps = raw
+        .stage_steps
+        .as_deref()
+        .map(crate::spec::parse_stage_steps)
+        .transpose()
+        .map_err(|e| invalid("stage_steps", e))?;
+    Ok(RunSettings { ocp, hessian, governor, sqp_max_iter, sqp_budget, motor_time_constant, stage_steps })
 }
 
 fn parse_disturbance(d: &RawDisturbance, spec: &BenchmarkSpec, origin: &str) -> Result<Disturbance, ScenarioError> {

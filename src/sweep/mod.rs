@@ -184,6 +184,9 @@ pub fn fly_one(
 ) -> Result<Summary, String> {
     let mut config = ClosedLoopConfig { estimator: flight.estimator, ..ClosedLoopConfig::from_spec(spec, flight.mode) };
     check_tilt_limit(flight.constrained, flight.tilt_max_deg)?;
+    if let Some(steps) = &scenario.settings.stage_steps {
+        config.use_grid(steps);
+    }
     if flight.constrained {
         config.use_constrained(spec, flight.tilt_max_deg)?;
     }

@@ -1,16 +1,17 @@
 //! The optimal control problem: horizon, cost, bounds, references, parameters.
 //!
-//! Multiple shooting over `N` intervals of length `h`, with one RK4 step per
-//! interval, a linear least-squares cost in acados' LINEAR_LS convention and
-//! box and general linear constraints:
+//! Multiple shooting over `N` intervals of length `h` (or `h_k` each, on a
+//! non-uniform grid: [`Ocp::with_steps`]), with one RK4 step per interval,
+//! a linear least-squares cost in acados' LINEAR_LS convention and box and
+//! general linear constraints:
 //!
 //! ```text
-//! min  sum_{k<N} h ½‖Vx x_k + Vu u_k − yref_k‖²_W  +  ½‖Vx_e x_N − yref_e‖²_We
-//! s.t. x_0 = x̂,   x_{k+1} = F(x_k, u_k, p_k, h)
+//! min  sum_{k<N} h_k ½‖Vx x_k + Vu u_k − yref_k‖²_W  +  ½‖Vx_e x_N − yref_e‖²_We
+//! s.t. x_0 = x̂,   x_{k+1} = F(x_k, u_k, p_k, h_k)
 //!      lbu_k ≤ u_k ≤ ubu_k,  lbx_k ≤ x_k[idxbx] ≤ ubx_k (k ≥ 1),  lg_k ≤ C x_k + D u_k ≤ ug_k
 //! ```
 //!
-//! The stage term carries the factor `h` exactly as acados applies it, so
+//! The stage term carries the factor `h_k` exactly as acados applies it, so
 //! the optimum and the cost value agree with acados' `get_cost()`.
 //!
 //! Rows declared soft with [`Ocp::with_soft_rows`] may be violated at a
@@ -158,8 +159,9 @@ fn check_bounds(field: &'static str, stage: Option<usize>, lower: &[f64], upper:
 pub struct OcpDims {
     /// Number of shooting intervals N.
     pub horizon: usize,
-    /// Shooting interval length h (s).
-    pub step: f64,
+    /// Length `h_k` of each shooting interval, k = 0..N-1 (s): all equal
+    /// unless [`Ocp::with_steps`] gave a non-uniform grid.
+    pub steps: Vec<f64>,
     /// Stage cost output size (rows of `Vx`, `Vu`).
     pub ny: usize,
     /// Terminal cost output size (rows of `Vx_e`).
@@ -321,7 +323,16 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
         vu.view_mut((NX, 0), (NU, NU)).fill_with_identity();
         let inf = f64::INFINITY;
         let mut ocp = Self {
-            dims: OcpDims { horizon, step, ny, ny_e, idxbx, ng, nh: 0, soft: SoftRows::default() },
+            dims: OcpDims {
+                horizon,
+                steps: vec![step; horizon],
+                ny,
+                ny_e,
+                idxbx,
+                ng,
+                nh: 0,
+                soft: SoftRows::default(),
+            },
             vx,
             vu,
             w: vec![DMatrix::identity(ny, ny); horizon],
@@ -796,10 +807,66 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
         self.dims.horizon
     }
 
-    /// Shooting interval h.
+    /// Length `h_k` of shooting interval `k` (s); the last one for `k >= N`.
     #[must_use]
-    pub fn step(&self) -> f64 {
-        self.dims.step
+    pub fn step(&self, k: usize) -> f64 {
+        self.dims.steps[k.min(self.dims.horizon - 1)]
+    }
+
+    /// The interval lengths `h_0 .. h_{N-1}` (s).
+    #[must_use]
+    pub fn steps(&self) -> &[f64] {
+        &self.dims.steps
+    }
+
+    /// Whether all intervals have the same length.
+    #[must_use]
+    pub fn is_uniform(&self) -> bool {
+        self.dims.steps.iter().all(|&h| h == self.dims.steps[0])
+    }
+
+    /// The time of node `k` from the start of the horizon, `h_0 + ... + h_{k-1}`
+    /// (s); `k` up to N.
+    #[must_use]
+    pub fn node_time(&self, k: usize) -> f64 {
+        self.dims.steps[..k.min(self.dims.horizon)].iter().sum()
+    }
+
+    /// A non-uniform shooting grid: interval `k` has length `steps[k]`, as
+    /// acados' `time_steps`. Short intervals first and long ones later
+    /// resolve the first moves finely at the cost of a few more stages.
+    /// Every stage's cost is weighted by its own interval length, so the
+    /// objective stays an approximation of the same integral.
+    ///
+    /// # Errors
+    /// [`OcpError::Invalid`] for a length other than N or a step that is not
+    /// positive and finite.
+    pub fn with_steps(mut self, steps: &[f64]) -> Result<Self, OcpError> {
+        self.set_steps(steps)?;
+        Ok(self)
+    }
+
+    /// [`Ocp::with_steps`] on an existing OCP.
+    ///
+    /// # Errors
+    /// As [`Ocp::with_steps`]; the OCP is unchanged then.
+    pub fn set_steps(&mut self, steps: &[f64]) -> Result<(), OcpError> {
+        let n = self.dims.horizon;
+        if steps.len() != n {
+            return Err(OcpError::Invalid {
+                field: "steps",
+                reason: format!("{} interval lengths for a horizon of {n}", steps.len()),
+            });
+        }
+        if let Some((k, &h)) = steps.iter().enumerate().find(|(_, h)| !(h.is_finite() && **h > 0.0)) {
+            return Err(OcpError::Invalid {
+                field: "steps",
+                reason: format!("interval {k} must be positive and finite, got {h}"),
+            });
+        }
+        self.dims.steps.copy_from_slice(steps);
+        self.refresh_cost();
+        Ok(())
     }
 
     fn check_stage(&self, field: &'static str, stage: usize, last: usize) -> Result<(), OcpError> {
@@ -1353,7 +1420,7 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
                     y.gemv(1.0, &self.vx, &xs[k], -1.0);
                     y.gemv(1.0, &self.vu, &us[k], 1.0);
                 };
-                total += 0.5 * self.dims.step * weighted_square(&mut scratch.stage, self.dims.ny, fill, &self.w[k]);
+                total += 0.5 * self.dims.steps[k] * weighted_square(&mut scratch.stage, self.dims.ny, fill, &self.w[k]);
             }
             total += self.soft_cost(k, &xs[k], Some(&us[k])).0;
         }
@@ -1380,7 +1447,7 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
 
     /// The Gauss-Newton blocks and reference maps of stage `k` from its weight.
     fn refresh_stage(&mut self, k: usize) {
-        let (h, w) = (self.dims.step, &self.w[k]);
+        let (h, w) = (self.dims.steps[k], &self.w[k]);
         let wvx = w * &self.vx;
         let wvu = w * &self.vu;
         let blocks = &mut self.hess[k];

@@ -289,6 +289,8 @@ pub struct Solver<M, const NX: usize, const NU: usize, const NP: usize> {
     /// The line search's trial point and cost work vectors.
     trial_x: Vec<SVector<f64, NX>>,
     trial_u: Vec<SVector<f64, NU>>,
+    /// Where each node moves in a shift on a non-uniform grid.
+    shift_plan: Vec<(usize, f64)>,
     cost_scratch: CostScratch,
     /// The path constraints at one point, and the price of the soft ones at
     /// the last linearisation point.
@@ -366,6 +368,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             sens: StepSensitivities::default(),
             trial_x: vec![SVector::zeros(); n + 1],
             trial_u: vec![SVector::zeros(); n],
+            shift_plan: vec![(0, 0.0); n + 1],
             cost_scratch: ocp.cost_scratch(),
             constraint_values: PathConstraintValues::new(ocp.dims().nh, NX, NU),
             constraint_price: 0.0,
@@ -536,7 +539,9 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
 
     /// Shifts the iterate forward in time by `dt` for the next control step:
     /// node k becomes the linear interpolation at `t_k + dt`, the last node
-    /// (and input) is held. `dt = h` moves stage k+1 to k exactly.
+    /// (and input) is held. `dt = h` moves stage k+1 to k exactly; on a
+    /// non-uniform grid ([`Ocp::with_steps`]) the interpolation is on that
+    /// grid, so `dt = h_0` moves node 1 to node 0 exactly.
     ///
     /// # Errors
     /// `dt` negative or not finite.
@@ -544,19 +549,18 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         if !(dt.is_finite() && dt >= 0.0) {
             return Err(SolverError::Settings(format!("shift `dt` must be finite and >= 0, got {dt}")));
         }
-        let theta = dt / self.ocp.step();
-        shift_nodes(&mut self.x, theta);
-        shift_nodes(&mut self.u, theta);
-        shift_nodes(&mut self.mult.pi, theta);
-        shift_nodes(&mut self.mult.lam_lbu, theta);
-        shift_nodes(&mut self.mult.lam_ubu, theta);
         let n = self.ocp.horizon();
-        for nodes in [&mut self.mult.lam_lbx, &mut self.mult.lam_ubx] {
-            shift_dynamic_nodes(nodes, theta);
-        }
-        // The general rows of stages 0..N-1; the terminal rows differ.
-        for nodes in [&mut self.mult.lam_lg, &mut self.mult.lam_ug] {
-            shift_dynamic_nodes(&mut nodes[..n], theta);
+        if dt > 0.0 && self.ocp.is_uniform() {
+            let theta = dt / self.ocp.step(0);
+            let source = |k: usize, len: usize| {
+                let (whole, frac) = split_shift(theta, len);
+                (k.saturating_add(whole), frac)
+            };
+            shift_iterate(&mut self.x, &mut self.u, &mut self.mult, n, source);
+        } else if dt > 0.0 {
+            plan_grid_shift(self.ocp.steps(), dt, &mut self.shift_plan);
+            let plan = &self.shift_plan;
+            shift_iterate(&mut self.x, &mut self.u, &mut self.mult, n, |k: usize, _| plan[k]);
         }
         self.invalidate_prepared();
         Ok(())
@@ -569,13 +573,13 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     /// interpolation between nodes 0 and 1, and it is the state the
     /// speculative QP of [`Solver::prepare`] is solved for, so the RTI
     /// feedback then has less to correct. For `dt` beyond one interval
-    /// (`dt > h`) it is the plain shift.
+    /// (`dt > h_0`) it is the plain shift.
     ///
     /// # Errors
     /// As [`Solver::shift`], and [`SolverError::Model`] when the model
     /// fails on node 0; the iterate is unchanged then.
     pub fn shift_with_prediction(&mut self, dt: f64) -> Result<(), SolverError> {
-        let predicted = if dt > 0.0 && dt <= self.ocp.step() {
+        let predicted = if dt > 0.0 && dt <= self.ocp.step(0) {
             let p = *self.ocp.parameters(0);
             let x = self
                 .kernels
@@ -605,7 +609,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         let (x, u) = (self.x[k], self.u[k]);
         let p = *self.ocp.parameters(k);
         self.kernels
-            .rk4_sensitivities_into(&x, &u, &p, self.ocp.step(), &mut self.sens)
+            .rk4_sensitivities_into(&x, &u, &p, self.ocp.step(k), &mut self.sens)
             .map_err(|source| SolverError::Model { stage: k, source })?;
         let qp = &mut self.qp;
         qp.A[k] = self.sens.a;
@@ -655,7 +659,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             return Ok(());
         }
         let exact = self.exact_hessian;
-        let h = self.ocp.step();
+        let h = self.ocp.step(k);
         let model = |source| SolverError::Model { stage: k, source };
         let (qp, cv) = (&mut self.qp, &mut self.curvature);
         cv.load_stage(&qp.Q[k], &qp.S[k], &qp.R[k]);
@@ -1042,7 +1046,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
             }
             let next = self
                 .kernels
-                .rk4(&xs[k], &us[k], self.ocp.parameters(k), self.ocp.step())
+                .rk4(&xs[k], &us[k], self.ocp.parameters(k), self.ocp.step(k))
                 .map_err(|source| SolverError::Model { stage: k, source })?;
             infeas += (next - xs[k + 1]).lp_norm(1);
             let (lbu, ubu) = self.ocp.input_bounds(k);
@@ -1075,11 +1079,11 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
     /// A declared cost's nonlinear terms at the trial point.
     fn nonlinear_cost_at_trial(&mut self) -> Result<f64, SolverError> {
         let Some(ck) = self.cost_kernels.as_mut() else { return Ok(0.0) };
-        let (n, h, cv) = (self.ocp.horizon(), self.ocp.step(), &mut self.curvature);
+        let (n, cv) = (self.ocp.horizon(), &mut self.curvature);
         let mut total = 0.0;
         if !ck.def().stage_is_linear() {
             for k in 0..n {
-                let (x, u, p) = (&self.trial_x[k], &self.trial_u[k], self.ocp.parameters(k));
+                let (x, u, p, h) = (&self.trial_x[k], &self.trial_u[k], self.ocp.parameters(k), self.ocp.step(k));
                 let model = |source| SolverError::Model { stage: k, source };
                 total += match ck.def().kind {
                     CostKind::LeastSquares => {
@@ -1478,14 +1482,54 @@ fn general_row_value<const NX: usize, const NU: usize>(
 /// [`shift_nodes`] for runtime-sized vectors, in place (no allocation):
 /// node `k` reads nodes `>= k` only, so increasing `k` never reads a node
 /// already overwritten.
-fn shift_dynamic_nodes(nodes: &mut [DVector<f64>], theta: f64) {
+/// Moves every node of the iterate and of its multipliers to the linear
+/// interpolation `source(k, len)` gives: the node `j` and the fraction of
+/// the way to node `j + 1` (`len` nodes; nodes past the end are the last).
+fn shift_iterate<const NX: usize, const NU: usize>(
+    x: &mut [SVector<f64, NX>],
+    u: &mut [SVector<f64, NU>],
+    mult: &mut OcpQpSolution<NX, NU>,
+    n: usize,
+    source: impl Fn(usize, usize) -> (usize, f64) + Copy,
+) {
+    shift_nodes(x, source);
+    shift_nodes(u, source);
+    shift_nodes(&mut mult.pi, source);
+    shift_nodes(&mut mult.lam_lbu, source);
+    shift_nodes(&mut mult.lam_ubu, source);
+    for nodes in [&mut mult.lam_lbx, &mut mult.lam_ubx] {
+        shift_dynamic_nodes(nodes, source);
+    }
+    // The general rows of stages 0..N-1; the terminal rows differ.
+    for nodes in [&mut mult.lam_lg, &mut mult.lam_ug] {
+        shift_dynamic_nodes(&mut nodes[..n], source);
+    }
+}
+
+/// For each node k of the grid `steps` (k = 0..=N), where `t_k + dt` lies:
+/// the interval `j` it falls in and the fraction of that interval, or
+/// `(N, 0)` past the end.
+fn plan_grid_shift(steps: &[f64], dt: f64, plan: &mut [(usize, f64)]) {
+    let n = steps.len();
+    for (k, entry) in plan.iter_mut().enumerate() {
+        // Subtracting whole intervals keeps `dt = h_k` exact: (k + 1, 0).
+        let (mut j, mut rest) = (k, dt);
+        while j < n && rest >= steps[j] {
+            rest -= steps[j];
+            j += 1;
+        }
+        *entry = if j < n { (j, rest / steps[j]) } else { (n, 0.0) };
+    }
+}
+
+fn shift_dynamic_nodes(nodes: &mut [DVector<f64>], source: impl Fn(usize, usize) -> (usize, f64)) {
     let len = nodes.len();
-    if len == 0 || theta == 0.0 {
+    if len == 0 {
         return;
     }
-    let (whole, frac) = split_shift(theta, len);
     for k in 0..len {
-        let (i0, i1) = (k.saturating_add(whole).min(len - 1), k.saturating_add(whole + 1).min(len - 1));
+        let (j, frac) = source(k, len);
+        let (i0, i1) = (j.min(len - 1), j.saturating_add(1).min(len - 1));
         for e in 0..nodes[k].len() {
             let value = nodes[i0][e] * (1.0 - frac) + nodes[i1][e] * frac;
             nodes[k][e] = value;
@@ -1500,20 +1544,19 @@ fn split_shift(theta: f64, len: usize) -> (usize, f64) {
     if theta >= len as f64 { (len, 0.0) } else { (theta.floor() as usize, theta - theta.floor()) }
 }
 
-/// Moves every node to the linear interpolation at `k + theta`; nodes past
-/// the end take the last node.
-fn shift_nodes<T>(nodes: &mut [T], theta: f64)
+/// Moves every node to the linear interpolation `source(k, len)` gives;
+/// nodes past the end take the last node.
+fn shift_nodes<T>(nodes: &mut [T], source: impl Fn(usize, usize) -> (usize, f64))
 where
     T: Copy + core::ops::Mul<f64, Output = T> + core::ops::Add<Output = T>,
 {
     let len = nodes.len();
-    if len == 0 || theta == 0.0 {
+    if len == 0 {
         return;
     }
-    let (whole, frac) = split_shift(theta, len);
     for k in 0..len {
-        let i0 = k.saturating_add(whole).min(len - 1);
-        let i1 = k.saturating_add(whole + 1).min(len - 1);
+        let (j, frac) = source(k, len);
+        let (i0, i1) = (j.min(len - 1), j.saturating_add(1).min(len - 1));
         nodes[k] = nodes[i0] * (1.0 - frac) + nodes[i1] * frac;
     }
 }
