@@ -148,8 +148,8 @@ enum Command {
         /// lengths in s, each optionally `COUNTxLENGTH`: `2x0.01,20x0.05` is
         /// two 10 ms intervals, then twenty of 50 ms (a 1.02 s horizon);
         /// default: the scenario file's `stage_steps`, else the spec's grid.
-        #[arg(long, value_parser = parse_stage_steps)]
-        stage_steps: Option<Vec<f64>>,
+        #[arg(long)]
+        stage_steps: Option<String>,
     },
     /// Monte Carlo: fly one scenario many times under randomised wind, mass
     /// and inertia error, initial offset (and with --sensor-noise, noise on
@@ -434,7 +434,11 @@ fn run(cli: Cli) -> Result<(), String> {
                 governor: governor.map(|g| g == OnOff::On),
                 estimator: estimator.map(EstimatorArg::kind),
                 tilt_max_deg: tilt_max_deg.map(tilt_limit).transpose()?,
-                stage_steps,
+                stage_steps: stage_steps
+                    .as_deref()
+                    .map(parse_stage_steps)
+                    .transpose()
+                    .map_err(|e| format!("--stage-steps: {e}"))?,
             };
             let (spec, scenarios, file_solver) =
                 scenario::resolve(given.as_ref(), &scenario, wind_fraction).map_err(|e| e.to_string())?;

@@ -144,12 +144,22 @@ fn solve_path_allocates_nothing() {
 }
 
 /// A closed-loop run allocates as much for 10 control steps as for 100:
-/// its log up front, nothing per step.
+/// its log up front, nothing per step; on the benchmark's grid and on a
+/// non-uniform one (whose shift interpolates on the grid).
 #[test]
 fn a_closed_loop_step_allocates_nothing() {
     let spec = BenchmarkSpec::builtin();
-    for mode in [SolverMode::Rti, SolverMode::Sqp] {
-        let config = ClosedLoopConfig::from_spec(&spec, mode);
+    let fine_first = [vec![0.01; 2], vec![0.05; 20]].concat();
+    for (mode, grid) in [
+        (SolverMode::Rti, None),
+        (SolverMode::Sqp, None),
+        (SolverMode::Rti, Some(&fine_first)),
+        (SolverMode::Sqp, Some(&fine_first)),
+    ] {
+        let mut config = ClosedLoopConfig::from_spec(&spec, mode);
+        if let Some(steps) = grid {
+            config.use_grid(steps);
+        }
         let run = |duration: f64| {
             let mut scenario = Scenario::builtin(&spec, "circle", None).unwrap().remove(0);
             scenario.duration = duration;
@@ -161,9 +171,13 @@ fn a_closed_loop_step_allocates_nothing() {
             (log.steps.len(), during)
         };
         let (short, long) = (run(0.1), run(1.0));
-        println!("{mode}: {} steps: {} allocations, {} steps: {} allocations", short.0, short.1, long.0, long.1);
+        let grid = if grid.is_some() { "non-uniform grid" } else { "benchmark grid" };
+        println!(
+            "{mode}, {grid}: {} steps: {} allocations, {} steps: {} allocations",
+            short.0, short.1, long.0, long.1
+        );
         assert_eq!((short.0, long.0), (10, 100));
-        assert_eq!(short.1, long.1, "{mode}: a closed-loop step allocated");
+        assert_eq!(short.1, long.1, "{mode}, {grid}: a closed-loop step allocated");
     }
 
     // The check of each measurement, on a quaternion it normalises.

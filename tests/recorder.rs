@@ -164,6 +164,26 @@ fn warm_started_sqp_steps_replay_bit_for_bit_and_stop_at_the_cap() {
     assert_ne!(Some(serde_json::json!(solved.output.qp_iterations)), cold.qp_iterations, "a cold QP takes longer");
 }
 
+/// On a non-uniform grid the file carries the grid (`steps`), and the
+/// replay solves on it, bit for bit.
+#[test]
+fn steps_on_a_non_uniform_grid_replay_bit_for_bit() {
+    let scratch = Scratch::new("grid");
+    let grid = [vec![0.01; 2], vec![0.05; 20]].concat();
+    let log = fly_recorded(&scratch.0, 6, false, |c| {
+        c.sqp_max_iter = 1;
+        c.use_grid(&grid);
+    });
+    let stats = log.recorder.as_ref().unwrap();
+    assert_eq!(stats.written, (0..6).collect::<Vec<_>>());
+    for &k in &stats.written {
+        let instance = Instance::load(&file(&scratch.0, k)).unwrap();
+        assert_eq!(instance.steps.as_deref(), Some(grid.as_slice()), "step {k}");
+        assert_eq!(instance.horizon(), grid.len());
+        replay_matches(&file(&scratch.0, k), "max_iterations");
+    }
+}
+
 /// A step stopped by its time budget is recorded with the iteration at
 /// which it stopped as `max_iter` and its warm start: the replay reaches
 /// the same iterate and says `max_iterations`.

@@ -9,7 +9,10 @@
 //!   what it is without;
 //! - no disturbance: the estimator leaves the RMSE within 5 %;
 //! - the plant's true force fed to the OCP (a perfect estimator) bounds
-//!   what the filter gives.
+//!   what the filter gives;
+//! - a push of 1.8 m g after take-off on the physics plant: SQP on the
+//!   benchmark's 50 ms grid loses the vehicle, on a grid with two 10 ms
+//!   intervals first it holds it within 0.5 m.
 //!
 //! Every table is printed (`-- --nocapture`).
 
@@ -207,4 +210,26 @@ fn the_true_force_bounds_what_the_filter_gives_under_wind() {
     assert!(truth.max_error_m <= ekf.max_error_m, "{truth:?} {ekf:?}");
     assert!(ekf.max_error_m < 0.5 * none.max_error_m, "{ekf:?} {none:?}");
     assert!(truth.final_error_m < 1e-3 && !truth.lost, "{truth:?}");
+}
+
+#[test]
+fn two_fine_intervals_first_hold_a_push_of_1_8_mg_that_the_benchmark_grid_loses() {
+    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/wind_1.8_after_takeoff_grid.toml");
+    let (spec, mut scenarios, _) = scenario::resolve(None, file.to_str().unwrap(), None).unwrap();
+    let fine = scenarios.remove(0);
+    assert_eq!(fine.settings.stage_steps.as_ref().map(Vec::len), Some(22));
+    let uniform = Scenario { settings: Default::default(), ..fine.clone() };
+    let flight = FlightSettings {
+        constrained: true,
+        tilt_max_deg: Some(80.0),
+        ..FlightSettings::new(SolverMode::Sqp, PlantKind::Physics, EstimatorKind::Ekf)
+    };
+    let [on_grid, benchmark] = [&fine, &uniform].map(|sc| fly_one(&spec, sc, &flight, None).unwrap());
+    println!(
+        "1.8 m g after take-off, physics, SQP: max e {:.4} m on 2 x 10 ms + 20 x 50 ms, {:.4} m on 20 x 50 ms; solve p50 {:.2} / {:.2} ms",
+        on_grid.max_error_m, benchmark.max_error_m, on_grid.solve_ms.p50, benchmark.solve_ms.p50
+    );
+    assert!(benchmark.lost && benchmark.max_error_m > 0.5, "{benchmark:?}");
+    assert!(!on_grid.lost && !on_grid.flipped && on_grid.max_error_m < 0.5, "{on_grid:?}");
+    assert!(on_grid.final_error_m < 0.05, "{on_grid:?}");
 }
