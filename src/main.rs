@@ -226,6 +226,10 @@ enum Command {
         /// F takes a steady tilt of atan(F / m g): 60 degrees at 1.73 m g.
         #[arg(long)]
         tilt_max_deg: Option<f64>,
+        /// A non-uniform OCP grid for every wind, as for `track`
+        /// (`2x0.01,20x0.05`); default: the spec's grid.
+        #[arg(long)]
+        stage_steps: Option<String>,
         #[command(flatten)]
         effects: PlantEffects,
         #[command(flatten)]
@@ -531,7 +535,18 @@ fn run(cli: Cli) -> Result<(), String> {
             };
             monte_carlo_sweep(given.as_ref(), &scenario, &ranges, request)
         }
-        Command::WindSweep { solver, plant, fractions, threads, ocp, wind_from, tilt_max_deg, effects, output } => {
+        Command::WindSweep {
+            solver,
+            plant,
+            fractions,
+            threads,
+            ocp,
+            wind_from,
+            tilt_max_deg,
+            stage_steps,
+            effects,
+            output,
+        } => {
             let physics = effects.settings(plant.kind())?;
             let estimator_lag = effects.estimator_motor_time_constant.map(positive_time_constant).transpose()?;
             if let Some(t) = wind_from.filter(|t| !(t.is_finite() && *t >= 0.0)) {
@@ -547,6 +562,11 @@ fn run(cli: Cli) -> Result<(), String> {
                 wind_from,
                 constrained: ocp == OcpKind::Constrained,
                 tilt_max_deg,
+                stage_steps: stage_steps
+                    .as_deref()
+                    .map(parse_stage_steps)
+                    .transpose()
+                    .map_err(|e| format!("--stage-steps: {e}"))?,
             };
             wind_sweep_command(&spec, &flight, &fractions, threads, output)
         }
@@ -1173,6 +1193,18 @@ fn tilt_limit(deg: f64) -> Result<f64, String> {
     kestrel_app::benchmark::TiltLimitError::check(deg).map_err(|e| format!("--tilt-max-deg: {e}"))
 }
 
+/// A grid as runs of equal intervals: `2 x 10 ms, 20 x 50 ms`.
+fn grid_label(steps: &[f64]) -> String {
+    let mut runs: Vec<(usize, f64)> = Vec::new();
+    for &h in steps {
+        match runs.last_mut() {
+            Some((count, last)) if *last == h => *count += 1,
+            _ => runs.push((1, h)),
+        }
+    }
+    runs.iter().map(|(count, h)| format!("{count} x {} ms", h * 1e3)).collect::<Vec<_>>().join(", ")
+}
+
 /// How `kestrel wind-sweep` flies each wind.
 struct WindSweepFlight {
     mode: SolverMode,
@@ -1186,6 +1218,8 @@ struct WindSweepFlight {
     constrained: bool,
     /// Its tilt limit (deg; none: constrained.toml's).
     tilt_max_deg: Option<f64>,
+    /// A non-uniform OCP grid (none: the spec's).
+    stage_steps: Option<Vec<f64>>,
 }
 
 impl WindSweepFlight {
@@ -1216,6 +1250,7 @@ fn wind_sweep_command(
     }
     for w in &mut winds {
         w.settings.motor_time_constant = flight.estimator_lag;
+        w.settings.stage_steps.clone_from(&flight.stage_steps);
         if let (Some(start), Disturbance::Constant(force)) = (flight.wind_from, &w.disturbance) {
             w.disturbance = Disturbance::From { force: *force, start };
         }
@@ -1223,8 +1258,14 @@ fn wind_sweep_command(
     let (mode, plant) = (flight.mode, flight.plant);
     let ocp = if flight.constrained { "-constrained" } else { "" };
     let tilt = flight.tilt_max_deg.map_or_else(String::new, |d| format!(", tilt limit {d} deg"));
-    let label = format!("{mode} {}{}{tilt}", plant.name(), if flight.constrained { " constrained OCP" } else { "" });
-    let dir = output.prepare(&format!("wind-sweep{ocp}-{mode}-{}", plant.name()))?;
+    let grid = flight
+        .stage_steps
+        .as_ref()
+        .map_or_else(String::new, |s| format!(", {} OCP stages of {}", s.len(), grid_label(s)));
+    let label =
+        format!("{mode} {}{}{tilt}{grid}", plant.name(), if flight.constrained { " constrained OCP" } else { "" });
+    let on_grid = if flight.stage_steps.is_some() { "-grid" } else { "" };
+    let dir = output.prepare(&format!("wind-sweep{ocp}{on_grid}-{mode}-{}", plant.name()))?;
     let bar = sweep_bar(2 * winds.len(), format!("wind sweep {label}"))?;
     let points = sweep::wind_sweep(spec, &winds, &flight.settings(), threads, || bar.inc(1));
     bar.finish_and_clear();

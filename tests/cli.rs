@@ -397,6 +397,28 @@ fn a_run_with_plots_leaves_only_its_files() {
     assert_eq!(names, want);
 }
 
+/// `--stage-steps` of `track` and `wind-sweep`: a bad grid names the flag
+/// and the part; a grid longer than the OCP allows is refused.
+#[test]
+fn bad_grids_on_the_command_line_name_the_flag() {
+    let scratch = Scratch::new("grids");
+    let out_dir = scratch.path("out");
+    let out_dir = out_dir.to_str().unwrap();
+    for (grid, needle) in [
+        ("2x0.01,20x", "`20x` is not an interval length"),
+        ("0.01,-0.05", "`-0.05` is not an interval length"),
+        ("0x0.01", "`0x0.01`"),
+        ("20000x0.01", "more than 10000 intervals"),
+    ] {
+        for command in [&["track", "line"][..], &["wind-sweep"]] {
+            let out = kestrel(&[command, &["--stage-steps", grid, "--no-plots", "--out", out_dir]].concat());
+            let err = stderr(&out);
+            assert!(!out.status.success() && !err.contains("panicked"), "{command:?} {grid}: {err}");
+            assert!(err.contains("--stage-steps") && err.contains(needle), "{command:?} {grid}: {err}");
+        }
+    }
+}
+
 #[test]
 fn degenerate_and_oversized_runs_are_errors() {
     let scratch = Scratch::new("durations");

@@ -136,8 +136,37 @@ fn held_parameters_keep_their_estimate_through_updates() {
 #[test]
 fn a_wind_that_drags_the_vehicle_before_lift_off_is_learnt_while_it_slides() {
     let spec = BenchmarkSpec::builtin();
-    let mut wind = Scenario::builtin(&spec, "wind", Some(0.3)).unwrap();
+    let ekf = lagged_wind_from_the_ground(&spec, None);
+    assert!(!ekf.lost && !ekf.flipped, "{ekf:?}");
+    assert!(ekf.final_error_m <= 5e-3, "final error {} m", ekf.final_error_m);
+    assert!(ekf.max_error_m <= 0.065, "max error {} m", ekf.max_error_m);
+}
+
+/// The same flight with two 10 ms intervals at the start of the OCP grid
+/// (`--stage-steps 2x0.01,20x0.05`): the first input the plan holds is then
+/// the one the vehicle flies for one control period, and the transient is
+/// a third smaller than on the benchmark's 50 ms grid (0.035 against
+/// 0.058 m).
+#[test]
+fn fine_first_intervals_cut_the_lagged_transient() {
+    let spec = BenchmarkSpec::builtin();
+    let grid = [vec![0.01; 2], vec![0.05; 20]].concat();
+    let benchmark = lagged_wind_from_the_ground(&spec, None);
+    let fine = lagged_wind_from_the_ground(&spec, Some(grid));
+    println!(
+        "max e {:.4} m on the 2 x 10 ms grid, {:.4} m on the benchmark grid",
+        fine.max_error_m, benchmark.max_error_m
+    );
+    assert!(!fine.lost && !fine.flipped && fine.final_error_m <= 5e-3, "{fine:?}");
+    assert!(fine.max_error_m <= 0.65 * benchmark.max_error_m, "{} vs {}", fine.max_error_m, benchmark.max_error_m);
+}
+
+/// RTI on the constrained OCP, `stage_steps` its grid, the estimator on:
+/// its summary.
+fn lagged_wind_from_the_ground(spec: &BenchmarkSpec, stage_steps: Option<Vec<f64>>) -> kestrel_app::report::Summary {
+    let mut wind = Scenario::builtin(spec, "wind", Some(0.3)).unwrap();
     wind[0].settings.motor_time_constant = Some(0.02);
+    wind[0].settings.stage_steps = stage_steps;
     let flight = FlightSettings {
         constrained: true,
         physics: PhysicsSettings {
@@ -147,12 +176,9 @@ fn a_wind_that_drags_the_vehicle_before_lift_off_is_learnt_while_it_slides() {
         },
         ..FlightSettings::new(SolverMode::Rti, PlantKind::Physics, EstimatorKind::Ekf)
     };
-    let points = sweep::wind_sweep(&spec, &wind, &flight, 2, || {});
+    let mut points = sweep::wind_sweep(spec, &wind, &flight, 2, || {});
     println!("{}", sweep::wind_table(&points));
-    let ekf = points[0].estimated.as_ref().unwrap();
-    assert!(!ekf.lost && !ekf.flipped, "{ekf:?}");
-    assert!(ekf.final_error_m <= 5e-3, "final error {} m", ekf.final_error_m);
-    assert!(ekf.max_error_m <= 0.065, "max error {} m", ekf.max_error_m);
+    points.remove(0).estimated.unwrap()
 }
 
 #[test]
