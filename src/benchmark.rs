@@ -227,6 +227,22 @@ pub fn normalise_attitude(x: &mut [f64]) -> Result<Attitude, AttitudeError> {
     Ok(Attitude { norm, normalised, upside_down })
 }
 
+/// Puts the quaternion of the quadrotor state `x` (13 entries) into the
+/// hemisphere of `previous` (`q` and `-q` are the same attitude): a
+/// measurement that flips sign between two control steps (a plant that
+/// keeps `qw >= 0` does, whenever the vehicle turns through 180 degrees)
+/// would otherwise jump the OCP's initial state away from its warm start,
+/// and the filter's innovation with it. Returns whether it flipped `x`;
+/// allocates nothing.
+pub fn align_attitude(x: &mut [f64], previous: &[f64; 4]) -> bool {
+    use quadrotor::state::{QW, QZ};
+    let flip = x.len() == quadrotor::NX && x[QW..=QZ].iter().zip(previous).map(|(a, b)| a * b).sum::<f64>() < 0.0;
+    if flip {
+        x[QW..=QZ].iter_mut().for_each(|v| *v = -*v);
+    }
+    flip
+}
+
 /// [`normalise_attitude`] for a state as a user gives it (an instance's
 /// `x0`), with a warning for a normalised quaternion and for an upside-down
 /// attitude (which is kept).

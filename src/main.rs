@@ -150,6 +150,13 @@ enum Command {
         /// default: the scenario file's `stage_steps`, else the spec's grid.
         #[arg(long)]
         stage_steps: Option<String>,
+        /// SQP with the backtracking line search (`on`) or full steps (`off`,
+        /// as the benchmark's acados SQP): with `--max-iter` or
+        /// `--sqp-budget-ms`, a solve stopped early then flies an iterate that
+        /// improved at every iteration; default: the scenario file's
+        /// `line_search`, else off.
+        #[arg(long, value_enum)]
+        line_search: Option<OnOff>,
     },
     /// Monte Carlo: fly one scenario many times under randomised wind, mass
     /// and inertia error, initial offset (and with --sensor-noise, noise on
@@ -421,6 +428,7 @@ fn run(cli: Cli) -> Result<(), String> {
             estimator,
             tilt_max_deg,
             stage_steps,
+            line_search,
         } => {
             let sqp_budget =
                 sqp_budget_ms.map(scenario::sqp_budget).transpose().map_err(|e| format!("--sqp-budget-ms {e}"))?;
@@ -443,6 +451,7 @@ fn run(cli: Cli) -> Result<(), String> {
                     .map(parse_stage_steps)
                     .transpose()
                     .map_err(|e| format!("--stage-steps: {e}"))?,
+                line_search: line_search.map(|l| l == OnOff::On),
             };
             let (spec, scenarios, file_solver) =
                 scenario::resolve(given.as_ref(), &scenario, wind_fraction).map_err(|e| e.to_string())?;
@@ -692,6 +701,8 @@ struct RunOptions {
     tilt_max_deg: Option<f64>,
     /// A non-uniform OCP grid (`None`: the scenario's, else the spec's).
     stage_steps: Option<Vec<f64>>,
+    /// SQP's line search (`None`: the scenario's, else off).
+    line_search: Option<bool>,
 }
 
 impl RunOptions {
@@ -736,6 +747,7 @@ fn fly_and_write(
     let config = ClosedLoopConfig {
         sqp_time_limit: sqp_budget.or(sc.settings.sqp_budget),
         sqp_max_iter: max_iter.or(sc.settings.sqp_max_iter).unwrap_or(base.sqp_max_iter),
+        sqp_line_search: options.line_search.or(sc.settings.line_search).unwrap_or(false),
         governor: governor.or(sc.settings.governor).unwrap_or(false).then(GovernorSettings::default),
         estimator,
         ..base
@@ -917,6 +929,7 @@ fn bench(
             estimator: None,
             tilt_max_deg: None,
             stage_steps: None,
+            line_search: None,
         };
         summaries.push(fly_and_write(spec, sc, *mode, &options, dir.as_deref())?);
     }

@@ -6,7 +6,7 @@ use kestrel::ocp::OcpError;
 use kestrel::qp::riccati::{RiccatiQp, RiccatiSettings};
 use kestrel::qp::{OcpQp, OcpQpSolution, QpDims, QpError, QpSolver, SoftRows};
 use kestrel::sqp::{SolverError, SqpSettings};
-use kestrel_app::benchmark::{QuadrotorOcpConfig, check_attitude};
+use kestrel_app::benchmark::{QuadrotorOcpConfig, align_attitude, check_attitude};
 use kestrel_app::models::quadrotor;
 use kestrel_app::sim::{ClosedLoopConfig, SimError, SolverMode};
 use kestrel_app::spec::BenchmarkSpec;
@@ -189,6 +189,25 @@ fn attitudes_in_a_given_state_are_checked() {
         assert!(check_attitude(&mut x).is_err(), "{bad}");
     }
     assert!(check_attitude(&mut [1.0; 4]).is_err());
+}
+
+/// A measured quaternion in the other hemisphere than the last one is
+/// flipped back (the same attitude), one in the same is left alone, and
+/// the rest of the state never changes.
+#[test]
+fn a_quaternion_that_changes_sign_is_put_back_in_the_last_hemisphere() {
+    use quadrotor::state::{PX, QW, QX, QZ, WZ};
+    let mut x = vec![0.0; 13];
+    (x[PX], x[WZ]) = (1.5, -4.0);
+    (x[QW], x[QX], x[QZ]) = (0.009, -0.506, 0.862);
+    let previous = [0.008, 0.507, 0.014, -0.862];
+    assert!(align_attitude(&mut x, &previous));
+    assert_eq!((x[QW], x[QX], x[QZ]), (-0.009, 0.506, -0.862));
+    assert_eq!((x[PX], x[WZ]), (1.5, -4.0));
+    let kept = x.clone();
+    assert!(!align_attitude(&mut x, &previous));
+    assert_eq!(x, kept);
+    assert!(!align_attitude(&mut [1.0; 4], &previous), "a wrong length is left alone");
 }
 
 #[test]

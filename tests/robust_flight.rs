@@ -231,5 +231,19 @@ fn two_fine_intervals_first_hold_a_push_of_1_8_mg_that_the_benchmark_grid_loses(
     );
     assert!(benchmark.lost && benchmark.max_error_m > 0.5, "{benchmark:?}");
     assert!(!on_grid.lost && !on_grid.flipped && on_grid.max_error_m < 0.5, "{on_grid:?}");
-    assert!(on_grid.final_error_m < 0.05, "{on_grid:?}");
+    // The yaw turns through 180 degrees on the way and the physics plant's
+    // quaternion changes sign then; flipped back, it costs nothing.
+    assert!(on_grid.final_error_m < 0.01, "{on_grid:?}");
+
+    // Cut short at 10 SQP iterations (as a time budget does, but the same on
+    // every machine): with the line search it still holds.
+    let mut short = fine.clone();
+    (short.settings.sqp_max_iter, short.settings.line_search) = (Some(10), Some(true));
+    let capped = fly_one(&spec, &short, &flight, None).unwrap();
+    println!(
+        "  at most 10 SQP iterations with the line search: max e {:.4} m, {} steps at the limit",
+        capped.max_error_m, capped.max_iteration_steps
+    );
+    assert!(capped.max_iteration_steps > 0, "{capped:?}");
+    assert!(!capped.lost && capped.max_error_m < 0.5 && capped.final_error_m < 0.01, "{capped:?}");
 }

@@ -31,8 +31,8 @@ use std::time::Instant;
 use kestrel::nalgebra::{Matrix4, Vector3, Vector4};
 
 use crate::benchmark::{
-    ConstrainedOcpConfig, QuadrotorOcpConfig, benchmark_references, disturbed_hover, normalise_attitude,
-    reference_point, reference_signal, tilt_then,
+    ConstrainedOcpConfig, QuadrotorOcpConfig, align_attitude, benchmark_references, disturbed_hover,
+    normalise_attitude, reference_point, reference_signal, tilt_then,
 };
 use crate::models::quadrotor;
 use crate::sim::SimError;
@@ -95,6 +95,12 @@ pub struct ClosedLoopConfig {
     /// Wall-clock budget of one SQP solve (`None`: none); a step that
     /// spends it flies its best iterate and counts as time-limited.
     pub sqp_time_limit: Option<std::time::Duration>,
+    /// SQP with the backtracking line search instead of full steps (the
+    /// benchmark's acados SQP takes full steps). A solve stopped early by
+    /// `sqp_max_iter` or `sqp_time_limit` then flies an iterate whose merit
+    /// went down at every iteration, not a full-step one that may have gone
+    /// the wrong way.
+    pub sqp_line_search: bool,
     /// Position error (m) above which the run counts as lost.
     pub loss_threshold: f64,
     /// Position error (m) at which the run is stopped as diverged.
@@ -195,6 +201,7 @@ impl ClosedLoopConfig {
             sqp_tol: spec.solver.sqp_tol,
             sqp_max_iter: spec.solver.sqp_max_iter,
             sqp_time_limit: None,
+            sqp_line_search: false,
             loss_threshold,
             divergence_threshold: 20.0,
             inverse_mixer: spec.vehicle.inverse_mixer(),
@@ -251,12 +258,12 @@ impl ClosedLoopConfig {
     /// Solver settings for [`ClosedLoopConfig::mode`].
     #[must_use]
     pub fn sqp_settings(&self) -> SqpSettings {
-        // Full steps, as the benchmark's acados SQP (FIXED_STEP): every solve
-        // is warm-started from the shifted plan.
+        // Full steps unless asked, as the benchmark's acados SQP (FIXED_STEP):
+        // every solve is warm-started from the shifted plan.
         SqpSettings {
             max_iter: self.sqp_max_iter,
             time_limit: self.sqp_time_limit,
-            line_search: false,
+            line_search: self.sqp_line_search,
             ..SqpSettings::default()
         }
         .with_tolerance(self.sqp_tol)
@@ -407,6 +414,10 @@ pub struct RunLog {
     /// Estimator calls that were rejected (a bad measurement or a failed
     /// prediction); the OCP kept the last estimate then.
     pub estimator_rejections: usize,
+    /// Measurements whose quaternion came in the other hemisphere than the
+    /// last one (`-q` for `q`) and was flipped back before the filter and
+    /// the OCP saw it ([`align_attitude`]).
+    pub attitude_flips: usize,
     /// How often the constrained variant's rows were active in the plans,
     /// when the run flew it ([`ClosedLoopConfig::constrained`]).
     pub constraints: Option<ConstraintActivity>,
@@ -548,6 +559,8 @@ pub fn fly(
         hx.max(hy)
     });
     let mut u_prev: Option<Input> = None;
+    // The last measured attitude, whose hemisphere the next one is put in.
+    let (mut last_attitude, mut attitude_flips): (Option<[f64; 4]>, usize) = (None, 0);
     let mut estimator_rejections = 0;
     let mut activity = config.constrained.as_ref().map(|_| ConstraintActivity::default());
 
@@ -577,6 +590,17 @@ pub fn fly(
         // Within tolerance (e.g. a sensor's round-off) the quaternion is
         // normalised; farther, the step fails before the solver sees it.
         let measured = normalise_attitude(x.as_mut_slice());
+        if measured.is_ok() && fault.is_none() {
+            if let Some(previous) = &last_attitude {
+                attitude_flips += usize::from(align_attitude(x.as_mut_slice(), previous));
+            }
+            last_attitude = Some([
+                x[quadrotor::state::QW],
+                x[quadrotor::state::QX],
+                x[quadrotor::state::QY],
+                x[quadrotor::state::QZ],
+            ]);
+        }
         let ocp = controller.begin_step().map_err(controller_error)?;
         let estimate = match ekf.as_mut() {
             None if config.estimator == EstimatorKind::Truth => {
@@ -831,6 +855,7 @@ pub fn fly(
         errors,
         estimator: config.estimator,
         estimator_rejections,
+        attitude_flips,
         constraints: activity,
         rotor_fault,
         recorder: recorder.map(Recorder::into_stats),

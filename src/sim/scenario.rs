@@ -123,6 +123,9 @@ pub struct RunSettings {
     /// `stage_steps = "2x0.01,20x0.05"`: a non-uniform OCP grid in place of
     /// the spec's ([`crate::spec::parse_stage_steps`]).
     pub stage_steps: Option<Vec<f64>>,
+    /// `line_search = "on" | "off"`: SQP with the backtracking line search
+    /// instead of full steps.
+    pub line_search: Option<bool>,
 }
 
 /// Parses `on` / `off` (the `governor` key and `--governor`).
@@ -320,6 +323,7 @@ struct RawScenario {
     sqp_budget_ms: Option<f64>,
     estimator_motor_time_constant: Option<f64>,
     stage_steps: Option<String>,
+    line_search: Option<String>,
 }
 
 /// `[physics]` as written in a scenario file.
@@ -589,7 +593,9 @@ fn parse_settings(raw: &RawScenario, origin: &str) -> Result<RunSettings, Scenar
         .map(crate::spec::parse_stage_steps)
         .transpose()
         .map_err(|e| invalid("stage_steps", e))?;
-    Ok(RunSettings { ocp, hessian, governor, sqp_max_iter, sqp_budget, motor_time_constant, stage_steps })
+    let line_search =
+        raw.line_search.as_deref().map(parse_on_off).transpose().map_err(|e| invalid("line_search", e))?;
+    Ok(RunSettings { ocp, hessian, governor, sqp_max_iter, sqp_budget, motor_time_constant, stage_steps, line_search })
 }
 
 fn parse_disturbance(d: &RawDisturbance, spec: &BenchmarkSpec, origin: &str) -> Result<Disturbance, ScenarioError> {

@@ -187,6 +187,11 @@ pub fn fly_one(
     if let Some(steps) = &scenario.settings.stage_steps {
         config.use_grid(steps);
     }
+    // The scenario's SQP settings, as `track` flies them.
+    let settings = &scenario.settings;
+    config.sqp_line_search = settings.line_search.unwrap_or(false);
+    config.sqp_max_iter = settings.sqp_max_iter.unwrap_or(config.sqp_max_iter);
+    config.sqp_time_limit = settings.sqp_budget;
     if flight.constrained {
         config.use_constrained(spec, flight.tilt_max_deg)?;
     }
