@@ -166,3 +166,29 @@ fn the_shift_interpolates_on_the_grid() {
     assert!((x0 - 2.8).abs() < 1e-12 && (x1 - 3.0).abs() < 1e-12, "{x0} {x1}");
     assert!(solver.shift(-0.01).is_err() && solver.shift(f64::NAN).is_err());
 }
+
+/// The benchmark's three scenarios on the RK4 plant with two 10 ms
+/// intervals first: nothing is lost, every step solves, and the RMSE stays
+/// within 1.5 times (or 0.5 mm of) the benchmark grid's, RTI and SQP.
+#[test]
+fn the_nominal_scenarios_fly_on_a_non_uniform_grid() {
+    use kestrel_app::report::Summary;
+    use kestrel_app::sim::{ClosedLoopConfig, Scenario, SolverMode, fly_rk4};
+    let spec = BenchmarkSpec::builtin();
+    for name in ["line", "circle", "lemniscate"] {
+        let scenario = Scenario::builtin(&spec, name, None).unwrap().remove(0);
+        for mode in [SolverMode::Rti, SolverMode::Sqp] {
+            let benchmark = ClosedLoopConfig::from_spec(&spec, mode);
+            let mut fine = benchmark.clone();
+            fine.use_grid(&fine_then_coarse());
+            let [a, b] = [&benchmark, &fine].map(|c| Summary::of(&fly_rk4(c, &scenario, |_, _| {}).unwrap()));
+            println!(
+                "{name} {mode}: RMSE {:.3} mm on the benchmark grid, {:.3} mm on the fine-first one",
+                1e3 * a.rmse_norm_m,
+                1e3 * b.rmse_norm_m
+            );
+            assert!(!b.lost && b.failed_steps == 0, "{name} {mode}: {b:?}");
+            assert!(b.rmse_norm_m <= (1.5 * a.rmse_norm_m).max(a.rmse_norm_m + 5e-4), "{name} {mode}: {b:?} vs {a:?}");
+        }
+    }
+}
