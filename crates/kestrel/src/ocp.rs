@@ -836,7 +836,9 @@ impl<const NX: usize, const NU: usize, const NP: usize> Ocp<NX, NU, NP> {
     /// acados' `time_steps`. Short intervals first and long ones later
     /// resolve the first moves finely at the cost of a few more stages.
     /// Every stage's cost is weighted by its own interval length, so the
-    /// objective stays an approximation of the same integral.
+    /// objective stays an approximation of the same integral; the soft-row
+    /// penalties are per stage, not per second (acados' convention), so
+    /// short stages count a violation more often per second.
     ///
     /// # Errors
     /// [`OcpError::Invalid`] for a length other than N or a step that is not

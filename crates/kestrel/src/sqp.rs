@@ -1479,9 +1479,6 @@ fn general_row_value<const NX: usize, const NU: usize>(
     (0..NX).map(|j| c[(g, j)] * x[j]).sum::<f64>() + (0..NU).map(|j| d[(g, j)] * u[j]).sum::<f64>()
 }
 
-/// [`shift_nodes`] for runtime-sized vectors, in place (no allocation):
-/// node `k` reads nodes `>= k` only, so increasing `k` never reads a node
-/// already overwritten.
 /// Moves every node of the iterate and of its multipliers to the linear
 /// interpolation `source(k, len)` gives: the node `j` and the fraction of
 /// the way to node `j + 1` (`len` nodes; nodes past the end are the last).
@@ -1522,6 +1519,10 @@ fn plan_grid_shift(steps: &[f64], dt: f64, plan: &mut [(usize, f64)]) {
     }
 }
 
+/// [`shift_nodes`] for runtime-sized vectors, in place (no allocation):
+/// node `k` reads nodes `>= k` only (the source of node `k` is never
+/// earlier than `k`), so increasing `k` never reads a node already
+/// overwritten.
 fn shift_dynamic_nodes(nodes: &mut [DVector<f64>], source: impl Fn(usize, usize) -> (usize, f64)) {
     let len = nodes.len();
     if len == 0 {
