@@ -1162,7 +1162,8 @@ fn monte_carlo_sweep(
             flight.plant.name()
         ));
     }
-    // The file's [physics] is the base; the command line's lag wins.
+    // The file's OCP and [physics] are the base; the command line's lag wins.
+    flight.constrained = base.settings.ocp == Some(OcpVariant::Constrained);
     flight.physics = base.physics.clone();
     if request.motor_time_constant.is_some() {
         flight.physics.motor_time_constant = request.motor_time_constant;
