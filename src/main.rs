@@ -148,8 +148,8 @@ enum Command {
         /// lengths in s, each optionally `COUNTxLENGTH`: `2x0.01,20x0.05` is
         /// two 10 ms intervals, then twenty of 50 ms (a 1.02 s horizon);
         /// default: the scenario file's `stage_steps`, else the spec's grid.
-        #[arg(long)]
-        stage_steps: Option<String>,
+        #[arg(long, value_parser = stage_steps_arg)]
+        stage_steps: Option<StageSteps>,
         /// SQP with the backtracking line search (`on`) or full steps (`off`,
         /// as the benchmark's acados SQP): with `--max-iter` or
         /// `--sqp-budget-ms`, a solve stopped early then flies an iterate that
@@ -235,8 +235,8 @@ enum Command {
         tilt_max_deg: Option<f64>,
         /// A non-uniform OCP grid for every wind, as for `track`
         /// (`2x0.01,20x0.05`); default: the spec's grid.
-        #[arg(long)]
-        stage_steps: Option<String>,
+        #[arg(long, value_parser = stage_steps_arg)]
+        stage_steps: Option<StageSteps>,
         #[command(flatten)]
         effects: PlantEffects,
         #[command(flatten)]
@@ -446,11 +446,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 governor: governor.map(|g| g == OnOff::On),
                 estimator: estimator.map(EstimatorArg::kind),
                 tilt_max_deg: tilt_max_deg.map(tilt_limit).transpose()?,
-                stage_steps: stage_steps
-                    .as_deref()
-                    .map(parse_stage_steps)
-                    .transpose()
-                    .map_err(|e| format!("--stage-steps: {e}"))?,
+                stage_steps: stage_steps.map(|s| s.0),
                 line_search: line_search.map(|l| l == OnOff::On),
             };
             let (spec, scenarios, file_solver) =
@@ -571,11 +567,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 wind_from,
                 constrained: ocp == OcpKind::Constrained,
                 tilt_max_deg,
-                stage_steps: stage_steps
-                    .as_deref()
-                    .map(parse_stage_steps)
-                    .transpose()
-                    .map_err(|e| format!("--stage-steps: {e}"))?,
+                stage_steps: stage_steps.map(|s| s.0),
             };
             wind_sweep_command(&spec, &flight, &fractions, threads, output)
         }
@@ -1205,6 +1197,14 @@ fn monte_carlo_sweep(
 /// `--tilt-max-deg D` checked: an angle in (0, 180) degrees.
 fn tilt_limit(deg: f64) -> Result<f64, String> {
     kestrel_app::benchmark::TiltLimitError::check(deg).map_err(|e| format!("--tilt-max-deg: {e}"))
+}
+
+/// `--stage-steps`: an OCP grid as [`parse_stage_steps`] reads it.
+#[derive(Debug, Clone)]
+struct StageSteps(Vec<f64>);
+
+fn stage_steps_arg(text: &str) -> Result<StageSteps, String> {
+    parse_stage_steps(text).map(StageSteps)
 }
 
 /// A grid as runs of equal intervals: `2 x 10 ms, 20 x 50 ms`.
