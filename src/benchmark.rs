@@ -228,18 +228,23 @@ pub fn normalise_attitude(x: &mut [f64]) -> Result<Attitude, AttitudeError> {
 }
 
 /// Puts the quaternion of the quadrotor state `x` (13 entries) into the
-/// hemisphere of `previous` (`q` and `-q` are the same attitude): a
-/// measurement that flips sign between two control steps (a plant that
-/// keeps `qw >= 0` does, whenever the vehicle turns through 180 degrees)
-/// would otherwise jump the OCP's initial state away from its warm start,
-/// and the filter's innovation with it. Returns whether it flipped `x`;
-/// allocates nothing.
-pub fn align_attitude(x: &mut [f64], previous: &[f64; 4]) -> bool {
-    use quadrotor::state::{QW, QZ};
-    let flip = x.len() == quadrotor::NX && x[QW..=QZ].iter().zip(previous).map(|(a, b)| a * b).sum::<f64>() < 0.0;
+/// hemisphere of the `last` one (`q` and `-q` are the same attitude), then
+/// makes it the `last` one: a measurement that flips sign between two
+/// control steps (a plant that keeps `qw >= 0` does, whenever the vehicle
+/// turns through 180 degrees) would otherwise jump the OCP's initial state
+/// away from its warm start, and the filter's innovation with it. Returns
+/// whether it flipped `x`; a state of the wrong length is left alone.
+/// Allocates nothing.
+pub fn align_attitude(x: &mut [f64], last: &mut Option<[f64; 4]>) -> bool {
+    use quadrotor::state::{QW, QX, QY, QZ};
+    if x.len() != quadrotor::NX {
+        return false;
+    }
+    let flip = last.is_some_and(|q| x[QW..=QZ].iter().zip(q).map(|(a, b)| a * b).sum::<f64>() < 0.0);
     if flip {
         x[QW..=QZ].iter_mut().for_each(|v| *v = -*v);
     }
+    *last = Some([x[QW], x[QX], x[QY], x[QZ]]);
     flip
 }
 

@@ -718,7 +718,7 @@ fn fly_and_write(
     options: &RunOptions,
     dir: Option<&Path>,
 ) -> Result<Summary, String> {
-    let RunOptions {
+    let &RunOptions {
         qp,
         plots,
         announce,
@@ -730,7 +730,7 @@ fn fly_and_write(
         estimator,
         tilt_max_deg,
         ..
-    } = options.clone();
+    } = options;
     // The command line wins over the scenario file, which wins over the defaults.
     let ocp_kind = options.ocp_of(sc);
     let hessian = hessian.or(sc.settings.hessian.map(HessianKind::of)).unwrap_or(HessianKind::Adaptive);

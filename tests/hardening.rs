@@ -192,22 +192,28 @@ fn attitudes_in_a_given_state_are_checked() {
 }
 
 /// A measured quaternion in the other hemisphere than the last one is
-/// flipped back (the same attitude), one in the same is left alone, and
-/// the rest of the state never changes.
+/// flipped back (the same attitude), one in the same is left alone, the
+/// first one is kept as it is, and the rest of the state never changes.
 #[test]
 fn a_quaternion_that_changes_sign_is_put_back_in_the_last_hemisphere() {
-    use quadrotor::state::{PX, QW, QX, QZ, WZ};
+    use quadrotor::state::{PX, QW, QX, QY, QZ, WZ};
     let mut x = vec![0.0; 13];
     (x[PX], x[WZ]) = (1.5, -4.0);
     (x[QW], x[QX], x[QZ]) = (0.009, -0.506, 0.862);
     let previous = [0.008, 0.507, 0.014, -0.862];
-    assert!(align_attitude(&mut x, &previous));
+    let mut last = Some(previous);
+    assert!(align_attitude(&mut x, &mut last));
     assert_eq!((x[QW], x[QX], x[QZ]), (-0.009, 0.506, -0.862));
     assert_eq!((x[PX], x[WZ]), (1.5, -4.0));
+    assert_eq!(last, Some([x[QW], x[QX], x[QY], x[QZ]]), "the flipped one is the last one now");
     let kept = x.clone();
-    assert!(!align_attitude(&mut x, &previous));
+    assert!(!align_attitude(&mut x, &mut Some(previous)));
     assert_eq!(x, kept);
-    assert!(!align_attitude(&mut [1.0; 4], &previous), "a wrong length is left alone");
+    let mut first = None;
+    assert!(!align_attitude(&mut x, &mut first) && x == kept && first.is_some());
+    let mut unchanged = Some(previous);
+    assert!(!align_attitude(&mut [1.0; 4], &mut unchanged), "a wrong length is left alone");
+    assert_eq!(unchanged, Some(previous));
 }
 
 #[test]

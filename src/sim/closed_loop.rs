@@ -591,15 +591,7 @@ pub fn fly(
         // normalised; farther, the step fails before the solver sees it.
         let measured = normalise_attitude(x.as_mut_slice());
         if measured.is_ok() && fault.is_none() {
-            if let Some(previous) = &last_attitude {
-                attitude_flips += usize::from(align_attitude(x.as_mut_slice(), previous));
-            }
-            last_attitude = Some([
-                x[quadrotor::state::QW],
-                x[quadrotor::state::QX],
-                x[quadrotor::state::QY],
-                x[quadrotor::state::QZ],
-            ]);
+            attitude_flips += usize::from(align_attitude(x.as_mut_slice(), &mut last_attitude));
         }
         let ocp = controller.begin_step().map_err(controller_error)?;
         let estimate = match ekf.as_mut() {
@@ -882,8 +874,16 @@ impl NodeClock {
     #[must_use]
     pub fn new(ocp: &quadrotor::Ocp, dt: f64) -> Self {
         let n = ocp.horizon();
-        let offsets: Vec<f64> =
-            (0..=n).map(|k| if ocp.is_uniform() { k as f64 * ocp.step(0) } else { ocp.node_time(k) }).collect();
+        let offsets: Vec<f64> = if ocp.is_uniform() {
+            (0..=n).map(|k| k as f64 * ocp.step(0)).collect()
+        } else {
+            // The running sum of the steps, h_0 + ... + h_{k-1}, as `Ocp::node_time`.
+            let running = ocp.steps().iter().scan(0.0, |t, h| {
+                *t += h;
+                Some(*t)
+            });
+            std::iter::once(0.0).chain(running).collect()
+        };
         let periods: Vec<f64> = offsets.iter().map(|t| (t / dt).round()).collect();
         let on_grid = (0..n).all(|k| {
             let h = ocp.step(k);
