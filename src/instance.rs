@@ -493,6 +493,9 @@ pub struct SolveSettings {
     pub speculative_prepare: bool,
     pub hessian: HessianName,
     pub min_curvature: f64,
+    /// Absent in files written before the setting existed: off.
+    #[serde(default)]
+    pub levenberg_marquardt: f64,
     /// The QP engine.
     pub qp: QpRecord,
 }
@@ -513,6 +516,7 @@ impl SolveSettings {
             speculative_prepare: settings.speculative_prepare,
             hessian: HessianName::of(settings.hessian),
             min_curvature: settings.min_curvature,
+            levenberg_marquardt: settings.levenberg_marquardt,
             qp,
         }
     }
@@ -532,6 +536,7 @@ impl SolveSettings {
             time_limit: None,
             hessian: self.hessian.approximation(),
             min_curvature: self.min_curvature,
+            levenberg_marquardt: self.levenberg_marquardt,
         }
     }
 }

@@ -157,6 +157,13 @@ enum Command {
         /// `line_search`, else off.
         #[arg(long, value_enum)]
         line_search: Option<OnOff>,
+        /// Levenberg-Marquardt damping λ >= 0 of every QP step (acados'
+        /// `levenberg_marquardt`: h_k λ on each stage's Hessian diagonal):
+        /// keeps RTI from overshooting on fine grids, where the cost leaves
+        /// the body rates almost free; default: the scenario file's
+        /// `levenberg_marquardt`, else 0 (off).
+        #[arg(long, value_parser = levenberg_marquardt_arg)]
+        levenberg_marquardt: Option<f64>,
     },
     /// Monte Carlo: fly one scenario many times under randomised wind, mass
     /// and inertia error, initial offset (and with --sensor-noise, noise on
@@ -237,6 +244,10 @@ enum Command {
         /// (`2x0.01,20x0.05`); default: the spec's grid.
         #[arg(long, value_parser = stage_steps_arg)]
         stage_steps: Option<StageSteps>,
+        /// Levenberg-Marquardt damping for every wind, as for `track`;
+        /// default 0 (off).
+        #[arg(long, value_parser = levenberg_marquardt_arg)]
+        levenberg_marquardt: Option<f64>,
         #[command(flatten)]
         effects: PlantEffects,
         #[command(flatten)]
@@ -429,6 +440,7 @@ fn run(cli: Cli) -> Result<(), String> {
             tilt_max_deg,
             stage_steps,
             line_search,
+            levenberg_marquardt,
         } => {
             let sqp_budget =
                 sqp_budget_ms.map(scenario::sqp_budget).transpose().map_err(|e| format!("--sqp-budget-ms {e}"))?;
@@ -448,6 +460,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 tilt_max_deg: tilt_max_deg.map(tilt_limit).transpose()?,
                 stage_steps: stage_steps.map(|s| s.0),
                 line_search: line_search.map(|l| l == OnOff::On),
+                levenberg_marquardt,
             };
             let (spec, scenarios, file_solver) =
                 scenario::resolve(given.as_ref(), &scenario, wind_fraction).map_err(|e| e.to_string())?;
@@ -549,6 +562,7 @@ fn run(cli: Cli) -> Result<(), String> {
             wind_from,
             tilt_max_deg,
             stage_steps,
+            levenberg_marquardt,
             effects,
             output,
         } => {
@@ -568,6 +582,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 constrained: ocp == OcpKind::Constrained,
                 tilt_max_deg,
                 stage_steps: stage_steps.map(|s| s.0),
+                levenberg_marquardt,
             };
             wind_sweep_command(&spec, &flight, &fractions, threads, output)
         }
@@ -695,6 +710,8 @@ struct RunOptions {
     stage_steps: Option<Vec<f64>>,
     /// SQP's line search (`None`: the scenario's, else off).
     line_search: Option<bool>,
+    /// Levenberg-Marquardt damping (`None`: the scenario's, else 0).
+    levenberg_marquardt: Option<f64>,
 }
 
 impl RunOptions {
@@ -740,6 +757,7 @@ fn fly_and_write(
         sqp_time_limit: sqp_budget.or(sc.settings.sqp_budget),
         sqp_max_iter: max_iter.or(sc.settings.sqp_max_iter).unwrap_or(base.sqp_max_iter),
         sqp_line_search: options.line_search.or(sc.settings.line_search).unwrap_or(false),
+        levenberg_marquardt: options.levenberg_marquardt.or(sc.settings.levenberg_marquardt).unwrap_or(0.0),
         governor: governor.or(sc.settings.governor).unwrap_or(false).then(GovernorSettings::default),
         estimator,
         ..base
@@ -922,6 +940,7 @@ fn bench(
             tilt_max_deg: None,
             stage_steps: None,
             line_search: None,
+            levenberg_marquardt: None,
         };
         summaries.push(fly_and_write(spec, sc, *mode, &options, dir.as_deref())?);
     }
@@ -1199,6 +1218,12 @@ fn tilt_limit(deg: f64) -> Result<f64, String> {
     kestrel_app::benchmark::TiltLimitError::check(deg).map_err(|e| format!("--tilt-max-deg: {e}"))
 }
 
+/// `--levenberg-marquardt`: a damping as [`scenario::levenberg_marquardt`] checks it.
+fn levenberg_marquardt_arg(text: &str) -> Result<f64, String> {
+    let lambda: f64 = text.parse().map_err(|e| format!("{e}"))?;
+    scenario::levenberg_marquardt(lambda)
+}
+
 /// `--stage-steps`: an OCP grid as [`parse_stage_steps`] reads it.
 #[derive(Debug, Clone)]
 struct StageSteps(Vec<f64>);
@@ -1234,6 +1259,8 @@ struct WindSweepFlight {
     tilt_max_deg: Option<f64>,
     /// A non-uniform OCP grid (none: the spec's).
     stage_steps: Option<Vec<f64>>,
+    /// Levenberg-Marquardt damping (none: off).
+    levenberg_marquardt: Option<f64>,
 }
 
 impl WindSweepFlight {
@@ -1265,6 +1292,7 @@ fn wind_sweep_command(
     for w in &mut winds {
         w.settings.motor_time_constant = flight.estimator_lag;
         w.settings.stage_steps.clone_from(&flight.stage_steps);
+        w.settings.levenberg_marquardt = flight.levenberg_marquardt;
         if let (Some(start), Disturbance::Constant(force)) = (flight.wind_from, &w.disturbance) {
             w.disturbance = Disturbance::From { force: *force, start };
         }
@@ -1276,8 +1304,12 @@ fn wind_sweep_command(
         .stage_steps
         .as_ref()
         .map_or_else(String::new, |s| format!(", {} OCP stages of {}", s.len(), grid_label(s)));
-    let label =
-        format!("{mode} {}{}{tilt}{grid}", plant.name(), if flight.constrained { " constrained OCP" } else { "" });
+    let damping = flight.levenberg_marquardt.map_or_else(String::new, |l| format!(", Levenberg-Marquardt {l}"));
+    let label = format!(
+        "{mode} {}{}{tilt}{grid}{damping}",
+        plant.name(),
+        if flight.constrained { " constrained OCP" } else { "" }
+    );
     let on_grid = if flight.stage_steps.is_some() { "-grid" } else { "" };
     let dir = output.prepare(&format!("wind-sweep{ocp}{on_grid}-{mode}-{}", plant.name()))?;
     let bar = sweep_bar(2 * winds.len(), format!("wind sweep {label}"))?;

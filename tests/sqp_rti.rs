@@ -189,6 +189,38 @@ fn rti_iterations_with_a_fixed_x0_converge_to_the_sqp_solution() {
     }
 }
 
+#[test]
+fn levenberg_marquardt_shortens_the_steps_but_not_the_solution() {
+    // The damping changes the QP's Hessian, not the NLP: SQP with it
+    // converges to the undamped solution, and an RTI step from the same
+    // start moves the states less.
+    let instance = reference(LINE);
+    let star = fresh_solution(&instance);
+    // Slowly: on the states, h λ also damps the torques through the rate
+    // dynamics' large gain (1 / inertia), so the contraction is slow there.
+    let damped = |lambda| SqpSettings { levenberg_marquardt: lambda, max_iter: 1000, ..tight() };
+    let mut solver = solver_for(&instance, damped(1e-3).with_tolerance(1e-9));
+    let report = solver.solve().unwrap();
+    assert_eq!(report.status, SqpStatus::Converged, "{report:?}");
+    // The inputs and the cost agree closely; the states to what a torque
+    // difference of 1e-8 N m makes of them over the horizon.
+    let (du, dx) = (max_diff(solver.inputs(), &star.u), max_diff(solver.states(), &star.x));
+    let dcost = (solver.cost() - star.cost).abs() / star.cost;
+    assert!(du <= 1e-7 && dx <= 1e-4 && dcost <= 1e-10, "damped SQP: |dU| {du:e}, |dX| {dx:e}, cost rel {dcost:e}");
+
+    let first_step = |settings: SqpSettings| {
+        let mut solver = solver_for(&instance, settings);
+        let (x, u) = (solver.states().to_vec(), solver.inputs().to_vec());
+        solver.prepare().unwrap();
+        solver.feedback(&instance.x0).unwrap();
+        (max_diff(solver.states(), &x), max_diff(solver.inputs(), &u))
+    };
+    // The step is shorter in the (x, u) norm λ weighs: from the cold start
+    // its states move a third as far (the inputs may then move more).
+    let (full, short) = (first_step(tight()), first_step(damped(1.0)));
+    assert!(short.0 < 0.5 * full.0, "first RTI step (|dX|, |dU|): {short:?} damped against {full:?} undamped");
+}
+
 // ---------------------------------------------------------------------------
 // Shifting
 
@@ -691,6 +723,8 @@ fn bad_guesses_and_settings_give_typed_errors() {
         ("tol_comp", SqpSettings { tol_comp: INF, ..SqpSettings::default() }),
         ("min_step", SqpSettings { min_step: 0.0, ..SqpSettings::default() }),
         ("min_step", SqpSettings { min_step: 2.0, ..SqpSettings::default() }),
+        ("levenberg_marquardt", SqpSettings { levenberg_marquardt: -1.0, ..SqpSettings::default() }),
+        ("levenberg_marquardt", SqpSettings { levenberg_marquardt: f64::NAN, ..SqpSettings::default() }),
     ];
     for (field, settings) in cases {
         match solver.set_settings(settings.clone()) {
@@ -1438,3 +1472,4 @@ fn per_stage_weights_are_the_common_weight_when_equal_and_change_the_solution_wh
     cost += 0.5 * terminal;
     assert!((riccati.cost() - cost).abs() <= 1e-10 * cost, "{} vs {cost}", riccati.cost());
 }
+

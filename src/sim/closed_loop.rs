@@ -101,6 +101,9 @@ pub struct ClosedLoopConfig {
     /// went down at every iteration, not a full-step one that may have gone
     /// the wrong way.
     pub sqp_line_search: bool,
+    /// Levenberg-Marquardt damping of the QP steps, both modes
+    /// ([`SqpSettings::levenberg_marquardt`]; 0, the benchmark's: off).
+    pub levenberg_marquardt: f64,
     /// Position error (m) above which the run counts as lost.
     pub loss_threshold: f64,
     /// Position error (m) at which the run is stopped as diverged.
@@ -202,6 +205,7 @@ impl ClosedLoopConfig {
             sqp_max_iter: spec.solver.sqp_max_iter,
             sqp_time_limit: None,
             sqp_line_search: false,
+            levenberg_marquardt: 0.0,
             loss_threshold,
             divergence_threshold: 20.0,
             inverse_mixer: spec.vehicle.inverse_mixer(),
@@ -264,6 +268,7 @@ impl ClosedLoopConfig {
             max_iter: self.sqp_max_iter,
             time_limit: self.sqp_time_limit,
             line_search: self.sqp_line_search,
+            levenberg_marquardt: self.levenberg_marquardt,
             ..SqpSettings::default()
         }
         .with_tolerance(self.sqp_tol)

@@ -126,6 +126,9 @@ pub struct RunSettings {
     /// `line_search = "on" | "off"`: SQP with the backtracking line search
     /// instead of full steps.
     pub line_search: Option<bool>,
+    /// `levenberg_marquardt = 1.0`: the Levenberg-Marquardt damping of the
+    /// QP steps (`>= 0`, [`kestrel::sqp::SqpSettings::levenberg_marquardt`]).
+    pub levenberg_marquardt: Option<f64>,
 }
 
 /// Parses `on` / `off` (the `governor` key and `--governor`).
@@ -150,6 +153,19 @@ pub fn sqp_budget(ms: f64) -> Result<Duration, String> {
         Ok(Duration::from_secs_f64(ms * 1e-3))
     } else {
         Err(format!("must be a positive number of milliseconds, got {ms}"))
+    }
+}
+
+/// Checks a Levenberg-Marquardt damping (`--levenberg-marquardt`, the
+/// `levenberg_marquardt` key).
+///
+/// # Errors
+/// A message for a damping that is negative or not finite.
+pub fn levenberg_marquardt(lambda: f64) -> Result<f64, String> {
+    if lambda.is_finite() && lambda >= 0.0 {
+        Ok(lambda)
+    } else {
+        Err(format!("must be a finite number >= 0, got {lambda}"))
     }
 }
 
@@ -324,6 +340,7 @@ struct RawScenario {
     estimator_motor_time_constant: Option<f64>,
     stage_steps: Option<String>,
     line_search: Option<String>,
+    levenberg_marquardt: Option<f64>,
 }
 
 /// `[physics]` as written in a scenario file.
@@ -595,7 +612,19 @@ fn parse_settings(raw: &RawScenario, origin: &str) -> Result<RunSettings, Scenar
         .map_err(|e| invalid("stage_steps", e))?;
     let line_search =
         raw.line_search.as_deref().map(parse_on_off).transpose().map_err(|e| invalid("line_search", e))?;
-    Ok(RunSettings { ocp, hessian, governor, sqp_max_iter, sqp_budget, motor_time_constant, stage_steps, line_search })
+    let levenberg_marquardt =
+        raw.levenberg_marquardt.map(levenberg_marquardt).transpose().map_err(|e| invalid("levenberg_marquardt", e))?;
+    Ok(RunSettings {
+        ocp,
+        hessian,
+        governor,
+        sqp_max_iter,
+        sqp_budget,
+        motor_time_constant,
+        stage_steps,
+        line_search,
+        levenberg_marquardt,
+    })
 }
 
 fn parse_disturbance(d: &RawDisturbance, spec: &BenchmarkSpec, origin: &str) -> Result<Disturbance, ScenarioError> {

@@ -192,6 +192,7 @@ pub fn fly_one(
     config.sqp_line_search = settings.line_search.unwrap_or(false);
     config.sqp_max_iter = settings.sqp_max_iter.unwrap_or(config.sqp_max_iter);
     config.sqp_time_limit = settings.sqp_budget;
+    config.levenberg_marquardt = settings.levenberg_marquardt.unwrap_or(0.0);
     if flight.constrained {
         config.use_constrained(spec, flight.tilt_max_deg)?;
     }

@@ -93,6 +93,14 @@ pub struct SqpSettings {
     /// The smallest curvature a convexified stage block keeps in any
     /// direction (its eigenvalues become `max(|λ|, min_curvature)`).
     pub min_curvature: f64,
+    /// Levenberg-Marquardt damping `λ ≥ 0`, acados' `levenberg_marquardt`:
+    /// `h_k λ` is added to the diagonal of stage `k`'s Hessian block (states
+    /// and inputs) and `λ` to the terminal one. It shortens every QP step
+    /// without moving the solution the iterations converge to. 0 (the
+    /// default) is off. Real-time iterations, which take one full step per
+    /// control period, need it where the cost leaves a direction almost flat
+    /// (see the README's robust-flight section).
+    pub levenberg_marquardt: f64,
 }
 
 impl Default for SqpSettings {
@@ -114,6 +122,7 @@ impl Default for SqpSettings {
             time_limit: None,
             hessian: HessianApproximation::Adaptive,
             min_curvature: 1e-6,
+            levenberg_marquardt: 0.0,
         }
     }
 }
@@ -149,6 +158,12 @@ impl SqpSettings {
             return Err(SolverError::Settings(format!(
                 "`min_curvature` must be positive and finite, got {}",
                 self.min_curvature
+            )));
+        }
+        if !(self.levenberg_marquardt.is_finite() && self.levenberg_marquardt >= 0.0) {
+            return Err(SolverError::Settings(format!(
+                "`levenberg_marquardt` must be finite and non-negative, got {}",
+                self.levenberg_marquardt
             )));
         }
         if !(self.min_step > 0.0 && self.min_step <= 1.0) {
@@ -845,8 +860,34 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         self.qp.Q[n] = *self.ocp.terminal_cost_block();
         self.qp.q[n] = self.ocp.terminal_gradient(&self.x[n]);
         self.add_terminal_curvature()?;
+        self.add_levenberg_marquardt();
         self.qp.x0 = self.ocp.x0() - self.x[0];
         Ok(())
+    }
+
+    /// [`SqpSettings::levenberg_marquardt`] on the diagonals of the stage
+    /// blocks (scaled by each interval, as acados does) and of the terminal
+    /// block. After the curvature terms, so that a convexified block stays
+    /// convex.
+    fn add_levenberg_marquardt(&mut self) {
+        let lambda = self.settings.levenberg_marquardt;
+        if lambda == 0.0 {
+            return;
+        }
+        let n = self.ocp.horizon();
+        let qp = &mut self.qp;
+        for k in 0..n {
+            let damping = lambda * self.ocp.step(k);
+            for i in 0..NX {
+                qp.Q[k][(i, i)] += damping;
+            }
+            for i in 0..NU {
+                qp.R[k][(i, i)] += damping;
+            }
+        }
+        for i in 0..NX {
+            qp.Q[n][(i, i)] += lambda;
+        }
     }
 
     /// acados' residuals at the current iterate from the linearised QP
