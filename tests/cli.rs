@@ -417,6 +417,15 @@ fn bad_grids_on_the_command_line_name_the_flag() {
             assert!(err.contains("--stage-steps") && err.contains(needle), "{command:?} {grid}: {err}");
         }
     }
+    for (lambda, needle) in [("-1", ">= 0"), ("nan", ">= 0"), ("one", "invalid float")] {
+        for command in [&["track", "line"][..], &["wind-sweep"]] {
+            let flag = format!("--levenberg-marquardt={lambda}");
+            let out = kestrel(&[command, &[flag.as_str(), "--no-plots", "--out", out_dir]].concat());
+            let err = stderr(&out);
+            assert!(!out.status.success() && !err.contains("panicked"), "{command:?} {lambda}: {err}");
+            assert!(err.contains("--levenberg-marquardt") && err.contains(needle), "{command:?} {lambda}: {err}");
+        }
+    }
 }
 
 #[test]

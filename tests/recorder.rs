@@ -170,8 +170,10 @@ fn warm_started_sqp_steps_replay_bit_for_bit_and_stop_at_the_cap() {
 fn steps_on_a_non_uniform_grid_replay_bit_for_bit() {
     let scratch = Scratch::new("grid");
     let grid = [vec![0.01; 2], vec![0.05; 20]].concat();
+    // With Levenberg-Marquardt damping, which the file keeps too.
     let log = fly_recorded(&scratch.0, 6, false, |c| {
         c.sqp_max_iter = 1;
+        c.levenberg_marquardt = 0.5;
         c.use_grid(&grid);
     });
     let stats = log.recorder.as_ref().unwrap();
@@ -179,6 +181,7 @@ fn steps_on_a_non_uniform_grid_replay_bit_for_bit() {
     for &k in &stats.written {
         let instance = Instance::load(&file(&scratch.0, k)).unwrap();
         assert_eq!(instance.steps.as_deref(), Some(grid.as_slice()), "step {k}");
+        assert_eq!(instance.settings.as_ref().unwrap().levenberg_marquardt, 0.5, "step {k}");
         assert_eq!(instance.horizon(), grid.len());
         replay_matches(&file(&scratch.0, k), "max_iterations");
     }

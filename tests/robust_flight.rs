@@ -247,3 +247,32 @@ fn two_fine_intervals_first_hold_a_push_of_1_8_mg_that_the_benchmark_grid_loses(
     assert!(capped.max_iteration_steps > 0, "{capped:?}");
     assert!(!capped.lost && capped.max_error_m < 0.5 && capped.final_error_m < 0.01, "{capped:?}");
 }
+
+#[test]
+fn damping_keeps_rti_on_fine_grids_from_diverging_under_a_push_of_1_8_mg() {
+    // On five 10 ms intervals first, full-step RTI falls into a period-2
+    // oscillation of the body rates (the torque bang-bang between its
+    // bounds) that the filter's onset of the push starts; the true force
+    // does not start it. Levenberg-Marquardt damping stops it.
+    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/wind_1.8_after_takeoff_grid.toml");
+    let (spec, mut scenarios, _) = scenario::resolve(None, file.to_str().unwrap(), None).unwrap();
+    let mut fine = scenarios.remove(0);
+    fine.settings.stage_steps = Some([vec![0.01; 5], vec![0.05; 19]].concat());
+    let mut damped = fine.clone();
+    damped.settings.levenberg_marquardt = Some(1.0);
+    let flight = |estimator| FlightSettings {
+        constrained: true,
+        tilt_max_deg: Some(80.0),
+        ..FlightSettings::new(SolverMode::Rti, PlantKind::Physics, estimator)
+    };
+    let plain = fly_one(&spec, &fine, &flight(EstimatorKind::Ekf), None).unwrap();
+    let with_damping = fly_one(&spec, &damped, &flight(EstimatorKind::Ekf), None).unwrap();
+    let true_force = fly_one(&spec, &fine, &flight(EstimatorKind::Truth), None).unwrap();
+    println!(
+        "1.8 m g after take-off, physics, RTI on 5 x 10 ms + 19 x 50 ms: max e {:.4} m, {:.4} m with λ = 1, {:.4} m with the true force",
+        plain.max_error_m, with_damping.max_error_m, true_force.max_error_m
+    );
+    assert!(plain.max_error_m > 2.0, "{plain:?}");
+    assert!(with_damping.max_error_m < 0.6 && with_damping.final_error_m < 0.01, "{with_damping:?}");
+    assert!(!true_force.lost && true_force.max_error_m < 0.5, "{true_force:?}");
+}
