@@ -1472,4 +1472,3 @@ fn per_stage_weights_are_the_common_weight_when_equal_and_change_the_solution_wh
     cost += 0.5 * terminal;
     assert!((riccati.cost() - cost).abs() <= 1e-10 * cost, "{} vs {cost}", riccati.cost());
 }
-
