@@ -431,6 +431,8 @@ pub struct MonteCarloSummary {
     pub plant: PlantKind,
     /// Estimator.
     pub estimator: EstimatorKind,
+    /// Whether the runs flew the constrained OCP (else the nominal one).
+    pub constrained: bool,
     /// Seed.
     pub seed: u64,
     /// The ranges drawn from.
@@ -469,6 +471,7 @@ impl MonteCarloSummary {
             solver: header.flight.mode,
             plant: header.flight.plant,
             estimator: header.flight.estimator,
+            constrained: header.flight.constrained,
             seed: header.plan.seed,
             randomisation: header.plan.randomisation,
             runs: runs.len(),
@@ -497,13 +500,14 @@ impl MonteCarloSummary {
             )
         };
         let mut out = format!(
-            "Monte Carlo: {} runs of {} ({} solver, {} plant, estimator {}), seed {}, {} threads, {:.1} s wall\n\
+            "Monte Carlo: {} runs of {} ({} solver, {} plant, {} OCP, estimator {}), seed {}, {} threads, {:.1} s wall\n\
              Success (flown to the end, never lost or flipped): {:.1} %{}\n\n\
              | quantity | p5 | p50 | p95 | max |\n|---|---:|---:|---:|---:|\n",
             self.runs,
             self.scenario,
             self.solver,
             self.plant.name(),
+            if self.constrained { "constrained" } else { "nominal" },
             self.estimator.name(),
             self.seed,
             self.threads,

@@ -450,7 +450,8 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> So
         &self.settings
     }
 
-    /// Replaces the settings.
+    /// Replaces the settings. They take effect at the next linearisation:
+    /// an RTI step already prepared keeps the QP it was prepared with.
     ///
     /// # Errors
     /// [`SolverError::Settings`]; the old settings are kept.
