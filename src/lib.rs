@@ -31,8 +31,8 @@ pub mod spec;
 pub mod sweep;
 pub mod trajectory;
 
-/// The in-tree models (quadrotor, cart-pole), one module each, written by
-/// `kestrel-build` from `generated/*/manifest.json`.
+/// The in-tree models (quadrotor, its motor-lag variant, cart-pole), one
+/// module each, written by `kestrel-build` from `generated/*/manifest.json`.
 #[allow(unsafe_code)] // the generated FFI declarations
 pub mod models {
     kestrel::include_models!();

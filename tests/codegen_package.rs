@@ -23,6 +23,7 @@ fn the_casadi_pin_is_the_same_everywhere() {
     for manifest in [
         "generated/quadrotor/manifest.json",
         "generated/cartpole/manifest.json",
+        "generated/quadrotor_lag/manifest.json",
         "templates/car/generated/car/manifest.json",
     ] {
         let version = quoted_after(&read(manifest), "\"casadi_version\": \"");

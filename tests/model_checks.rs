@@ -83,3 +83,27 @@ fn quadrotor_path_constraint_jacobians_match_finite_differences() {
     println!("tilt row: worst scaled error dh/dx {worst_x:.2e}, dh/du {worst_u:.2e}");
     assert!(worst_x <= 1e-6 && worst_u <= 1e-6, "dh/dx {worst_x:e}, dh/du {worst_u:e}");
 }
+
+#[test]
+fn lag_augmented_quadrotor_passes_the_model_checks() {
+    use kestrel_app::models::quadrotor_lag;
+    let mut rng = common::rng(0x1A_0001);
+    let checks = Checks { order_step: 0.02, ..Checks::new(0.05) };
+    let report = checks
+        .run::<quadrotor_lag::QuadrotorLag, { quadrotor_lag::NX }, { quadrotor_lag::NU }, { quadrotor_lag::NP }>(
+            |_| {
+                let mut x = kestrel::nalgebra::SVector::<f64, { quadrotor_lag::NX }>::zeros();
+                x.fixed_rows_mut::<{ quadrotor::NX }>(0).copy_from(&common::random_quadrotor_state(&mut rng));
+                x.fixed_rows_mut::<{ quadrotor::NU }>(quadrotor::NX)
+                    .copy_from(&common::random_quadrotor_input(&mut rng, Vehicle::get()));
+                let mut p = kestrel::nalgebra::SVector::<f64, { quadrotor_lag::NP }>::zeros();
+                p.fixed_rows_mut::<{ quadrotor::NP }>(0).copy_from(&common::random_quadrotor_parameters(&mut rng));
+                // Lags from 20 to 50 ms: the order check's 20 ms step stays
+                // within RK4's accurate range of h / tau.
+                p[quadrotor_lag::param::MOTOR_TAU] = common::uniform(&mut rng, 0.02, 0.05);
+                (x, common::random_quadrotor_input(&mut rng, Vehicle::get()), p)
+            },
+        );
+    println!("{}", report.as_ref().map_or_else(ToString::to_string, ToString::to_string));
+    report.unwrap();
+}
