@@ -13,15 +13,20 @@
 //!
 //!     cargo run --release --example lag_aware_ocp -- [--scenario FILE] [--mode rti|sqp]
 //!         [--stage-steps 3x0.01,20x0.05] [--command-weight 0.1] [--truth]
+//!         [--model-lag S]
+//!
+//! `--truth` hands the OCP the plant's true force instead of the filter's
+//! estimate; `--model-lag` plans with that lag (s) instead of the
+//! scenario's.
 //!
 //! Measured on `scenarios/wind_0.3_lag.toml` (20 ms lag, sensor noise),
 //! RTI, it is not better: max error 0.056-0.058 m against 0.058 m on the
-//! benchmark grid, and 0.042-0.045 m against 0.030 m on `3x0.01,20x0.05`;
-//! with the true force (`--truth`) 0.022-0.030 m against 0.012 m there.
-//! Why is open: with the true force the error in mid-flight is about ten
-//! times the lag-unaware plan's, which points at the tuning of the
-//! augmented cost rather than at the model (its kernels pass the model
-//! checks, `tests/model_checks.rs`).
+//! benchmark grid, 0.042-0.045 m against 0.030 m on `3x0.01,20x0.05`.
+//! `--model-lag 0.005` (close to instant thrust) on `100x0.01` gives what
+//! `kestrel track` gives on that grid, and the error grows as the model's
+//! lag approaches the true one, which points at the benchmark's cost (it
+//! prices the acting wrench) rather than at the model; the README's
+//! motor-lag section has the numbers.
 
 use kestrel::Model;
 use kestrel::control::{Controller, ControllerSettings, Mode, References};
@@ -44,6 +49,7 @@ struct Args {
     steps: Option<Vec<f64>>,
     command_weight: f64,
     truth: bool,
+    model_lag: Option<f64>,
 }
 
 fn parse_args() -> Result<Args, String> {
@@ -53,6 +59,7 @@ fn parse_args() -> Result<Args, String> {
         steps: None,
         command_weight: 0.1,
         truth: false,
+        model_lag: None,
     };
     let mut it = std::env::args().skip(1);
     while let Some(flag) = it.next() {
@@ -71,6 +78,13 @@ fn parse_args() -> Result<Args, String> {
                 args.command_weight = value()?.parse().map_err(|e| format!("--command-weight: {e}"))?;
             }
             "--truth" => args.truth = true,
+            "--model-lag" => {
+                let lag: f64 = value()?.parse().map_err(|e| format!("--model-lag: {e}"))?;
+                if !(lag.is_finite() && lag > 0.0) {
+                    return Err(format!("--model-lag must be a positive time in s, got {lag}"));
+                }
+                args.model_lag = Some(lag);
+            }
             other => return Err(format!("unknown argument {other}")),
         }
     }
@@ -93,7 +107,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // weights on the acting wrench, a fraction of them on the command.
     let mut p = [0.0; quadrotor_lag::NP];
     p[..quadrotor::NP].copy_from_slice(&base.params);
-    p[quadrotor_lag::param::MOTOR_TAU] = tau;
+    p[quadrotor_lag::param::MOTOR_TAU] = args.model_lag.unwrap_or(tau);
     let tracking = QuadrotorLag::COSTS.iter().find(|c| c.name == "tracking").ok_or("no tracking cost")?;
     let mut ocp = quadrotor_lag::Ocp::from_declaration(base.horizon, base.step, &p, &QuadrotorLag::declaration())?;
     if let Some(steps) = &base.steps {
@@ -151,7 +165,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut ekf = quadrotor_ekf(&x_start, &base.params.into(), Some(tau), &hover)?;
     let (mass, gravity) = (base.params[quadrotor::param::MASS], base.params[quadrotor::param::GRAVITY]);
     let base_signal = reference_signal(traj);
-    let decay = (-dt / tau).exp();
+    let decay = (-dt / p[quadrotor_lag::param::MOTOR_TAU]).exp();
 
     let m = config.control_steps(sc.duration)?;
     let (mut max_error, mut final_error, mut failed) = (0.0_f64, 0.0, 0usize);
