@@ -24,9 +24,9 @@
 //! benchmark grid, 0.042-0.045 m against 0.030 m on `3x0.01,20x0.05`.
 //! `--model-lag 0.005` (close to instant thrust) on `100x0.01` gives what
 //! `kestrel track` gives on that grid, and the error grows as the model's
-//! lag approaches the true one, which points at the benchmark's cost (it
-//! prices the acting wrench) rather than at the model; the README's
-//! motor-lag section has the numbers.
+//! lag approaches the true one; re-weighting the acting wrench did not
+//! bring it back. Why is open; the README's motor-lag section has the
+//! numbers.
 
 use kestrel::Model;
 use kestrel::control::{Controller, ControllerSettings, Mode, References};
