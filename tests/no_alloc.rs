@@ -145,7 +145,8 @@ fn solve_path_allocates_nothing() {
 
 /// A closed-loop run allocates as much for 10 control steps as for 100:
 /// its log up front, nothing per step; on the benchmark's grid and on a
-/// non-uniform one (whose shift interpolates on the grid).
+/// non-uniform one (whose shift interpolates on the grid), the latter
+/// with Levenberg-Marquardt damping.
 #[test]
 fn a_closed_loop_step_allocates_nothing() {
     let spec = BenchmarkSpec::builtin();
@@ -159,6 +160,7 @@ fn a_closed_loop_step_allocates_nothing() {
         let mut config = ClosedLoopConfig::from_spec(&spec, mode);
         if let Some(steps) = grid {
             config.use_grid(steps);
+            config.levenberg_marquardt = 1.0;
         }
         let run = |duration: f64| {
             let mut scenario = Scenario::builtin(&spec, "circle", None).unwrap().remove(0);
