@@ -36,37 +36,42 @@ _constrained = tomllib.loads(CONSTRAINED.read_text())
 _tilt, _floor = _constrained["tilt"], _constrained["floor"]
 _tilt_max = math.radians(_tilt["tilt_max_deg"])
 
+# The states and parameters, shared with quadrotor_lag.py.
+STATES = ["px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz"]
+PARAMETERS = {
+    "mass": _vehicle["mass"],
+    "ixx": _vehicle["inertia"][0],
+    "iyy": _vehicle["inertia"][1],
+    "izz": _vehicle["inertia"][2],
+    "gravity": _vehicle["gravity"],
+    "fext_x": 0.0,
+    "fext_y": 0.0,
+    "fext_z": 0.0,
+    "tau_ext_x": 0.0,
+    "tau_ext_y": 0.0,
+    "tau_ext_z": 0.0,
+}
+
 MODEL = Model(
     "quadrotor",
-    states=["px", "py", "pz", "vx", "vy", "vz", "qw", "qx", "qy", "qz", "wx", "wy", "wz"],
+    states=STATES,
     inputs=["fz", "tx", "ty", "tz"],
-    parameters={
-        "mass": _vehicle["mass"],
-        "ixx": _vehicle["inertia"][0],
-        "iyy": _vehicle["inertia"][1],
-        "izz": _vehicle["inertia"][2],
-        "gravity": _vehicle["gravity"],
-        "fext_x": 0.0,
-        "fext_y": 0.0,
-        "fext_z": 0.0,
-        "tau_ext_x": 0.0,
-        "tau_ext_y": 0.0,
-        "tau_ext_z": 0.0,
-    },
+    parameters=PARAMETERS,
     doc="Rigid-body quadrotor with quaternion attitude, thrust and body torques as inputs.",
 )
 
 
-@MODEL.dynamics
-def _f(x, u, p):
+def rigid_body(x, fz, tx, ty, tz, p):
+    """The derivatives of the 13 states under collective thrust `fz` and
+    body torques `tx, ty, tz` (shared with quadrotor_lag.py)."""
     qw, qx, qy, qz = x.qw, x.qx, x.qy, x.qz
     wx, wy, wz = x.wx, x.wy, x.wz
     # R(q) e3, the body z axis in the world frame (not assuming |q| = 1).
     thrust_dir = [2 * (qx * qz + qw * qy), 2 * (qy * qz - qw * qx), 1 - 2 * (qx * qx + qy * qy)]
     acc = [
-        thrust_dir[0] * u.fz / p.mass + p.fext_x / p.mass,
-        thrust_dir[1] * u.fz / p.mass + p.fext_y / p.mass,
-        thrust_dir[2] * u.fz / p.mass + p.fext_z / p.mass - p.gravity,
+        thrust_dir[0] * fz / p.mass + p.fext_x / p.mass,
+        thrust_dir[1] * fz / p.mass + p.fext_y / p.mass,
+        thrust_dir[2] * fz / p.mass + p.fext_z / p.mass - p.gravity,
     ]
     # 0.5 Omega(w) q
     qdot = [
@@ -77,11 +82,16 @@ def _f(x, u, p):
     ]
     # Euler's equations for principal axes: I w' = tau + tau_ext - w x (I w)
     wdot = [
-        (u.tx + p.tau_ext_x - (wy * p.izz * wz - wz * p.iyy * wy)) / p.ixx,
-        (u.ty + p.tau_ext_y - (wz * p.ixx * wx - wx * p.izz * wz)) / p.iyy,
-        (u.tz + p.tau_ext_z - (wx * p.iyy * wy - wy * p.ixx * wx)) / p.izz,
+        (tx + p.tau_ext_x - (wy * p.izz * wz - wz * p.iyy * wy)) / p.ixx,
+        (ty + p.tau_ext_y - (wz * p.ixx * wx - wx * p.izz * wz)) / p.iyy,
+        (tz + p.tau_ext_z - (wx * p.iyy * wy - wy * p.ixx * wx)) / p.izz,
     ]
     return [x.vx, x.vy, x.vz, *acc, *qdot, *wdot]
+
+
+@MODEL.dynamics
+def _f(x, u, p):
+    return rigid_body(x, u.fz, u.tx, u.ty, u.tz, p)
 
 
 # The rotor thrusts F = M^-1 u of the toml's mixer, in the closed form (and
@@ -90,16 +100,16 @@ def _f(x, u, p):
 # (no kernel); F_max is a bound, a number the runtime can change.
 _a = 1.0 / (2.0 * _vehicle["arm"])
 _b = 1.0 / (4.0 * (_vehicle["km"] / _vehicle["kf"]))
-_f_max = _vehicle["thrust_to_weight"] * _vehicle["mass"] * _vehicle["gravity"] / 4.0
-_inverse_mixer = [
+F_MAX = _vehicle["thrust_to_weight"] * _vehicle["mass"] * _vehicle["gravity"] / 4.0
+INVERSE_MIXER = [
     (0.25, 0.0, -_a, _b),
     (0.25, _a, 0.0, -_b),
     (0.25, 0.0, _a, _b),
     (0.25, -_a, 0.0, -_b),
 ]
-for _i, _row in enumerate(_inverse_mixer):
+for _i, _row in enumerate(INVERSE_MIXER):
     # Hard, on the stages 0..N-1 (the rows depend on u).
-    MODEL.constraint(f"rotor{_i + 1}", lower=0.0, upper=_f_max)(
+    MODEL.constraint(f"rotor{_i + 1}", lower=0.0, upper=F_MAX)(
         lambda x, u, p, row=_row: sum(c * u[n] for c, n in zip(row, u.names) if c != 0.0)
     )
 
