@@ -96,10 +96,11 @@ pub struct SqpSettings {
     /// Levenberg-Marquardt damping `λ ≥ 0`, acados' `levenberg_marquardt`:
     /// `h_k λ` is added to the diagonal of stage `k`'s Hessian block (states
     /// and inputs) and `λ` to the terminal one. It shortens every QP step
-    /// without moving the solution the iterations converge to. 0 (the
-    /// default) is off. Real-time iterations, which take one full step per
-    /// control period, need it where the cost leaves a direction almost flat
-    /// (see the README's robust-flight section).
+    /// without moving the solution SQP converges to (more slowly); real-time
+    /// iterations, one damped step per control period, then lag the
+    /// optimum. Use the smallest `λ` that stops RTI from oscillating where
+    /// the cost leaves a direction almost flat (the README's robust-flight
+    /// section). 0 (the default) is off.
     pub levenberg_marquardt: f64,
 }
 
