@@ -115,12 +115,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let mut ocp = ocp.with_cost(tracking)?;
     let (w_x, w_u) = base.w_diag.split_at(quadrotor::NX);
-    let w: Vec<f64> = w_x
-        .iter()
-        .chain(w_u)
-        .chain(w_u.iter().map(|w| w * args.command_weight).collect::<Vec<_>>().iter())
-        .copied()
-        .collect();
+    let w: Vec<f64> = w_x.iter().chain(w_u).copied().chain(w_u.iter().map(|w| w * args.command_weight)).collect();
     ocp.set_weight_diag(&w)?;
     ocp.set_terminal_weight_diag(&base.w_e_diag)?;
     // The nominal OCP's constraints: the rotor box on the inputs, no rotor rows.
@@ -132,8 +127,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     let dt = config.control_period;
     let traj = &sc.trajectory;
-    let hover_u = base.hover_input();
-    let hover: SVector<f64, 4> = SVector::from(hover_u);
+    let hover: SVector<f64, 4> = SVector::from(base.hover_input());
     let mode = match args.mode {
         SolverMode::Rti => Mode::Rti,
         SolverMode::Sqp => Mode::Sqp,
@@ -175,6 +169,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut x = plant.measurement();
         normalise_attitude(x.as_mut_slice()).map_err(|e| e.describe("the measured state"))?;
         align_attitude(x.as_mut_slice(), &mut last_attitude);
+        // As in the closed loop, a rejected filter call leaves the filter as
+        // it was and the OCP keeps the last estimate.
         if let Some(u) = &u_prev {
             let _ = ekf.predict(u, dt);
         }
@@ -229,10 +225,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         final_error = error;
     }
     println!(
-        "{{\"scenario\": \"{}\", \"mode\": \"{}\", \"estimator\": \"{}\", \"plant_lag\": {plant_tau:?}, \"max_error_m\": {max_error:.4}, \"final_error_m\": {final_error:.4}, \"failed_steps\": {failed}}}",
+        "{{\"scenario\": \"{}\", \"mode\": \"{}\", \"estimator\": \"{}\", \"plant_lag_s\": {}, \"max_error_m\": {max_error:.4}, \"final_error_m\": {final_error:.4}, \"failed_steps\": {failed}}}",
         sc.name,
         args.mode,
-        if args.truth { "truth" } else { "ekf" }
+        if args.truth { "truth" } else { "ekf" },
+        plant_tau.map_or_else(|| "null".to_owned(), |t| t.to_string()),
     );
     Ok(())
 }
