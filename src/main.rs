@@ -140,8 +140,9 @@ enum Command {
         #[arg(long, value_enum)]
         estimator: Option<EstimatorArg>,
         /// The constrained OCP's tilt limit in degrees, for this flight
-        /// only (default: constrained.toml's 60). Holding a horizontal force
-        /// F takes a steady tilt of atan(F / m g): 60 degrees at 1.73 m g.
+        /// only (default: the scenario file's `tilt_max_deg`, else
+        /// constrained.toml's 60). Holding a horizontal force F takes a
+        /// steady tilt of atan(F / m g): 60 degrees at 1.73 m g.
         #[arg(long)]
         tilt_max_deg: Option<f64>,
         /// A non-uniform OCP grid in place of the spec's, as interval
@@ -484,7 +485,7 @@ fn run(cli: Cli) -> Result<(), String> {
                     ));
                 }
                 let ocp = options.ocp_of(&sc);
-                check_tilt_limit(ocp == OcpKind::Constrained, options.tilt_max_deg)
+                check_tilt_limit(ocp == OcpKind::Constrained, options.tilt_max_deg.or(sc.settings.tilt_max_deg))
                     .map_err(|e| format!("{}: {e}", sc.name))?;
                 let dir = match &out {
                     Some(d) if several => d.join(run_dir_name(&sc, mode, ocp)),
@@ -767,7 +768,7 @@ fn fly_and_write(
         config.use_grid(steps);
     }
     if ocp_kind == OcpKind::Constrained {
-        config.use_constrained(spec, tilt_max_deg)?;
+        config.use_constrained(spec, tilt_max_deg.or(sc.settings.tilt_max_deg))?;
     }
     let ocp = config.build_ocp()?;
     let settings = SqpSettings { hessian: hessian.approximation(), ..config.sqp_settings() };

@@ -428,6 +428,26 @@ fn bad_grids_on_the_command_line_name_the_flag() {
     }
 }
 
+/// A scenario file's `tilt_max_deg` needs the constrained OCP, and with it
+/// the run flies.
+#[test]
+fn a_scenario_tilt_limit_needs_the_constrained_ocp() {
+    let scratch = Scratch::new("tilt");
+    let nominal = scratch.write("nominal.toml", "trajectory = \"line\"\nduration = 0.1\ntilt_max_deg = 70.0\n");
+    let out_dir = scratch.path("out-nominal");
+    let out = kestrel(&["track", nominal.to_str().unwrap(), "--no-plots", "--out", out_dir.to_str().unwrap()]);
+    let err = stderr(&out);
+    assert!(!out.status.success() && !err.contains("panicked"), "{err}");
+    assert!(err.contains("tilt_max_deg") && err.contains("constrained OCP"), "{err}");
+    let constrained = scratch.write(
+        "constrained.toml",
+        "trajectory = \"line\"\nduration = 0.1\nocp = \"constrained\"\ntilt_max_deg = 70.0\n",
+    );
+    let out_dir = scratch.path("out-constrained");
+    let out = kestrel(&["track", constrained.to_str().unwrap(), "--no-plots", "--out", out_dir.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+}
+
 #[test]
 fn degenerate_and_oversized_runs_are_errors() {
     let scratch = Scratch::new("durations");

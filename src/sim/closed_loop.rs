@@ -150,7 +150,9 @@ pub const MAX_PLANT_STEPS_PER_CONTROL: usize = 10_000;
 /// constrained OCP.
 pub fn check_tilt_limit(constrained: bool, tilt_max_deg: Option<f64>) -> Result<(), String> {
     if tilt_max_deg.is_some() && !constrained {
-        return Err("--tilt-max-deg needs the constrained OCP (--ocp constrained)".into());
+        return Err("a tilt limit (--tilt-max-deg, or a scenario file's tilt_max_deg) needs the constrained OCP \
+             (--ocp constrained, or ocp = \"constrained\")"
+            .into());
     }
     Ok(())
 }

@@ -129,6 +129,9 @@ pub struct RunSettings {
     /// `levenberg_marquardt = 1.0`: the Levenberg-Marquardt damping of the
     /// QP steps (`>= 0`, [`kestrel::sqp::SqpSettings::levenberg_marquardt`]).
     pub levenberg_marquardt: Option<f64>,
+    /// `tilt_max_deg = 80`: the constrained OCP's tilt limit in degrees
+    /// instead of `constrained.toml`'s (only with the constrained OCP).
+    pub tilt_max_deg: Option<f64>,
 }
 
 /// Parses `on` / `off` (the `governor` key and `--governor`).
@@ -341,6 +344,7 @@ struct RawScenario {
     stage_steps: Option<String>,
     line_search: Option<String>,
     levenberg_marquardt: Option<f64>,
+    tilt_max_deg: Option<f64>,
 }
 
 /// `[physics]` as written in a scenario file.
@@ -614,6 +618,11 @@ fn parse_settings(raw: &RawScenario, origin: &str) -> Result<RunSettings, Scenar
         raw.line_search.as_deref().map(parse_on_off).transpose().map_err(|e| invalid("line_search", e))?;
     let levenberg_marquardt =
         raw.levenberg_marquardt.map(levenberg_marquardt).transpose().map_err(|e| invalid("levenberg_marquardt", e))?;
+    let tilt_max_deg = raw
+        .tilt_max_deg
+        .map(crate::benchmark::TiltLimitError::check)
+        .transpose()
+        .map_err(|e| invalid("tilt_max_deg", e.to_string()))?;
     Ok(RunSettings {
         ocp,
         hessian,
@@ -624,6 +633,7 @@ fn parse_settings(raw: &RawScenario, origin: &str) -> Result<RunSettings, Scenar
         stage_steps,
         line_search,
         levenberg_marquardt,
+        tilt_max_deg,
     })
 }
 

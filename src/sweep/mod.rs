@@ -183,7 +183,9 @@ pub fn fly_one(
     draw: Option<&Draw>,
 ) -> Result<Summary, String> {
     let mut config = ClosedLoopConfig { estimator: flight.estimator, ..ClosedLoopConfig::from_spec(spec, flight.mode) };
-    check_tilt_limit(flight.constrained, flight.tilt_max_deg)?;
+    // The flight's tilt limit (a command line's) wins over the scenario's.
+    let tilt_max_deg = flight.tilt_max_deg.or(scenario.settings.tilt_max_deg);
+    check_tilt_limit(flight.constrained, tilt_max_deg)?;
     if let Some(steps) = &scenario.settings.stage_steps {
         config.use_grid(steps);
     }
@@ -194,7 +196,7 @@ pub fn fly_one(
     config.sqp_time_limit = settings.sqp_budget;
     config.levenberg_marquardt = settings.levenberg_marquardt.unwrap_or(0.0);
     if flight.constrained {
-        config.use_constrained(spec, flight.tilt_max_deg)?;
+        config.use_constrained(spec, tilt_max_deg)?;
     }
     let ocp = config.build_ocp()?;
     let solver = quadrotor::Solver::with_riccati_settings(ocp, config.sqp_settings(), RiccatiSettings::realtime())
