@@ -485,7 +485,7 @@ fn run(cli: Cli) -> Result<(), String> {
                     ));
                 }
                 let ocp = options.ocp_of(&sc);
-                check_tilt_limit(ocp == OcpKind::Constrained, options.tilt_max_deg.or(sc.settings.tilt_max_deg))
+                check_tilt_limit(ocp == OcpKind::Constrained, options.tilt_of(&sc))
                     .map_err(|e| format!("{}: {e}", sc.name))?;
                 let dir = match &out {
                     Some(d) if several => d.join(run_dir_name(&sc, mode, ocp)),
@@ -725,6 +725,12 @@ impl RunOptions {
             }))
             .unwrap_or(OcpKind::Nominal)
     }
+
+    /// The constrained OCP's tilt limit for `sc`: the command line's, else
+    /// the scenario file's, else none (constrained.toml's).
+    fn tilt_of(&self, sc: &Scenario) -> Option<f64> {
+        self.tilt_max_deg.or(sc.settings.tilt_max_deg)
+    }
 }
 
 /// Flies one scenario (progress bar on stderr), writes the CSV log and the
@@ -736,19 +742,7 @@ fn fly_and_write(
     options: &RunOptions,
     dir: Option<&Path>,
 ) -> Result<Summary, String> {
-    let &RunOptions {
-        qp,
-        plots,
-        announce,
-        sqp_budget,
-        max_iter,
-        ocp: _,
-        hessian,
-        governor,
-        estimator,
-        tilt_max_deg,
-        ..
-    } = options;
+    let &RunOptions { qp, plots, announce, sqp_budget, max_iter, ocp: _, hessian, governor, estimator, .. } = options;
     // The command line wins over the scenario file, which wins over the defaults.
     let ocp_kind = options.ocp_of(sc);
     let hessian = hessian.or(sc.settings.hessian.map(HessianKind::of)).unwrap_or(HessianKind::Adaptive);
@@ -768,7 +762,7 @@ fn fly_and_write(
         config.use_grid(steps);
     }
     if ocp_kind == OcpKind::Constrained {
-        config.use_constrained(spec, tilt_max_deg.or(sc.settings.tilt_max_deg))?;
+        config.use_constrained(spec, options.tilt_of(sc))?;
     }
     let ocp = config.build_ocp()?;
     let settings = SqpSettings { hessian: hessian.approximation(), ..config.sqp_settings() };
