@@ -156,7 +156,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             &terminal,
             &REFERENCE_CHANNELS,
         )?;
-    let mut ekf = quadrotor_ekf(&x_start, &base.params.into(), Some(tau), &hover)?;
+    let mut ekf = quadrotor_ekf(&x_start, &base.params.into(), Some(tau), None, &hover)?;
     let (mass, gravity) = (base.params[quadrotor::param::MASS], base.params[quadrotor::param::GRAVITY]);
     let base_signal = reference_signal(traj);
     let decay = (-dt / p[quadrotor_lag::param::MOTOR_TAU]).exp();

@@ -165,6 +165,12 @@ enum Command {
         /// `levenberg_marquardt`, else 0 (off).
         #[arg(long, value_parser = levenberg_marquardt_arg)]
         levenberg_marquardt: Option<f64>,
+        /// The estimator's innovation gate, a threshold of the normalised
+        /// innovation squared (e.g. 80): a quiet force estimate under sensor
+        /// noise that still learns a sudden wind within a step or two;
+        /// default: the scenario file's `estimator_gate`, else none.
+        #[arg(long, value_parser = estimator_gate_arg)]
+        estimator_gate: Option<f64>,
     },
     /// Monte Carlo: fly one scenario many times under randomised wind, mass
     /// and inertia error, initial offset (and with --sensor-noise, noise on
@@ -442,6 +448,7 @@ fn run(cli: Cli) -> Result<(), String> {
             stage_steps,
             line_search,
             levenberg_marquardt,
+            estimator_gate,
         } => {
             let sqp_budget =
                 sqp_budget_ms.map(scenario::sqp_budget).transpose().map_err(|e| format!("--sqp-budget-ms {e}"))?;
@@ -462,6 +469,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 stage_steps: stage_steps.map(|s| s.0),
                 line_search: line_search.map(|l| l == OnOff::On),
                 levenberg_marquardt,
+                estimator_gate,
             };
             let (spec, scenarios, file_solver) =
                 scenario::resolve(given.as_ref(), &scenario, wind_fraction).map_err(|e| e.to_string())?;
@@ -550,6 +558,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 threads,
                 motor_time_constant: effects.motor_time_constant,
                 estimator_motor_time_constant: effects.estimator_motor_time_constant,
+                estimator_gate: effects.estimator_gate,
                 output,
             };
             monte_carlo_sweep(given.as_ref(), &scenario, &ranges, request)
@@ -584,6 +593,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 tilt_max_deg,
                 stage_steps: stage_steps.map(|s| s.0),
                 levenberg_marquardt,
+                estimator_gate: effects.estimator_gate,
             };
             wind_sweep_command(&spec, &flight, &fractions, threads, output)
         }
@@ -713,6 +723,8 @@ struct RunOptions {
     line_search: Option<bool>,
     /// Levenberg-Marquardt damping (`None`: the scenario's, else 0).
     levenberg_marquardt: Option<f64>,
+    /// The estimator's innovation gate (`None`: the scenario's, else none).
+    estimator_gate: Option<f64>,
 }
 
 impl RunOptions {
@@ -755,6 +767,7 @@ fn fly_and_write(
         levenberg_marquardt: options.levenberg_marquardt.or(sc.settings.levenberg_marquardt).unwrap_or(0.0),
         governor: governor.or(sc.settings.governor).unwrap_or(false).then(GovernorSettings::default),
         estimator,
+        estimator_gate: options.estimator_gate,
         ..base
     };
     let mut config = config;
@@ -936,6 +949,7 @@ fn bench(
             stage_steps: None,
             line_search: None,
             levenberg_marquardt: None,
+            estimator_gate: None,
         };
         summaries.push(fly_and_write(spec, sc, *mode, &options, dir.as_deref())?);
     }
@@ -1044,6 +1058,10 @@ struct PlantEffects {
     /// default: the scenario file's `motor_time_constant`, else none.
     #[arg(long)]
     estimator_motor_time_constant: Option<f64>,
+    /// The estimator's innovation gate (as `kestrel track --estimator-gate`);
+    /// default: the scenario file's `estimator_gate`, else none.
+    #[arg(long, value_parser = estimator_gate_arg)]
+    estimator_gate: Option<f64>,
 }
 
 fn positive_time_constant(tau: f64) -> Result<f64, String> {
@@ -1117,6 +1135,7 @@ struct SweepRequest {
     threads: Option<usize>,
     motor_time_constant: Option<f64>,
     estimator_motor_time_constant: Option<f64>,
+    estimator_gate: Option<f64>,
     output: Output,
 }
 
@@ -1177,6 +1196,9 @@ fn monte_carlo_sweep(
     if let Some(tau) = request.estimator_motor_time_constant {
         base.settings.motor_time_constant = Some(positive_time_constant(tau)?);
     }
+    if request.estimator_gate.is_some() {
+        base.settings.estimator_gate = request.estimator_gate;
+    }
     let base = &*base;
     ClosedLoopConfig::from_spec(&spec, flight.mode)
         .control_steps(base.duration)
@@ -1211,6 +1233,12 @@ fn monte_carlo_sweep(
 /// `--tilt-max-deg D` checked: an angle in (0, 180) degrees.
 fn tilt_limit(deg: f64) -> Result<f64, String> {
     kestrel_app::benchmark::TiltLimitError::check(deg).map_err(|e| format!("--tilt-max-deg: {e}"))
+}
+
+/// `--estimator-gate`: a threshold as [`scenario::estimator_gate`] checks it.
+fn estimator_gate_arg(text: &str) -> Result<f64, String> {
+    let threshold: f64 = text.parse().map_err(|e| format!("not a number: {e}"))?;
+    scenario::estimator_gate(threshold)
 }
 
 /// `--levenberg-marquardt`: a damping as [`scenario::levenberg_marquardt`] checks it.
@@ -1256,6 +1284,8 @@ struct WindSweepFlight {
     stage_steps: Option<Vec<f64>>,
     /// Levenberg-Marquardt damping (none: off).
     levenberg_marquardt: Option<f64>,
+    /// The estimator's innovation gate (none: off).
+    estimator_gate: Option<f64>,
 }
 
 impl WindSweepFlight {
@@ -1288,6 +1318,7 @@ fn wind_sweep_command(
         w.settings.motor_time_constant = flight.estimator_lag;
         w.settings.stage_steps.clone_from(&flight.stage_steps);
         w.settings.levenberg_marquardt = flight.levenberg_marquardt;
+        w.settings.estimator_gate = flight.estimator_gate;
         if let (Some(start), Disturbance::Constant(force)) = (flight.wind_from, &w.disturbance) {
             w.disturbance = Disturbance::From { force: *force, start };
         }
@@ -1300,8 +1331,9 @@ fn wind_sweep_command(
         .as_ref()
         .map_or_else(String::new, |s| format!(", {} OCP stages of {}", s.len(), grid_label(s)));
     let damping = flight.levenberg_marquardt.map_or_else(String::new, |l| format!(", Levenberg-Marquardt {l}"));
+    let gate = flight.estimator_gate.map_or_else(String::new, |g| format!(", estimator gate {g}"));
     let label = format!(
-        "{mode} {}{}{tilt}{grid}{damping}",
+        "{mode} {}{}{tilt}{grid}{damping}{gate}",
         plant.name(),
         if flight.constrained { " constrained OCP" } else { "" }
     );

@@ -208,6 +208,10 @@ pub struct Summary {
     /// What the reference governor did, when the run had one.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub governor: Option<GovernorSummary>,
+    /// How often the estimator's innovation gate opened (a measurement that
+    /// did not fit the prediction), when the estimator had one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub estimator_gate_openings: Option<usize>,
 }
 
 /// Distance to the path over a run (m), over the samples with a finite state.
@@ -325,6 +329,7 @@ impl Summary {
             faults: crate::sim::faults::summarise(log),
             recorder: log.recorder.clone(),
             path_distance_m: path_distance(&log.path_distance),
+            estimator_gate_openings: log.estimator_gate_openings,
             governor: log.governor.as_ref().map(|g| {
                 let end = log.samples.last().map_or(0.0, |s| s.t);
                 GovernorSummary {

@@ -12,7 +12,7 @@ mod alloc_counter;
 mod common;
 
 use common::{CartP, CartU, CartX, QuadP, QuadU, QuadX};
-use kestrel::estimate::{Ekf, EkfSettings, EstimateError};
+use kestrel::estimate::{Ekf, EkfSettings, EstimateError, InnovationGate};
 use kestrel::{Kernels, Model, ModelError};
 use kestrel_app::models::cartpole::{self, Cartpole};
 use kestrel_app::models::quadrotor::{self, Quadrotor, param, state};
@@ -177,7 +177,10 @@ fn inconsistent_settings_are_rejected() {
     let x = QuadX::from_fn(|i, _| if i == state::QW { 1.0 } else { 0.0 });
     let p = Quadrotor::default_parameters();
     type Edit = fn(&mut EkfSettings);
-    let cases: [(&str, Edit); 5] = [
+    fn gate(threshold: f64, std: f64, n: usize) -> Option<InnovationGate> {
+        Some(InnovationGate { threshold, parameter_std: vec![std; n] })
+    }
+    let cases: [(&str, Edit); 8] = [
         ("out of range", |s| s.estimated.push(quadrotor::NP)),
         ("listed twice", |s| s.measured.push(0)),
         ("measurement_noise has", |s| {
@@ -185,6 +188,9 @@ fn inconsistent_settings_are_rejected() {
         }),
         ("finite and positive", |s| s.measurement_noise[0] = 0.0),
         ("not negative", |s| s.parameter_noise[0] = -1.0),
+        ("threshold is NaN", |s| s.innovation_gate = gate(f64::NAN, 0.1, 6)),
+        ("parameter_std has 5 entries, expected 6", |s| s.innovation_gate = gate(80.0, 0.1, 5)),
+        ("parameter_std has the entry -0.1", |s| s.innovation_gate = gate(80.0, -0.1, 6)),
     ];
     for (needle, edit) in cases {
         let mut settings = quadrotor_ekf_settings();
@@ -194,10 +200,104 @@ fn inconsistent_settings_are_rejected() {
     }
 }
 
+/// A force walk of `walk` N/√s with or without the innovation gate, under sensor
+/// noise at the filter's assumed level, against a force that jumps from 0
+/// to 1.5 m g along x at 5 s.
+fn fly_a_force_step(walk: f64, gate: Option<InnovationGate>) -> (QuadrotorEkf, f64, f64, usize) {
+    let mut truth = Quadrotor::default_parameters();
+    let mut plant = QuadPlant::new(truth);
+    let mut settings = quadrotor_ekf_settings();
+    settings.parameter_noise[..3].fill(walk);
+    settings.innovation_gate = gate;
+    let mut ekf = QuadrotorEkf::new(&settings, &plant.x, &truth).unwrap();
+    let mut rng = common::rng(0xE4F_0002);
+    let mg = truth[param::MASS] * truth[param::GRAVITY];
+    let (mut quiet_worst, mut openings_before) = (0.0f64, 0);
+    for i in 0..503 {
+        let t = i as f64 * DT;
+        if i == 500 {
+            truth[param::FEXT_X] = 1.5 * mg;
+            plant.p = truth;
+            openings_before = ekf.gate_openings();
+        }
+        let u = plant.control(t);
+        plant.advance(&u);
+        ekf.step(&u, DT, noisy(&plant.x, &settings.measurement_noise, &mut rng).as_slice()).unwrap();
+        if (300..500).contains(&i) {
+            quiet_worst = quiet_worst.max(ekf.parameters()[param::FEXT_X].abs());
+        }
+    }
+    // What is left of the step three updates after it.
+    let left = (ekf.parameters()[param::FEXT_X] - truth[param::FEXT_X]).abs() / (1.5 * mg);
+    (ekf, quiet_worst / mg, left, openings_before)
+}
+
+#[test]
+fn the_innovation_gate_learns_a_sudden_force_that_a_quiet_walk_does_not() {
+    let gate = InnovationGate { threshold: 80.0, parameter_std: vec![0.3, 0.3, 0.3, 0.0, 0.0, 0.0] };
+    let (_, loud_noise, loud_left, _) = fly_a_force_step(quadrotor_ekf_settings().parameter_noise[0], None);
+    let (quiet, quiet_noise, quiet_left, _) = fly_a_force_step(0.02, None);
+    let (gated, gated_noise, gated_left, openings_before) = fly_a_force_step(0.02, Some(gate));
+    println!(
+        "default walk: |f̂| before the step {loud_noise:.4} m g, {:.0} % of the step left after 3 updates; \
+         quiet walk: |f̂| before the step {quiet_noise:.4} m g, {:.0} % of the step left after 3 updates; \
+         gated: {gated_noise:.4} m g, {:.0} % left, gate opened {openings_before} times before and {} after",
+        100.0 * loud_left,
+        100.0 * quiet_left,
+        100.0 * gated_left,
+        gated.gate_openings() - openings_before
+    );
+    assert_eq!(quiet.gate_openings(), 0, "no gate, no openings");
+    // Before the step the gate stays shut (noise alone does not open it), so
+    // the gated filter is as quiet as the plain one.
+    assert_eq!(openings_before, 0);
+    assert_eq!(gated_noise, quiet_noise);
+    assert!(quiet_left > 0.5, "the quiet walk learns the step slowly: {quiet_left}");
+    // The default walk is fast and loud.
+    assert!(loud_noise > 2.0 * quiet_noise, "{loud_noise} against {quiet_noise}");
+    assert!(gated_left < 0.1 && gated.gate_openings() > 0, "the gate learns it: {gated_left}");
+}
+
+#[test]
+fn the_normalised_innovation_squared_is_that_of_the_prior() {
+    let mut plant = QuadPlant::new(true_parameters());
+    let settings = quadrotor_ekf_settings();
+    let mut ekf = QuadrotorEkf::new(&settings, &plant.x, &Quadrotor::default_parameters()).unwrap();
+    let mut rng = common::rng(0xE4F_0003);
+    let r = kestrel::nalgebra::DMatrix::from_diagonal(&kestrel::nalgebra::DVector::from_iterator(
+        quadrotor::NX,
+        settings.measurement_noise.iter().map(|s| s * s),
+    ));
+    let mut mean = 0.0;
+    for i in 0..200 {
+        let u = plant.control(i as f64 * DT);
+        plant.advance(&u);
+        let y = noisy(&plant.x, &settings.measurement_noise, &mut rng);
+        ekf.predict(&u, DT).unwrap();
+        // ε = νᵀ S⁻¹ ν with S = P_xx + R, by nalgebra's Cholesky.
+        let nu = y - ekf.state();
+        let s = ekf.covariance().view((0, 0), (quadrotor::NX, quadrotor::NX)) + &r;
+        let direct = nu.dot(&s.cholesky().unwrap().solve(&kestrel::nalgebra::DVector::from_column_slice(nu.as_slice()))
+            .fixed_rows::<{ quadrotor::NX }>(0));
+        ekf.update(y.as_slice()).unwrap();
+        let nis = ekf.normalised_innovation_squared();
+        assert!((nis - direct).abs() <= 1e-9 * direct, "{i}: {nis} against {direct}");
+        mean += nis / 200.0;
+    }
+    // Chi-square with 13 degrees of freedom would have mean 13; the filter's
+    // process noise is larger than this plant's (which has none), so less.
+    println!("mean ε over 200 updates: {mean:.2} (13 measured rows)");
+    assert!(mean > 1.0 && mean < 2.0 * quadrotor::NX as f64, "{mean}");
+}
+
 #[test]
 fn a_filter_step_allocates_nothing() {
     let mut plant = QuadPlant::new(true_parameters());
     let mut ekf = QuadrotorEkf::new(&quadrotor_ekf_settings(), &plant.x, &Quadrotor::default_parameters()).unwrap();
+    // A gate that opens at every update, so that its second factorisation runs.
+    let always = InnovationGate { threshold: 1e-12, parameter_std: vec![0.1; ESTIMATED.len()] };
+    let settings = EkfSettings { innovation_gate: Some(always), ..quadrotor_ekf_settings() };
+    let mut gated = QuadrotorEkf::new(&settings, &plant.x, &Quadrotor::default_parameters()).unwrap();
     let mut nan = plant.x;
     nan[0] = f64::NAN;
     let ((), during) = alloc_counter::counting(|| {
@@ -205,11 +305,13 @@ fn a_filter_step_allocates_nothing() {
             let u = plant.control(i as f64 * DT);
             plant.advance(&u);
             ekf.step(&u, DT, plant.x.as_slice()).unwrap();
+            gated.step(&u, DT, plant.x.as_slice()).unwrap();
             // A rejected measurement allocates nothing either.
             assert!(ekf.step(&u, DT, nan.as_slice()).is_err());
         }
     });
     assert_eq!(during, 0, "allocations in 200 filter steps");
+    assert!(gated.gate_openings() > 0);
 }
 
 #[test]

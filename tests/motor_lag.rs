@@ -81,8 +81,8 @@ fn the_filter_predicts_with_the_lagged_command() {
     let hover = SVector::<f64, { quadrotor::NU }>::from_column_slice(&[0.265, 0.0, 0.0, 0.0]);
     let climb = SVector::<f64, { quadrotor::NU }>::from_column_slice(&[0.4, 0.0, 0.0, 0.0]);
     let dt = 0.01;
-    let mut lagged = quadrotor_ekf(&level(1.0), &p, Some(0.03), &hover).unwrap();
-    let mut instant = quadrotor_ekf(&level(1.0), &p, None, &hover).unwrap();
+    let mut lagged = quadrotor_ekf(&level(1.0), &p, Some(0.03), None, &hover).unwrap();
+    let mut instant = quadrotor_ekf(&level(1.0), &p, None, None, &hover).unwrap();
     lagged.predict(&climb, dt).unwrap();
     instant.predict(&climb, dt).unwrap();
     // The acting input moved towards the command by 1 - e^{-h/τ}.
@@ -103,7 +103,7 @@ fn the_filter_predicts_with_the_lagged_command() {
 fn held_parameters_keep_their_estimate_through_updates() {
     let p = Quadrotor::default_parameters();
     let hover = SVector::<f64, { quadrotor::NU }>::from_column_slice(&[0.265, 0.0, 0.0, 0.0]);
-    let mut ekf = quadrotor_ekf(&level(0.0), &p, None, &hover).unwrap();
+    let mut ekf = quadrotor_ekf(&level(0.0), &p, None, None, &hover).unwrap();
     assert!(matches!(ekf.hold_parameters(&[true; 5]), Err(EstimateError::Settings(_))));
     ekf.hold_parameters(&[true; 6]).unwrap();
     // A vehicle held up by the ground while no thrust is commanded: the

@@ -122,6 +122,10 @@ pub struct ClosedLoopConfig {
     /// [`RunSettings::motor_time_constant`](crate::sim::scenario::RunSettings),
     /// else none).
     pub motor_time_constant: Option<f64>,
+    /// The estimator's innovation gate (`None`: the scenario's
+    /// [`RunSettings::estimator_gate`](crate::sim::scenario::RunSettings),
+    /// else none), see [`quadrotor_ekf`].
+    pub estimator_gate: Option<f64>,
     /// The constrained variant, when the solver's OCP is it: each step's plan
     /// is then checked for active rows and soft violations ([`RunLog::constraints`]).
     pub constrained: Option<crate::benchmark::ConstrainedOcpConfig>,
@@ -215,6 +219,7 @@ impl ClosedLoopConfig {
             max_steps: DEFAULT_MAX_STEPS,
             estimator: EstimatorKind::None,
             motor_time_constant: None,
+            estimator_gate: None,
             constrained: None,
             recorder: None,
             governor: None,
@@ -421,6 +426,8 @@ pub struct RunLog {
     /// Estimator calls that were rejected (a bad measurement or a failed
     /// prediction); the OCP kept the last estimate then.
     pub estimator_rejections: usize,
+    /// How often the estimator's innovation gate opened, when it had one.
+    pub estimator_gate_openings: Option<usize>,
     /// Measurements whose quaternion came in the other hemisphere than the
     /// last one (`-q` for `q`) and was flipped back before the filter and
     /// the OCP saw it ([`align_attitude`]).
@@ -553,10 +560,11 @@ pub fn fly(
     // input held over the last period; it starts at the initial state with
     // the OCP's nominal parameters (no disturbance).
     let estimator_lag = config.motor_time_constant.or(scenario.settings.motor_time_constant);
+    let estimator_gate = config.estimator_gate.or(scenario.settings.estimator_gate);
     let mut ekf = match config.estimator {
         EstimatorKind::None | EstimatorKind::Truth => None,
         EstimatorKind::Ekf => Some(
-            quadrotor_ekf(&checked, &config.ocp.params.into(), estimator_lag, &hover)
+            quadrotor_ekf(&checked, &config.ocp.params.into(), estimator_lag, estimator_gate, &hover)
                 .map_err(|e| SimError::Controller(e.to_string()))?,
         ),
     };
@@ -622,9 +630,11 @@ pub fn fly(
                 } else if measured.is_ok() {
                     // A ground the model does not have: hold the disturbance while touching it.
                     if let Some(half_width) = ground_footprint {
-                        let held =
-                            held_in_contact(ground_contact(&x, half_width), sliding(&x), estimator_lag.is_some());
+                        let contact = ground_contact(&x, half_width);
+                        let held = held_in_contact(contact, sliding(&x), estimator_lag.is_some());
                         estimator_rejections += usize::from(ekf.hold_parameters(&held).is_err());
+                        // The contact's forces open the gate at every step.
+                        ekf.suspend_innovation_gate(contact);
                     }
                     estimator_rejections += usize::from(ekf.update(x.as_slice()).is_err());
                 } else {
@@ -854,6 +864,7 @@ pub fn fly(
         errors,
         estimator: config.estimator,
         estimator_rejections,
+        estimator_gate_openings: ekf.as_ref().filter(|_| estimator_gate.is_some()).map(|e| e.gate_openings()),
         attitude_flips,
         constraints: activity,
         rotor_fault,

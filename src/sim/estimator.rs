@@ -18,7 +18,7 @@
 //! the feedback tolerates at these lags (the nominal controller flies them).
 
 use crate::models::quadrotor::{self, Quadrotor, param, state};
-use kestrel::estimate::{Ekf, EkfSettings, EstimateError};
+use kestrel::estimate::{Ekf, EkfSettings, EstimateError, InnovationGate};
 use kestrel::nalgebra::SVector;
 
 /// Whether and how the closed loop estimates the disturbance.
@@ -116,6 +116,13 @@ pub fn quadrotor_ekf_settings() -> EkfSettings {
 /// of absorbing a torque disturbance (e.g. a weak rotor) slowly.
 pub const LAGGED_TORQUE_WALK: f64 = 1e-6;
 
+/// The force random walk (N/√s) of [`quadrotor_ekf`] with an innovation
+/// gate: 25 times quieter than the default 0.5, which the gate makes up for
+/// at a sudden change. Measured on the 1.8 m g push after take-off with
+/// sensor noise (16 noise seeds, README): 0.05 and 0.1 held fewer runs,
+/// 0.01 learnt too slowly after the gate had closed.
+pub const GATED_FORCE_WALK: f64 = 0.02;
+
 /// The closed loop's filter: [`quadrotor_ekf_settings`] at the state `x0`
 /// and parameters `p0`, with the motor lag `motor_time_constant` (s) between
 /// command and thrust if there is one (then with the torque walk
@@ -123,17 +130,31 @@ pub const LAGGED_TORQUE_WALK: f64 = 1e-6;
 /// on the ground their thrust is then taken to carry the weight, so that the
 /// filter sees no disturbance in the resting vehicle).
 ///
+/// With `gate` (a threshold of the normalised innovation squared, e.g. 80)
+/// the force walks at [`GATED_FORCE_WALK`] and an [`InnovationGate`]
+/// reopens the force's variance to its initial one (0.3 N) whenever the
+/// measurement does not fit: quiet under sensor noise, fast at a gust's
+/// onset. The caller suspends the gate while the vehicle touches the ground,
+/// where the contact's forces, which the model lacks, open it at every step.
+///
 /// # Errors
-/// As [`Ekf::new`] (e.g. a time constant that is not positive).
+/// As [`Ekf::new`] (e.g. a time constant or a gate that is not positive).
 pub fn quadrotor_ekf(
     x0: &SVector<f64, { quadrotor::NX }>,
     p0: &SVector<f64, { quadrotor::NP }>,
     motor_time_constant: Option<f64>,
+    gate: Option<f64>,
     hover: &SVector<f64, { quadrotor::NU }>,
 ) -> Result<QuadrotorEkf, EstimateError> {
     let mut settings = EkfSettings { input_time_constant: motor_time_constant, ..quadrotor_ekf_settings() };
     if motor_time_constant.is_some() {
         settings.parameter_noise[3..].fill(LAGGED_TORQUE_WALK);
+    }
+    if let Some(threshold) = gate {
+        settings.parameter_noise[..3].fill(GATED_FORCE_WALK);
+        let mut jump = settings.initial_parameter_std.clone();
+        jump[3..].fill(0.0);
+        settings.innovation_gate = Some(InnovationGate { threshold, parameter_std: jump });
     }
     let mut ekf = QuadrotorEkf::new(&settings, x0, p0)?;
     ekf.set_acting_input(hover)?;

@@ -132,6 +132,10 @@ pub struct RunSettings {
     /// `tilt_max_deg = 80`: the constrained OCP's tilt limit in degrees
     /// instead of `constrained.toml`'s (only with the constrained OCP).
     pub tilt_max_deg: Option<f64>,
+    /// `estimator_gate = 80`: the estimator's innovation gate, a threshold
+    /// of the normalised innovation squared (> 0), with the quiet force walk
+    /// it allows ([`crate::sim::estimator::quadrotor_ekf`]).
+    pub estimator_gate: Option<f64>,
 }
 
 /// Parses `on` / `off` (the `governor` key and `--governor`).
@@ -345,6 +349,7 @@ struct RawScenario {
     line_search: Option<String>,
     levenberg_marquardt: Option<f64>,
     tilt_max_deg: Option<f64>,
+    estimator_gate: Option<f64>,
 }
 
 /// `[physics]` as written in a scenario file.
@@ -623,6 +628,8 @@ fn parse_settings(raw: &RawScenario, origin: &str) -> Result<RunSettings, Scenar
         .map(crate::benchmark::TiltLimitError::check)
         .transpose()
         .map_err(|e| invalid("tilt_max_deg", e.to_string()))?;
+    let estimator_gate =
+        raw.estimator_gate.map(estimator_gate).transpose().map_err(|e| invalid("estimator_gate", e))?;
     Ok(RunSettings {
         ocp,
         hessian,
@@ -634,7 +641,21 @@ fn parse_settings(raw: &RawScenario, origin: &str) -> Result<RunSettings, Scenar
         line_search,
         levenberg_marquardt,
         tilt_max_deg,
+        estimator_gate,
     })
+}
+
+/// Checks an innovation gate's threshold (`estimator_gate`): finite and
+/// positive.
+///
+/// # Errors
+/// A message naming the bad value.
+pub fn estimator_gate(threshold: f64) -> Result<f64, String> {
+    if threshold.is_finite() && threshold > 0.0 {
+        Ok(threshold)
+    } else {
+        Err(format!("must be a positive threshold of the normalised innovation squared (e.g. 80), got {threshold}"))
+    }
 }
 
 fn parse_disturbance(d: &RawDisturbance, spec: &BenchmarkSpec, origin: &str) -> Result<Disturbance, ScenarioError> {

@@ -36,6 +36,13 @@
 //! consistently), e.g. while a force the model does not have (a ground
 //! contact) would otherwise be taken for a disturbance.
 //!
+//! **Sudden changes.** A small random walk keeps the estimate of `d`
+//! quiet under sensor noise but learns a sudden change (a gust's onset)
+//! slowly; a large one learns it fast and passes the noise on.
+//! [`EkfSettings::innovation_gate`] gives both: a small walk, and a jump of
+//! `d`'s variance whenever a measurement does not fit the prediction
+//! ([`InnovationGate`]).
+//!
 //! ```ignore
 //! let settings = EkfSettings::new::<NX, NP>(vec![param::FEXT_X, param::FEXT_Y, param::FEXT_Z]);
 //! let mut ekf = Ekf::<Quadrotor, NX, NU, NP>::new(&settings, &x0, &Quadrotor::default_parameters())?;
@@ -98,6 +105,34 @@ pub struct EkfSettings {
     /// and the one acting on the model, see the [module docs](self);
     /// `None`: the input acts at once.
     pub input_time_constant: Option<f64>,
+    /// Noise-level switching on an innovation outlier, see
+    /// [`InnovationGate`]; `None`: the parameter noise is fixed.
+    pub innovation_gate: Option<InnovationGate>,
+}
+
+/// Opens the estimated parameters' covariance when a measurement does not
+/// fit the prediction, so that a sudden change (a gust's onset) is learnt
+/// within a few updates while a small random walk keeps the estimate quiet
+/// the rest of the time (the noise-level switching of Bar-Shalom, Li and
+/// Kirubarajan, *Estimation with Applications to Tracking and Navigation*,
+/// §11.7).
+///
+/// At each update the filter computes the normalised innovation squared
+/// `ε = νᵀ S⁻¹ ν`, chi-square with as many degrees of freedom as measured
+/// rows when the model holds. When `ε` exceeds `threshold`, the filter
+/// takes each free estimated parameter to have jumped, with variance
+/// `parameter_std[c]²`, at the start of the step just predicted, and forms
+/// the update again with that prior, so that the same measurement already
+/// moves the parameters.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InnovationGate {
+    /// The value of `ε` above which the gate opens; e.g. the 99.9 % point of
+    /// the chi-square distribution (34.5 for 13 measured rows), or larger to
+    /// open only on clear changes.
+    pub threshold: f64,
+    /// The standard deviation added to each estimated parameter (in the
+    /// order of [`EkfSettings::estimated`]) when the gate opens.
+    pub parameter_std: Vec<f64>,
 }
 
 impl EkfSettings {
@@ -115,6 +150,7 @@ impl EkfSettings {
             initial_state_std: vec![1.0; NX],
             initial_parameter_std: vec![1.0; nd],
             input_time_constant: None,
+            innovation_gate: None,
         }
     }
 
@@ -158,6 +194,22 @@ impl EkfSettings {
                 return bad(format!("input_time_constant is {tau}; it must be finite and positive"));
             }
         }
+        if let Some(gate) = &self.innovation_gate {
+            if !(gate.threshold.is_finite() && gate.threshold > 0.0) {
+                return bad(format!("innovation_gate.threshold is {}; it must be finite and positive", gate.threshold));
+            }
+            if gate.parameter_std.len() != nd {
+                return bad(format!(
+                    "innovation_gate.parameter_std has {} entries, expected {nd}",
+                    gate.parameter_std.len()
+                ));
+            }
+            if let Some(v) = gate.parameter_std.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
+                return bad(format!(
+                    "innovation_gate.parameter_std has the entry {v}; each must be finite and not negative"
+                ));
+            }
+        }
         Ok(())
     }
 }
@@ -185,6 +237,17 @@ pub struct Ekf<M, const NX: usize, const NU: usize, const NP: usize> {
     acting: Option<SVector<f64, NU>>,
     /// Per estimated parameter: kept out of the updates.
     held: Vec<bool>,
+    /// The gate's threshold and added variances, [`EkfSettings::innovation_gate`].
+    gate: Option<(f64, DVector<f64>)>,
+    /// `ε` of the last successful update.
+    nis: f64,
+    /// Updates at which the gate opened.
+    gate_openings: usize,
+    /// Whether `phi_t` holds the transition of a prediction not yet
+    /// followed by an update.
+    predicted: bool,
+    /// Set by [`Ekf::suspend_innovation_gate`].
+    gate_suspended: bool,
     // Scratch, sized once.
     sens: StepSensitivities<NX, NU>,
     psens: ParameterSensitivities<NX, NP>,
@@ -194,6 +257,10 @@ pub struct Ekf<M, const NX: usize, const NU: usize, const NP: usize> {
     /// The covariance before a [`Ekf::step`], to undo its prediction.
     saved: DMatrix<f64>,
     cov_next: DMatrix<f64>,
+    /// The prior of an update: the covariance, opened by the gate.
+    prior: DMatrix<f64>,
+    /// `L⁻¹ ν`, whose squared norm is `ε`.
+    whitened: DVector<f64>,
     s: DMatrix<f64>,
     /// `H P`, then overwritten by `Kᵀ = S⁻¹ H P`.
     kt: DMatrix<f64>,
@@ -237,12 +304,22 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
             input_lag: settings.input_time_constant,
             acting: None,
             held: vec![false; nd],
+            gate: settings
+                .innovation_gate
+                .as_ref()
+                .map(|g| (g.threshold, DVector::from_iterator(nd, g.parameter_std.iter().map(square)))),
+            nis: 0.0,
+            gate_openings: 0,
+            predicted: false,
+            gate_suspended: false,
             sens: StepSensitivities::default(),
             psens: ParameterSensitivities::default(),
             phi_t: DMatrix::zeros(n, n),
             tmp: DMatrix::zeros(n, n),
             saved: DMatrix::zeros(n, n),
             cov_next: DMatrix::zeros(n, n),
+            prior: DMatrix::zeros(n, n),
+            whitened: DVector::zeros(m),
             s: DMatrix::zeros(m, m),
             kt: DMatrix::zeros(m, n),
             hp: DMatrix::zeros(m, n),
@@ -280,6 +357,9 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
         self.p = *p0;
         self.input_lag = settings.input_time_constant;
         self.acting = None;
+        self.predicted = false;
+        self.nis = 0.0;
+        self.gate_openings = 0;
         self.reset_covariance(settings);
         Ok(())
     }
@@ -327,6 +407,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
             return Err(EstimateError::NonFiniteEstimate);
         }
         std::mem::swap(&mut self.cov, &mut self.cov_next);
+        self.predicted = true;
         self.x = self.sens.x_next;
         if acting_next.is_some() {
             self.acting = acting_next;
@@ -352,6 +433,14 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
         }
         self.held.copy_from_slice(held);
         Ok(())
+    }
+
+    /// Keeps the [`InnovationGate`] shut in the following updates until
+    /// called again with `false`, e.g. while a force the model does not have
+    /// (a ground contact) makes every innovation large; `ε` is still
+    /// computed. Without a gate it does nothing.
+    pub fn suspend_innovation_gate(&mut self, suspended: bool) {
+        self.gate_suspended = suspended;
     }
 
     /// Sets the input acting on the model under the lag of
@@ -398,23 +487,38 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
                 value: y[index],
             }));
         }
-        let n = self.cov.nrows();
-        for (a, &i) in self.measured.iter().enumerate() {
-            self.innovation[a] = y[a] - self.x[i];
-            for j in 0..n {
-                self.hp[(a, j)] = self.cov[(i, j)];
-            }
-            for (b, &k) in self.measured.iter().enumerate() {
-                self.s[(a, b)] = self.cov[(i, k)];
-            }
-            self.s[(a, a)] += self.r[a];
-        }
-        // Kᵀ = S⁻¹ H P, by Cholesky of S in place.
-        self.kt.copy_from(&self.hp);
-        if !cholesky_in_place(&mut self.s) {
+        self.prior.copy_from(&self.cov);
+        if !self.factor_innovation(y) {
             return Err(EstimateError::Covariance);
         }
+        let nis = self.whitened.norm_squared();
+        let opened = !self.gate_suspended && self.gate.as_ref().is_some_and(|(threshold, _)| nis > *threshold);
+        if let (true, Some((_, added))) = (opened, &self.gate) {
+            // The jump is placed at the start of the last prediction's step,
+            // so that the prior carries it into the state as well (`Φ_d Δq
+            // Φ_dᵀ`, `Φ_d` the columns of `d` in the transition): the same
+            // measurement moves the parameters, which a jump in `d` alone,
+            // uncorrelated with the measured state, would not.
+            let n = self.prior.nrows();
+            for (c, v) in added.iter().enumerate().filter(|(c, _)| !self.held[*c]) {
+                let column = |i: usize| if self.predicted { self.phi_t[(NX + c, i)] } else { f64::from(u8::from(i == NX + c)) };
+                for j in 0..n {
+                    let vj = v * column(j);
+                    if vj != 0.0 {
+                        for i in 0..n {
+                            self.prior[(i, j)] += vj * column(i);
+                        }
+                    }
+                }
+            }
+            if !self.factor_innovation(y) {
+                return Err(EstimateError::Covariance);
+            }
+        }
+        // Kᵀ = S⁻¹ H P, with the factor of S.
+        self.kt.copy_from(&self.hp);
         cholesky_solve_in_place(&self.s, &mut self.kt);
+        let n = self.cov.nrows();
         // δ = K ν, P ← P − K H P.
         for j in 0..n {
             self.delta[j] = self.kt.column(j).dot(&self.innovation);
@@ -427,7 +531,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
             self.kt.column_mut(NX + c).fill(0.0);
             self.delta[NX + c] = 0.0;
         }
-        self.cov_next.copy_from(&self.cov);
+        self.cov_next.copy_from(&self.prior);
         gemm_tr_into(&mut self.cov_next, -1.0, &self.kt, &self.hp, 1.0);
         for (c, _) in self.held.iter().enumerate().filter(|(_, h)| **h) {
             let i = NX + c;
@@ -448,7 +552,39 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
         for (c, &j) in self.estimated.iter().enumerate() {
             self.p[j] += self.delta[NX + c];
         }
+        self.nis = nis;
+        self.gate_openings += usize::from(opened);
+        self.predicted = false;
         Ok(())
+    }
+
+    /// Forms the innovation `ν = y − x[rows]`, `H P` and `S = H P Hᵀ + R`
+    /// from [`Self::prior`], factors `S = L Lᵀ` in place and whitens
+    /// `L⁻¹ ν`; false if `S` is not positive definite.
+    fn factor_innovation(&mut self, y: &[f64]) -> bool {
+        let n = self.prior.nrows();
+        for (a, &i) in self.measured.iter().enumerate() {
+            self.innovation[a] = y[a] - self.x[i];
+            for j in 0..n {
+                self.hp[(a, j)] = self.prior[(i, j)];
+            }
+            for (b, &k) in self.measured.iter().enumerate() {
+                self.s[(a, b)] = self.prior[(i, k)];
+            }
+            self.s[(a, a)] += self.r[a];
+        }
+        if !cholesky_in_place(&mut self.s) {
+            return false;
+        }
+        // Forward substitution only: ε = |L⁻¹ ν|².
+        for a in 0..self.whitened.len() {
+            let mut v = self.innovation[a];
+            for k in 0..a {
+                v -= self.s[(a, k)] * self.whitened[k];
+            }
+            self.whitened[a] = v / self.s[(a, a)];
+        }
+        true
     }
 
     /// [`Ekf::predict`] with the input applied since the last measurement,
@@ -472,13 +608,14 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
                 value: y[index],
             }));
         }
-        let (x, acting) = (self.x, self.acting);
+        let (x, acting, predicted) = (self.x, self.acting, self.predicted);
         self.saved.copy_from(&self.cov);
         self.predict(u, h)?;
         if let Err(e) = self.update(y) {
             // Undo the prediction, so that a failed step changes nothing.
             self.x = x;
             self.acting = acting;
+            self.predicted = predicted;
             self.cov.copy_from(&self.saved);
             return Err(e);
         }
@@ -521,10 +658,23 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
         &self.cov
     }
 
-    /// The innovation `y − x[rows]` of the last successful update.
+    /// The innovation `y − x[rows]` of the last update (successful or not).
     #[must_use]
     pub fn innovation(&self) -> &DVector<f64> {
         &self.innovation
+    }
+
+    /// The normalised innovation squared `νᵀ S⁻¹ ν` of the last successful
+    /// update, before the [`InnovationGate`] (0 before the first).
+    #[must_use]
+    pub fn normalised_innovation_squared(&self) -> f64 {
+        self.nis
+    }
+
+    /// How many successful updates opened the [`InnovationGate`].
+    #[must_use]
+    pub fn gate_openings(&self) -> usize {
+        self.gate_openings
     }
 }
 
