@@ -426,6 +426,15 @@ fn bad_grids_on_the_command_line_name_the_flag() {
             assert!(err.contains("--levenberg-marquardt") && err.contains(needle), "{command:?} {lambda}: {err}");
         }
     }
+    for (gate, needle) in [("0", "positive threshold"), ("inf", "positive threshold"), ("wide", "not a number")] {
+        for command in [&["track", "line"][..], &["wind-sweep"], &["sweep", "line", "--runs", "1"]] {
+            let flag = format!("--estimator-gate={gate}");
+            let out = kestrel(&[command, &[flag.as_str(), "--no-plots", "--out", out_dir]].concat());
+            let err = stderr(&out);
+            assert!(!out.status.success() && !err.contains("panicked"), "{command:?} {gate}: {err}");
+            assert!(err.contains("--estimator-gate") && err.contains(needle), "{command:?} {gate}: {err}");
+        }
+    }
 }
 
 /// A scenario file's `tilt_max_deg` needs the constrained OCP, and with it

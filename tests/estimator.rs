@@ -277,8 +277,12 @@ fn the_normalised_innovation_squared_is_that_of_the_prior() {
         // ε = νᵀ S⁻¹ ν with S = P_xx + R, by nalgebra's Cholesky.
         let nu = y - ekf.state();
         let s = ekf.covariance().view((0, 0), (quadrotor::NX, quadrotor::NX)) + &r;
-        let direct = nu.dot(&s.cholesky().unwrap().solve(&kestrel::nalgebra::DVector::from_column_slice(nu.as_slice()))
-            .fixed_rows::<{ quadrotor::NX }>(0));
+        let direct = nu.dot(
+            &s.cholesky()
+                .unwrap()
+                .solve(&kestrel::nalgebra::DVector::from_column_slice(nu.as_slice()))
+                .fixed_rows::<{ quadrotor::NX }>(0),
+        );
         ekf.update(y.as_slice()).unwrap();
         let nis = ekf.normalised_innovation_squared();
         assert!((nis - direct).abs() <= 1e-9 * direct, "{i}: {nis} against {direct}");

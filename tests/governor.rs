@@ -202,17 +202,20 @@ fn scenario_keys_for_the_controller_and_their_errors() {
     assert!(e.contains("`stage_steps`") && e.contains("`-0.05`"), "{e}");
     let e = err("trajectory = \"line\"\nlevenberg_marquardt = -0.1\n");
     assert!(e.contains("`levenberg_marquardt`") && e.contains(">= 0"), "{e}");
+    let e = err("trajectory = \"line\"\nestimator_gate = 0.0\n");
+    assert!(e.contains("`estimator_gate`") && e.contains("positive threshold"), "{e}");
     let e = err("trajectory = \"line\"\ntilt_max_deg = 190.0\n");
     assert!(e.contains("`tilt_max_deg`") && e.contains("190"), "{e}");
 
     let ok = parse(
-        "trajectory = \"infeasible\"\nocp = \"constrained\"\nhessian = \"exact\"\ngovernor = \"on\"\nsqp_max_iter = 7\nsqp_budget_ms = 2.5\nstage_steps = \"2x0.01, 0.03\"\nlevenberg_marquardt = 0.5\ntilt_max_deg = 75.0\n",
+        "trajectory = \"infeasible\"\nocp = \"constrained\"\nhessian = \"exact\"\ngovernor = \"on\"\nsqp_max_iter = 7\nsqp_budget_ms = 2.5\nstage_steps = \"2x0.01, 0.03\"\nlevenberg_marquardt = 0.5\ntilt_max_deg = 75.0\nestimator_gate = 80.0\n",
     )
     .unwrap();
     let settings = ok.scenarios[0].settings.clone();
     assert_eq!(settings.stage_steps, Some(vec![0.01, 0.01, 0.03]));
     assert_eq!(settings.levenberg_marquardt, Some(0.5));
     assert_eq!(settings.tilt_max_deg, Some(75.0));
+    assert_eq!(settings.estimator_gate, Some(80.0));
     assert_eq!(settings.ocp, Some(OcpVariant::Constrained));
     assert_eq!(settings.hessian, Some(HessianApproximation::Exact));
     assert_eq!(settings.governor, Some(true));

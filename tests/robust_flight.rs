@@ -12,14 +12,15 @@
 //!   what the filter gives;
 //! - a push of 1.8 m g after take-off on the physics plant: SQP on the
 //!   benchmark's 50 ms grid loses the vehicle, on a grid with two 10 ms
-//!   intervals first it holds it within 0.5 m.
+//!   intervals first it holds it within 0.5 m; with sensor noise the
+//!   estimator's innovation gate is what holds it.
 //!
 //! Every table is printed (`-- --nocapture`).
 
 use kestrel_app::report::Summary;
 use kestrel_app::sim::{EstimatorKind, PhysicsSettings, PlantKind, Scenario, SolverMode, scenario};
 use kestrel_app::spec::BenchmarkSpec;
-use kestrel_app::sweep::{Draw, FlightSettings, fly_one};
+use kestrel_app::sweep::{Draw, FlightSettings, MonteCarloPlan, Randomisation, fly_one, monte_carlo};
 
 /// A draw with only the model error: no wind, no offset.
 fn model_error(mass_factor: f64, inertia_factors: [f64; 3]) -> Draw {
@@ -275,4 +276,49 @@ fn damping_keeps_rti_on_fine_grids_from_diverging_under_a_push_of_1_8_mg() {
     assert!(plain.max_error_m > 2.0, "{plain:?}");
     assert!(with_damping.max_error_m < 0.6 && with_damping.final_error_m < 0.01, "{with_damping:?}");
     assert!(!true_force.lost && true_force.max_error_m < 0.5, "{true_force:?}");
+}
+
+#[test]
+fn the_innovation_gate_holds_a_push_of_1_8_mg_under_sensor_noise() {
+    // The default force walk passes the sensor noise on to the force
+    // estimate, which makes the plan give up thrust: the vehicle is blown
+    // off and has not come back at the end. The gated filter walks 25
+    // times slower and learns the push within a step or two.
+    let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/wind_1.8_after_takeoff_noise.toml");
+    let (spec, mut scenarios, _) = scenario::resolve(None, file.to_str().unwrap(), None).unwrap();
+    let gated = scenarios.remove(0);
+    assert_eq!(gated.settings.estimator_gate, Some(80.0));
+    let plain = Scenario {
+        settings: scenario::RunSettings { estimator_gate: None, ..gated.settings.clone() },
+        ..gated.clone()
+    };
+    let flight = FlightSettings {
+        constrained: true,
+        physics: gated.physics.clone(),
+        ..FlightSettings::new(SolverMode::Sqp, PlantKind::Physics, EstimatorKind::Ekf)
+    };
+    // Four noise seeds, nothing else drawn.
+    let noise_only = Randomisation {
+        wind_max: 0.0,
+        mass_error: 0.0,
+        inertia_error: 0.0,
+        initial_offset: 0.0,
+        sensor_noise: gated.physics.sensor_noise,
+    };
+    let plan = MonteCarloPlan { randomisation: noise_only, runs: 4, seed: 7 };
+    let fly = |sc: &Scenario| -> Vec<Summary> {
+        monte_carlo(&spec, sc, &flight, &plan, 2, || {}).into_iter().map(|r| r.outcome.unwrap()).collect()
+    };
+    let (without, with) = (fly(&plain), fly(&gated));
+    let column =
+        |runs: &[Summary], f: fn(&Summary) -> f64| runs.iter().map(|s| format!("{:.4}", f(s))).collect::<Vec<_>>();
+    println!("1.8 m g after take-off with sensor noise, 4 noise seeds (max e / final e, m):");
+    println!("  default walk: {:?} / {:?}", column(&without, |s| s.max_error_m), column(&without, |s| s.final_error_m));
+    println!("  gated:        {:?} / {:?}", column(&with, |s| s.max_error_m), column(&with, |s| s.final_error_m));
+    for (a, b) in without.iter().zip(&with) {
+        assert!(a.lost && a.final_error_m > 0.1, "default walk: {a:?}");
+        assert!(!b.flipped && b.max_error_m < 0.55 && b.final_error_m < 0.01, "gated: {b:?}");
+        assert!(b.estimator_gate_openings.is_some_and(|n| n > 0), "{b:?}");
+    }
+    assert!(with.iter().filter(|s| !s.lost).count() >= 2, "{with:?}");
 }

@@ -501,7 +501,8 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
             // uncorrelated with the measured state, would not.
             let n = self.prior.nrows();
             for (c, v) in added.iter().enumerate().filter(|(c, _)| !self.held[*c]) {
-                let column = |i: usize| if self.predicted { self.phi_t[(NX + c, i)] } else { f64::from(u8::from(i == NX + c)) };
+                let column =
+                    |i: usize| if self.predicted { self.phi_t[(NX + c, i)] } else { f64::from(u8::from(i == NX + c)) };
                 for j in 0..n {
                     let vj = v * column(j);
                     if vj != 0.0 {
