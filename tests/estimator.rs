@@ -178,9 +178,12 @@ fn inconsistent_settings_are_rejected() {
     let p = Quadrotor::default_parameters();
     type Edit = fn(&mut EkfSettings);
     fn gate(threshold: f64, std: f64, n: usize) -> Option<InnovationGate> {
-        Some(InnovationGate { threshold, parameter_std: vec![std; n] })
+        Some(InnovationGate { threshold, parameter_std: vec![std; n], rows: vec![] })
     }
-    let cases: [(&str, Edit); 8] = [
+    fn gate_rows(rows: Vec<usize>) -> Option<InnovationGate> {
+        Some(InnovationGate { threshold: 80.0, parameter_std: vec![0.1; 6], rows })
+    }
+    let cases: [(&str, Edit); 10] = [
         ("out of range", |s| s.estimated.push(quadrotor::NP)),
         ("listed twice", |s| s.measured.push(0)),
         ("measurement_noise has", |s| {
@@ -191,6 +194,8 @@ fn inconsistent_settings_are_rejected() {
         ("threshold is NaN", |s| s.innovation_gate = gate(f64::NAN, 0.1, 6)),
         ("parameter_std has 5 entries, expected 6", |s| s.innovation_gate = gate(80.0, 0.1, 5)),
         ("parameter_std has the entry -0.1", |s| s.innovation_gate = gate(80.0, -0.1, 6)),
+        ("rows has the row 13; the measurement has 13", |s| s.innovation_gate = gate_rows(vec![3, 13])),
+        ("rows lists the row 4 twice", |s| s.innovation_gate = gate_rows(vec![4, 4])),
     ];
     for (needle, edit) in cases {
         let mut settings = quadrotor_ekf_settings();
@@ -234,7 +239,7 @@ fn fly_a_force_step(walk: f64, gate: Option<InnovationGate>) -> (QuadrotorEkf, f
 
 #[test]
 fn the_innovation_gate_learns_a_sudden_force_that_a_quiet_walk_does_not() {
-    let gate = InnovationGate { threshold: 80.0, parameter_std: vec![0.3, 0.3, 0.3, 0.0, 0.0, 0.0] };
+    let gate = InnovationGate { threshold: 80.0, parameter_std: vec![0.3, 0.3, 0.3, 0.0, 0.0, 0.0], rows: vec![] };
     let (_, loud_noise, loud_left, _) = fly_a_force_step(quadrotor_ekf_settings().parameter_noise[0], None);
     let (quiet, quiet_noise, quiet_left, _) = fly_a_force_step(0.02, None);
     let (gated, gated_noise, gated_left, openings_before) = fly_a_force_step(0.02, Some(gate));
@@ -256,6 +261,43 @@ fn the_innovation_gate_learns_a_sudden_force_that_a_quiet_walk_does_not() {
     // The default walk is fast and loud.
     assert!(loud_noise > 2.0 * quiet_noise, "{loud_noise} against {quiet_noise}");
     assert!(gated_left < 0.1 && gated.gate_openings() > 0, "the gate learns it: {gated_left}");
+}
+
+#[test]
+fn a_gate_on_the_velocity_rows_ignores_a_torque_step() {
+    // A torque the filter's walk cannot follow at once shows in the rates:
+    // a gate on every row opens on it (and jumps the force, which is wrong),
+    // one on the velocity rows does not; both open on a force step.
+    let gate =
+        |rows: Vec<usize>| InnovationGate { threshold: 30.0, parameter_std: vec![0.3, 0.3, 0.3, 0.0, 0.0, 0.0], rows };
+    let fly = |rows: Vec<usize>, step: fn(&mut QuadP)| {
+        let mut truth = Quadrotor::default_parameters();
+        let mut plant = QuadPlant::new(truth);
+        let mut settings = quadrotor_ekf_settings();
+        settings.parameter_noise[..3].fill(0.02);
+        settings.innovation_gate = Some(gate(rows));
+        let mut ekf = QuadrotorEkf::new(&settings, &plant.x, &truth).unwrap();
+        for i in 0..510 {
+            if i == 500 {
+                step(&mut truth);
+                plant.p = truth;
+            }
+            let u = plant.control(i as f64 * DT);
+            plant.advance(&u);
+            ekf.step(&u, DT, plant.x.as_slice()).unwrap();
+        }
+        ekf.gate_openings()
+    };
+    let torque: fn(&mut QuadP) = |p| p[param::TAU_EXT_X] = 2e-4;
+    let force: fn(&mut QuadP) = |p| p[param::FEXT_X] = 0.3;
+    let velocity = vec![state::VX, state::VY, state::VZ];
+    let (all_torque, velocity_torque) = (fly(vec![], torque), fly(velocity.clone(), torque));
+    let (all_force, velocity_force) = (fly(vec![], force), fly(velocity, force));
+    println!(
+        "gate openings on a torque step: {all_torque} (all rows), {velocity_torque} (velocity); on a force step: {all_force}, {velocity_force}"
+    );
+    assert!(all_torque > 0 && velocity_torque == 0);
+    assert!(all_force > 0 && velocity_force > 0);
 }
 
 #[test]
@@ -299,7 +341,7 @@ fn a_filter_step_allocates_nothing() {
     let mut plant = QuadPlant::new(true_parameters());
     let mut ekf = QuadrotorEkf::new(&quadrotor_ekf_settings(), &plant.x, &Quadrotor::default_parameters()).unwrap();
     // A gate that opens at every update, so that its second factorisation runs.
-    let always = InnovationGate { threshold: 1e-12, parameter_std: vec![0.1; ESTIMATED.len()] };
+    let always = InnovationGate { threshold: 1e-12, parameter_std: vec![0.1; ESTIMATED.len()], rows: vec![] };
     let settings = EkfSettings { innovation_gate: Some(always), ..quadrotor_ekf_settings() };
     let mut gated = QuadrotorEkf::new(&settings, &plant.x, &Quadrotor::default_parameters()).unwrap();
     let mut nan = plant.x;

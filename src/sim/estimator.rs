@@ -130,11 +130,15 @@ pub const GATED_FORCE_WALK: f64 = 0.02;
 /// on the ground their thrust is then taken to carry the weight, so that the
 /// filter sees no disturbance in the resting vehicle).
 ///
-/// With `gate` (a threshold of the normalised innovation squared, e.g. 80)
-/// the force walks at [`GATED_FORCE_WALK`] and an [`InnovationGate`]
-/// reopens the force's variance to its initial one (0.3 N) whenever the
-/// measurement does not fit: quiet under sensor noise, fast at a gust's
-/// onset. The caller suspends the gate while the vehicle touches the ground,
+/// With `gate` (a threshold of the normalised innovation squared of the
+/// velocity rows, e.g. 80) the force walks at [`GATED_FORCE_WALK`] and an
+/// [`InnovationGate`] lets it jump with its initial standard deviation
+/// (0.3 N) whenever the measured velocity does not fit the prediction:
+/// quiet under sensor noise, fast at a push's onset. The test leaves the
+/// other rows out: on the lagged wind from the ground
+/// (`scenarios/wind_0.3_lag.toml`, nominal OCP) the rotors' clipping shows
+/// in the body rates, and a test on every row opened the gate hundreds of
+/// times and, with a force walk of 0.05 N/√s or more, lost the vehicle. The caller suspends the gate while the vehicle touches the ground,
 /// where the contact's forces, which the model lacks, open it at every step.
 ///
 /// # Errors
@@ -154,7 +158,10 @@ pub fn quadrotor_ekf(
         settings.parameter_noise[..3].fill(GATED_FORCE_WALK);
         let mut jump = settings.initial_parameter_std.clone();
         jump[3..].fill(0.0);
-        settings.innovation_gate = Some(InnovationGate { threshold, parameter_std: jump });
+        // A jump of the force shows in the velocity first; the rates carry
+        // the rotors' clipping, which is no force.
+        let rows = vec![state::VX, state::VY, state::VZ];
+        settings.innovation_gate = Some(InnovationGate { threshold, parameter_std: jump, rows });
     }
     let mut ekf = QuadrotorEkf::new(&settings, x0, p0)?;
     ekf.set_acting_input(hover)?;

@@ -118,8 +118,9 @@ pub struct EkfSettings {
 /// §11.7).
 ///
 /// At each update the filter computes the normalised innovation squared
-/// `ε = νᵀ S⁻¹ ν`, chi-square with as many degrees of freedom as measured
-/// rows when the model holds. When `ε` exceeds `threshold`, the filter
+/// `ε = ν_Rᵀ S_RR⁻¹ ν_R` of the measured rows `R` a jump of the parameters
+/// shows in (`rows`; all of them when empty), chi-square with `|R|` degrees
+/// of freedom when the model holds. When `ε` exceeds `threshold`, the filter
 /// takes each free estimated parameter to have jumped, with variance
 /// `parameter_std[c]²`, at the start of the step just predicted, and forms
 /// the update again with that prior, so that the same measurement already
@@ -133,6 +134,12 @@ pub struct InnovationGate {
     /// The standard deviation added to each estimated parameter (in the
     /// order of [`EkfSettings::estimated`]) when the gate opens.
     pub parameter_std: Vec<f64>,
+    /// The rows of the measurement (positions in [`EkfSettings::measured`])
+    /// the test uses; empty: all. Limiting it to the rows the gated
+    /// parameters move first (e.g. the velocity for a force) keeps a model
+    /// error elsewhere (e.g. clipped actuators in the rotation) from opening
+    /// the gate.
+    pub rows: Vec<usize>,
 }
 
 impl EkfSettings {
@@ -209,9 +216,30 @@ impl EkfSettings {
                     "innovation_gate.parameter_std has the entry {v}; each must be finite and not negative"
                 ));
             }
+            for (i, &r) in gate.rows.iter().enumerate() {
+                if r >= m {
+                    return bad(format!("innovation_gate.rows has the row {r}; the measurement has {m}"));
+                }
+                if gate.rows[..i].contains(&r) {
+                    return bad(format!("innovation_gate.rows lists the row {r} twice"));
+                }
+            }
         }
         Ok(())
     }
+}
+
+/// [`InnovationGate`] as the filter keeps it.
+#[derive(Debug)]
+struct GateState {
+    threshold: f64,
+    /// `parameter_std²`.
+    added: DVector<f64>,
+    /// The rows of the test (all when the settings give none).
+    rows: Vec<usize>,
+    /// `S` on those rows, factored in place.
+    s: DMatrix<f64>,
+    whitened: DVector<f64>,
 }
 
 /// An extended Kalman filter on `[x; d]` for model `M`, see the [module
@@ -237,8 +265,8 @@ pub struct Ekf<M, const NX: usize, const NU: usize, const NP: usize> {
     acting: Option<SVector<f64, NU>>,
     /// Per estimated parameter: kept out of the updates.
     held: Vec<bool>,
-    /// The gate's threshold and added variances, [`EkfSettings::innovation_gate`].
-    gate: Option<(f64, DVector<f64>)>,
+    /// [`EkfSettings::innovation_gate`] and its scratch.
+    gate: Option<GateState>,
     /// `ε` of the last successful update.
     nis: f64,
     /// Updates at which the gate opened.
@@ -304,10 +332,17 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
             input_lag: settings.input_time_constant,
             acting: None,
             held: vec![false; nd],
-            gate: settings
-                .innovation_gate
-                .as_ref()
-                .map(|g| (g.threshold, DVector::from_iterator(nd, g.parameter_std.iter().map(square)))),
+            gate: settings.innovation_gate.as_ref().map(|g| {
+                let rows = if g.rows.is_empty() { (0..m).collect() } else { g.rows.clone() };
+                let k = rows.len();
+                GateState {
+                    threshold: g.threshold,
+                    added: DVector::from_iterator(nd, g.parameter_std.iter().map(square)),
+                    rows,
+                    s: DMatrix::zeros(k, k),
+                    whitened: DVector::zeros(k),
+                }
+            }),
             nis: 0.0,
             gate_openings: 0,
             predicted: false,
@@ -492,8 +527,8 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
             return Err(EstimateError::Covariance);
         }
         let nis = self.whitened.norm_squared();
-        let opened = !self.gate_suspended && self.gate.as_ref().is_some_and(|(threshold, _)| nis > *threshold);
-        if let (true, Some((_, added))) = (opened, &self.gate) {
+        let opened = !self.gate_suspended && self.gate_statistic().is_some_and(|(e, threshold)| e > threshold);
+        if let (true, Some(GateState { added, .. })) = (opened, &self.gate) {
             // The jump is placed at the start of the last prediction's step,
             // so that the prior carries it into the state as well (`Φ_d Δq
             // Φ_dᵀ`, `Φ_d` the columns of `d` in the transition): the same
@@ -557,6 +592,30 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
         self.gate_openings += usize::from(opened);
         self.predicted = false;
         Ok(())
+    }
+
+    /// The gate's `ε` on its rows and its threshold (`None` without a gate,
+    /// or if its block of `S` is not positive definite), from
+    /// [`Self::prior`] and the innovation.
+    fn gate_statistic(&mut self) -> Option<(f64, f64)> {
+        let gate = self.gate.as_mut()?;
+        for (a, &ra) in gate.rows.iter().enumerate() {
+            for (b, &rb) in gate.rows.iter().enumerate() {
+                gate.s[(a, b)] = self.prior[(self.measured[ra], self.measured[rb])];
+            }
+            gate.s[(a, a)] += self.r[ra];
+        }
+        if !cholesky_in_place(&mut gate.s) {
+            return None;
+        }
+        for (a, &ra) in gate.rows.iter().enumerate() {
+            let mut v = self.innovation[ra];
+            for k in 0..a {
+                v -= gate.s[(a, k)] * gate.whitened[k];
+            }
+            gate.whitened[a] = v / gate.s[(a, a)];
+        }
+        Some((gate.whitened.norm_squared(), gate.threshold))
     }
 
     /// Forms the innovation `ν = y − x[rows]`, `H P` and `S = H P Hᵀ + R`
@@ -666,7 +725,8 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
     }
 
     /// The normalised innovation squared `νᵀ S⁻¹ ν` of the last successful
-    /// update, before the [`InnovationGate`] (0 before the first).
+    /// update over all measured rows, before the [`InnovationGate`] (whose
+    /// test may use fewer rows); 0 before the first.
     #[must_use]
     pub fn normalised_innovation_squared(&self) -> f64 {
         self.nis
