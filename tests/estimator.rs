@@ -121,9 +121,10 @@ fn the_quadrotor_filter_finds_a_constant_force_and_torque() {
     // the errors it made (its noise model is ten times the actual noise);
     // the other parameters were left alone.
     for c in 0..6 {
-        let std = ekf.parameter_std(c);
+        let std = ekf.parameter_std(c).unwrap();
         assert!(std < settings.initial_parameter_std[c] && worst_late[c] < 3.0 * std, "{c}: std {std}, {worst_late:?}");
     }
+    assert_eq!(ekf.parameter_std(6), None, "six estimated parameters");
     for j in [param::MASS, param::IXX, param::IYY, param::IZZ, param::GRAVITY] {
         assert_eq!(ekf.parameters()[j], Quadrotor::DEFAULT_PARAMETERS[j]);
     }

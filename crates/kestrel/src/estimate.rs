@@ -128,8 +128,9 @@ pub struct EkfSettings {
 #[derive(Debug, Clone, PartialEq)]
 pub struct InnovationGate {
     /// The value of `ε` above which the gate opens; e.g. the 99.9 % point of
-    /// the chi-square distribution (34.5 for 13 measured rows), or larger to
-    /// open only on clear changes.
+    /// the chi-square distribution with as many degrees of freedom as the
+    /// test has rows (16.3 for 3, 34.5 for 13), or larger to open only on
+    /// clear changes.
     pub threshold: f64,
     /// The standard deviation added to each estimated parameter (in the
     /// order of [`EkfSettings::estimated`]) when the gate opens.
@@ -702,14 +703,11 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
     }
 
     /// The standard deviation of estimated parameter number `c` (in the
-    /// order of [`EkfSettings::estimated`]).
-    ///
-    /// # Panics
-    /// If `c` is not below the number of estimated parameters.
+    /// order of [`EkfSettings::estimated`]); `None` if there is no such
+    /// parameter.
     #[must_use]
-    pub fn parameter_std(&self, c: usize) -> f64 {
-        assert!(c < self.estimated.len(), "estimated parameter {c} of {}", self.estimated.len());
-        self.cov[(NX + c, NX + c)].sqrt()
+    pub fn parameter_std(&self, c: usize) -> Option<f64> {
+        (c < self.estimated.len()).then(|| self.cov[(NX + c, NX + c)].sqrt())
     }
 
     /// The covariance of `[x; d]`.
@@ -718,7 +716,8 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
         &self.cov
     }
 
-    /// The innovation `y − x[rows]` of the last update (successful or not).
+    /// The innovation `y − x[rows]` of the last update that formed one (one
+    /// whose algebra then failed included).
     #[must_use]
     pub fn innovation(&self) -> &DVector<f64> {
         &self.innovation
