@@ -174,6 +174,29 @@ fn bad_measurements_are_typed_errors_and_the_filter_stays_usable() {
 }
 
 #[test]
+fn the_parameter_walk_can_change_between_steps() {
+    let mut plant = QuadPlant::new(true_parameters());
+    let settings = quadrotor_ekf_settings();
+    let mut ekf = QuadrotorEkf::new(&settings, &plant.x, &Quadrotor::default_parameters()).unwrap();
+    let u = plant.control(0.0);
+    plant.advance(&u);
+    for (bad, needle) in [(&[0.1; 5][..], "5 entries for 6"), (&[0.1, 0.1, -0.1, 0.0, 0.0, 0.0], "-0.1")] {
+        let err = ekf.set_parameter_noise(bad).unwrap_err();
+        assert!(matches!(&err, EstimateError::Settings(m) if m.contains(needle)), "{err}");
+    }
+    // The force's variance grows by the walk over a prediction: a walk ten
+    // times faster grows it a hundred times as much.
+    let p0 = ekf.covariance()[(quadrotor::NX, quadrotor::NX)];
+    let mut slow = QuadrotorEkf::new(&settings, &plant.x, &Quadrotor::default_parameters()).unwrap();
+    slow.set_parameter_noise(&[0.05, 0.05, 0.05, 1e-4, 1e-4, 1e-4]).unwrap();
+    ekf.predict(&u, DT).unwrap();
+    slow.predict(&u, DT).unwrap();
+    let fast_growth = ekf.covariance()[(quadrotor::NX, quadrotor::NX)] - p0;
+    let slow_growth = slow.covariance()[(quadrotor::NX, quadrotor::NX)] - p0;
+    assert!((fast_growth / slow_growth - 100.0).abs() < 1e-6, "{fast_growth} against {slow_growth}");
+}
+
+#[test]
 fn inconsistent_settings_are_rejected() {
     let x = QuadX::from_fn(|i, _| if i == state::QW { 1.0 } else { 0.0 });
     let p = Quadrotor::default_parameters();

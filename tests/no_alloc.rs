@@ -14,7 +14,7 @@ use kestrel::nalgebra::SVector;
 use kestrel::sqp::SqpSettings;
 use kestrel_app::benchmark::{QuadrotorOcpConfig, benchmark_references, normalise_attitude, reference_signal};
 use kestrel_app::models::{cartpole, quadrotor};
-use kestrel_app::sim::{ClosedLoopConfig, Rk4Plant, Scenario, SolverMode, fly};
+use kestrel_app::sim::{ClosedLoopConfig, EstimatorKind, Rk4Plant, Scenario, SolverMode, fly};
 use kestrel_app::spec::BenchmarkSpec;
 
 #[test]
@@ -146,7 +146,7 @@ fn solve_path_allocates_nothing() {
 /// A closed-loop run allocates as much for 10 control steps as for 100:
 /// its log up front, nothing per step; on the benchmark's grid and on a
 /// non-uniform one (whose shift interpolates on the grid), the latter
-/// with Levenberg-Marquardt damping.
+/// with Levenberg-Marquardt damping and the gated estimator.
 #[test]
 fn a_closed_loop_step_allocates_nothing() {
     let spec = BenchmarkSpec::builtin();
@@ -161,6 +161,9 @@ fn a_closed_loop_step_allocates_nothing() {
         if let Some(steps) = grid {
             config.use_grid(steps);
             config.levenberg_marquardt = 1.0;
+            // The estimator with its innovation gate, tested at every step.
+            config.estimator = EstimatorKind::Ekf;
+            config.estimator_gate = Some(20.0);
         }
         let run = |duration: f64| {
             let mut scenario = Scenario::builtin(&spec, "circle", None).unwrap().remove(0);

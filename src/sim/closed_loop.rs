@@ -36,7 +36,9 @@ use crate::benchmark::{
 };
 use crate::models::quadrotor;
 use crate::sim::SimError;
-use crate::sim::estimator::{ESTIMATED, EstimatorKind, ground_contact, held_in_contact, quadrotor_ekf, sliding};
+use crate::sim::estimator::{
+    ESTIMATED, EstimatorKind, ground_contact, held_in_contact, parameter_walk, quadrotor_ekf, sliding,
+};
 use crate::sim::faults::{Delivery, Fallback, FaultInjector, FaultKind, RotorFault};
 use crate::sim::governor::{Governor, GovernorSettings, PlanStress};
 use crate::sim::plant::{Input, Plant, Rk4Plant, State, rest_state, tilt_cosine};
@@ -633,8 +635,13 @@ pub fn fly(
                         let contact = ground_contact(&x, half_width);
                         let held = held_in_contact(contact, sliding(&x), estimator_lag.is_some());
                         estimator_rejections += usize::from(ekf.hold_parameters(&held).is_err());
-                        // The contact's forces open the gate at every step.
+                        // The contact's forces open the gate at every step;
+                        // the force walks fast there (`parameter_walk`).
                         ekf.suspend_innovation_gate(contact);
+                        if estimator_gate.is_some() {
+                            let walk = parameter_walk(estimator_lag.is_some(), true, contact);
+                            estimator_rejections += usize::from(ekf.set_parameter_noise(&walk).is_err());
+                        }
                     }
                     estimator_rejections += usize::from(ekf.update(x.as_slice()).is_err());
                 } else {

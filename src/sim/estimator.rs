@@ -71,6 +71,10 @@ pub type QuadrotorEkf = Ekf<Quadrotor, { quadrotor::NX }, { quadrotor::NU }, { q
 pub const ESTIMATED: [usize; 6] =
     [param::FEXT_X, param::FEXT_Y, param::FEXT_Z, param::TAU_EXT_X, param::TAU_EXT_Y, param::TAU_EXT_Z];
 
+/// The random walk of [`ESTIMATED`] in [`quadrotor_ekf_settings`]: the force
+/// 0.5 N/√s, the torque 1e-4 N m/√s.
+pub const PARAMETER_WALK: [f64; 6] = [0.5, 0.5, 0.5, 1e-4, 1e-4, 1e-4];
+
 /// The closed loop's filter settings for the quadrotor (the Crazyflie,
 /// m ≈ 0.027 kg, so m g ≈ 0.26 N).
 ///
@@ -102,7 +106,7 @@ pub fn quadrotor_ekf_settings() -> EkfSettings {
     s.initial_state_std.clone_from(&measurement);
     s.state_noise = state_noise;
     s.measurement_noise = measurement;
-    s.parameter_noise = vec![0.5, 0.5, 0.5, 1e-4, 1e-4, 1e-4];
+    s.parameter_noise = PARAMETER_WALK.to_vec();
     s.initial_parameter_std = vec![0.3, 0.3, 0.3, 1e-4, 1e-4, 1e-4];
     s
 }
@@ -151,11 +155,8 @@ pub fn quadrotor_ekf(
     hover: &SVector<f64, { quadrotor::NU }>,
 ) -> Result<QuadrotorEkf, EstimateError> {
     let mut settings = EkfSettings { input_time_constant: motor_time_constant, ..quadrotor_ekf_settings() };
-    if motor_time_constant.is_some() {
-        settings.parameter_noise[3..].fill(LAGGED_TORQUE_WALK);
-    }
+    settings.parameter_noise = parameter_walk(motor_time_constant.is_some(), gate.is_some(), false).to_vec();
     if let Some(threshold) = gate {
-        settings.parameter_noise[..3].fill(GATED_FORCE_WALK);
         let mut jump = settings.initial_parameter_std.clone();
         jump[3..].fill(0.0);
         // A jump of the force shows in the velocity first; the rates carry
@@ -166,6 +167,27 @@ pub fn quadrotor_ekf(
     let mut ekf = QuadrotorEkf::new(&settings, x0, p0)?;
     ekf.set_acting_input(hover)?;
     Ok(ekf)
+}
+
+/// The random walk of [`ESTIMATED`] (N/√s, N m/√s): [`PARAMETER_WALK`],
+/// with a motor lag (`lagged`: the torque at [`LAGGED_TORQUE_WALK`]), and
+/// with an innovation gate (`gated`) the force at [`GATED_FORCE_WALK`]
+/// unless the vehicle touches the ground (`contact`). On the ground the gate
+/// is suspended and the force walks at the default pace, so that the filter
+/// learns at lift-off what the contact's forces left in its estimate as
+/// fast as without the gate: with the quiet walk there as well, the
+/// take-off's transient on the physics plant grew from 0.0288 to 0.0346 m
+/// (wind sweep with sensor noise, README).
+#[must_use]
+pub fn parameter_walk(lagged: bool, gated: bool, contact: bool) -> [f64; 6] {
+    let mut walk = PARAMETER_WALK;
+    if lagged {
+        walk[3..].fill(LAGGED_TORQUE_WALK);
+    }
+    if gated && !contact {
+        walk[..3].fill(GATED_FORCE_WALK);
+    }
+    walk
 }
 
 /// How close to the ground (m) the vehicle's lowest point must be for

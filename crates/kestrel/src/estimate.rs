@@ -471,6 +471,32 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
         Ok(())
     }
 
+    /// Sets the random-walk density of each estimated parameter (in the order
+    /// of [`EkfSettings::estimated`]) for the following predictions, e.g. a
+    /// faster walk while a force the model does not have acts.
+    ///
+    /// # Errors
+    /// [`EstimateError::Settings`] for a wrong length or an entry that is
+    /// negative or not finite; the filter is unchanged then.
+    pub fn set_parameter_noise(&mut self, density: &[f64]) -> Result<(), EstimateError> {
+        let nd = self.estimated.len();
+        if density.len() != nd {
+            return Err(EstimateError::Settings(format!(
+                "set_parameter_noise: {} entries for {nd} estimated parameters",
+                density.len()
+            )));
+        }
+        if let Some(v) = density.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
+            return Err(EstimateError::Settings(format!(
+                "set_parameter_noise: the entry {v}; each must be finite and not negative"
+            )));
+        }
+        for (c, v) in density.iter().enumerate() {
+            self.q[NX + c] = v * v;
+        }
+        Ok(())
+    }
+
     /// Keeps the [`InnovationGate`] shut in the following updates until
     /// called again with `false`, e.g. while a force the model does not have
     /// (a ground contact) makes every innovation large; `ε` is still
