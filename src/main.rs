@@ -166,7 +166,7 @@ enum Command {
         #[arg(long, value_parser = levenberg_marquardt_arg)]
         levenberg_marquardt: Option<f64>,
         /// The estimator's innovation gate, a threshold of the normalised
-        /// innovation squared (e.g. 80): a quiet force estimate under sensor
+        /// innovation squared (e.g. 20): a quiet force estimate under sensor
         /// noise that still learns a sudden wind within a step or two;
         /// default: the scenario file's `estimator_gate`, else none.
         #[arg(long, value_parser = estimator_gate_arg)]

@@ -287,7 +287,7 @@ fn the_innovation_gate_holds_a_push_of_1_8_mg_under_sensor_noise() {
     let file = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/wind_1.8_after_takeoff_noise.toml");
     let (spec, mut scenarios, _) = scenario::resolve(None, file.to_str().unwrap(), None).unwrap();
     let gated = scenarios.remove(0);
-    assert_eq!(gated.settings.estimator_gate, Some(80.0));
+    assert_eq!(gated.settings.estimator_gate, Some(20.0));
     let plain = Scenario {
         settings: scenario::RunSettings { estimator_gate: None, ..gated.settings.clone() },
         ..gated.clone()

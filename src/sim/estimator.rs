@@ -120,11 +120,12 @@ pub fn quadrotor_ekf_settings() -> EkfSettings {
 /// of absorbing a torque disturbance (e.g. a weak rotor) slowly.
 pub const LAGGED_TORQUE_WALK: f64 = 1e-6;
 
-/// The force random walk (N/√s) of [`quadrotor_ekf`] with an innovation
-/// gate: 25 times quieter than the default 0.5, which the gate makes up for
-/// at a sudden change. Measured on the 1.8 m g push after take-off with
-/// sensor noise (16 noise seeds, README): 0.05 and 0.1 held fewer runs,
-/// 0.01 learnt too slowly after the gate had closed.
+/// The force random walk (N/√s) of [`quadrotor_ekf`] in the air with an
+/// innovation gate: 25 times quieter than the default 0.5, which the gate
+/// makes up for at a sudden change. Measured on the 1.8 m g push after
+/// take-off with sensor noise (16 noise seeds, with an earlier gate on every
+/// row): 0.05 and 0.1 held fewer runs, 0.01 learnt too slowly after the
+/// gate had closed.
 pub const GATED_FORCE_WALK: f64 = 0.02;
 
 /// The closed loop's filter: [`quadrotor_ekf_settings`] at the state `x0`
@@ -135,15 +136,17 @@ pub const GATED_FORCE_WALK: f64 = 0.02;
 /// filter sees no disturbance in the resting vehicle).
 ///
 /// With `gate` (a threshold of the normalised innovation squared of the
-/// velocity rows, e.g. 80) the force walks at [`GATED_FORCE_WALK`] and an
+/// velocity rows, e.g. 20) the force walks at [`GATED_FORCE_WALK`] and an
 /// [`InnovationGate`] lets it jump with its initial standard deviation
 /// (0.3 N) whenever the measured velocity does not fit the prediction:
 /// quiet under sensor noise, fast at a push's onset. The test leaves the
 /// other rows out: on the lagged wind from the ground
 /// (`scenarios/wind_0.3_lag.toml`, nominal OCP) the rotors' clipping shows
 /// in the body rates, and a test on every row opened the gate hundreds of
-/// times and, with a force walk of 0.05 N/√s or more, lost the vehicle. The caller suspends the gate while the vehicle touches the ground,
-/// where the contact's forces, which the model lacks, open it at every step.
+/// times and, with a force walk of 0.05 N/√s or more, lost the vehicle.
+/// While the vehicle touches the ground the caller suspends the gate (the
+/// contact's forces, which the model lacks, open it at every step) and sets
+/// the walk of [`parameter_walk`] with `contact`.
 ///
 /// # Errors
 /// As [`Ekf::new`] (e.g. a time constant or a gate that is not positive).

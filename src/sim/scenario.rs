@@ -132,7 +132,7 @@ pub struct RunSettings {
     /// `tilt_max_deg = 80`: the constrained OCP's tilt limit in degrees
     /// instead of `constrained.toml`'s (only with the constrained OCP).
     pub tilt_max_deg: Option<f64>,
-    /// `estimator_gate = 80`: the estimator's innovation gate, a threshold
+    /// `estimator_gate = 20`: the estimator's innovation gate, a threshold
     /// of the normalised innovation squared (> 0), with the quiet force walk
     /// it allows ([`crate::sim::estimator::quadrotor_ekf`]).
     pub estimator_gate: Option<f64>,
@@ -654,7 +654,7 @@ pub fn estimator_gate(threshold: f64) -> Result<f64, String> {
     if threshold.is_finite() && threshold > 0.0 {
         Ok(threshold)
     } else {
-        Err(format!("must be a positive threshold of the normalised innovation squared (e.g. 80), got {threshold}"))
+        Err(format!("must be a positive threshold of the normalised innovation squared (e.g. 20), got {threshold}"))
     }
 }
 
