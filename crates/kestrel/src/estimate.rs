@@ -563,8 +563,12 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
             // uncorrelated with the measured state, would not.
             let n = self.prior.nrows();
             for (c, v) in added.iter().enumerate().filter(|(c, _)| !self.held[*c]) {
-                let column =
-                    |i: usize| if self.predicted { self.phi_t[(NX + c, i)] } else { f64::from(u8::from(i == NX + c)) };
+                // Without a prediction since the last update, `Φ_d` is `[0; I]`.
+                let column = |i: usize| match (self.predicted, i == NX + c) {
+                    (true, _) => self.phi_t[(NX + c, i)],
+                    (false, true) => 1.0,
+                    (false, false) => 0.0,
+                };
                 for j in 0..n {
                     let vj = v * column(j);
                     if vj != 0.0 {
@@ -635,13 +639,7 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
         if !cholesky_in_place(&mut gate.s) {
             return None;
         }
-        for (a, &ra) in gate.rows.iter().enumerate() {
-            let mut v = self.innovation[ra];
-            for k in 0..a {
-                v -= gate.s[(a, k)] * gate.whitened[k];
-            }
-            gate.whitened[a] = v / gate.s[(a, a)];
-        }
+        forward_substitute(&gate.s, |a| self.innovation[gate.rows[a]], &mut gate.whitened);
         Some((gate.whitened.norm_squared(), gate.threshold))
     }
 
@@ -663,14 +661,8 @@ impl<M: Model<NX, NU, NP>, const NX: usize, const NU: usize, const NP: usize> Ek
         if !cholesky_in_place(&mut self.s) {
             return false;
         }
-        // Forward substitution only: ε = |L⁻¹ ν|².
-        for a in 0..self.whitened.len() {
-            let mut v = self.innovation[a];
-            for k in 0..a {
-                v -= self.s[(a, k)] * self.whitened[k];
-            }
-            self.whitened[a] = v / self.s[(a, a)];
-        }
+        // ε = |L⁻¹ ν|².
+        forward_substitute(&self.s, |a| self.innovation[a], &mut self.whitened);
         true
     }
 
@@ -829,6 +821,18 @@ fn cholesky_in_place(s: &mut DMatrix<f64>) -> bool {
         }
     }
     true
+}
+
+/// `out = L⁻¹ b`, `L` the lower triangle of `l` and `b(i)` the entries of
+/// the right-hand side.
+fn forward_substitute(l: &DMatrix<f64>, b: impl Fn(usize) -> f64, out: &mut DVector<f64>) {
+    for i in 0..out.len() {
+        let mut v = b(i);
+        for k in 0..i {
+            v -= l[(i, k)] * out[k];
+        }
+        out[i] = v / l[(i, i)];
+    }
 }
 
 /// Solves `L Lᵀ X = B` in place of `B` (every column), `L` the lower
