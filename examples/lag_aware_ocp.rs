@@ -38,7 +38,7 @@ use kestrel_app::benchmark::{
 };
 use kestrel_app::models::quadrotor::{self, Quadrotor};
 use kestrel_app::models::quadrotor_lag::{self, QuadrotorLag};
-use kestrel_app::sim::estimator::{ground_contact, held_in_contact, quadrotor_ekf, sliding};
+use kestrel_app::sim::estimator::{deliverable_input, driven, ground_contact, held_in_contact, quadrotor_ekf};
 use kestrel_app::sim::scenario::resolve;
 use kestrel_app::sim::{ClosedLoopConfig, PhysicsSettings, SolverMode, build_scenario_plant};
 use kestrel_app::spec::parse_stage_steps;
@@ -157,6 +157,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             &REFERENCE_CHANNELS,
         )?;
     let mut ekf = quadrotor_ekf(&x_start, &base.params.into(), Some(tau), None, &hover)?;
+    // The filter predicts with the wrench the rotors deliver, as the closed loop's.
+    let (mixer, inverse_mixer, f_max) = (spec.vehicle.mixer(), spec.vehicle.inverse_mixer(), spec.vehicle.f_max());
     let (mass, gravity) = (base.params[quadrotor::param::MASS], base.params[quadrotor::param::GRAVITY]);
     let base_signal = reference_signal(traj);
     let decay = (-dt / p[quadrotor_lag::param::MOTOR_TAU]).exp();
@@ -172,10 +174,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         // As in the closed loop, a rejected filter call leaves the filter as
         // it was and the OCP keeps the last estimate.
         if let Some(u) = &u_prev {
-            let _ = ekf.predict(u, dt);
+            let _ = ekf.predict(&deliverable_input(u, &mixer, &inverse_mixer, f_max), dt);
         }
         let contact = ground_contact(&x, half_width);
-        let _ = ekf.hold_parameters(&held_in_contact(contact, sliding(&x), true));
+        let _ = ekf.hold_parameters(&held_in_contact(contact, driven(&x, ekf.state()), true));
         let _ = ekf.update(x.as_slice());
         let mut est = *ekf.parameters();
         if args.truth {

@@ -9,10 +9,11 @@
 
 use kestrel::Model;
 use kestrel::estimate::EstimateError;
-use kestrel::nalgebra::SVector;
+use kestrel::nalgebra::{SVector, Vector4};
 use kestrel_app::models::quadrotor::{self, Quadrotor, state};
 use kestrel_app::sim::estimator::{
-    QuadrotorEkf, SLIDING_SPEED, ground_contact, held_in_contact, quadrotor_ekf, quadrotor_ekf_settings, sliding,
+    QuadrotorEkf, SLIDING_SPEED, deliverable_input, driven, ground_contact, held_in_contact, quadrotor_ekf,
+    quadrotor_ekf_settings,
 };
 use kestrel_app::sim::{EstimatorKind, PhysicsSettings, PlantKind, Scenario, SolverMode};
 use kestrel_app::spec::BenchmarkSpec;
@@ -132,21 +133,24 @@ fn held_parameters_keep_their_estimate_through_updates() {
 /// --motor-time-constant 0.02 --estimator-motor-time-constant 0.02
 /// --sensor-noise`). The wind drags the vehicle along the ground on one edge
 /// before it lifts off; with the horizontal force held through that slide
-/// the max error was 0.090 m, released while sliding 0.058 m.
+/// the max error was 0.090 m, released while sliding faster than 0.1 m/s
+/// 0.058 m, and released while driven (faster than 0.05 m/s and than the
+/// prediction) 0.048 m, with the filter predicting the wrench the rotors
+/// deliver.
 #[test]
 fn a_wind_that_drags_the_vehicle_before_lift_off_is_learnt_while_it_slides() {
     let spec = BenchmarkSpec::builtin();
     let ekf = lagged_wind_from_the_ground(&spec, None);
     assert!(!ekf.lost && !ekf.flipped, "{ekf:?}");
     assert!(ekf.final_error_m <= 5e-3, "final error {} m", ekf.final_error_m);
-    assert!(ekf.max_error_m <= 0.065, "max error {} m", ekf.max_error_m);
+    assert!(ekf.max_error_m <= 0.055, "max error {} m", ekf.max_error_m);
 }
 
 /// The same flight with two 10 ms intervals at the start of the OCP grid
 /// (`--stage-steps 2x0.01,20x0.05`): the first input the plan holds is then
 /// the one the vehicle flies for one control period, and the transient is
-/// a third smaller than on the benchmark's 50 ms grid (0.035 against
-/// 0.058 m).
+/// less than half of that on the benchmark's 50 ms grid (0.021 against
+/// 0.048 m).
 #[test]
 fn fine_first_intervals_cut_the_lagged_transient() {
     let spec = BenchmarkSpec::builtin();
@@ -182,15 +186,71 @@ fn lagged_wind_from_the_ground(spec: &BenchmarkSpec, stage_steps: Option<Vec<f64
 }
 
 #[test]
-fn a_sliding_vehicle_releases_only_its_horizontal_force() {
+fn a_vehicle_driven_along_the_ground_releases_only_its_horizontal_force() {
+    let predicted = level(0.0);
     let mut x = level(0.0);
-    assert!(!sliding(&x));
+    assert!(!driven(&x, &predicted));
     x[state::VY] = 0.9 * SLIDING_SPEED;
-    assert!(!sliding(&x));
+    assert!(!driven(&x, &predicted), "slower than the threshold");
     x[state::VX] = 0.5 * SLIDING_SPEED;
-    assert!(sliding(&x), "the horizontal speed, not one axis, decides");
+    assert!(driven(&x, &predicted), "the horizontal speed, not one axis, decides");
+    // Friction only brakes: a vehicle slower along its motion than the
+    // prediction is braked by the ground, not driven.
+    let mut ahead = x;
+    ahead[state::VX] *= 1.2;
+    ahead[state::VY] *= 1.2;
+    assert!(!driven(&x, &ahead), "slower than predicted");
+    assert!(driven(&ahead, &x), "faster than predicted");
     assert_eq!(held_in_contact(true, false, true), [true; 6]);
     assert_eq!(held_in_contact(true, true, true), [false, false, true, true, true, true]);
     assert_eq!(held_in_contact(false, true, true), [false; 6]);
     assert_eq!(held_in_contact(true, true, false), [false; 6]);
+}
+
+#[test]
+fn the_filter_predicts_with_the_wrench_the_rotors_deliver() {
+    let vehicle = BenchmarkSpec::builtin().vehicle;
+    let (mixer, inverse, f_max) = (vehicle.mixer(), vehicle.inverse_mixer(), vehicle.f_max());
+    let hover = SVector::<f64, 4>::from([vehicle.hover_thrust(), 0.0, 0.0, 0.0]);
+    let same = deliverable_input(&hover, &mixer, &inverse, f_max);
+    assert!((same - hover).norm() < 1e-12, "a command the rotors can give is delivered as it is: {same:?}");
+    // Full thrust and a roll torque: rotors 2 and 4 would need more than
+    // F_max and less, so the thrust falls short and so does the torque.
+    let full_and_roll = SVector::<f64, 4>::from([4.0 * f_max, 1e-3, 0.0, 0.0]);
+    let delivered = deliverable_input(&full_and_roll, &mixer, &inverse, f_max);
+    let rotors = inverse * Vector4::new(delivered[0], delivered[1], delivered[2], delivered[3]);
+    assert!(rotors.iter().all(|&f| (-1e-12..=f_max + 1e-12).contains(&f)), "{rotors:?}");
+    assert!(delivered[0] < full_and_roll[0] - 1e-6 && delivered[1] > 0.0, "{delivered:?}");
+    // A torque that needs a negative thrust from one rotor at low thrust.
+    let low_and_pitch = SVector::<f64, 4>::from([0.02, 0.0, 5e-3, 0.0]);
+    let delivered = deliverable_input(&low_and_pitch, &mixer, &inverse, f_max);
+    assert!(delivered[0] > low_and_pitch[0] && delivered[2] < low_and_pitch[2], "{delivered:?}");
+}
+
+/// Draw 12 of seed 1 at a 30 ms lag: a heavy vehicle (mass +16 %) under a
+/// 0.22 m g headwind that takes off at full thrust. A filter predicting with
+/// the command read the thrust the rotors could not give as a force four
+/// times the wind, and the vehicle tilted to 60 degrees and flipped.
+#[test]
+fn a_heavy_vehicle_taking_off_at_full_thrust_is_flown() {
+    let spec = BenchmarkSpec::builtin();
+    let mut scenario = Scenario::builtin(&spec, "line", None).unwrap().remove(0);
+    scenario.settings.motor_time_constant = Some(0.03);
+    let flight = FlightSettings {
+        physics: PhysicsSettings {
+            motor_time_constant: Some(0.03),
+            sensor_noise: ranges().sensor_noise,
+            ..PhysicsSettings::default()
+        },
+        ..FlightSettings::new(SolverMode::Rti, PlantKind::Physics, EstimatorKind::Ekf)
+    };
+    let draw = Draw::new(1, 12, &ranges());
+    assert!(draw.mass_factor > 1.15, "the draw is the heavy one: {draw:?}");
+    let s = fly_one(&spec, &scenario, &flight, Some(&draw)).unwrap();
+    println!(
+        "heavy draw: max e {:.4} m, final e {:.4} m, max tilt {:.1} deg",
+        s.max_error_m, s.final_error_m, s.max_tilt_deg
+    );
+    assert!(!(s.lost || s.flipped || s.diverged), "{s:?}");
+    assert!(s.final_error_m <= 0.01, "{s:?}");
 }

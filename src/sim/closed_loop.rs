@@ -37,7 +37,7 @@ use crate::benchmark::{
 use crate::models::quadrotor;
 use crate::sim::SimError;
 use crate::sim::estimator::{
-    ESTIMATED, EstimatorKind, ground_contact, held_in_contact, parameter_walk, quadrotor_ekf, sliding,
+    ESTIMATED, EstimatorKind, deliverable_input, driven, ground_contact, held_in_contact, parameter_walk, quadrotor_ekf,
 };
 use crate::sim::faults::{Delivery, Fallback, FaultInjector, FaultKind, RotorFault};
 use crate::sim::governor::{Governor, GovernorSettings, PlanStress};
@@ -576,6 +576,15 @@ pub fn fly(
         hx.max(hy)
     });
     let mut u_prev: Option<Input> = None;
+    // The physics plant's rotors clip their thrust, and the filter predicts
+    // with what they deliver (`deliverable_input`); the RK4 plant applies
+    // the command as it is.
+    let rotor_mixer = match scenario.plant {
+        crate::sim::PlantKind::Physics => Some(config.inverse_mixer.try_inverse().ok_or_else(|| {
+            SimError::Config("the vehicle's mixer is singular (arm length or drag ratio zero)".into())
+        })?),
+        crate::sim::PlantKind::Rk4 => None,
+    };
     // The last measured attitude, whose hemisphere the next one is put in.
     let (mut last_attitude, mut attitude_flips): (Option<[f64; 4]>, usize) = (None, 0);
     let mut estimator_rejections = 0;
@@ -625,7 +634,9 @@ pub fn fly(
                 // A rejected call leaves the filter as it was: the OCP keeps
                 // the last estimate.
                 if let Some(u) = &u_prev {
-                    estimator_rejections += usize::from(ekf.predict(u, dt).is_err());
+                    let delivered = rotor_mixer
+                        .map_or(*u, |mixer| deliverable_input(u, &mixer, &config.inverse_mixer, config.f_max));
+                    estimator_rejections += usize::from(ekf.predict(&delivered, dt).is_err());
                 }
                 if fault.is_some() {
                     // No new measurement: the filter only predicts (the fault is counted as such).
@@ -633,7 +644,8 @@ pub fn fly(
                     // A ground the model does not have: hold the disturbance while touching it.
                     if let Some(half_width) = ground_footprint {
                         let contact = ground_contact(&x, half_width);
-                        let held = held_in_contact(contact, sliding(&x), estimator_lag.is_some());
+                        // `ekf.state()` is the prediction, before this update.
+                        let held = held_in_contact(contact, driven(&x, ekf.state()), estimator_lag.is_some());
                         estimator_rejections += usize::from(ekf.hold_parameters(&held).is_err());
                         // The contact's forces open the gate at every step;
                         // the force walks fast there (`parameter_walk`).

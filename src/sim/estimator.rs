@@ -19,7 +19,7 @@
 
 use crate::models::quadrotor::{self, Quadrotor, param, state};
 use kestrel::estimate::{Ekf, EkfSettings, EstimateError, InnovationGate};
-use kestrel::nalgebra::SVector;
+use kestrel::nalgebra::{Matrix4, SVector, Vector4};
 
 /// Whether and how the closed loop estimates the disturbance.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -193,6 +193,33 @@ pub fn parameter_walk(lagged: bool, gated: bool, contact: bool) -> [f64; 6] {
     walk
 }
 
+/// The wrench `[fz, tx, ty, tz]` that rotors limited to `[0, f_max]` (N each)
+/// deliver for the command `u`: the command's rotor thrusts
+/// (`inverse_mixer`, [`crate::spec::Vehicle::inverse_mixer`]) clipped to the
+/// limits and mixed back (`mixer`, its inverse). The filter predicts with this
+/// instead of the command: when the plan asks for more than the rotors give
+/// (full thrust and a torque at once, or a torque that needs a negative
+/// thrust), a filter that predicts with the command sees the thrust the
+/// rotors left out as a force, and at a steep tilt much of it horizontal.
+/// Measured on `kestrel sweep line --plant physics --estimator ekf
+/// --motor-time-constant 0.03 --estimator-motor-time-constant 0.03
+/// --sensor-noise --runs 128 --mass-error 0.3 --inertia-error 0.3 --wind-max
+/// 0.3 --initial-offset 0`: heavy draws that took off at full thrust read
+/// four times the true wind, tilted to 60 degrees and flipped; 91.4 % of the
+/// runs succeeded with seed 1 and 94.5 % with seed 2, 99.2 % and 98.4 % with
+/// this input (README).
+#[must_use]
+pub fn deliverable_input(
+    u: &SVector<f64, { quadrotor::NU }>,
+    mixer: &Matrix4<f64>,
+    inverse_mixer: &Matrix4<f64>,
+    f_max: f64,
+) -> SVector<f64, { quadrotor::NU }> {
+    let thrusts = (inverse_mixer * Vector4::new(u[0], u[1], u[2], u[3])).map(|f| f.clamp(0.0, f_max));
+    let wrench = mixer * thrusts;
+    SVector::from([wrench[0], wrench[1], wrench[2], wrench[3]])
+}
+
 /// How close to the ground (m) the vehicle's lowest point must be for
 /// [`ground_contact`]: three standard deviations of the physics plant's
 /// sensor noise in height (1 mm), so that a vehicle resting on the ground
@@ -212,28 +239,37 @@ pub fn ground_contact(x: &SVector<f64, { quadrotor::NX }>, half_width: f64) -> b
     x[state::PZ] - half_width * (r31.abs() + r32.abs()) <= CONTACT_TOLERANCE
 }
 
-/// Horizontal speed (m/s) above which a vehicle touching the ground is
-/// taken to slide ([`sliding`]): ten standard deviations of the sweeps'
-/// velocity noise (1 cm/s per axis), so that neither a vehicle at rest nor
-/// one that only starts to creep reads as sliding. Measured on the lagged
-/// sweep of `tests/motor_lag.rs`: from 0.05 to 0.08 m/s the heavy draw
-/// (mass +28.5 %) at 30 ms was lost (the horizontal force, released while
-/// the contact still carried much of the weight, took friction for a
-/// disturbance); from 0.1 to 0.3 m/s all runs fly, and the 0.3 m g wind's
-/// max error grows with the threshold (0.058 m at 0.1, 0.068 m at 0.3).
-pub const SLIDING_SPEED: f64 = 0.1;
+/// Horizontal speed (m/s) above which a vehicle touching the ground may be
+/// [`driven`]: five standard deviations of the sweeps' velocity noise (1
+/// cm/s per axis), so that a vehicle at rest does not read as moving.
+/// Measured on `scenarios/wind_0.3_lag.toml` (`--stage-steps
+/// 3x0.01,20x0.05`), max error with the one-sided test of [`driven`]: 0.0254
+/// m at 0.1 m/s, 0.0231 m at 0.05, 0.0188 m at 0.03, and at 0.02 the heavy
+/// 30 ms draw of `tests/motor_lag.rs` was lost. (Before that test, on speed
+/// alone, 0.05 to 0.08 m/s lost that draw.)
+pub const SLIDING_SPEED: f64 = 0.05;
 
-/// Whether the vehicle in state `x` moves horizontally faster than
-/// [`SLIDING_SPEED`] (on the ground: slides or drags an edge).
+/// Whether the vehicle touching the ground in the measured state `x` is
+/// pushed along it by a force the model lacks: it moves horizontally faster
+/// than [`SLIDING_SPEED`], and faster along its motion than the filter
+/// predicted (`predicted`, the filter's state before the update). Friction
+/// only brakes a sliding vehicle, so a vehicle that outruns the prediction
+/// is driven; one that lags it is braked by the ground, and learning from
+/// it would take friction for a force against the motion (which, fed to the
+/// plan, makes it push harder). Measured on `scenarios/wind_0.3_lag.toml`,
+/// `--stage-steps 3x0.01,20x0.05`: max error 0.0298 m released on speed
+/// alone (0.1 m/s), 0.0231 m with this test (0.05 m/s).
 #[must_use]
-pub fn sliding(x: &SVector<f64, { quadrotor::NX }>) -> bool {
-    x[state::VX].hypot(x[state::VY]) > SLIDING_SPEED
+pub fn driven(x: &SVector<f64, { quadrotor::NX }>, predicted: &SVector<f64, { quadrotor::NX }>) -> bool {
+    let (vx, vy) = (x[state::VX], x[state::VY]);
+    let (ahead_x, ahead_y) = (vx - predicted[state::VX], vy - predicted[state::VY]);
+    vx.hypot(vy) > SLIDING_SPEED && ahead_x * vx + ahead_y * vy > 0.0
 }
 
 /// The estimated parameters ([`ESTIMATED`]) the filter holds while the
 /// vehicle touches the ground (`contact`), when the filter models a motor
 /// lag (`lagged`): all of them while it rests, all but the horizontal force
-/// while it slides (`sliding`); without a lag none.
+/// while it is [`driven`] along the ground (`driven`); without a lag none.
 ///
 /// The contact's normal force, friction and torques are not in the model;
 /// estimated, they wind up against the controller (the normal force reads
@@ -259,8 +295,8 @@ pub fn sliding(x: &SVector<f64, { quadrotor::NX }>) -> bool {
 /// 0.026 m, and 1.0 m g flipped either way), since the filter learns the
 /// wind while the vehicle slides before lift-off.
 #[must_use]
-pub fn held_in_contact(contact: bool, sliding: bool, lagged: bool) -> [bool; 6] {
+pub fn held_in_contact(contact: bool, driven: bool, lagged: bool) -> [bool; 6] {
     let held = contact && lagged;
-    let horizontal = held && !sliding;
+    let horizontal = held && !driven;
     [horizontal, horizontal, held, held, held, held]
 }
