@@ -134,8 +134,8 @@ fn held_parameters_keep_their_estimate_through_updates() {
 /// --sensor-noise`). The wind drags the vehicle along the ground on one edge
 /// before it lifts off; with the horizontal force held through that slide
 /// the max error was 0.090 m, released while sliding faster than 0.1 m/s
-/// 0.058 m, and released while driven (faster than 0.05 m/s and than the
-/// prediction) 0.048 m, with the filter predicting the wrench the rotors
+/// 0.058 m, and released while driven (faster than 0.08 m/s and than the
+/// prediction) 0.049 m, with the filter predicting the wrench the rotors
 /// deliver.
 #[test]
 fn a_wind_that_drags_the_vehicle_before_lift_off_is_learnt_while_it_slides() {
@@ -150,7 +150,7 @@ fn a_wind_that_drags_the_vehicle_before_lift_off_is_learnt_while_it_slides() {
 /// (`--stage-steps 2x0.01,20x0.05`): the first input the plan holds is then
 /// the one the vehicle flies for one control period, and the transient is
 /// less than half of that on the benchmark's 50 ms grid (0.021 against
-/// 0.048 m).
+/// 0.049 m).
 #[test]
 fn fine_first_intervals_cut_the_lagged_transient() {
     let spec = BenchmarkSpec::builtin();

@@ -240,14 +240,19 @@ pub fn ground_contact(x: &SVector<f64, { quadrotor::NX }>, half_width: f64) -> b
 }
 
 /// Horizontal speed (m/s) above which a vehicle touching the ground may be
-/// [`driven`]: five standard deviations of the sweeps' velocity noise (1
-/// cm/s per axis), so that a vehicle at rest does not read as moving.
-/// Measured on `scenarios/wind_0.3_lag.toml` (`--stage-steps
-/// 3x0.01,20x0.05`), max error with the one-sided test of [`driven`]: 0.0254
-/// m at 0.1 m/s, 0.0231 m at 0.05, 0.0188 m at 0.03, and at 0.02 the heavy
-/// 30 ms draw of `tests/motor_lag.rs` was lost. (Before that test, on speed
-/// alone, 0.05 to 0.08 m/s lost that draw.)
-pub const SLIDING_SPEED: f64 = 0.05;
+/// [`driven`]: eight standard deviations of the sweeps' velocity noise (1
+/// cm/s per axis). Measured with the test of [`driven`] (`kestrel
+/// wind-sweep --plant physics --ocp constrained --motor-time-constant 0.02
+/// --estimator-motor-time-constant 0.02 --sensor-noise --fractions 0.3`,
+/// max error from the ground; with `--wind-from 2`; `kestrel track
+/// scenarios/wind_0.3_lag.toml --stage-steps 3x0.01,20x0.05`): 0.0485,
+/// 0.0290 and 0.0254 m at 0.1 m/s; 0.0490, 0.0290 and 0.0257 m from 0.07 to
+/// 0.09; at 0.05 and 0.06 the last is 0.0227 m, but without wind a vehicle
+/// lifting off on one edge moves that fast ahead of the prediction, and the
+/// run with the wind after take-off grows to 0.0330 m. On speed alone
+/// (before that test) 0.05 to 0.08 m/s lost the heavy 30 ms draw of
+/// `tests/motor_lag.rs`.
+pub const SLIDING_SPEED: f64 = 0.08;
 
 /// Whether the vehicle touching the ground in the measured state `x` is
 /// pushed along it by a force the model lacks: it moves horizontally faster
@@ -258,7 +263,7 @@ pub const SLIDING_SPEED: f64 = 0.05;
 /// it would take friction for a force against the motion (which, fed to the
 /// plan, makes it push harder). Measured on `scenarios/wind_0.3_lag.toml`,
 /// `--stage-steps 3x0.01,20x0.05`: max error 0.0298 m released on speed
-/// alone (0.1 m/s), 0.0231 m with this test (0.05 m/s).
+/// alone (0.1 m/s), 0.0257 m with this test (0.08 m/s).
 #[must_use]
 pub fn driven(x: &SVector<f64, { quadrotor::NX }>, predicted: &SVector<f64, { quadrotor::NX }>) -> bool {
     let (vx, vy) = (x[state::VX], x[state::VY]);
