@@ -20,11 +20,12 @@
 //! scenario's.
 //!
 //! Measured on `scenarios/wind_0.3_lag.toml` (20 ms lag, sensor noise),
-//! RTI, it is not better: max error 0.056-0.058 m against 0.058 m on the
-//! benchmark grid, 0.042-0.045 m against 0.030 m on `3x0.01,20x0.05`.
-//! `--model-lag 0.005` (close to instant thrust) on `100x0.01` gives what
-//! `kestrel track` gives on that grid, and the error grows as the model's
-//! lag approaches the true one; re-weighting the acting wrench did not
+//! RTI, it is not better where it counts: max error 0.034 m against 0.026 m
+//! on `3x0.01,20x0.05`; on the uniform grids a little better (0.045-0.051 m
+//! against 0.052 m on the benchmark grid, 0.031-0.034 m against 0.034 m on
+//! `50x0.02`). `--model-lag 0.005` (close to instant thrust) on `100x0.01`
+//! gives what `kestrel track` gives on that grid, and the error grows as the
+//! model's lag approaches the true one; re-weighting the acting wrench did not
 //! bring it back. Why is open; the README's motor-lag section has the
 //! numbers.
 

@@ -289,8 +289,10 @@ pub fn driven(x: &SVector<f64, { quadrotor::NX }>, predicted: &SVector<f64, { qu
 /// on one edge before lift-off (`kestrel wind-sweep --plant physics --ocp
 /// constrained --motor-time-constant 0.02 --estimator-motor-time-constant
 /// 0.02 --sensor-noise`: max error 0.090 m at 0.3 m g held, 0.058 m
-/// released while sliding). The vertical force and the torques stay held
-/// while sliding: released as well (measured at a 0.05 m/s threshold), the
+/// released while sliding faster than 0.1 m/s, before [`driven`] and
+/// [`deliverable_input`]; 0.049 m now). The vertical force and the torques
+/// stay held while sliding: released as well (measured at a 0.05 m/s
+/// threshold, before those two), the
 /// normal force read as lift (0.072 m), and the torque of the dragged edge
 /// lost two heavy 30 ms draws of `tests/motor_lag.rs`.
 ///
@@ -298,7 +300,11 @@ pub fn driven(x: &SVector<f64, { quadrotor::NX }>, predicted: &SVector<f64, { qu
 /// ground under wind more than it gave (`kestrel track wind --plant physics
 /// --estimator ekf --wind-fraction 0.3`: max error 0.096 m held against
 /// 0.026 m, and 1.0 m g flipped either way), since the filter learns the
-/// wind while the vehicle slides before lift-off.
+/// wind while the vehicle slides before lift-off. With [`driven`] and
+/// [`deliverable_input`] (temporary switches, README): holding all but the
+/// driven horizontal force gave 0.056 m, holding only the vertical force
+/// 0.031 m, though both took the line's take-off transient back to the
+/// nominal controller's.
 #[must_use]
 pub fn held_in_contact(contact: bool, driven: bool, lagged: bool) -> [bool; 6] {
     let held = contact && lagged;
