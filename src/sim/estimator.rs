@@ -207,7 +207,8 @@ pub fn parameter_walk(lagged: bool, gated: bool, contact: bool) -> [f64; 6] {
 /// 0.3 --initial-offset 0`: heavy draws that took off at full thrust read
 /// four times the true wind, tilted to 60 degrees and flipped; 91.4 % of the
 /// runs succeeded with seed 1 and 94.5 % with seed 2, 99.2 % and 98.4 % with
-/// this input (README).
+/// this input (and the horizontal force released on the ground on speed
+/// alone; with [`driven`] 97.7 % and 98.4 %, README).
 #[must_use]
 pub fn deliverable_input(
     u: &SVector<f64, { quadrotor::NU }>,
