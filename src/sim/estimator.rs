@@ -204,8 +204,9 @@ pub fn parameter_walk(lagged: bool, gated: bool, contact: bool) -> [f64; 6] {
 /// Measured on `kestrel sweep line --plant physics --estimator ekf
 /// --motor-time-constant 0.03 --estimator-motor-time-constant 0.03
 /// --sensor-noise --runs 128 --mass-error 0.3 --inertia-error 0.3 --wind-max
-/// 0.3 --initial-offset 0`: heavy draws that took off at full thrust read
-/// four times the true wind, tilted to 60 degrees and flipped; 91.4 % of the
+/// 0.3 --initial-offset 0`: heavy draws that took off at full thrust read a
+/// force (four times the true wind in the draw examined), tilted to 60
+/// degrees and flipped; 91.4 % of the
 /// runs succeeded with seed 1 and 94.5 % with seed 2, 99.2 % and 98.4 % with
 /// this input (and the horizontal force released on the ground on speed
 /// alone; with [`driven`] 97.7 % and 98.4 %, README).
