@@ -206,10 +206,10 @@ pub fn parameter_walk(lagged: bool, gated: bool, contact: bool) -> [f64; 6] {
 /// --sensor-noise --runs 128 --mass-error 0.3 --inertia-error 0.3 --wind-max
 /// 0.3 --initial-offset 0`: heavy draws that took off at full thrust read a
 /// force (four times the true wind in the draw examined), tilted to 60
-/// degrees and flipped; 91.4 % of the
-/// runs succeeded with seed 1 and 94.5 % with seed 2, 99.2 % and 98.4 % with
-/// this input (and the horizontal force released on the ground on speed
-/// alone; with [`driven`] 97.7 % and 98.4 %, README).
+/// degrees and flipped; 91.4 % of the runs succeeded with seed 1 and 94.5 %
+/// with seed 2, 99.2 % and 98.4 % with this input (and the horizontal force
+/// released on the ground on speed alone; with [`driven`] 97.7 % and 98.4 %,
+/// README).
 #[must_use]
 pub fn deliverable_input(
     u: &SVector<f64, { quadrotor::NU }>,
@@ -294,9 +294,9 @@ pub fn driven(x: &SVector<f64, { quadrotor::NX }>, predicted: &SVector<f64, { qu
 /// released while sliding faster than 0.1 m/s, before [`driven`] and
 /// [`deliverable_input`]; 0.049 m now). The vertical force and the torques
 /// stay held while sliding: released as well (measured at a 0.05 m/s
-/// threshold, before those two), the
-/// normal force read as lift (0.072 m), and the torque of the dragged edge
-/// lost two heavy 30 ms draws of `tests/motor_lag.rs`.
+/// threshold, before those two), the normal force read as lift (0.072 m),
+/// and the torque of the dragged edge lost two heavy 30 ms draws of
+/// `tests/motor_lag.rs`.
 ///
 /// Without a lag the hold is off: there it cost the runs that start on the
 /// ground under wind more than it gave (`kestrel track wind --plant physics
