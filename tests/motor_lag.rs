@@ -204,7 +204,9 @@ fn a_vehicle_driven_along_the_ground_releases_only_its_horizontal_force() {
     assert_eq!(held_in_contact(true, false, true), [true; 6]);
     assert_eq!(held_in_contact(true, true, true), [false, false, true, true, true, true]);
     assert_eq!(held_in_contact(false, true, true), [false; 6]);
-    assert_eq!(held_in_contact(true, true, false), [false; 6]);
+    assert_eq!(held_in_contact(true, true, false), [false, false, true, false, false, false]);
+    assert_eq!(held_in_contact(true, false, false), [true, true, true, false, false, false]);
+    assert_eq!(held_in_contact(false, false, false), [false; 6]);
 }
 
 #[test]

@@ -274,42 +274,44 @@ pub fn driven(x: &SVector<f64, { quadrotor::NX }>, predicted: &SVector<f64, { qu
 }
 
 /// The estimated parameters ([`ESTIMATED`]) the filter holds while the
-/// vehicle touches the ground (`contact`), when the filter models a motor
-/// lag (`lagged`): all of them while it rests, all but the horizontal force
-/// while it is [`driven`] along the ground (`driven`); without a lag none.
+/// vehicle touches the ground (`contact`): the vertical force always, the
+/// horizontal force unless the vehicle is [`driven`] along the ground
+/// (`driven`), and the torques only when the filter models a motor lag
+/// (`lagged`).
 ///
-/// The contact's normal force, friction and torques are not in the model;
-/// estimated, they wind up against the controller (the normal force reads
+/// The contact's normal force and static friction are not in the model;
+/// estimated, they wind up against the controller: the normal force reads
 /// as lift, so the controller cuts thrust, which raises the normal force;
-/// static friction cancels any horizontal push, which reads as a force
-/// against it), and with a lagging thrust the estimate carried to lift-off
-/// flipped light vehicles (2 of 6 runs of the lagged sweep in the README).
-/// A sliding vehicle is different in the horizontal: kinetic friction is at
-/// most μ times a normal force that vanishes as the rotors take the weight,
-/// so the horizontal acceleration is mostly the disturbance. Held there too,
-/// the filter did not learn a wind that dragged the vehicle along the ground
-/// on one edge before lift-off (`kestrel wind-sweep --plant physics --ocp
-/// constrained --motor-time-constant 0.02 --estimator-motor-time-constant
-/// 0.02 --sensor-noise`: max error 0.090 m at 0.3 m g held, 0.058 m
-/// released while sliding faster than 0.1 m/s, before [`driven`] and
-/// [`deliverable_input`]; 0.049 m now). The vertical force and the torques
-/// stay held while sliding: released as well (measured at a 0.05 m/s
-/// threshold, before those two), the normal force read as lift (0.072 m),
-/// and the torque of the dragged edge lost two heavy 30 ms draws of
-/// `tests/motor_lag.rs`.
+/// static friction cancels a horizontal push, which reads as a force
+/// against it. A vehicle driven along the ground is different in the
+/// horizontal: kinetic friction is at most μ times a normal force that
+/// vanishes as the rotors take the weight, so its horizontal acceleration
+/// is mostly the disturbance, and held there too the filter did not learn a
+/// wind that dragged the vehicle along the ground before lift-off (`kestrel
+/// wind-sweep --plant physics --ocp constrained --motor-time-constant 0.02
+/// --estimator-motor-time-constant 0.02 --sensor-noise`: max error 0.090 m
+/// at 0.3 m g held, 0.049 m released while driven). The vertical force stays
+/// held while driven: released as well (with a lag), the normal force read
+/// as lift (0.072 m).
 ///
-/// Without a lag the hold is off: there it cost the runs that start on the
-/// ground under wind more than it gave (`kestrel track wind --plant physics
-/// --estimator ekf --wind-fraction 0.3`: max error 0.096 m held against
-/// 0.026 m, and 1.0 m g flipped either way), since the filter learns the
-/// wind while the vehicle slides before lift-off. With [`driven`] and
-/// [`deliverable_input`] (temporary switches, README): holding all but the
-/// driven horizontal force gave 0.056 m, holding only the vertical force
-/// 0.031 m, though both took the line's take-off transient back to the
-/// nominal controller's.
+/// The torques of a vehicle pivoting on one edge are the contact's too, but
+/// learning them lets the controller tilt against the ground's resistance,
+/// which a wind from the ground needs: held, `kestrel track wind --plant
+/// physics --estimator ekf --wind-fraction 0.3` goes 0.057 m off, free
+/// 0.026 m. Under a motor lag they are held all the same: free, the torque
+/// of the dragged edge lost two heavy 30 ms draws of `tests/motor_lag.rs`,
+/// and a lagging thrust with the contact's estimate carried to lift-off
+/// flipped light vehicles.
+///
+/// Without a lag, before the forces were held (`kestrel track line --plant
+/// physics --estimator ekf`, no wind): RMSE 6.70 / 6.70 / 3.82 mm, against
+/// 3.22 / 3.22 / 0.73 mm without the filter and 2.20 / 2.20 / 1.36 mm now;
+/// the 0.3 m g wind from the ground 0.0255 m, now 0.0257 m. Holding the
+/// torques as well gives the line 3.22 / 3.22 / 0.74 mm and the wind 0.057
+/// m; holding only the vertical force, 2.64 / 2.64 / 1.63 mm and 0.031 m.
 #[must_use]
 pub fn held_in_contact(contact: bool, driven: bool, lagged: bool) -> [bool; 6] {
-    let held = contact && lagged;
-    let horizontal = held && !driven;
-    [horizontal, horizontal, held, held, held, held]
+    let horizontal = contact && !driven;
+    let torques = contact && lagged;
+    [horizontal, horizontal, contact, torques, torques, torques]
 }
