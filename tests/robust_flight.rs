@@ -187,7 +187,8 @@ fn without_a_disturbance_the_estimator_changes_little() {
             );
             // The physics plant integrates the rigid body with rapier's
             // first-order step, whose error the filter reads as a small force
-            // (about 1e-4 N on the lemniscate) that moves the RMSE by 0.12 mm.
+            // (about 1e-4 N on the lemniscate) that moves the RMSE by 0.12 mm;
+            // at a quarter of the spec's plant step it is within 5 % (below).
             let tolerance = if plant == PlantKind::Physics && name == "lemniscate" { 1.2 } else { 1.05 };
             assert!(
                 on.rmse_norm_m <= tolerance * off.rmse_norm_m,
@@ -197,6 +198,17 @@ fn without_a_disturbance_the_estimator_changes_little() {
             );
         }
     }
+    let mut fine = spec.clone();
+    fine.closed_loop.plant_step /= 4.0;
+    let lemniscate = builtin(&fine, "lemniscate");
+    let (off, on) = off_and_on(&fine, &lemniscate, (SolverMode::Rti, PlantKind::Physics, &ideal), None);
+    println!(
+        "lemniscate rti physics, plant step {} ms: RMSE {:.4} mm without, {:.4} mm with",
+        1e3 * fine.closed_loop.plant_step,
+        1e3 * off.rmse_norm_m,
+        1e3 * on.rmse_norm_m
+    );
+    assert!(on.rmse_norm_m <= 1.05 * off.rmse_norm_m, "fine plant step: {} vs {}", on.rmse_norm_m, off.rmse_norm_m);
 }
 
 #[test]
