@@ -180,7 +180,9 @@ pub fn quadrotor_ekf(
 /// learns at lift-off what the contact's forces left in its estimate as
 /// fast as without the gate: with the quiet walk there as well, the
 /// take-off's transient on the physics plant grew from 0.0288 to 0.0346 m
-/// (wind sweep with sensor noise, README).
+/// (wind sweep with sensor noise, README) while the filter still learnt
+/// the contact's forces. Now that [`held_in_contact`] holds them, the walk
+/// on the ground makes no difference there (0.0154 m either way).
 #[must_use]
 pub fn parameter_walk(lagged: bool, gated: bool, contact: bool) -> [f64; 6] {
     let mut walk = PARAMETER_WALK;
