@@ -302,8 +302,10 @@ pub fn driven(x: &SVector<f64, { quadrotor::NX }>, predicted: &SVector<f64, { qu
 /// physics --estimator ekf --wind-fraction 0.3` goes 0.057 m off, free
 /// 0.026 m. Under a motor lag they are held all the same: free, the torque
 /// of the dragged edge lost two heavy 30 ms draws of `tests/motor_lag.rs`,
-/// and a lagging thrust with the contact's estimate carried to lift-off
-/// flipped light vehicles.
+/// a lagging thrust with the contact's estimate carried to lift-off flipped
+/// light vehicles, and (measured again with the rule above) the lagged
+/// wind sweep from the ground went 0.062 m off at 0.3 m g instead of
+/// 0.049 m and crashed at 1.5 m g.
 ///
 /// Without a lag, before the forces were held (`kestrel track line --plant
 /// physics --estimator ekf`, no wind): RMSE 6.70 / 6.70 / 3.82 mm, against
