@@ -251,6 +251,29 @@ fn a_wider_tilt_limit_holds_a_strong_wind_after_take_off() {
     assert!(benchmark.lost, "{benchmark:?}");
 }
 
+/// From the ground (the wind from t = 0) at 1.5 m g, physics plant,
+/// constrained OCP, RTI with the estimator: the 60-degree limit loses the
+/// vehicle, an 80-degree one holds it. The filter holds the contact's
+/// forces and learns its torques while the vehicle is dragged along the
+/// ground; learning every contact force, it crashed here.
+#[test]
+fn a_wider_tilt_limit_holds_1_5_mg_from_the_ground() {
+    let spec = BenchmarkSpec::builtin();
+    let wind = Scenario::builtin(&spec, "wind", Some(1.5)).unwrap().remove(0);
+    let flight = |tilt_max_deg: Option<f64>| FlightSettings {
+        constrained: true,
+        tilt_max_deg,
+        ..FlightSettings::new(SolverMode::Rti, PlantKind::Physics, EstimatorKind::Ekf)
+    };
+    let wide = sweep::fly_one(&spec, &wind, &flight(Some(80.0)), None).unwrap();
+    println!("1.5 m g from the ground, 80 deg: max {} m, final {} m", wide.max_error_m, wide.final_error_m);
+    assert!(!wide.lost && !wide.flipped, "{wide:?}");
+    assert!(wide.final_error_m <= 5e-3, "final error {} m", wide.final_error_m);
+    let benchmark = sweep::fly_one(&spec, &wind, &flight(None), None).unwrap();
+    println!("1.5 m g from the ground, 60 deg: max {} m", benchmark.max_error_m);
+    assert!(benchmark.lost && !benchmark.flipped, "{benchmark:?}");
+}
+
 /// The references the closed loop gives the OCP under an estimated force
 /// `f`: the hover that balances it, thrust `|m g e3 − f|` along the tilted
 /// body z axis, composed with the trajectory's yaw; with no force exactly
