@@ -221,6 +221,16 @@ fn the_tilt_limit_override_is_checked_and_leaves_the_benchmark_alone() {
     }
 }
 
+/// RTI with the estimator on the physics plant, constrained OCP with the
+/// tilt limit `tilt_max_deg` (constrained.toml's 60 degrees with `None`).
+fn tilted(tilt_max_deg: Option<f64>) -> FlightSettings {
+    FlightSettings {
+        constrained: true,
+        tilt_max_deg,
+        ..FlightSettings::new(SolverMode::Rti, PlantKind::Physics, EstimatorKind::Ekf)
+    }
+}
+
 /// The wind rising to 1.6 and 1.7 m g after take-off (at 2 s), physics
 /// plant, constrained OCP, RTI with the estimator: the steady tilt
 /// atan(F / m g) is 58 and 59.5 degrees, and the transient that stops the
@@ -237,16 +247,11 @@ fn a_wider_tilt_limit_holds_a_strong_wind_after_take_off() {
         wind.disturbance = Disturbance::From { force, start: 2.0 };
         wind
     };
-    let flight = |tilt_max_deg: Option<f64>| FlightSettings {
-        constrained: true,
-        tilt_max_deg,
-        ..FlightSettings::new(SolverMode::Rti, PlantKind::Physics, EstimatorKind::Ekf)
-    };
-    let wide = sweep::fly_one(&spec, &after_take_off(1.7), &flight(Some(80.0)), None).unwrap();
+    let wide = sweep::fly_one(&spec, &after_take_off(1.7), &tilted(Some(80.0)), None).unwrap();
     println!("1.7 m g, 80 deg: max {} m, final {} m", wide.max_error_m, wide.final_error_m);
     assert!(!wide.lost && !wide.flipped, "{wide:?}");
     assert!(wide.final_error_m <= 5e-3, "final error {} m", wide.final_error_m);
-    let benchmark = sweep::fly_one(&spec, &after_take_off(1.6), &flight(None), None).unwrap();
+    let benchmark = sweep::fly_one(&spec, &after_take_off(1.6), &tilted(None), None).unwrap();
     println!("1.6 m g, 60 deg: max {} m, final {} m", benchmark.max_error_m, benchmark.final_error_m);
     assert!(benchmark.lost, "{benchmark:?}");
 }
@@ -260,16 +265,11 @@ fn a_wider_tilt_limit_holds_a_strong_wind_after_take_off() {
 fn a_wider_tilt_limit_holds_1_5_mg_from_the_ground() {
     let spec = BenchmarkSpec::builtin();
     let wind = Scenario::builtin(&spec, "wind", Some(1.5)).unwrap().remove(0);
-    let flight = |tilt_max_deg: Option<f64>| FlightSettings {
-        constrained: true,
-        tilt_max_deg,
-        ..FlightSettings::new(SolverMode::Rti, PlantKind::Physics, EstimatorKind::Ekf)
-    };
-    let wide = sweep::fly_one(&spec, &wind, &flight(Some(80.0)), None).unwrap();
+    let wide = sweep::fly_one(&spec, &wind, &tilted(Some(80.0)), None).unwrap();
     println!("1.5 m g from the ground, 80 deg: max {} m, final {} m", wide.max_error_m, wide.final_error_m);
     assert!(!wide.lost && !wide.flipped, "{wide:?}");
     assert!(wide.final_error_m <= 5e-3, "final error {} m", wide.final_error_m);
-    let benchmark = sweep::fly_one(&spec, &wind, &flight(None), None).unwrap();
+    let benchmark = sweep::fly_one(&spec, &wind, &tilted(None), None).unwrap();
     println!("1.5 m g from the ground, 60 deg: max {} m", benchmark.max_error_m);
     assert!(benchmark.lost && !benchmark.flipped, "{benchmark:?}");
 }
