@@ -9,7 +9,7 @@
 
 use kestrel::Model;
 use kestrel::estimate::EstimateError;
-use kestrel::nalgebra::{SVector, Vector4};
+use kestrel::nalgebra::SVector;
 use kestrel_app::models::quadrotor::{self, Quadrotor, state};
 use kestrel_app::sim::estimator::{
     QuadrotorEkf, SLIDING_SPEED, deliverable_input, driven, ground_contact, held_in_contact, quadrotor_ekf,
@@ -220,7 +220,7 @@ fn the_filter_predicts_with_the_wrench_the_rotors_deliver() {
     // F_max and less, so the thrust falls short and so does the torque.
     let full_and_roll = SVector::<f64, 4>::from([4.0 * f_max, 1e-3, 0.0, 0.0]);
     let delivered = deliverable_input(&full_and_roll, &mixer, &inverse, f_max);
-    let rotors = inverse * Vector4::new(delivered[0], delivered[1], delivered[2], delivered[3]);
+    let rotors = inverse * delivered;
     assert!(rotors.iter().all(|&f| (-1e-12..=f_max + 1e-12).contains(&f)), "{rotors:?}");
     assert!(delivered[0] < full_and_roll[0] - 1e-6 && delivered[1] > 0.0, "{delivered:?}");
     // A torque that needs a negative thrust from one rotor at low thrust.

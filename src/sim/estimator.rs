@@ -19,7 +19,7 @@
 
 use crate::models::quadrotor::{self, Quadrotor, param, state};
 use kestrel::estimate::{Ekf, EkfSettings, EstimateError, InnovationGate};
-use kestrel::nalgebra::{Matrix4, SVector, Vector4};
+use kestrel::nalgebra::{Matrix4, SVector};
 
 /// Whether and how the closed loop estimates the disturbance.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -219,9 +219,8 @@ pub fn deliverable_input(
     inverse_mixer: &Matrix4<f64>,
     f_max: f64,
 ) -> SVector<f64, { quadrotor::NU }> {
-    let thrusts = (inverse_mixer * Vector4::new(u[0], u[1], u[2], u[3])).map(|f| f.clamp(0.0, f_max));
-    let wrench = mixer * thrusts;
-    SVector::from([wrench[0], wrench[1], wrench[2], wrench[3]])
+    // The input is the wrench `[fz, tx, ty, tz]`, so the mixers apply to it as it is.
+    mixer * (inverse_mixer * u).map(|f| f.clamp(0.0, f_max))
 }
 
 /// How close to the ground (m) the vehicle's lowest point must be for
